@@ -1,0 +1,86 @@
+#!/usr/bin/env python
+"""Evaluate released weights, trained runs and baselines on the ETH/UCY test splits.
+
+    python bin/eval.py --weights social-stgcnn --samples 20 --scene all
+    python bin/eval.py --run runs/hotel-st_graph-a0.3-s0 --scene hotel --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+
+def parse_args(argv=None):
+    from kagt_jax.config import SCENES
+
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--weights", choices=["social-stgcnn", "none"], default=None,
+                   help="released weights to evaluate (default: social-stgcnn unless --run)")
+    p.add_argument("--weights-dir", default=None,
+                   help="folder of social_stgcnn_<scene>.npz (default ../shared/reference/...)")
+    p.add_argument("--run", nargs="+", default=[], metavar="DIR",
+                   help="trained run folder(s): evaluates each one's best checkpoint")
+    p.add_argument("--scene", default="all", help=f"'all' or a comma list of {','.join(SCENES)}")
+    p.add_argument("--samples", type=int, default=20, help="K for best-of-K (default 20)")
+    p.add_argument("--protocol", choices=["per-agent", "joint", "both"], default="per-agent")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--repeats", type=int, default=1,
+                   help="average over this many sampling seeds (seed, seed+1, ...)")
+    p.add_argument("--no-baselines", action="store_true", help="omit the linear and cv rows")
+    p.add_argument("--data-root", default=None)
+    p.add_argument("--json", default=None, metavar="PATH", help="also write the results here")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from kagt_jax.config import SCENES, ModelConfig
+    from kagt_jax.data import DataError
+    from kagt_jax.evaluate import evaluate, format_tables
+    from kagt_jax.weights import WeightsError, load_social_stgcnn
+
+    scenes = list(SCENES) if args.scene == "all" else [s.strip() for s in args.scene.split(",")]
+    bad = [s for s in scenes if s not in SCENES]
+    if bad:
+        print(f"error: unknown scene(s) {bad}; expected {','.join(SCENES)} or all",
+              file=sys.stderr)
+        return 2
+    sources: dict = {}
+    weights = args.weights or ("none" if args.run else "social-stgcnn")
+    if weights == "social-stgcnn":
+        base = ModelConfig(variant="base", reshape="reference")
+        sources["social-stgcnn"] = lambda s: (base, load_social_stgcnn(s, args.weights_dir))
+    for run in args.run:
+        from kagt_jax.checkpoint import run_source
+
+        name, src = run_source(run, scenes)
+        sources[name] = src
+    if not args.no_baselines:
+        sources["linear"] = "linear"
+        sources["cv"] = "cv"
+    t0 = time.perf_counter()
+    try:
+        res = evaluate(sources, scenes, samples=args.samples, seed=args.seed,
+                       data_root=args.data_root, repeats=args.repeats)
+    except (DataError, WeightsError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    res["wall_s"] = time.perf_counter() - t0
+    protocols = ["per-agent", "joint"] if args.protocol == "both" else [args.protocol]
+    print(format_tables(res, protocols))
+    print(f"({res['wall_s']:.1f} s, samples={args.samples}, seed={args.seed}, "
+          f"repeats={args.repeats})")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(res, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

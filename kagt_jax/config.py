@@ -1,0 +1,144 @@
+"""Typed configuration: dataclasses loaded from ``configs/*.toml``.
+
+A TOML file has up to four tables, ``[data]``, ``[model]``, ``[train]`` and a top-level
+``scene`` key; every key is optional and falls back to the defaults below (the paper's
+settings). Unknown keys are an error that names the file and the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
+VARIANTS = ("base", "s_graph", "t_graph", "st_graph")
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Windowing and batching of ETH/UCY (READING section 1)."""
+
+    data_root: str | None = None  # None: $KAGT_DATA_ROOT, else ../shared/datasets/eth_ucy
+    obs_len: int = 8
+    pred_len: int = 12
+    min_peds: int = 2
+    # Pedestrian-count buckets: a window with N pedestrians is padded to the smallest bucket >= N.
+    buckets: tuple[int, ...] = (4, 8, 16, 32, 64)
+    cache_dir: str | None = None  # None: $KAGT_CACHE_DIR, else ~/.cache/kagt-jax
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The model family of READING section 3; ``base`` is Social-STGCNN."""
+
+    variant: str = "st_graph"
+    feat: int = 5  # feature width after the lift (paper: 5)
+    heads: int = 4
+    d_k: int = 8
+    reshape: str = "reference"  # "reference" (raw C-order reshape) or "transpose"
+    n_txpcnn: int = 5  # the reference stores 5 and applies 4 (see ARCH.md)
+    bn_stats: str = "window"  # "window" (reference: one sequence per forward) or "batch"
+    bn_momentum: float = 0.1
+    bn_eps: float = 1e-5
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The paper's schedule: SGD, lr 0.01, x0.2 from epoch 150, 250 epochs, 128 windows/update."""
+
+    epochs: int = 250
+    lr: float = 0.01
+    lr_decay_epoch: int = 150
+    lr_decay: float = 0.2
+    batch_size: int = 128
+    alpha: float = 0.3
+    seed: int = 0  # parameter init and the loss RNG (MMD samples)
+    data_seed: int = 0  # the shuffle; separate so sweep members share batches
+    batching: str = "bucketed"  # "bucketed" (batches within an N bucket) or "mixed"
+    mmd_max: int = 256  # fixed size of the MMD pedestrian subset
+    max_train_windows: int | None = None  # subsample (for smoke tests)
+    checkpoint_every: int = 1
+
+
+@dataclass(frozen=True)
+class Config:
+    scene: str = "hotel"
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def replace(self, **sections) -> Config:
+        """``cfg.replace(train={"epochs": 2}, scene="eth")``: a copy with some fields changed."""
+        out = {}
+        for name, value in sections.items():
+            if isinstance(value, dict):
+                out[name] = dataclasses.replace(getattr(self, name), **value)
+            else:
+                out[name] = value
+        return dataclasses.replace(self, **out)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _build(cls, table: dict, where: str):
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in table.items():
+        if key not in names:
+            raise ValueError(f"{where}: unknown key {key!r} (known: {', '.join(names)})")
+        if isinstance(value, list):
+            value = tuple(value)
+        kwargs[key] = value
+    return cls(**kwargs)
+
+
+def config_from_dict(d: dict, where: str = "<dict>") -> Config:
+    """Build a Config from nested dicts (as TOML or ``to_dict`` give them)."""
+    d = dict(d)
+    sections = {"data": DataConfig, "model": ModelConfig, "train": TrainConfig}
+    kwargs = {}
+    for name, cls in sections.items():
+        kwargs[name] = _build(cls, d.pop(name, {}) or {}, f"{where} [{name}]")
+    if "scene" in d:
+        kwargs["scene"] = d.pop("scene")
+    if d:
+        raise ValueError(f"{where}: unknown top-level key(s) {sorted(d)}")
+    cfg = Config(**kwargs)
+    validate(cfg)
+    return cfg
+
+
+def load_config(path: str | os.PathLike | None = None) -> Config:
+    """Load a TOML config (``None``: the defaults, which are the paper's settings)."""
+    if path is None:
+        return Config()
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"config file not found: {path}")
+    with open(path, "rb") as f:
+        try:
+            table = tomllib.load(f)
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"{path}: invalid TOML: {e}") from e
+    return config_from_dict(table, str(path))
+
+
+def validate(cfg: Config) -> None:
+    if cfg.scene not in SCENES:
+        raise ValueError(f"unknown scene {cfg.scene!r}; expected one of {SCENES}")
+    m, t = cfg.model, cfg.train
+    if m.variant not in VARIANTS:
+        raise ValueError(f"unknown model variant {m.variant!r}; expected one of {VARIANTS}")
+    if m.reshape not in ("reference", "transpose"):
+        raise ValueError(f"model.reshape must be 'reference' or 'transpose', got {m.reshape!r}")
+    if m.bn_stats not in ("window", "batch"):
+        raise ValueError(f"model.bn_stats must be 'window' or 'batch', got {m.bn_stats!r}")
+    if t.batching not in ("bucketed", "mixed"):
+        raise ValueError(f"train.batching must be 'bucketed' or 'mixed', got {t.batching!r}")
+    if list(cfg.data.buckets) != sorted(set(cfg.data.buckets)):
+        raise ValueError("data.buckets must be strictly increasing")

@@ -1,0 +1,162 @@
+"""Evaluation over test splits: best-of-K (per-agent and joint), K = 1 mean, variances, tables.
+
+A *source* is either a baseline name (``"linear"``, ``"cv"``) or a callable
+``scene -> (ModelConfig, variables)`` (the released weights, a trained run). Results:
+``{"models": {NAME: {"scenes": {SCENE: {...}}, "avg": {...}, "var": {...}, "var_all": {...}}}}``.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Sequence
+
+import jax
+import numpy as np
+
+from .baselines import BASELINES
+from .config import SCENES, DataConfig, ModelConfig
+from .data import Split, eval_plan, load_split, make_batch
+from .metrics import cross_scene_variance, gather_real, pedestrian_errors, summarize, var_all
+from .model import TrajectoryModel
+from .sampling import mean_trajectory, sample_trajectories
+
+
+@functools.lru_cache(maxsize=32)
+def _model_step(model_cfg: ModelConfig, samples: int, obs_len: int):
+    model = TrajectoryModel(model_cfg)
+
+    @jax.jit
+    def step(variables, pos, rel, mask, key):
+        out = model.apply(variables, rel[:, :obs_len], mask, train=False)
+        last = pos[:, obs_len - 1]
+        gt = pos[:, obs_len:]
+        errs = pedestrian_errors(sample_trajectories(key, out, last, samples), gt, mask)
+        e1 = pedestrian_errors(mean_trajectory(out, last)[None], gt, mask)
+        errs["mean_ade"], errs["mean_fde"] = e1["ade"], e1["fde"]
+        return errs
+
+    return step
+
+
+@functools.lru_cache(maxsize=8)
+def _baseline_step(name: str, obs_len: int):
+    fn = BASELINES[name]
+
+    @jax.jit
+    def step(pos, mask):
+        gt = pos[:, obs_len:]
+        pred = fn(pos[:, :obs_len], gt.shape[1])
+        errs = pedestrian_errors(pred[None], gt, mask)
+        errs["mean_ade"], errs["mean_fde"] = errs["ade"], errs["fde"]
+        return errs
+
+    return step
+
+
+def evaluate_split(source, split: Split, samples: int = 20, key=None, data_cfg=None,
+                   nodes_per_batch: int = 4096, scene: str | None = None) -> dict:
+    """Per-pedestrian arrays (``ade, fde, sq, fde_sq, mean_ade, mean_fde``) and per-window
+    ``joint_ade, joint_fde`` for one split, as concatenated numpy arrays."""
+    data_cfg = data_cfg or DataConfig()
+    obs_len = data_cfg.obs_len
+    acc: dict = {}
+    if isinstance(source, str):
+        step = _baseline_step(source, obs_len)
+        call = lambda b, k: step(b.pos, b.mask)
+    else:
+        model_cfg, variables = source(scene) if callable(source) else source
+        step = _model_step(model_cfg, samples, obs_len)
+        call = lambda b, k: step(variables, b.pos, b.rel, b.mask, k)
+    key = jax.random.PRNGKey(0) if key is None else key
+    outs = []
+    for i, (idx, n_pad) in enumerate(eval_plan(split, data_cfg.buckets, nodes_per_batch)):
+        b = make_batch(split, idx, n_pad)
+        outs.append((call(b, jax.random.fold_in(key, i)), b.mask))
+    for o, m in outs:  # fetch after dispatching everything
+        gather_real(jax.device_get(o), m, acc)
+    return {k: np.concatenate(v).astype(np.float64) for k, v in acc.items()}
+
+
+def scene_summary(per_ped: dict) -> dict:
+    s = summarize(per_ped)
+    s["mean_ade"] = float(per_ped["mean_ade"].mean())
+    s["mean_fde"] = float(per_ped["mean_fde"].mean())
+    return s
+
+
+def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples: int = 20,
+             seed: int = 0, data_cfg: DataConfig | None = None, data_root=None,
+             split: str = "test", repeats: int = 1,
+             progress: Callable[[str], None] | None = None) -> dict:
+    """Evaluate every source on every scene's ``split``; returns the results dict.
+
+    ``repeats > 1`` draws the samples with seeds ``seed .. seed + repeats - 1`` and reports the
+    mean of each number over the repeats (``ade_sd``/``fde_sd`` give their spread).
+    """
+    data_cfg = data_cfg or DataConfig()
+    splits = {s: load_split(s, split, data_cfg, data_root) for s in scenes}
+    res = {"samples": samples, "seed": seed, "repeats": repeats, "split": split,
+           "scenes": list(scenes), "models": {}}
+    for name, source in sources.items():
+        if callable(source):
+            loaded = {s: source(s) for s in scenes}
+            source = loaded.__getitem__
+        per_scene, raws = {}, []
+        n_rep = 1 if isinstance(source, str) else repeats  # baselines are deterministic
+        for r in range(n_rep):
+            raw = []
+            for scene in scenes:
+                key = jax.random.fold_in(jax.random.PRNGKey(seed + r), SCENES.index(scene))
+                arrs = evaluate_split(source, splits[scene], samples, key, data_cfg, scene=scene)
+                per_scene.setdefault(scene, []).append(scene_summary(arrs))
+                raw.append(arrs)
+            raws.append(var_all(raw))
+        summ = {}
+        for scene, lst in per_scene.items():
+            summ[scene] = {k: float(np.mean([d[k] for d in lst])) for k in lst[0]}
+            summ[scene]["ade_sd"] = float(np.std([d["ade"] for d in lst]))
+            summ[scene]["fde_sd"] = float(np.std([d["fde"] for d in lst]))
+            if progress:
+                progress(f"{name} {scene}: ADE {summ[scene]['ade']:.4f} "
+                         f"FDE {summ[scene]['fde']:.4f}")
+        keys = ("ade", "fde", "var_ade", "var_fde", "joint_ade", "joint_fde", "mean_ade",
+                "mean_fde")
+        avg = {k: float(np.mean([summ[s][k] for s in scenes])) for k in keys}
+        var = {k: cross_scene_variance([summ[s][k] for s in scenes])
+               for k in ("ade", "fde", "joint_ade", "joint_fde", "mean_ade", "mean_fde")}
+        va = {k: float(np.mean([v[k] for v in raws])) for k in ("ade", "fde")}
+        res["models"][name] = {"scenes": summ, "avg": avg, "var": var, "var_all": va}
+    return res
+
+
+def format_tables(res: dict, protocols: Sequence[str] = ("per-agent",)) -> str:
+    """Plain-text tables in the paper's layout (Table 1: ADE/FDE; Table 2: variances)."""
+    scenes = res["scenes"]
+    k = res["samples"]
+    lines = []
+    w = max(14, max(len(n) for n in res["models"]) + 2)
+
+    def table(title, keys, last, lastfmt, cell):
+        head = f"{'Method':<{w}}" + "".join(f"{s.upper():>16}" for s in scenes)
+        head += f"{'AVG':>16}{last:>18}"
+        lines.extend([title, head, "-" * len(head)])
+        for name, m in res["models"].items():
+            row = f"{name:<{w}}"
+            row += "".join(f"{cell(m['scenes'][s], keys):>16}" for s in scenes)
+            row += f"{cell(m['avg'], keys):>16}{lastfmt(m, keys):>18}"
+            lines.append(row)
+        lines.append("")
+
+    two = lambda d, ks: f"{d[ks[0]]:.4f}/{d[ks[1]]:.4f}"
+    t1 = lambda m, ks: f"{m['var'][ks[0]]:.4f}/{m['var'][ks[1]]:.4f}"
+    for p in protocols:
+        if p == "per-agent":
+            table(f"Table 1: ADE/FDE (m), per-agent best of {k}", ("ade", "fde"), "Var", t1, two)
+        elif p == "joint":
+            table(f"Table 1 (joint protocol): ADE/FDE (m), per-window best of {k}",
+                  ("joint_ade", "joint_fde"), "Var", t1, two)
+    table("ADE/FDE (m), K = 1 mean trajectory", ("mean_ade", "mean_fde"), "Var", t1, two)
+    va = lambda m, ks: f"{m['var_all']['ade']:.4f}/{m['var_all']['fde']:.4f}"
+    table(f"Table 2: Var(ADE)/Var(FDE) (m), per-agent best of {k}", ("var_ade", "var_fde"),
+          "VarAll", va, two)
+    return "\n".join(lines)

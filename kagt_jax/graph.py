@@ -1,0 +1,68 @@
+"""Graph operations on padded pedestrian batches (pure, batched, masked, jit-able).
+
+Shapes: ``x [..., N, C]`` node features, ``mask [..., N]`` 1.0 for real nodes, adjacencies
+``[..., N, N]``. Padded nodes get all-zero rows and columns in every adjacency returned here.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def pair_mask(mask):
+    """``[..., N] -> [..., N, N]``: 1.0 where both nodes are real."""
+    return mask[..., :, None] * mask[..., None, :]
+
+
+def base_kernel(rel, mask):
+    """Social-STGCNN's kernel on displacements: ``1/||rel_i - rel_j||`` (0 if equal), diag 1.
+
+    ``rel [..., N, 2]``, ``mask [..., N]`` -> ``[..., N, N]`` (padded rows/cols zero).
+    """
+    d = rel[..., :, None, :] - rel[..., None, :, :]
+    d2 = jnp.sum(d * d, axis=-1)
+    pos = d2 > 0
+    k = jnp.where(pos, 1.0 / jnp.sqrt(jnp.where(pos, d2, 1.0)), 0.0)
+    n = rel.shape[-2]
+    eye = jnp.eye(n, dtype=rel.dtype)
+    k = k * (1.0 - eye) + eye
+    return k * pair_mask(mask)
+
+
+def sym_normalize(a_hat, mask):
+    """``D^-1/2 A_hat D^-1/2`` with ``D`` the row sums of ``A_hat``; padded rows/cols zero.
+
+    ``A_hat`` must already include any self loops; its real rows must have positive sums.
+    """
+    a_hat = a_hat * pair_mask(mask)
+    deg = jnp.sum(a_hat, axis=-1)
+    inv = jnp.where(deg > 0, 1.0 / jnp.sqrt(jnp.where(deg > 0, deg, 1.0)), 0.0)
+    return inv[..., :, None] * a_hat * inv[..., None, :]
+
+
+def base_adjacency(rel, mask):
+    """The reference's graph input: normalised Laplacian ``I - D^-1/2 A D^-1/2`` of ``base_kernel``.
+
+    ``rel [B, T, N, 2]`` observed displacements, ``mask [B, N]`` -> ``[B, T, N, N]``.
+    Frame 0 (all displacements zero) gives the zero matrix, as in the reference.
+    """
+    m = jnp.broadcast_to(mask[:, None, :], rel.shape[:-1])
+    a = base_kernel(rel, m)
+    n = rel.shape[-2]
+    eye = jnp.eye(n, dtype=rel.dtype) * pair_mask(m)
+    return eye - sym_normalize(a, m)
+
+
+def normalized_adjacency(a, mask):
+    """Degree-normalised ``D^-1/2 (A + I) D^-1/2`` for a learned non-negative ``A [..., N, N]``."""
+    n = a.shape[-1]
+    return sym_normalize(a + jnp.eye(n, dtype=a.dtype), mask)
+
+
+def graph_conv(adj, x):
+    """Aggregate node features: ``out[..., w, c] = sum_v adj[..., v, w] x[..., v, c]``.
+
+    This is the reference's right-multiplication ``x @ adj`` in a ``[C, N]`` layout; for a
+    symmetric ``adj`` it equals ``adj @ x``.
+    """
+    return jnp.einsum("...vw,...vc->...wc", adj, x)

@@ -1,0 +1,184 @@
+"""The model family: Social-STGCNN (``base``) and KAGT (``s_graph``, ``t_graph``, ``st_graph``).
+
+``TrajectoryModel(cfg)(obs_rel [B, 8, N, 2], mask [B, N], train) -> [B, 12, N, 5]``: per future
+step and pedestrian, ``mu_x, mu_y, log sigma_x, log sigma_y, rho_raw`` of the bivariate
+Gaussian of the next displacement (``rho = tanh(rho_raw)``). Padded pedestrians (mask 0) are
+zero after every layer and take no part in any softmax, degree or BatchNorm statistic.
+
+Block (the reference's ST-GCN block, with the graph stages of READING section 3):
+lift (1x1 conv 2->C) -> spatial graph -> BN, PReLU, temporal conv k=3, BN -> temporal graph
+-> + residual (1x1 conv, BN) -> PReLU -> reshape -> TXP-CNN (3x3 convs, time as channels).
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+from .attention import AttentionGraphConv, PReLU
+from .config import ModelConfig
+from .graph import base_adjacency, graph_conv
+
+
+class MaskedBatchNorm(nn.Module):
+    """BatchNorm over ``x [B, T, N, C]`` (features last) that sees only real pedestrians.
+
+    ``mode="window"``: statistics per window (the reference trains one sequence per forward
+    pass), and the running averages advance once per real window, in batch order, exactly as
+    ``B`` successive PyTorch updates would. ``mode="batch"``: one set of statistics over all
+    real entries of the batch, one running-average update. Test time uses the running
+    averages. The running variance is the unbiased one, as in PyTorch.
+    """
+
+    momentum: float = 0.1
+    eps: float = 1e-5
+    mode: str = "window"
+
+    @nn.compact
+    def __call__(self, x, mask, train: bool):
+        C = x.shape[-1]
+        scale = self.param("scale", nn.initializers.ones, (C,))
+        bias = self.param("bias", nn.initializers.zeros, (C,))
+        ra_mean = self.variable("batch_stats", "mean", lambda: jnp.zeros((C,), jnp.float32))
+        ra_var = self.variable("batch_stats", "var", lambda: jnp.ones((C,), jnp.float32))
+        m = jnp.broadcast_to(mask[:, None, :, None], x.shape[:-1] + (1,))
+        if not train:
+            y = (x - ra_mean.value) / jnp.sqrt(ra_var.value + self.eps)
+            return (y * scale + bias) * m
+        axes = (1, 2) if self.mode == "window" else (0, 1, 2)
+        cnt = jnp.sum(m, axis=axes, keepdims=True)
+        safe = jnp.maximum(cnt, 1.0)
+        mean = jnp.sum(x * m, axis=axes, keepdims=True) / safe
+        var = jnp.sum(jnp.square(x - mean) * m, axis=axes, keepdims=True) / safe
+        y = (x - mean) / jnp.sqrt(var + self.eps)
+        out = (y * scale + bias) * m
+        if not self.is_initializing():
+            mom = self.momentum
+            unbiased = var * cnt / jnp.maximum(cnt - 1.0, 1.0)
+            if self.mode == "window":
+                mean_w = mean.reshape(-1, C)
+                var_w = unbiased.reshape(-1, C)
+                valid = (cnt.reshape(-1) > 0).astype(x.dtype)  # filler windows do not count
+                later = jnp.cumsum(valid[::-1])[::-1] - valid  # real windows after this one
+                w = valid * mom * (1.0 - mom) ** later
+                keep = (1.0 - mom) ** jnp.sum(valid)
+                ra_mean.value = keep * ra_mean.value + w @ mean_w
+                ra_var.value = keep * ra_var.value + w @ var_w
+            else:
+                ra_mean.value = (1 - mom) * ra_mean.value + mom * mean.reshape(C)
+                ra_var.value = (1 - mom) * ra_var.value + mom * unbiased.reshape(C)
+        return out
+
+
+def _to_txp(x, reshape):
+    """``[B, T, N, C]`` -> TXP-CNN input ``[B, C', N, T']`` (NHWC with time as channels)."""
+    B, T, N, C = x.shape
+    if reshape == "reference":  # torch: (C, T, N).view(T, C, N), a raw C-order reshape
+        r = x.transpose(0, 3, 1, 2).reshape(B, T, C, N)  # [B, T', C', N] in NCHW
+        return r.transpose(0, 2, 3, 1)
+    return x.transpose(0, 3, 2, 1)  # true transpose: (t, c, n) = x[c, t, n]
+
+
+def _from_txp(y, reshape):
+    """TXP-CNN output ``[B, C', N, K]`` (K future steps as channels) -> ``[B, K, N, C']``."""
+    B, C, N, K = y.shape
+    if reshape == "reference":  # torch: (K, C, N).view(C, K, N), then permute to (K, N, C)
+        r = y.transpose(0, 3, 1, 2).reshape(B, C, K, N)
+        return r.transpose(0, 2, 3, 1)
+    return y.transpose(0, 3, 2, 1)
+
+
+class TXPCNN(nn.Module):
+    """Time-extrapolator CNN: 3x3 convs over the (feature, pedestrian) plane, time as channels.
+
+    ``x [B, C, N, 8] -> [B, C, N, 12]``. As in the reference, ``n_txpcnn`` convs are declared
+    and the loop applies ``conv_0`` then ``conv_1 .. conv_{n-2}`` with residuals, then
+    ``conv_out``; ``conv_{n-1}`` is stored but never applied (``store_unused``).
+    """
+
+    pred_len: int = 12
+    n_txpcnn: int = 5
+    store_unused: bool = False
+
+    @nn.compact
+    def __call__(self, x, mask):
+        m = mask[:, None, :, None]
+
+        def conv(name):
+            return nn.Conv(self.pred_len, (3, 3), padding=1, name=name)
+
+        x = PReLU(name="prelu_0")(conv("conv_0")(x * m)) * m
+        for k in range(1, self.n_txpcnn - 1):
+            x = (PReLU(name=f"prelu_{k}")(conv(f"conv_{k}")(x)) + x) * m
+        if self.store_unused:
+            k = self.n_txpcnn - 1
+            self.param(f"unused_conv_{k}_kernel", nn.initializers.zeros,
+                       (3, 3, self.pred_len, self.pred_len))
+            self.param(f"unused_conv_{k}_bias", nn.initializers.zeros, (self.pred_len,))
+            self.param(f"unused_prelu_{k}", lambda _k: jnp.full((1,), 0.25, jnp.float32))
+        return conv("conv_out")(x) * m
+
+
+class TrajectoryModel(nn.Module):
+    """One module family for all four variants (see the module docstring)."""
+
+    cfg: ModelConfig = ModelConfig()
+    pred_len: int = 12
+
+    @nn.compact
+    def __call__(self, obs_rel, mask, train: bool = False, return_graphs: bool = False):
+        c = self.cfg
+        B, T, N, _ = obs_rel.shape
+        m4 = mask[:, None, :, None]
+
+        def bn(name):
+            return MaskedBatchNorm(c.bn_momentum, c.bn_eps, c.bn_stats, name=name)
+
+        graphs = {}
+        x_in = obs_rel * m4
+        res = bn("res_bn")(nn.Dense(c.feat, name="res_conv")(x_in), mask, train)
+        x = nn.Dense(c.feat, name="lift")(x_in) * m4
+
+        # Spatial graph over the pedestrians of each frame.
+        if c.variant == "base":
+            a = base_adjacency(x_in, mask)  # [B, T, N, N] normalised Laplacian
+            x = graph_conv(a, x)
+            graphs["spatial"] = a
+        elif c.variant in ("s_graph", "st_graph"):
+            xs = x.reshape(B * T, N, c.feat)
+            ms = jnp.broadcast_to(mask[:, None, :], (B, T, N)).reshape(B * T, N)
+            xs, a = AttentionGraphConv(c.heads, c.d_k, name="spatial_attn")(xs, ms)
+            x = xs.reshape(B, T, N, c.feat)
+            graphs["spatial"] = a.reshape(B, T, c.heads, N, N)
+
+        x = bn("tcn_bn1")(x, mask, train)
+        x = PReLU(name="tcn_prelu")(x)
+        x = nn.Conv(c.feat, (3, 1), padding=((1, 1), (0, 0)), name="tcn_conv")(x) * m4
+        x = bn("tcn_bn2")(x, mask, train)
+
+        # Temporal graph over the frames of each pedestrian.
+        if c.variant in ("t_graph", "st_graph"):
+            xt = x.transpose(0, 2, 1, 3).reshape(B * N, T, c.feat)
+            mt = jnp.broadcast_to(mask[:, :, None], (B, N, T)).reshape(B * N, T)
+            xt, a = AttentionGraphConv(c.heads, c.d_k, name="temporal_attn")(xt, mt)
+            x = xt.reshape(B, N, T, c.feat).transpose(0, 2, 1, 3)
+            graphs["temporal"] = a.reshape(B, N, c.heads, T, T)
+
+        x = PReLU(name="prelu")(x + res) * m4
+        v = _to_txp(x, c.reshape)
+        v = TXPCNN(self.pred_len, c.n_txpcnn, store_unused=c.variant == "base", name="txpcnn")(
+            v, mask
+        )
+        out = _from_txp(v, c.reshape) * m4
+        return (out, graphs) if return_graphs else out
+
+
+def gaussian_params(out):
+    """``[..., 5]`` raw outputs -> ``(mu [..., 2], sigma [..., 2], rho [...])``."""
+    return out[..., 0:2], jnp.exp(out[..., 2:4]), jnp.tanh(out[..., 4])
+
+
+def init_variables(model: TrajectoryModel, key, n: int = 4, obs_len: int = 8):
+    """Initialise ``{'params', 'batch_stats'}`` with a dummy ``[1, obs_len, n, 2]`` input."""
+    x = jnp.zeros((1, obs_len, n, 2), jnp.float32)
+    return dict(model.init(key, x, jnp.ones((1, n), jnp.float32), train=False))

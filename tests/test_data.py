@@ -1,0 +1,140 @@
+import numpy as np
+import pytest
+
+from kagt_jax.config import DataConfig
+from kagt_jax.data import (
+    DataError,
+    load_split,
+    make_batch,
+    parse_trajectory_text,
+    resolve_data_root,
+    train_plan,
+    windows_from_rows,
+)
+
+# READING section 1: windows / pedestrian-windows / max N from the reference loader.
+COUNTS = {
+    ("eth", "train"): (2785, 29809, 57), ("eth", "val"): (660, 5349, 42),
+    ("eth", "test"): (70, 181, 5),
+    ("hotel", "train"): (2594, 29152, 57), ("hotel", "val"): (621, 5136, 42),
+    ("hotel", "test"): (301, 1053, 8),
+    ("univ", "train"): (2076, 9231, 14), ("univ", "val"): (530, 2708, 13),
+    ("univ", "test"): (947, 24334, 57),
+    ("zara1", "train"): (2322, 28010, 57), ("zara1", "val"): (605, 5118, 42),
+    ("zara1", "test"): (602, 2253, 14),
+    ("zara2", "train"): (2112, 25507, 57), ("zara2", "val"): (501, 4173, 42),
+    ("zara2", "test"): (921, 5833, 14),
+}
+
+
+@pytest.mark.parametrize("scene,split", sorted(COUNTS))
+def test_counts_match_reference_loader(scene, split):
+    s = load_split(scene, split)
+    assert (s.num_windows, s.num_peds, s.max_n) == COUNTS[(scene, split)]
+    # Relative displacements: rel[0] = 0 and rel[t] = pos[t] - pos[t-1] on real pedestrians.
+    assert np.all(s.rel[:, 0] == 0)
+    m = s.mask[:, None, :, None] > 0
+    d = np.where(m, s.pos[:, 1:] - s.pos[:, :-1] - s.rel[:, 1:], 0)
+    assert np.abs(d).max() < 1e-4
+    assert np.all(s.pos[~np.broadcast_to(m, s.pos.shape)] == 0)
+
+
+def _toy_rows():
+    rows = []
+    for f in range(25):  # ped 1 and 2 in all 25 frames, ped 3 only in frames 0..19
+        rows.append((f * 10, 1, 0.1 * f, 0.0))
+        rows.append((f * 10, 2, 0.0, 0.2 * f))
+        if f < 20:
+            rows.append((f * 10, 3, 1.0, 1.0 + 0.05 * f))
+    rows.append((250, 7, 5.0, 5.0))  # a lone pedestrian in an extra frame
+    return np.array(rows, dtype=np.float64)
+
+
+def test_windowing_toy():
+    pos, counts, starts = windows_from_rows(_toy_rows(), 20, 2)
+    # 26 unique frames -> starts 0..6; ped 3 only in window 0; window 6 holds frame 250 where
+    # peds 1, 2 are absent, so only starts 0..5 have >= 2 full pedestrians.
+    assert starts.tolist() == [0, 1, 2, 3, 4, 5]
+    assert counts.tolist() == [3, 2, 2, 2, 2, 2]
+    np.testing.assert_allclose(pos[0, :, 0], 0.1 * np.arange(20), atol=1e-9)
+    np.testing.assert_allclose(pos[2, :, 1], np.round(1.0 + 0.05 * np.arange(20), 4))
+
+
+def test_any_whitespace_and_row_order_give_same_windows():
+    rows = _toy_rows()
+    text_tabs = "\n".join("\t".join(f"{v:g}" for v in r) for r in rows)
+    rng = np.random.default_rng(0)
+    shuffled = rows[rng.permutation(len(rows))]
+    text_spaces = "\n".join("  ".join(f"{v:g}" for v in r) + " " for r in shuffled)
+    a = windows_from_rows(parse_trajectory_text(text_tabs, "a"))
+    b = windows_from_rows(parse_trajectory_text(text_spaces, "b"))
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_malformed_line_names_file_line_and_text():
+    with pytest.raises(DataError, match=r"bad\.txt:2: .*'10\\t1\\t2\.0'"):
+        parse_trajectory_text("0\t1\t1.0\t2.0\n10\t1\t2.0\n", "bad.txt")
+    with pytest.raises(DataError, match=r"bad\.txt:3: not a number in '20 1 x 3'"):
+        parse_trajectory_text("0 1 1 2\n10 1 2 2\n20 1 x 3\n", "bad.txt")
+    with pytest.raises(DataError, match=r"dup\.txt:2: duplicate row"):
+        parse_trajectory_text("0 1 1 2\n0 1 1 2\n", "dup.txt")
+
+
+def test_malformed_file_in_split_names_path(tmp_path):
+    d = tmp_path / "hotel" / "test"
+    d.mkdir(parents=True)
+    (d / "x.txt").write_text("0 1 1 2\n10 1 2 oops\n")
+    with pytest.raises(DataError, match=r"x\.txt:2"):
+        load_split("hotel", "test", data_root=tmp_path)
+
+
+def test_missing_data_root_says_where_and_how(tmp_path, monkeypatch):
+    monkeypatch.delenv("KAGT_DATA_ROOT", raising=False)
+    missing = tmp_path / "nope"
+    with pytest.raises(DataError) as e:
+        resolve_data_root(missing)
+    msg = str(e.value)
+    assert str(missing) in msg and "--data-root" in msg and "KAGT_DATA_ROOT" in msg
+    monkeypatch.setenv("KAGT_DATA_ROOT", str(missing))
+    with pytest.raises(DataError, match="KAGT_DATA_ROOT"):
+        resolve_data_root()
+
+
+def test_split_without_usable_window_names_split(tmp_path):
+    d = tmp_path / "eth" / "val"
+    d.mkdir(parents=True)
+    (d / "short.txt").write_text("\n".join(f"{f} 1 {f} 0" for f in range(30)))
+    with pytest.raises(DataError, match=r"split eth/val has no usable window"):
+        load_split("eth", "val", data_root=tmp_path)
+
+
+def test_cache_roundtrip_and_key(tmp_path):
+    cfg = DataConfig(cache_dir=str(tmp_path / "c"))
+    a = load_split("eth", "test", cfg)
+    files = list((tmp_path / "c").glob("eth-test-*.npz"))
+    assert len(files) == 1
+    b = load_split("eth", "test", cfg)
+    np.testing.assert_array_equal(a.pos, b.pos)
+    c = load_split("eth", "test", DataConfig(cache_dir=str(tmp_path / "c"), min_peds=3))
+    assert c.num_windows < a.num_windows
+    assert len(list((tmp_path / "c").glob("eth-test-*.npz"))) == 2
+
+
+def test_batches_pad_and_plans_cover_every_window():
+    s = load_split("hotel", "test")
+    b = make_batch(s, np.array([0, 5, -1]), 16)
+    assert b.pos.shape == (3, 20, 16, 2) and b.mask.shape == (3, 16)
+    assert b.wmask.tolist() == [1, 1, 0] and b.mask[2].sum() == 0
+    assert b.mask[1].sum() == s.n[5]
+    buckets = (4, 8, 16, 32, 64)
+    for mode in ("bucketed", "mixed"):
+        plan = train_plan(s, 128, buckets, seed=3, epoch=1, mode=mode)
+        idx = np.concatenate([p[0] for p in plan])
+        assert sorted(idx[idx >= 0].tolist()) == list(range(s.num_windows))
+        for i, n_pad in plan:
+            assert n_pad in buckets and s.n[i[i >= 0]].max() <= n_pad
+        again = train_plan(s, 128, buckets, seed=3, epoch=1, mode=mode)
+        assert all((x[0] == y[0]).all() for x, y in zip(plan, again, strict=True))
+        other = train_plan(s, 128, buckets, seed=3, epoch=2, mode=mode)
+        assert not all((x[0] == y[0]).all() for x, y in zip(plan, other, strict=True))

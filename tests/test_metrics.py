@@ -1,0 +1,73 @@
+import jax.numpy as jnp
+import numpy as np
+
+from kagt_jax.baselines import constant_velocity, linear
+from kagt_jax.metrics import cross_scene_variance, pedestrian_errors, summarize, var_all
+
+
+def _hand_case():
+    # One window, two pedestrians, T = 2 future steps, K = 2 samples.
+    gt = np.zeros((1, 2, 2, 2))
+    pred = np.zeros((2, 1, 2, 2, 2))
+    # sample 0: ped 0 errors (3, 4) -> ADE 3.5, FDE 4;  ped 1 errors (1, 1)
+    pred[0, 0, 0, 0] = [3, 0]
+    pred[0, 0, 1, 0] = [0, 4]
+    pred[0, 0, 0, 1] = [1, 0]
+    pred[0, 0, 1, 1] = [1, 0]
+    # sample 1: ped 0 errors (1, 2) -> ADE 1.5, FDE 2;  ped 1 errors (5, 5)
+    pred[1, 0, 0, 0] = [1, 0]
+    pred[1, 0, 1, 0] = [2, 0]
+    pred[1, 0, 0, 1] = [0, 5]
+    pred[1, 0, 1, 1] = [0, 5]
+    mask = np.ones((1, 2))
+    return pred, gt, mask
+
+
+def test_best_of_k_per_agent_and_joint_by_hand():
+    pred, gt, mask = _hand_case()
+    e = {k: np.asarray(v) for k, v in pedestrian_errors(pred, gt, mask).items()}
+    np.testing.assert_allclose(e["ade"], [[1.5, 1.0]])
+    np.testing.assert_allclose(e["fde"], [[2.0, 1.0]])
+    # joint: sample 0 sums 3.5 + 1 = 4.5, sample 1 sums 1.5 + 5 = 6.5 -> 4.5
+    np.testing.assert_allclose(e["joint_ade"], [4.5])
+    np.testing.assert_allclose(e["joint_fde"], [5.0])  # min(4 + 1, 2 + 5)
+    s = summarize({k: v.reshape(-1) for k, v in e.items()})
+    assert abs(s["ade"] - 1.25) < 1e-6 and abs(s["fde"] - 1.5) < 1e-6
+    assert abs(s["joint_ade"] - 2.25) < 1e-6
+    # Var(ADE): best samples' pointwise errors are (1, 2) and (1, 1); ADE 1.25.
+    want = np.sqrt(np.mean((np.array([1, 2, 1, 1]) - 1.25) ** 2))
+    assert abs(s["var_ade"] - want) < 1e-6
+    want_f = np.sqrt(np.mean((np.array([2.0, 1.0]) - 1.5) ** 2))
+    assert abs(s["var_fde"] - want_f) < 1e-6
+
+
+def test_padding_is_ignored():
+    pred, gt, mask = _hand_case()
+    mask = np.array([[1.0, 0.0]])
+    e = {k: np.asarray(v) for k, v in pedestrian_errors(pred, gt, mask).items()}
+    assert e["ade"][0, 1] == 0 and e["joint_ade"][0] == 1.5
+
+
+def test_table1_var_of_paper_linear_row():
+    assert abs(cross_scene_variance([1.33, 0.39, 0.82, 0.62, 0.77]) - 0.096) < 5e-4
+
+
+def test_var_all_pools_pedestrians():
+    a = {"ade": np.array([1.0]), "fde": np.array([1.0]), "sq": np.array([1.0]),
+         "fde_sq": np.array([1.0])}
+    b = {"ade": np.array([3.0]), "fde": np.array([3.0]), "sq": np.array([9.0]),
+         "fde_sq": np.array([9.0])}
+    v = var_all([a, b])
+    assert abs(v["ade"] - 1.0) < 1e-6 and abs(v["fde"] - 1.0) < 1e-6
+
+
+def test_baselines_exact_on_lines():
+    t = jnp.arange(8.0)
+    obs = jnp.stack([0.5 * t + 1.0, -0.25 * t], axis=-1)[None, :, None, :]  # [1, 8, 1, 2]
+    tf = jnp.arange(8.0, 20.0)
+    fut = jnp.stack([0.5 * tf + 1.0, -0.25 * tf], axis=-1)[None, :, None, :]
+    np.testing.assert_allclose(linear(obs), fut, atol=1e-5)
+    np.testing.assert_allclose(constant_velocity(obs), fut, atol=1e-5)
+    # Noise on the observation: the least-squares line still passes through the mean.
+    noisy = obs.at[0, 3, 0, 0].add(0.4)
+    assert float(jnp.abs(linear(noisy) - fut).max()) < 0.4
