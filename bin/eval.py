@@ -56,11 +56,14 @@ def main(argv=None) -> int:
     if weights == "social-stgcnn":
         base = ModelConfig(variant="base", reshape="reference")
         sources["social-stgcnn"] = lambda s: (base, load_social_stgcnn(s, args.weights_dir))
-    for run in args.run:
-        from kagt_jax.checkpoint import run_source
+    if args.run:
+        from kagt_jax.checkpoint import run_sources
 
-        name, src = run_source(run, scenes)
-        sources[name] = src
+        try:
+            sources.update(run_sources(args.run))
+        except (FileNotFoundError, ValueError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     if not args.no_baselines:
         sources["linear"] = "linear"
         sources["cv"] = "cv"

@@ -15,21 +15,44 @@ import jax.numpy as jnp
 from .graph import normalized_adjacency, pair_mask
 
 NEG = -1e9
+# PyTorch nn.Linear default (kaiming_uniform, a = sqrt(5)), as for the model's convs.
+INIT = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
+
+
+def attention_scores(q, k, mask):
+    """Masked softmax ``S [G, H, M, M]`` (rows: queries); padded rows and columns are zero."""
+    d = q.shape[-1]
+    logits = jnp.einsum("gmhd,gnhd->ghmn", q, k) / jnp.sqrt(jnp.asarray(d, q.dtype))
+    logits = jnp.where(mask[:, None, None, :] > 0, logits, NEG)
+    return jax.nn.softmax(logits, axis=-1) * pair_mask(mask)[:, None]
 
 
 def attention_adjacency(q, k, mask):
-    """Symmetric, degree-normalised attention graphs.
+    """Symmetric, degree-normalised attention graphs, explicitly.
 
     ``q, k [G, M, H, d]``, ``mask [G, M]`` -> ``[G, H, M, M]``. Padded keys get zero weight,
     padded queries zero rows, and padded nodes zero rows and columns in the result.
     """
-    d = q.shape[-1]
-    logits = jnp.einsum("gmhd,gnhd->ghmn", q, k) / jnp.sqrt(jnp.asarray(d, q.dtype))
-    keym = mask[:, None, None, :] > 0
-    logits = jnp.where(keym, logits, NEG)
-    s = jax.nn.softmax(logits, axis=-1) * pair_mask(mask)[:, None]
+    s = attention_scores(q, k, mask)
     s = 0.5 * (s + jnp.swapaxes(s, -1, -2))
     return normalized_adjacency(s, mask[:, None, :])
+
+
+def attention_aggregate(q, k, v, mask):
+    """``attention_adjacency(q, k, mask) @ v`` without building the normalised matrix.
+
+    ``v [G, M, H, C]`` -> ``[G, M, H, C]``. Uses ``deg = 1 + (rowsum(S) + colsum(S)) / 2``
+    with ``rowsum(S) = 1`` on real rows, and ``(S + S^T) u = S u + S^T u``: two batched
+    matmuls with ``S`` instead of several elementwise passes over ``[G, H, M, M]``.
+    """
+    s = attention_scores(q, k, mask)
+    m = mask[:, None, :]  # [G, 1, M]
+    deg = 1.0 + 0.5 * (m + jnp.sum(s, axis=-2))  # [G, H, M]
+    dinv = jnp.where(m > 0, 1.0 / jnp.sqrt(deg), 0.0)
+    u = jnp.swapaxes(v, 1, 2) * dinv[..., None]  # [G, H, M, C]
+    su = jnp.einsum("ghmn,ghnc->ghmc", s, u) + jnp.einsum("ghnm,ghnc->ghmc", s, u)
+    out = dinv[..., None] * (0.5 * su + u)
+    return jnp.swapaxes(out, 1, 2)
 
 
 class PReLU(nn.Module):
@@ -42,20 +65,24 @@ class PReLU(nn.Module):
 
 
 class AttentionGraphConv(nn.Module):
-    """``x [G, M, C]``, ``mask [G, M]`` -> ``([G, M, C], adjacency [G, H, M, M])``."""
+    """``x [G, M, C]``, ``mask [G, M]`` -> ``(out [G, M, C], adjacency [G, H, M, M] or None)``.
+
+    The adjacency is built explicitly only when ``return_graph`` (for inspection and tests);
+    the forward pass uses ``attention_aggregate``.
+    """
 
     heads: int = 4
     d_k: int = 8
 
     @nn.compact
-    def __call__(self, x, mask):
+    def __call__(self, x, mask, return_graph: bool = False):
         G, M, C = x.shape
         H, d = self.heads, self.d_k
-        q = nn.Dense(H * d, use_bias=False, name="query")(x).reshape(G, M, H, d)
-        k = nn.Dense(H * d, use_bias=False, name="key")(x).reshape(G, M, H, d)
-        v = nn.Dense(H * C, use_bias=False, name="value")(x).reshape(G, M, H, C)
-        adj = attention_adjacency(q, k, mask)
-        heads = jnp.einsum("ghmn,gnhc->gmhc", adj, v).reshape(G, M, H * C)
-        out = nn.Dense(C, use_bias=False, name="out")(heads)
+        q = nn.Dense(H * d, use_bias=False, kernel_init=INIT, name="query")(x).reshape(G, M, H, d)
+        k = nn.Dense(H * d, use_bias=False, kernel_init=INIT, name="key")(x).reshape(G, M, H, d)
+        v = nn.Dense(H * C, use_bias=False, kernel_init=INIT, name="value")(x).reshape(G, M, H, C)
+        heads = attention_aggregate(q, k, v, mask).reshape(G, M, H * C)
+        out = nn.Dense(C, use_bias=False, kernel_init=INIT, name="out")(heads)
         out = PReLU(name="prelu")(out)
+        adj = attention_adjacency(q, k, mask) if return_graph else None
         return out * mask[..., None], adj

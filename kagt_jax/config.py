@@ -27,7 +27,7 @@ class DataConfig:
     pred_len: int = 12
     min_peds: int = 2
     # Pedestrian-count buckets: a window with N pedestrians is padded to the smallest bucket >= N.
-    buckets: tuple[int, ...] = (4, 8, 16, 32, 64)
+    buckets: tuple[int, ...] = (4, 8, 12, 16, 24, 32, 48, 64)
     cache_dir: str | None = None  # None: $KAGT_CACHE_DIR, else ~/.cache/kagt-jax
 
 

@@ -390,30 +390,38 @@ def train_plan(
     epoch: int,
     mode: str = "bucketed",
 ):
-    """One epoch of training batches: a list of ``(idx [batch_size], n_pad)``.
+    """One epoch of training batches: a list of ``(idx [B], n_pad)``.
 
     Deterministic in ``(seed, epoch)``. ``mixed``: a random permutation cut into batches of
     ``batch_size`` (the reference's composition), each padded to the bucket of its largest
-    window. ``bucketed``: the permutation is split by bucket and cut into batches inside each
-    bucket (far less padding); the batches' order is then shuffled. The last batch of a group
-    is filled with ``-1`` (empty windows that carry no loss).
+    window; the last batch is filled with ``-1`` (empty windows that carry no loss).
+    ``bucketed``: the permutation is split by bucket and cut into full batches inside each
+    bucket; a bucket's leftover windows (fewer than ``batch_size``) join the next larger
+    bucket, so only the top bucket leaves a remainder, which forms one last batch of
+    ``W mod batch_size`` windows (a constant, so one extra shape). The batches' order is
+    then shuffled. Every window appears exactly once per epoch.
     """
     rng = np.random.default_rng([seed, epoch])
     perm = rng.permutation(split.num_windows)
     sizes = np.array([bucket_size(int(n), buckets) for n in split.n])
     plan = []
     if mode == "mixed":
-        groups = [perm]
-    elif mode == "bucketed":
-        groups = [perm[sizes[perm] == b] for b in sorted(set(sizes.tolist()))]
-    else:
-        raise ValueError(f"unknown batching mode {mode!r}")
-    for g in groups:
-        for i in range(0, len(g), batch_size):
-            chunk = g[i : i + batch_size]
+        for i in range(0, len(perm), batch_size):
+            chunk = perm[i : i + batch_size]
             n_pad = int(sizes[chunk].max())
             plan.append((np.pad(chunk, (0, batch_size - len(chunk)), constant_values=-1), n_pad))
-    if mode == "bucketed":
-        order = rng.permutation(len(plan))
-        plan = [plan[i] for i in order]
-    return plan
+        return plan
+    if mode != "bucketed":
+        raise ValueError(f"unknown batching mode {mode!r}")
+    carry = np.zeros(0, dtype=perm.dtype)
+    levels = sorted(set(sizes.tolist()))
+    for b in levels:
+        g = np.concatenate([carry, perm[sizes[perm] == b]])
+        full = len(g) // batch_size * batch_size
+        for i in range(0, full, batch_size):
+            plan.append((g[i : i + batch_size], int(b)))
+        carry = g[full:]
+    if len(carry):
+        plan.append((carry, int(levels[-1])))
+    order = rng.permutation(len(plan))
+    return [plan[i] for i in order]

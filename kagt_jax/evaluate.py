@@ -101,16 +101,20 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
         if callable(source):
             loaded = {s: source(s) for s in scenes}
             source = loaded.__getitem__
+            covered = [s for s in scenes if loaded[s] is not None]
+        else:
+            covered = list(scenes)
         per_scene, raws = {}, []
         n_rep = 1 if isinstance(source, str) else repeats  # baselines are deterministic
         for r in range(n_rep):
             raw = []
-            for scene in scenes:
+            for scene in covered:
                 key = jax.random.fold_in(jax.random.PRNGKey(seed + r), SCENES.index(scene))
                 arrs = evaluate_split(source, splits[scene], samples, key, data_cfg, scene=scene)
                 per_scene.setdefault(scene, []).append(scene_summary(arrs))
                 raw.append(arrs)
-            raws.append(var_all(raw))
+            if raw:
+                raws.append(var_all(raw))
         summ = {}
         for scene, lst in per_scene.items():
             summ[scene] = {k: float(np.mean([d[k] for d in lst])) for k in lst[0]}
@@ -121,10 +125,13 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
                          f"FDE {summ[scene]['fde']:.4f}")
         keys = ("ade", "fde", "var_ade", "var_fde", "joint_ade", "joint_fde", "mean_ade",
                 "mean_fde")
-        avg = {k: float(np.mean([summ[s][k] for s in scenes])) for k in keys}
-        var = {k: cross_scene_variance([summ[s][k] for s in scenes])
+        full = len(covered) == len(scenes)
+        nan = float("nan")
+        avg = {k: float(np.mean([summ[s][k] for s in scenes])) if full else nan for k in keys}
+        var = {k: cross_scene_variance([summ[s][k] for s in scenes]) if full else nan
                for k in ("ade", "fde", "joint_ade", "joint_fde", "mean_ade", "mean_fde")}
-        va = {k: float(np.mean([v[k] for v in raws])) for k in ("ade", "fde")}
+        va = {k: float(np.mean([v[k] for v in raws])) if covered else nan
+              for k in ("ade", "fde")}
         res["models"][name] = {"scenes": summ, "avg": avg, "var": var, "var_all": va}
     return res
 
@@ -142,13 +149,16 @@ def format_tables(res: dict, protocols: Sequence[str] = ("per-agent",)) -> str:
         lines.extend([title, head, "-" * len(head)])
         for name, m in res["models"].items():
             row = f"{name:<{w}}"
-            row += "".join(f"{cell(m['scenes'][s], keys):>16}" for s in scenes)
+            row += "".join(f"{cell(m['scenes'].get(s), keys):>16}" for s in scenes)
             row += f"{cell(m['avg'], keys):>16}{lastfmt(m, keys):>18}"
             lines.append(row)
         lines.append("")
 
-    two = lambda d, ks: f"{d[ks[0]]:.4f}/{d[ks[1]]:.4f}"
-    t1 = lambda m, ks: f"{m['var'][ks[0]]:.4f}/{m['var'][ks[1]]:.4f}"
+    def pair(a, b):
+        return "-" if (a != a or b != b) else f"{a:.4f}/{b:.4f}"  # NaN: scene(s) missing
+
+    two = lambda d, ks: pair(d[ks[0]], d[ks[1]]) if d else "-"
+    t1 = lambda m, ks: pair(m["var"][ks[0]], m["var"][ks[1]])
     for p in protocols:
         if p == "per-agent":
             table(f"Table 1: ADE/FDE (m), per-agent best of {k}", ("ade", "fde"), "Var", t1, two)
@@ -156,7 +166,7 @@ def format_tables(res: dict, protocols: Sequence[str] = ("per-agent",)) -> str:
             table(f"Table 1 (joint protocol): ADE/FDE (m), per-window best of {k}",
                   ("joint_ade", "joint_fde"), "Var", t1, two)
     table("ADE/FDE (m), K = 1 mean trajectory", ("mean_ade", "mean_fde"), "Var", t1, two)
-    va = lambda m, ks: f"{m['var_all']['ade']:.4f}/{m['var_all']['fde']:.4f}"
+    va = lambda m, ks: pair(m["var_all"]["ade"], m["var_all"]["fde"])
     table(f"Table 2: Var(ADE)/Var(FDE) (m), per-agent best of {k}", ("var_ade", "var_fde"),
           "VarAll", va, two)
     return "\n".join(lines)

@@ -13,11 +13,33 @@ lift (1x1 conv 2->C) -> spatial graph -> BN, PReLU, temporal conv k=3, BN -> tem
 from __future__ import annotations
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
 from .attention import AttentionGraphConv, PReLU
 from .config import ModelConfig
 from .graph import base_adjacency, graph_conv
+
+
+def _torch_bias(fan_in: int):
+    bound = 1.0 / fan_in**0.5
+    return lambda key, shape, dtype=jnp.float32: jax.random.uniform(key, shape, dtype, -bound,
+                                                                    bound)
+
+
+# PyTorch's default Conv2d initialisation (kaiming_uniform with a = sqrt(5), i.e.
+# U(+-1/sqrt(fan_in)) for weights and biases): the reference trains from it.
+TORCH_KERNEL = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
+
+
+def dense(features: int, fan_in: int, name: str):
+    """A 1x1 convolution over the last axis, initialised as PyTorch would."""
+    return nn.Dense(features, kernel_init=TORCH_KERNEL, bias_init=_torch_bias(fan_in), name=name)
+
+
+def conv(features: int, kernel, padding, fan_in: int, name: str):
+    return nn.Conv(features, kernel, padding=padding, kernel_init=TORCH_KERNEL,
+                   bias_init=_torch_bias(fan_in), name=name)
 
 
 class MaskedBatchNorm(nn.Module):
@@ -104,19 +126,19 @@ class TXPCNN(nn.Module):
     def __call__(self, x, mask):
         m = mask[:, None, :, None]
 
-        def conv(name):
-            return nn.Conv(self.pred_len, (3, 3), padding=1, name=name)
+        def c3(name, cin):
+            return conv(self.pred_len, (3, 3), 1, cin * 9, name)
 
-        x = PReLU(name="prelu_0")(conv("conv_0")(x * m)) * m
+        x = PReLU(name="prelu_0")(c3("conv_0", x.shape[-1])(x * m)) * m
         for k in range(1, self.n_txpcnn - 1):
-            x = (PReLU(name=f"prelu_{k}")(conv(f"conv_{k}")(x)) + x) * m
+            x = (PReLU(name=f"prelu_{k}")(c3(f"conv_{k}", self.pred_len)(x)) + x) * m
         if self.store_unused:
             k = self.n_txpcnn - 1
             self.param(f"unused_conv_{k}_kernel", nn.initializers.zeros,
                        (3, 3, self.pred_len, self.pred_len))
             self.param(f"unused_conv_{k}_bias", nn.initializers.zeros, (self.pred_len,))
             self.param(f"unused_prelu_{k}", lambda _k: jnp.full((1,), 0.25, jnp.float32))
-        return conv("conv_out")(x) * m
+        return c3("conv_out", self.pred_len)(x) * m
 
 
 class TrajectoryModel(nn.Module):
@@ -136,8 +158,8 @@ class TrajectoryModel(nn.Module):
 
         graphs = {}
         x_in = obs_rel * m4
-        res = bn("res_bn")(nn.Dense(c.feat, name="res_conv")(x_in), mask, train)
-        x = nn.Dense(c.feat, name="lift")(x_in) * m4
+        res = bn("res_bn")(dense(c.feat, 2, "res_conv")(x_in), mask, train)
+        x = dense(c.feat, 2, "lift")(x_in) * m4
 
         # Spatial graph over the pedestrians of each frame.
         if c.variant == "base":
@@ -147,22 +169,26 @@ class TrajectoryModel(nn.Module):
         elif c.variant in ("s_graph", "st_graph"):
             xs = x.reshape(B * T, N, c.feat)
             ms = jnp.broadcast_to(mask[:, None, :], (B, T, N)).reshape(B * T, N)
-            xs, a = AttentionGraphConv(c.heads, c.d_k, name="spatial_attn")(xs, ms)
+            xs, a = AttentionGraphConv(c.heads, c.d_k, name="spatial_attn")(xs, ms,
+                                                                            return_graphs)
             x = xs.reshape(B, T, N, c.feat)
-            graphs["spatial"] = a.reshape(B, T, c.heads, N, N)
+            if return_graphs:
+                graphs["spatial"] = a.reshape(B, T, c.heads, N, N)
 
         x = bn("tcn_bn1")(x, mask, train)
         x = PReLU(name="tcn_prelu")(x)
-        x = nn.Conv(c.feat, (3, 1), padding=((1, 1), (0, 0)), name="tcn_conv")(x) * m4
+        x = conv(c.feat, (3, 1), ((1, 1), (0, 0)), c.feat * 3, "tcn_conv")(x) * m4
         x = bn("tcn_bn2")(x, mask, train)
 
         # Temporal graph over the frames of each pedestrian.
         if c.variant in ("t_graph", "st_graph"):
             xt = x.transpose(0, 2, 1, 3).reshape(B * N, T, c.feat)
             mt = jnp.broadcast_to(mask[:, :, None], (B, N, T)).reshape(B * N, T)
-            xt, a = AttentionGraphConv(c.heads, c.d_k, name="temporal_attn")(xt, mt)
+            xt, a = AttentionGraphConv(c.heads, c.d_k, name="temporal_attn")(xt, mt,
+                                                                             return_graphs)
             x = xt.reshape(B, N, T, c.feat).transpose(0, 2, 1, 3)
-            graphs["temporal"] = a.reshape(B, N, c.heads, T, T)
+            if return_graphs:
+                graphs["temporal"] = a.reshape(B, N, c.heads, T, T)
 
         x = PReLU(name="prelu")(x + res) * m4
         v = _to_txp(x, c.reshape)

@@ -134,7 +134,8 @@ def test_batches_pad_and_plans_cover_every_window():
         assert sorted(idx[idx >= 0].tolist()) == list(range(s.num_windows))
         for i, n_pad in plan:
             assert n_pad in buckets and s.n[i[i >= 0]].max() <= n_pad
+        flat = lambda p: np.concatenate([i for i, _ in p])
         again = train_plan(s, 128, buckets, seed=3, epoch=1, mode=mode)
-        assert all((x[0] == y[0]).all() for x, y in zip(plan, again, strict=True))
+        np.testing.assert_array_equal(flat(plan), flat(again))
         other = train_plan(s, 128, buckets, seed=3, epoch=2, mode=mode)
-        assert not all((x[0] == y[0]).all() for x, y in zip(plan, other, strict=True))
+        assert not np.array_equal(flat(plan), flat(other))

@@ -1,0 +1,66 @@
+#!/usr/bin/env python
+"""Wall time of evaluating the released Social-STGCNN weights on all five test scenes.
+
+    python bench/eval_speed.py [--samples 20] [--runs 3]
+
+Data loading (from the cache) and compilation are excluded: a first pass warms up, then the
+evaluation (forward pass, sampling, best-of-K metrics, host transfer) is timed ``--runs`` times.
+The reference's test script takes ~95 s for the same job on the 2-core dev machine (EVAL.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import jax  # noqa: E402
+
+from kagt_jax.config import SCENES, ModelConfig  # noqa: E402
+from kagt_jax.data import load_split  # noqa: E402
+from kagt_jax.evaluate import evaluate_split, scene_summary  # noqa: E402
+from kagt_jax.weights import load_social_stgcnn  # noqa: E402
+
+
+def main():
+    p = argparse.ArgumentParser()
+    p.add_argument("--samples", type=int, default=20)
+    p.add_argument("--runs", type=int, default=3)
+    a = p.parse_args()
+    cfg = ModelConfig(variant="base", reshape="reference")
+    splits = {s: load_split(s, "test") for s in SCENES}
+    weights = {s: load_social_stgcnn(s) for s in SCENES}
+
+    def run(seed):
+        out = {}
+        for s in SCENES:
+            key = jax.random.fold_in(jax.random.PRNGKey(seed), SCENES.index(s))
+            t = time.perf_counter()
+            r = scene_summary(evaluate_split((cfg, weights[s]), splits[s], a.samples, key))
+            out[s] = (time.perf_counter() - t, r["ade"], r["fde"])
+        return out
+
+    t = time.perf_counter()
+    run(0)
+    first = time.perf_counter() - t
+    times = []
+    for i in range(a.runs):
+        times.append(run(i + 1))
+    print(f"machine: {platform.processor() or platform.machine()}, "
+          f"{jax.devices()[0].platform} x{len(jax.devices())}, jax {jax.__version__}")
+    print(f"first pass (includes compile): {first:.2f} s")
+    print(f"{'scene':<8}{'windows':>9}{'peds':>8}{'time (s), best of runs':>26}")
+    for s in SCENES:
+        best = min(r[s][0] for r in times)
+        print(f"{s:<8}{splits[s].num_windows:>9}{splits[s].num_peds:>8}{best:>26.3f}")
+    totals = [sum(r[s][0] for s in SCENES) for r in times]
+    print(f"{'total':<25}{min(totals):>26.3f}   (median {sorted(totals)[len(totals)//2]:.3f}; "
+          f"reference 95 s; goal <= 5 s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,127 @@
+#!/usr/bin/env python
+"""Training throughput on one scene: windows/s, epoch-with-validation time and FLOP/s.
+
+    python bench/train_speed.py [--scene hotel] [--variants base,st_graph] [--epochs 3]
+                                [--sweep 4x3] [--batching bucketed]
+
+Compilation is excluded (a first epoch warms every shape up). FLOPs come from XLA's cost
+analysis of each compiled step, summed over the steps of an epoch. ``--sweep AxS`` also times
+an A-alpha x S-seed vmapped sweep against one member trained alone (same code path). The
+reference trains ~540 windows/s and takes ~9.25 s per hotel epoch with validation on the
+2-core dev machine (READING section 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from kagt_jax.config import Config  # noqa: E402
+from kagt_jax.data import train_plan  # noqa: E402
+from kagt_jax.train import (  # noqa: E402
+    Compiled,
+    init_state,
+    load_data,
+    make_optimizer,
+    run_epoch,
+    seed_keys,
+    steps_per_epoch,
+    to_device,
+    validate,
+)
+
+
+def flops_of_epoch(comp, state, dtrain, plan, alpha, root):
+    per = {}
+    for _, n_pad in plan:
+        if n_pad not in per:
+            idx = jnp.zeros((len(plan[0][0]),), jnp.int32)
+            c = comp._step.lower(state, dtrain, idx, alpha, root, n_pad).compile()
+            ca = c.cost_analysis()
+            ca = ca[0] if isinstance(ca, list | tuple) else ca
+            per[n_pad] = float(ca.get("flops", 0.0))
+    return sum(per[n] for _, n in plan)
+
+
+def time_training(cfg, members=None, epochs=3):
+    """Returns (train s/epoch, val s/epoch, windows, flops/epoch)."""
+    train_s, val_s = load_data(cfg)
+    spe = steps_per_epoch(train_s, cfg)
+    tx = make_optimizer(cfg, spe)
+    if members:
+        states = [init_state(cfg, spe, seed=s) for _, s in members]
+        state = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states)
+        alpha = jnp.asarray([a for a, _ in members], jnp.float32)
+        root = jnp.stack([seed_keys(s)[1] for _, s in members])
+    else:
+        state = init_state(cfg, spe)
+        alpha = jnp.asarray(cfg.train.alpha, jnp.float32)
+        root = seed_keys(cfg.train.seed)[1]
+    comp = Compiled(cfg, tx, members=bool(members))
+    dtrain, dval = to_device(train_s, cfg.data.buckets), to_device(val_s, cfg.data.buckets)
+
+    def variables(st):
+        return {"params": st["params"], "batch_stats": st["batch_stats"]}
+
+    state, losses = run_epoch(comp, state, train_s, dtrain, cfg, 0, alpha, root)  # compile
+    jax.block_until_ready(validate(comp, variables(state), val_s, dval, cfg))
+    tt, tv = [], []
+    for e in range(1, epochs + 1):
+        t0 = time.perf_counter()
+        state, losses = run_epoch(comp, state, train_s, dtrain, cfg, e, alpha, root)
+        np.asarray(losses)
+        t1 = time.perf_counter()
+        np.asarray(validate(comp, variables(state), val_s, dval, cfg))
+        tt.append(t1 - t0)
+        tv.append(time.perf_counter() - t1)
+    plan = train_plan(train_s, cfg.train.batch_size, cfg.data.buckets, cfg.train.data_seed, 0,
+                      cfg.train.batching)
+    fl = flops_of_epoch(comp, state, dtrain, plan, alpha, root)
+    return float(np.median(tt)), float(np.median(tv)), train_s.num_windows, fl
+
+
+def main():
+    p = argparse.ArgumentParser()
+    p.add_argument("--scene", default="hotel")
+    p.add_argument("--variants", default="base,st_graph")
+    p.add_argument("--epochs", type=int, default=3)
+    p.add_argument("--batching", default="bucketed")
+    p.add_argument("--sweep", default="4x3", help="AxS members, or 'none'")
+    a = p.parse_args()
+    print(f"machine: {platform.machine()}, {jax.devices()[0].platform} x{len(jax.devices())}, "
+          f"jax {jax.__version__}; scene {a.scene}; batching {a.batching}; median of "
+          f"{a.epochs} epochs after compile")
+    head = (f"{'variant':<10}{'windows/s':>11}{'train s/ep':>12}{'val s/ep':>10}"
+            f"{'epoch+val s':>13}{'GFLOP/ep':>10}{'GFLOP/s':>9}{'vs ref 9.25s':>14}")
+    print(head)
+    print("-" * len(head))
+    for v in a.variants.split(","):
+        cfg = Config(scene=a.scene).replace(model={"variant": v}, train={"batching": a.batching})
+        tt, tv, w, fl = time_training(cfg, epochs=a.epochs)
+        print(f"{v:<10}{w / tt:>11.0f}{tt:>12.3f}{tv:>10.3f}{tt + tv:>13.3f}{fl / 1e9:>10.2f}"
+              f"{fl / 1e9 / tt:>9.2f}{9.25 / (tt + tv):>13.1f}x")
+    print("reference: 540 windows/s, 9.25 s per hotel epoch with validation; goal <= 0.45 s")
+    if a.sweep != "none":
+        na, ns = (int(x) for x in a.sweep.split("x"))
+        alphas = [0.1 * (i + 1) for i in range(na)]
+        members = [(al, s) for al in alphas for s in range(ns)]
+        v = a.variants.split(",")[-1]
+        cfg = Config(scene=a.scene).replace(model={"variant": v}, train={"batching": a.batching})
+        t1, v1, w, _ = time_training(cfg, epochs=a.epochs)
+        tm, vm, _, _ = time_training(cfg, members=members, epochs=a.epochs)
+        print(f"sweep {na}x{ns} = {len(members)} members ({v}): {tm + vm:.3f} s/epoch vs one "
+              f"member {t1 + v1:.3f} s/epoch -> {(tm + vm) / (t1 + v1):.2f}x one member's wall "
+              f"time (goal <= 3x); {len(members) * w / tm:.0f} member-windows/s")
+
+
+if __name__ == "__main__":
+    main()

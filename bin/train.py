@@ -1,0 +1,80 @@
+#!/usr/bin/env python
+"""Train a model of the family (default: KAGT, st_graph) on one leave-one-out scene.
+
+    python bin/train.py --scene hotel
+    python bin/train.py --scene eth --model s_graph --alpha 0.1 --epochs 50 --seed 1
+    python bin/train.py --config configs/ablation_t_graph.toml --scene zara1
+    python bin/train.py --scene hotel --resume          # continue an interrupted run
+
+Writes ``--workdir`` (default ``runs/<scene>-<model>-a<alpha>-s<seed>``): config.json,
+metrics.jsonl (one line per epoch), best.json and orbax checkpoints (latest and best by
+validation NLL). Evaluate with ``python bin/eval.py --run <workdir>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--config", default=None, help="a configs/*.toml file (default: the paper's)")
+    p.add_argument("--scene", default=None, help="eth, hotel, univ, zara1 or zara2")
+    p.add_argument("--model", default=None, choices=["base", "s_graph", "t_graph", "st_graph"])
+    p.add_argument("--alpha", type=float, default=None, help="MMD weight (paper: 0.3)")
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--data-seed", type=int, default=None, help="the shuffle's seed")
+    p.add_argument("--max-train-windows", type=int, default=None,
+                   help="train on a random subset of this many windows (smoke runs)")
+    p.add_argument("--workdir", default=None)
+    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
+    p.add_argument("--data-root", default=None)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    a = parse_args(argv)
+    from kagt_jax.config import load_config
+    from kagt_jax.data import DataError
+    from kagt_jax.train import TrainingDiverged, default_workdir, train
+
+    try:
+        cfg = load_config(a.config)
+        over = {"train": {}, "model": {}}
+        for arg, sec, key in (("alpha", "train", "alpha"), ("epochs", "train", "epochs"),
+                              ("seed", "train", "seed"), ("data_seed", "train", "data_seed"),
+                              ("max_train_windows", "train", "max_train_windows"),
+                              ("model", "model", "variant")):
+            if getattr(a, arg) is not None:
+                over[sec][key] = getattr(a, arg)
+        cfg = cfg.replace(**over, **({"scene": a.scene} if a.scene else {}))
+        from kagt_jax.config import validate
+
+        validate(cfg)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    workdir = a.workdir or default_workdir(cfg)
+    print(f"training {cfg.model.variant} on {cfg.scene} (alpha {cfg.train.alpha:g}, seed "
+          f"{cfg.train.seed}, {cfg.train.epochs} epochs) -> {workdir}", file=sys.stderr)
+    try:
+        r = train(cfg, workdir, resume=a.resume, data_root=a.data_root, progress=not a.quiet)
+    except (DataError, FileExistsError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except TrainingDiverged as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 3
+    print(f"done in {r['wall_s']:.1f} s; best validation NLL {r['best_val']:.4f} at epoch "
+          f"{r['best_epoch']}; evaluate with: python bin/eval.py --run {workdir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

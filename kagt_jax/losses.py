@@ -1,0 +1,92 @@
+"""Losses: masked bivariate-Gaussian NLL, MMD between true and sampled futures, their sum.
+
+Shapes: ``out [B, T, N, 5]`` raw model outputs, ``target [B, T, N, 2]`` true future
+displacements, ``mask [B, N]``. All functions are pure and jit/vmap-able; ``alpha`` may be
+traced (vmapped sweeps).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .model import gaussian_params
+from .sampling import sample_displacements
+
+LOG_PDF_FLOOR = jnp.log(1e-20)  # the reference clamps the pdf at 1e-20
+
+
+def gaussian_nll(out, target):
+    """Pointwise ``-log max(pdf, 1e-20)`` of the bivariate Gaussian: ``[B, T, N]``.
+
+    ``1 - rho^2`` is computed from the raw output ``r`` as ``sech(r)^2`` in log space, so a
+    saturated ``tanh`` (``rho`` rounding to 1 in float32) gives a large finite loss instead of
+    the ``0/0`` that the pdf formula would produce.
+    """
+    mu, sigma, rho = gaussian_params(out)
+    a = jnp.abs(out[..., 4])
+    log_one_m = 2.0 * (jnp.log(2.0) - a - jnp.log1p(jnp.exp(-2.0 * a)))  # log(1 - tanh^2)
+    d = (target - mu) / sigma
+    z = d[..., 0] ** 2 + d[..., 1] ** 2 - 2.0 * rho * d[..., 0] * d[..., 1]
+    log_pdf = (-0.5 * z * jnp.exp(-log_one_m) - jnp.log(2.0 * jnp.pi) - out[..., 2]
+               - out[..., 3] - 0.5 * log_one_m)
+    return -jnp.maximum(log_pdf, LOG_PDF_FLOOR)
+
+
+def nll_per_window(out, target, mask):
+    """Mean NLL over the steps and real pedestrians of each window: ``[B]`` (0 for fillers)."""
+    pt = gaussian_nll(out, target) * mask[:, None, :]
+    cnt = jnp.sum(mask, axis=-1) * out.shape[1]
+    return jnp.sum(pt, axis=(1, 2)) / jnp.maximum(cnt, 1.0)
+
+
+def nll_loss(out, target, mask):
+    """NLL averaged per window, then over the real windows of the batch."""
+    wm = (jnp.sum(mask, axis=-1) > 0).astype(out.dtype)
+    return jnp.sum(nll_per_window(out, target, mask)) / jnp.maximum(jnp.sum(wm), 1.0)
+
+
+def mmd2(x, y, w, scales=(-2, -1, 0, 1, 2)):
+    """Biased MMD^2 between weighted sets ``x, y [M, D]`` (weights ``w [M]``, shared).
+
+    Kernel: ``sum_k exp(-||a - b||^2 / (b0 * 2^k))`` with ``b0`` the weighted mean pairwise
+    squared distance of the pooled set (no gradient through ``b0``). Zero when ``x == y``.
+    """
+    z = jnp.concatenate([x, y], axis=0)
+    wz = jnp.concatenate([w, w], axis=0)
+    sq = jnp.sum(z * z, axis=-1)
+    d2 = jnp.maximum(sq[:, None] + sq[None, :] - 2.0 * z @ z.T, 0.0)
+    ww = wz[:, None] * wz[None, :]
+    b0 = jax.lax.stop_gradient(jnp.sum(d2 * ww) / jnp.maximum(jnp.sum(ww), 1e-12))
+    b0 = jnp.maximum(b0, 1e-6)
+    k = sum(jnp.exp(-d2 / (b0 * 2.0**s)) for s in scales)
+    m = x.shape[0]
+    wn = w / jnp.maximum(jnp.sum(w), 1e-12)
+    kxx, kyy, kxy = k[:m, :m], k[m:, m:], k[:m, m:]
+    return wn @ kxx @ wn + wn @ kyy @ wn - 2.0 * wn @ kxy @ wn
+
+
+def mmd_loss(key, out, target, mask, max_peds: int = 256):
+    """MMD^2 between true futures and one reparameterised sample per real pedestrian.
+
+    Futures are the 12 positions relative to the last observed one (24-d). When the batch
+    has more than ``max_peds`` pedestrian slots, a random subset of the real ones is used
+    (``top_k`` of random scores), so the shapes stay fixed.
+    """
+    ks, kc = jax.random.split(key)
+    B, T, N, _ = target.shape
+    x = jnp.cumsum(target, axis=1).transpose(0, 2, 1, 3).reshape(B * N, T * 2)
+    y = jnp.cumsum(sample_displacements(ks, out, 1)[0], axis=1)
+    y = y.transpose(0, 2, 1, 3).reshape(B * N, T * 2)
+    w = mask.reshape(B * N)
+    m = min(max_peds, B * N)
+    scores = jnp.where(w > 0, jax.random.uniform(kc, (B * N,)), -1.0)
+    _, idx = jax.lax.top_k(scores, m)
+    return mmd2(x[idx], y[idx], w[idx])
+
+
+def total_loss(key, out, target, mask, alpha, max_peds: int = 256):
+    """``L = NLL + alpha * MMD^2``; returns ``(L, (nll, mmd))``."""
+    nll = nll_loss(out, target, mask)
+    mmd = mmd_loss(key, out, target, mask, max_peds)
+    return nll + alpha * mmd, (nll, mmd)

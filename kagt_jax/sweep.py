@@ -1,0 +1,121 @@
+"""Vmapped sweeps: every (alpha, seed) member trained in one jitted program over the same batches.
+
+    from kagt_jax.config import load_config
+    from kagt_jax.sweep import train_sweep, write_runs
+    res = train_sweep(load_config("configs/kagt.toml"), alphas=[0.1, 0.3, 0.5], seeds=[0, 1])
+    write_runs(res, "runs/sweep-hotel")     # one run folder per member, for bin/eval.py --run
+
+A member uses the config with ``train.alpha`` and ``train.seed`` replaced; the shuffle
+(``train.data_seed``) is shared, so each member equals the same config trained alone.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .checkpoint import RunDir
+from .config import Config
+from .train import (
+    Compiled,
+    TrainingDiverged,
+    check_finite,
+    init_state,
+    load_data,
+    lr_at_epoch,
+    make_optimizer,
+    run_epoch,
+    seed_keys,
+    steps_per_epoch,
+    to_device,
+    validate,
+)
+
+
+def member_config(cfg: Config, alpha: float, seed: int) -> Config:
+    return cfg.replace(train={"alpha": float(alpha), "seed": int(seed)})
+
+
+def _take(tree, i):
+    return jax.tree_util.tree_map(lambda x: np.asarray(x[i]), tree)
+
+
+def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = False,
+                epochs: int | None = None) -> dict:
+    """Train all ``len(alphas) * len(seeds)`` members together.
+
+    Returns ``{"members": [{"alpha", "seed", "config", "history", "best_epoch", "best_val",
+    "best_state"}], "wall_s"}``; ``best_state`` is the member's train state (numpy) at its
+    best validation epoch.
+    """
+    if epochs is not None:
+        cfg = cfg.replace(train={"epochs": epochs})
+    members = list(itertools.product([float(a) for a in alphas], [int(s) for s in seeds]))
+    train_s, val_s = load_data(cfg, data_root)
+    spe = steps_per_epoch(train_s, cfg)
+    tx = make_optimizer(cfg, spe)
+    states = [init_state(cfg, spe, seed=s) for _, s in members]
+    state = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states)
+    alpha = jnp.asarray([a for a, _ in members], jnp.float32)
+    roots = jnp.stack([seed_keys(s)[1] for _, s in members])
+    comp = Compiled(cfg, tx, members=True)
+    dtrain, dval = to_device(train_s, cfg.data.buckets), to_device(val_s, cfg.data.buckets)
+    M = len(members)
+    hist = [[] for _ in range(M)]
+    best = [{"epoch": -1, "val_loss": math.inf, "state": None} for _ in range(M)]
+    t_run = time.perf_counter()
+    for epoch in range(cfg.train.epochs):
+        t0 = time.perf_counter()
+        state, losses = run_epoch(comp, state, train_s, dtrain, cfg, epoch, alpha, roots)
+        losses = np.asarray(losses)  # [steps, M, 3]
+        t1 = time.perf_counter()
+        for m, (a, s) in enumerate(members):
+            check_finite(losses[:, m, 0], epoch, spe, what=f"member alpha={a:g} seed={s}: ")
+        val = np.asarray(validate(comp, {"params": state["params"],
+                                         "batch_stats": state["batch_stats"]}, val_s, dval, cfg))
+        for m in range(M):
+            v = float(val[m])
+            if not math.isfinite(v):
+                raise TrainingDiverged(f"member {members[m]}: non-finite validation loss at "
+                                       f"epoch {epoch}")
+            improved = v < best[m]["val_loss"]
+            if improved:
+                best[m] = {"epoch": epoch, "val_loss": v, "state": _take(state, m)}
+            hist[m].append({"epoch": epoch, "train_loss": float(losses[:, m, 0].mean()),
+                            "train_nll": float(losses[:, m, 1].mean()),
+                            "train_mmd": float(losses[:, m, 2].mean()), "val_loss": v,
+                            "lr": lr_at_epoch(cfg, epoch),
+                            "windows_per_s": M * train_s.num_windows / (t1 - t0),
+                            "epoch_s": time.perf_counter() - t0, "best": improved})
+        if progress:
+            print(f"sweep epoch {epoch + 1}/{cfg.train.epochs}: val "
+                  + " ".join(f"{float(x):.3f}" for x in val), flush=True)
+    out = []
+    for m, (a, s) in enumerate(members):
+        out.append({"alpha": a, "seed": s, "config": member_config(cfg, a, s),
+                    "history": hist[m], "best_epoch": best[m]["epoch"],
+                    "best_val": best[m]["val_loss"], "best_state": best[m]["state"]})
+    return {"members": out, "wall_s": time.perf_counter() - t_run}
+
+
+def write_runs(result: dict, root) -> list[Path]:
+    """Write each member as a run folder ``<root>/<scene>-<variant>-a<alpha>-s<seed>``."""
+    paths = []
+    for mem in result["members"]:
+        cfg = mem["config"]
+        p = Path(root) / f"{cfg.scene}-{cfg.model.variant}-a{mem['alpha']:g}-s{mem['seed']}"
+        run = RunDir(p)
+        run.write_config(cfg)
+        run.write_history(mem["history"])
+        run.save("best", mem["best_epoch"], jax.tree_util.tree_map(jnp.asarray,
+                                                                    mem["best_state"]))
+        run.close()
+        run.write_best({"epoch": mem["best_epoch"], "val_loss": mem["best_val"]})
+        paths.append(p)
+    return paths

@@ -1,0 +1,164 @@
+"""KAGT: attention graphs, variants, masking, losses."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from kagt_jax.attention import attention_adjacency
+from kagt_jax.config import ModelConfig
+from kagt_jax.data import load_split, make_batch
+from kagt_jax.losses import gaussian_nll, mmd2, mmd_loss, nll_loss
+from kagt_jax.model import MaskedBatchNorm, TrajectoryModel, init_variables
+
+VARIANTS = ["base", "s_graph", "t_graph", "st_graph"]
+
+
+@pytest.fixture(scope="module")
+def windows():
+    s = load_split("zara1", "test")
+    order = np.argsort(-s.n)
+    return s, order[[0, 3, 50, 200, 400]]
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("reshape", ["reference", "transpose"])
+def test_padding_invariance_every_variant(variant, reshape, windows):
+    s, idx = windows
+    model = TrajectoryModel(ModelConfig(variant=variant, reshape=reshape))
+    v = init_variables(model, jax.random.PRNGKey(1))
+    # Give BatchNorm non-trivial running statistics so test mode is exercised too.
+    v["batch_stats"] = jax.tree_util.tree_map(lambda x: x + 0.3, v["batch_stats"])
+    nmax = int(s.n[idx].max())
+    for train in (False, True):
+        small = make_batch(s, idx, nmax)
+        big = make_batch(s, idx, 64)
+        kw = {"mutable": ["batch_stats"]} if train else {}
+        a = model.apply(v, small.rel[:, :8], small.mask, train=train, **kw)
+        b = model.apply(v, big.rel[:, :8], big.mask, train=train, **kw)
+        if train:
+            (a, sa), (b, sb) = a, b
+            for x, y in zip(jax.tree_util.tree_leaves(sa), jax.tree_util.tree_leaves(sb),
+                            strict=True):
+                np.testing.assert_allclose(x, y, atol=1e-5)
+        a, b = np.asarray(a), np.asarray(b)
+        for j, w in enumerate(idx):
+            n = int(s.n[w])
+            np.testing.assert_allclose(b[j, :, :n], a[j, :, :n], atol=1e-5)
+            assert np.all(b[j, :, n:] == 0) and np.all(a[j, :, n:] == 0)
+        assert np.all(np.isfinite(b))
+
+
+def test_attention_ignores_padded_keys_and_is_symmetric():
+    rng = np.random.default_rng(0)
+    G, M, H, d = 6, 9, 4, 8
+    q = rng.normal(size=(G, M, H, d)).astype(np.float32)
+    k = rng.normal(size=(G, M, H, d)).astype(np.float32)
+    mask = np.ones((G, M), np.float32)
+    mask[:, 5:] = 0
+    mask[2, 2:] = 0
+    a = np.asarray(attention_adjacency(q, k, mask))
+    q2, k2 = q.copy(), k.copy()
+    q2[mask == 0] = 100 * rng.normal(size=q2[mask == 0].shape)
+    k2[mask == 0] = -50.0
+    b = np.asarray(attention_adjacency(q2, k2, mask))
+    np.testing.assert_allclose(a, b, atol=1e-6)
+    np.testing.assert_allclose(a, np.swapaxes(a, -1, -2), atol=1e-6)
+    pm = mask[:, None, :, None] * mask[:, None, None, :]
+    assert np.all(a[np.broadcast_to(pm, a.shape) == 0] == 0)
+    assert np.all(a >= 0) and np.all(np.isfinite(a))
+    # Degrees of A + I are finite and >= 1: the diagonal of D^-1/2 (A+I) D^-1/2 is positive.
+    diag = np.diagonal(a, axis1=-2, axis2=-1)
+    assert np.all(diag[np.broadcast_to(mask[:, None], diag.shape) > 0] > 0)
+
+
+def test_attention_graphs_from_model_are_symmetric(windows):
+    s, idx = windows
+    model = TrajectoryModel(ModelConfig(variant="st_graph"))
+    v = init_variables(model, jax.random.PRNGKey(0))
+    b = make_batch(s, idx, 16)
+    _, g = model.apply(v, b.rel[:, :8], b.mask, return_graphs=True)
+    for a in g.values():
+        a = np.asarray(a)
+        np.testing.assert_allclose(a, np.swapaxes(a, -1, -2), atol=1e-6)
+        assert np.all(np.isfinite(a))
+
+
+def test_nll_matches_float64_closed_form():
+    rng = np.random.default_rng(1)
+    out = rng.normal(size=(3, 12, 4, 5)).astype(np.float32)
+    tgt = rng.normal(size=(3, 12, 4, 2)).astype(np.float32)
+    mu, sx, sy, rho = out[..., :2], np.exp(out[..., 2].astype(np.float64)), \
+        np.exp(out[..., 3].astype(np.float64)), np.tanh(out[..., 4].astype(np.float64))
+    dx, dy = tgt[..., 0] - mu[..., 0].astype(np.float64), tgt[..., 1] - mu[..., 1]
+    z = (dx / sx) ** 2 + (dy / sy) ** 2 - 2 * rho * dx * dy / (sx * sy)
+    pdf = np.exp(-z / (2 * (1 - rho**2))) / (2 * np.pi * sx * sy * np.sqrt(1 - rho**2))
+    ref = -np.log(np.maximum(pdf, 1e-20))
+    got = np.asarray(gaussian_nll(out, tgt))
+    np.testing.assert_allclose(got, ref, rtol=2e-4, atol=2e-4)
+    mask = np.array([[1, 1, 0, 0], [1, 1, 1, 1], [1, 0, 0, 0]], np.float32)
+    want = np.mean([ref[b][:, mask[b] > 0].mean() for b in range(3)])
+    assert abs(float(nll_loss(out, tgt, mask)) - want) < 2e-4
+
+
+def test_mmd_properties():
+    rng = np.random.default_rng(2)
+    x = jnp.asarray(rng.normal(size=(40, 24)), jnp.float32)
+    y = jnp.asarray(rng.normal(size=(40, 24)) + 0.7, jnp.float32)
+    w = jnp.ones(40)
+    assert abs(float(mmd2(x, x, w))) < 1e-5
+    assert float(mmd2(x, y, w)) > 1e-3
+    assert abs(float(mmd2(x, y, w)) - float(mmd2(y, x, w))) < 1e-5
+    g = jax.grad(lambda y: mmd2(x, y, w))(y)
+    assert np.all(np.isfinite(np.asarray(g))) and float(jnp.abs(g).sum()) > 0
+    # Zero weights remove points: padding cannot change the value.
+    w2 = w.at[30:].set(0.0)
+    y2 = y.at[30:].set(1e3)
+    assert abs(float(mmd2(x[:30], y[:30], w[:30])) - float(mmd2(x, y2, w2))) < 1e-5
+
+
+def test_mmd_loss_fixed_shape_and_finite_gradients():
+    rng = np.random.default_rng(3)
+    out = jnp.asarray(rng.normal(size=(8, 12, 6, 5)) * 0.3, jnp.float32)
+    tgt = jnp.asarray(rng.normal(size=(8, 12, 6, 2)) * 0.3, jnp.float32)
+    mask = jnp.asarray((rng.random((8, 6)) > 0.4), jnp.float32)
+    f = lambda o: mmd_loss(jax.random.PRNGKey(0), o, tgt, mask, max_peds=16)
+    val, g = jax.value_and_grad(f)(out)
+    assert np.isfinite(float(val)) and float(val) >= 0
+    assert np.all(np.isfinite(np.asarray(g)))
+    # Padded pedestrians get no gradient.
+    gm = np.abs(np.asarray(g)).sum(axis=(1, 3))
+    assert np.all(gm[np.asarray(mask) == 0] == 0)
+
+
+def test_window_batchnorm_running_stats_equal_sequential_updates():
+    rng = np.random.default_rng(4)
+    x = jnp.asarray(rng.normal(size=(5, 8, 3, 2)), jnp.float32)
+    mask = jnp.asarray([[1, 1, 0], [1, 1, 1], [0, 0, 0], [1, 0, 1], [1, 1, 0]], jnp.float32)
+    bn = MaskedBatchNorm(mode="window")
+    v = bn.init(jax.random.PRNGKey(0), x, mask, train=False)
+    _, upd = bn.apply(v, x, mask, train=True, mutable=["batch_stats"])
+    mean, var = np.zeros(2), np.ones(2)
+    for b in range(5):
+        vals = np.asarray(x[b])[:, np.asarray(mask[b]) > 0].reshape(-1, 2)
+        if len(vals) == 0:
+            continue
+        mean = 0.9 * mean + 0.1 * vals.mean(0)
+        var = 0.9 * var + 0.1 * vals.var(0, ddof=1)
+    np.testing.assert_allclose(upd["batch_stats"]["mean"], mean, atol=1e-5)
+    np.testing.assert_allclose(upd["batch_stats"]["var"], var, atol=1e-5)
+
+
+def test_fast_aggregation_equals_explicit_adjacency():
+    from kagt_jax.attention import attention_aggregate
+
+    rng = np.random.default_rng(5)
+    G, M, H, d, C = 4, 7, 3, 5, 6
+    q, k = (rng.normal(size=(G, M, H, d)).astype(np.float32) for _ in range(2))
+    v = rng.normal(size=(G, M, H, C)).astype(np.float32)
+    mask = np.ones((G, M), np.float32)
+    mask[1, 4:] = 0
+    mask[3, 1:] = 0
+    a = attention_adjacency(q, k, mask)
+    want = np.einsum("ghmn,gnhc->gmhc", np.asarray(a), v)
+    np.testing.assert_allclose(np.asarray(attention_aggregate(q, k, v, mask)), want, atol=1e-5)

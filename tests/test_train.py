@@ -1,0 +1,120 @@
+"""Training loop: resume equivalence, sweeps, the NaN guard, the CLIs (small real subsets)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from kagt_jax.checkpoint import RunDir, load_run_variables
+from kagt_jax.config import Config, load_config
+from kagt_jax.sweep import train_sweep, write_runs
+from kagt_jax.train import TrainingDiverged, train
+
+REPO = Path(__file__).resolve().parent.parent
+# Few windows and two buckets keep compilation (the main cost here) small.
+SMALL = Config(scene="eth").replace(
+    data={"buckets": (16, 64)},
+    train={"epochs": 2, "max_train_windows": 192, "batch_size": 64},
+)
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+
+
+def test_resume_equals_uninterrupted(tmp_path):
+    a = train(SMALL, tmp_path / "a", progress=False)
+    train(SMALL, tmp_path / "b", progress=False, stop_after=1)
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(SMALL, tmp_path / "b", progress=False)
+    b = train(SMALL, tmp_path / "b", resume=True, progress=False)
+    for x, y in zip(_leaves(a["state"]), _leaves(b["state"]), strict=True):
+        np.testing.assert_array_equal(x, y)
+    ha = [{k: v for k, v in h.items() if k not in ("windows_per_s", "epoch_s")}
+          for h in a["history"]]
+    hb = [{k: v for k, v in h.items() if k not in ("windows_per_s", "epoch_s")}
+          for h in RunDir(tmp_path / "b").read_history()]
+    assert ha == hb and len(ha) == 2
+    assert a["best_epoch"] == b["best_epoch"]
+
+
+def test_sweep_member_equals_solo_run(tmp_path):
+    cfg = SMALL.replace(train={"epochs": 1})
+    res = train_sweep(cfg, alphas=[0.3, 0.0], seeds=[0, 1])
+    solo = train(cfg.replace(train={"alpha": 0.0, "seed": 1}), tmp_path / "solo", progress=False)
+    mem = next(m for m in res["members"] if m["alpha"] == 0.0 and m["seed"] == 1)
+    for x, y in zip(_leaves(mem["best_state"]["params"]), _leaves(solo["state"]["params"]),
+                    strict=True):
+        np.testing.assert_allclose(x, y, atol=2e-5)
+    assert abs(mem["best_val"] - solo["best_val"]) < 1e-4
+    # Members differ (different alphas / seeds) and can be written as runs for bin/eval.py.
+    vals = {round(m["best_val"], 6) for m in res["members"]}
+    assert len(vals) == 4
+    paths = write_runs(res, tmp_path / "sweep")
+    cfg_r, v = load_run_variables(paths[0])
+    assert cfg_r.train.alpha == 0.3 and "params" in v
+
+
+def test_nan_guard_keeps_last_good_checkpoint(tmp_path, monkeypatch):
+    import kagt_jax.train as tr
+
+    train(SMALL, tmp_path / "r", progress=False, stop_after=1)
+    best_before = RunDir(tmp_path / "r").read_best()
+    real = tr.load_data
+
+    def poisoned(cfg, data_root=None):
+        t, v = real(cfg, data_root)
+        t.rel[:] = np.nan
+        return t, v
+
+    monkeypatch.setattr(tr, "load_data", poisoned)
+    with pytest.raises(TrainingDiverged, match=r"epoch 1, step 0"):
+        train(SMALL, tmp_path / "r", resume=True, progress=False)
+    run = RunDir(tmp_path / "r")
+    assert run.read_best() == best_before
+    assert run.latest_epoch("latest") == 0 and run.latest_epoch("best") == 0
+    _, v = load_run_variables(tmp_path / "r")
+    assert all(np.all(np.isfinite(x)) for x in _leaves(v))
+
+
+def test_cli_train_then_eval(tmp_path):
+    work = tmp_path / "run"
+    cmd = [sys.executable, str(REPO / "bin" / "train.py"), "--config",
+           str(REPO / "configs" / "smoke.toml"), "--scene", "eth", "--epochs", "1",
+           "--workdir", str(work), "--quiet"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    lines = (work / "metrics.jsonl").read_text().splitlines()
+    assert len(lines) == 1 and json.loads(lines[0])["epoch"] == 0
+    out = tmp_path / "res.json"
+    cmd = [sys.executable, str(REPO / "bin" / "eval.py"), "--run", str(work), "--scene", "eth",
+           "--json", str(out), "--weights", "social-stgcnn"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(out.read_text())
+    assert set(res["models"]) == {"st_graph-a0.3-s0", "social-stgcnn", "linear", "cv"}
+    eth = res["models"]["st_graph-a0.3-s0"]["scenes"]["eth"]
+    assert np.isfinite(eth["ade"]) and eth["ade"] > 0 and "var_ade" in eth
+    assert "Table 1" in r.stdout and "st_graph-a0.3-s0" in r.stdout
+
+
+def test_cli_errors_are_clear(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[train]\nepochz = 3\n")
+    r = subprocess.run([sys.executable, str(REPO / "bin" / "train.py"), "--config", str(bad)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "unknown key 'epochz'" in r.stderr
+    r = subprocess.run([sys.executable, str(REPO / "bin" / "eval.py"), "--scene", "eth",
+                        "--data-root", str(tmp_path / "none")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "KAGT_DATA_ROOT" in r.stderr
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (REPO / "configs").glob("*.toml")))
+def test_configs_load(name):
+    cfg = load_config(REPO / "configs" / name)
+    assert cfg.train.epochs >= 1
