@@ -57,6 +57,27 @@ def main():
     for s in SCENES:
         best = min(r[s][0] for r in times)
         print(f"{s:<8}{splits[s].num_windows:>9}{splits[s].num_peds:>8}{best:>26.3f}")
+    # The Base graph alone: the reference builds it in Python per window (5-215 ms each).
+    import jax.numpy as jnp
+
+    from kagt_jax.data import eval_plan, make_batch
+    from kagt_jax.graph import base_adjacency
+
+    adj = jax.jit(base_adjacency)
+    for n_pad, bsz in ((8, 128), (64, 64)):
+        sp = splits["univ"]
+        idx = [i for i, n in eval_plan(sp, (n_pad,) if n_pad == 64 else (8, 64), 10**9)
+               if n == n_pad][0][:bsz]
+        b = make_batch(sp, idx, n_pad)
+        rel, mask = jnp.asarray(b.rel[:, :8]), jnp.asarray(b.mask)
+        adj(rel, mask).block_until_ready()
+        t = time.perf_counter()
+        for _ in range(50):
+            out = adj(rel, mask)
+        out.block_until_ready()
+        dt = (time.perf_counter() - t) / 50
+        print(f"base graph, batch of {bsz} windows padded to N={n_pad}: {dt * 1e6:.0f} us "
+              f"per batch ({dt / bsz * 1e6:.1f} us per window)")
     totals = [sum(r[s][0] for s in SCENES) for r in times]
     print(f"{'total':<25}{min(totals):>26.3f}   (median {sorted(totals)[len(totals)//2]:.3f}; "
           f"reference 95 s; goal <= 5 s)")
