@@ -324,10 +324,6 @@ class Batch(NamedTuple):
     mask: np.ndarray  # [B, N]  (already multiplied by wmask)
     wmask: np.ndarray  # [B]
 
-    def obs(self, obs_len: int = 8):
-        """Observed displacements ``[B, obs_len, N, 2]``."""
-        return self.rel[:, :obs_len]
-
 
 def bucket_size(n: int, buckets: tuple[int, ...]) -> int:
     """Smallest bucket >= n (n itself when it exceeds every bucket)."""

@@ -26,9 +26,9 @@ from .train import (
     Compiled,
     TrainingDiverged,
     check_finite,
+    history_row,
     init_state,
     load_data,
-    lr_at_epoch,
     make_optimizer,
     run_epoch,
     seed_keys,
@@ -87,12 +87,8 @@ def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = Fal
             improved = v < best[m]["val_loss"]
             if improved:
                 best[m] = {"epoch": epoch, "val_loss": v, "state": _take(state, m)}
-            hist[m].append({"epoch": epoch, "train_loss": float(losses[:, m, 0].mean()),
-                            "train_nll": float(losses[:, m, 1].mean()),
-                            "train_mmd": float(losses[:, m, 2].mean()), "val_loss": v,
-                            "lr": lr_at_epoch(cfg, epoch),
-                            "windows_per_s": M * train_s.num_windows / (t1 - t0),
-                            "epoch_s": time.perf_counter() - t0, "best": improved})
+            hist[m].append(history_row(cfg, epoch, losses[:, m], v, M * train_s.num_windows,
+                                       t1 - t0, time.perf_counter() - t0, improved))
         if progress:
             print(f"sweep epoch {epoch + 1}/{cfg.train.epochs}: val "
                   + " ".join(f"{float(x):.3f}" for x in val), flush=True)

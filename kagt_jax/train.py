@@ -186,6 +186,15 @@ def check_finite(losses: np.ndarray, epoch: int, steps: int, what: str = "") -> 
         )
 
 
+def history_row(cfg: Config, epoch: int, losses: np.ndarray, val_loss: float, windows: int,
+                train_s: float, epoch_s: float, best: bool) -> dict:
+    """One ``metrics.jsonl`` line; ``losses [steps, 3]`` holds (loss, nll, mmd) per step."""
+    return {"epoch": epoch, "train_loss": float(losses[:, 0].mean()),
+            "train_nll": float(losses[:, 1].mean()), "train_mmd": float(losses[:, 2].mean()),
+            "val_loss": val_loss, "lr": lr_at_epoch(cfg, epoch),
+            "windows_per_s": windows / train_s, "epoch_s": epoch_s, "best": best}
+
+
 class Progress:
     """A one-line progress bar on a terminal, one line per ``every`` epochs otherwise."""
 
@@ -256,14 +265,9 @@ def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: 
             if not math.isfinite(val_loss):
                 raise TrainingDiverged(f"non-finite validation loss at epoch {epoch}; "
                                        "the checkpoints of the last good epoch are kept")
-            row = {"epoch": epoch, "train_loss": float(losses[:, 0].mean()),
-                   "train_nll": float(losses[:, 1].mean()),
-                   "train_mmd": float(losses[:, 2].mean()), "val_loss": val_loss,
-                   "lr": lr_at_epoch(cfg, epoch),
-                   "windows_per_s": train_s.num_windows / (t1 - t0),
-                   "epoch_s": time.perf_counter() - t0}
             improved = val_loss < best["val_loss"]
-            row["best"] = improved
+            row = history_row(cfg, epoch, losses, val_loss, train_s.num_windows, t1 - t0,
+                              time.perf_counter() - t0, improved)
             if improved:
                 best = {"epoch": epoch, "val_loss": val_loss}
                 run.save("best", epoch, state)
