@@ -110,12 +110,16 @@ def load_run_variables(path) -> tuple[Config, dict]:
 def run_sources(paths) -> dict:
     """Group run folders into table rows: ``{name: scene -> (ModelConfig, variables) | None}``.
 
-    Runs of the same variant, alpha and seed on different scenes share one row.
+    Runs of the same variant, alpha and seed on different scenes share one row; a second run
+    of a row on a scene it already has gets its own row, named after its folder.
     """
     rows: dict[str, dict] = {}
     for p in paths:
         cfg = RunDir(p).read_config()
-        rows.setdefault(run_name(cfg), {})[cfg.scene] = Path(p)
+        name = run_name(cfg)
+        if cfg.scene in rows.get(name, {}):  # two runs of one row on one scene: use folders
+            name = Path(p).resolve().name
+        rows.setdefault(name, {})[cfg.scene] = Path(p)
 
     def source(by_scene):
         cache = {}

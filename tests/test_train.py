@@ -118,3 +118,12 @@ def test_cli_errors_are_clear(tmp_path):
 def test_configs_load(name):
     cfg = load_config(REPO / "configs" / name)
     assert cfg.train.epochs >= 1
+
+
+def test_run_rows_group_by_scene_and_keep_duplicates_apart(tmp_path):
+    from kagt_jax.checkpoint import run_sources
+
+    for name, scene in (("a", "eth"), ("b", "hotel"), ("c", "eth")):
+        RunDir(tmp_path / name).write_config(SMALL.replace(scene=scene))
+    rows = run_sources([tmp_path / "a", tmp_path / "b", tmp_path / "c"])
+    assert set(rows) == {"st_graph-a0.3-s0", "c"}
