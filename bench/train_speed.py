@@ -27,6 +27,7 @@ import numpy as np  # noqa: E402
 
 from kagt_jax.config import Config  # noqa: E402
 from kagt_jax.data import train_plan  # noqa: E402
+from kagt_jax.sweep import stack_members  # noqa: E402
 from kagt_jax.train import (  # noqa: E402
     Compiled,
     init_state,
@@ -58,10 +59,7 @@ def time_training(cfg, members=None, epochs=3):
     spe = steps_per_epoch(train_s, cfg)
     tx = make_optimizer(cfg, spe)
     if members:
-        states = [init_state(cfg, spe, seed=s) for _, s in members]
-        state = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states)
-        alpha = jnp.asarray([a for a, _ in members], jnp.float32)
-        root = jnp.stack([seed_keys(s)[1] for _, s in members])
+        state, alpha, root = stack_members(cfg, members, spe)
     else:
         state = init_state(cfg, spe)
         alpha = jnp.asarray(cfg.train.alpha, jnp.float32)

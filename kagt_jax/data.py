@@ -333,6 +333,14 @@ def bucket_size(n: int, buckets: tuple[int, ...]) -> int:
     return int(n)
 
 
+def bucket_sizes(n: np.ndarray, buckets: tuple[int, ...]) -> np.ndarray:
+    """``bucket_size`` for every entry of ``n`` at once."""
+    n = np.asarray(n)
+    b = np.asarray(buckets)
+    i = np.searchsorted(b, n)
+    return np.where(i < len(b), b[np.minimum(i, len(b) - 1)], n)
+
+
 def make_batch(split: Split, idx: np.ndarray, n_pad: int) -> Batch:
     """Gather windows ``idx`` (``-1`` = an empty filler window) padded to ``n_pad`` pedestrians."""
     idx = np.asarray(idx)
@@ -367,7 +375,7 @@ def eval_plan(split: Split, buckets: tuple[int, ...], nodes_per_batch: int = 204
     appears exactly once. Shapes: one per bucket used.
     """
     plan = []
-    sizes = np.array([bucket_size(int(n), buckets) for n in split.n])
+    sizes = bucket_sizes(split.n, buckets)
     for b in sorted(set(sizes.tolist())):
         members = np.flatnonzero(sizes == b)
         bs = max(1, nodes_per_batch // b)
@@ -399,7 +407,7 @@ def train_plan(
     """
     rng = np.random.default_rng([seed, epoch])
     perm = rng.permutation(split.num_windows)
-    sizes = np.array([bucket_size(int(n), buckets) for n in split.n])
+    sizes = bucket_sizes(split.n, buckets)
     plan = []
     if mode == "mixed":
         for i in range(0, len(perm), batch_size):

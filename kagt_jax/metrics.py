@@ -48,17 +48,13 @@ def gather_real(batch_out: dict, mask: np.ndarray, acc: dict) -> None:
         acc.setdefault(k, []).append(v[m] if v.ndim == 2 else v[wm])
 
 
-def _cat(acc: dict) -> dict:
-    return {k: np.concatenate(v).astype(np.float64) for k, v in acc.items()}
-
-
 def summarize(per_ped: dict) -> dict:
     """Split-level numbers from concatenated per-pedestrian arrays.
 
     ``var_ade = sqrt(mean((e - ADE)^2))`` over every step of every pedestrian's best sample,
     computed as ``sqrt(mean(e^2) - ADE^2)``; ``var_fde`` likewise over the final errors.
     """
-    a = per_ped if isinstance(next(iter(per_ped.values())), np.ndarray) else _cat(per_ped)
+    a = per_ped
     n = len(a["ade"])
     ade = float(a["ade"].mean())
     fde = float(a["fde"].mean())

@@ -42,6 +42,15 @@ def member_config(cfg: Config, alpha: float, seed: int) -> Config:
     return cfg.replace(train={"alpha": float(alpha), "seed": int(seed)})
 
 
+def stack_members(cfg: Config, members, steps: int):
+    """``(state, alpha [M], loss_roots [M, 2])`` for ``members = [(alpha, seed), ...]``."""
+    states = [init_state(cfg, steps, seed=s) for _, s in members]
+    state = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states)
+    alpha = jnp.asarray([a for a, _ in members], jnp.float32)
+    roots = jnp.stack([seed_keys(s)[1] for _, s in members])
+    return state, alpha, roots
+
+
 def _take(tree, i):
     return jax.tree_util.tree_map(lambda x: np.asarray(x[i]), tree)
 
@@ -60,10 +69,7 @@ def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = Fal
     train_s, val_s = load_data(cfg, data_root)
     spe = steps_per_epoch(train_s, cfg)
     tx = make_optimizer(cfg, spe)
-    states = [init_state(cfg, spe, seed=s) for _, s in members]
-    state = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states)
-    alpha = jnp.asarray([a for a, _ in members], jnp.float32)
-    roots = jnp.stack([seed_keys(s)[1] for _, s in members])
+    state, alpha, roots = stack_members(cfg, members, spe)
     comp = Compiled(cfg, tx, members=True)
     dtrain, dval = to_device(train_s, cfg.data.buckets), to_device(val_s, cfg.data.buckets)
     M = len(members)
