@@ -81,9 +81,12 @@ def time_training(cfg, members=None, epochs=3):
         np.asarray(validate(comp, variables(state), val_s, dval, cfg))
         tt.append(t1 - t0)
         tv.append(time.perf_counter() - t1)
-    plan = train_plan(train_s, cfg.train.batch_size, cfg.data.buckets, cfg.train.data_seed, 0,
-                      cfg.train.batching)
-    fl = flops_of_epoch(comp, state, dtrain, plan, alpha, root)
+    if cfg.train.batching == "iid":  # several programs per step: no single cost analysis
+        fl = float("nan")
+    else:
+        plan = train_plan(train_s, cfg.train.batch_size, cfg.data.buckets,
+                          cfg.train.data_seed, 0, cfg.train.batching)
+        fl = flops_of_epoch(comp, state, dtrain, plan, alpha, root)
     return float(np.median(tt)), float(np.median(tv)), train_s.num_windows, fl
 
 

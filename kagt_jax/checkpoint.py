@@ -96,12 +96,20 @@ def run_name(cfg: Config) -> str:
 
 
 def load_run_variables(path) -> tuple[Config, dict]:
-    """``(config, {'params', 'batch_stats'})`` of a run folder's best checkpoint."""
+    """``(config, {'params', 'batch_stats'})`` of a run folder's best checkpoint.
+
+    A committed results folder (``best.npz``, see ``kagt_jax.results``) needs no orbax
+    checkpoint; a training run folder is read from ``ckpt/best``.
+    """
+    from .results import load_variables_npz
     from .train import init_state  # local: train imports this module
 
     run = RunDir(path)
     cfg = run.read_config()
     like = init_state(cfg, steps_per_epoch=1)
+    if (run.path / "best.npz").is_file() and not (run.path / "ckpt" / "best").is_dir():
+        v = {"params": like["params"], "batch_stats": like["batch_stats"]}
+        return cfg, load_variables_npz(run.path / "best.npz", v)
     _, state = run.restore("best", like)
     run.close()
     return cfg, {"params": state["params"], "batch_stats": state["batch_stats"]}

@@ -44,6 +44,10 @@ class ModelConfig:
     bn_stats: str = "window"  # "window" (reference: one sequence per forward) or "batch"
     bn_momentum: float = 0.1
     bn_eps: float = 1e-5
+    # BatchNorm scale init: "uniform" (U(0, 1), the PyTorch <= 1.1 default that the released
+    # Social-STGCNN runs were trained with: their BatchNorm scales are spread over (0, 1)) or
+    # "ones" (PyTorch >= 1.2). docs/decisions.md, "Training parity".
+    bn_scale_init: str = "uniform"
 
 
 @dataclass(frozen=True)
@@ -58,8 +62,21 @@ class TrainConfig:
     alpha: float = 0.3
     seed: int = 0  # parameter init and the loss RNG (MMD samples)
     data_seed: int = 0  # the shuffle; separate so sweep members share batches
-    batching: str = "bucketed"  # "bucketed" (batches within an N bucket) or "mixed"
+    # "bucketed" (batches within an N bucket), "mixed" (random batches padded to their
+    # largest window) or "iid" (random batches, as the reference, packed by size into
+    # micro-batches of at most ``micro_nodes`` padded pedestrians: the mixed composition at
+    # about the bucketed cost).
+    batching: str = "iid"
+    micro_nodes: int = 256
     mmd_max: int = 256  # fixed size of the MMD pedestrian subset
+    # BatchNorm statistics for validation and the saved checkpoints: "running" (the
+    # reference's running averages, set by the epoch's last windows) or "recompute" (the
+    # average per-window statistics of ``bn_eval_windows`` fixed random training windows).
+    bn_eval: str = "running"
+    bn_eval_windows: int = 512
+    # With bn_eval = "running": also log the validation NLL under recomputed statistics
+    # (``val_loss_recompute``) and keep that criterion's best variables (best_recompute.npz).
+    also_recompute: bool = False
     max_train_windows: int | None = None  # subsample (for smoke tests)
     checkpoint_every: int = 1
 
@@ -138,7 +155,19 @@ def validate(cfg: Config) -> None:
         raise ValueError(f"model.reshape must be 'reference' or 'transpose', got {m.reshape!r}")
     if m.bn_stats not in ("window", "batch"):
         raise ValueError(f"model.bn_stats must be 'window' or 'batch', got {m.bn_stats!r}")
-    if t.batching not in ("bucketed", "mixed"):
-        raise ValueError(f"train.batching must be 'bucketed' or 'mixed', got {t.batching!r}")
+    if m.bn_scale_init not in ("ones", "uniform"):
+        raise ValueError("model.bn_scale_init must be 'ones' or 'uniform', got "
+                         f"{m.bn_scale_init!r}")
+    if t.batching not in ("bucketed", "mixed", "iid"):
+        raise ValueError("train.batching must be 'bucketed', 'mixed' or 'iid', got "
+                         f"{t.batching!r}")
+    if t.bn_eval not in ("running", "recompute"):
+        raise ValueError(f"train.bn_eval must be 'running' or 'recompute', got {t.bn_eval!r}")
+    if (t.bn_eval == "recompute" or t.also_recompute) and m.bn_stats != "window":
+        raise ValueError("train.bn_eval = 'recompute' needs model.bn_stats = 'window'")
+    if t.micro_nodes < 1 or t.bn_eval_windows < 1:
+        raise ValueError("train.micro_nodes and train.bn_eval_windows must be >= 1")
+    if t.batching == "iid" and m.bn_stats != "window":
+        raise ValueError("train.batching = 'iid' needs model.bn_stats = 'window'")
     if list(cfg.data.buckets) != sorted(set(cfg.data.buckets)):
         raise ValueError("data.buckets must be strictly increasing")

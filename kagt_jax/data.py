@@ -386,6 +386,60 @@ def eval_plan(split: Split, buckets: tuple[int, ...], nodes_per_batch: int = 204
     return plan
 
 
+class IIDStep(NamedTuple):
+    """One update of ``batching = "iid"``: the reference's random batch, cut into micro-batches.
+
+    ``chunks``: ``(idx [c], n_pad, ema_w [c])`` per micro-batch (``-1`` = filler, weight 0;
+    ``c`` depends only on ``n_pad``); ``ema_w[i] = m (1 - m)^later_i`` with ``later_i``
+    the number of the batch's windows after window ``i`` in the batch's random order, so the
+    running statistics come out as if the windows had been seen one at a time in that order;
+    ``keep = (1 - m)^n_real``.
+    """
+
+    chunks: list
+    keep: float
+    n_real: int
+
+
+def iid_plan(split: Split, batch_size: int, buckets: tuple[int, ...], seed: int, epoch: int,
+             micro_nodes: int, momentum: float = 0.1) -> list[IIDStep]:
+    """One epoch of the reference's batches at bucketed cost (``batching = "iid"``).
+
+    The windows of the epoch are the same random permutation as ``mode="mixed"`` cut into
+    batches of ``batch_size`` (an i.i.d. draw of windows of every size, as the reference
+    trains). Each batch is sorted by pedestrian count and packed greedily into micro-batches
+    of at most ``micro_nodes`` padded pedestrian slots: a micro-batch padded to bucket ``b``
+    holds ``max(1, micro_nodes // b)`` windows (fillers make up the rest), so its shape is one
+    of one per bucket and a batch of mostly small windows no longer pays for its largest.
+    """
+    rng = np.random.default_rng([seed, epoch])
+    perm = rng.permutation(split.num_windows)
+    sizes = bucket_sizes(split.n, buckets)
+    cap = lambda b: max(1, min(batch_size, micro_nodes // int(b)))
+    steps = []
+    for i in range(0, len(perm), batch_size):
+        batch = perm[i : i + batch_size]
+        n = len(batch)
+        later = n - 1 - np.arange(n)
+        w = momentum * (1.0 - momentum) ** later
+        order = np.argsort(split.n[batch], kind="stable")
+        bs = sizes[batch[order]]
+        chunks = []
+        a = 0
+        while a < n:
+            j = a
+            while j + 1 < n and j + 2 - a <= cap(bs[j + 1]):
+                j += 1
+            sel = order[a : j + 1]
+            c = cap(bs[j])
+            idx = np.pad(batch[sel], (0, c - len(sel)), constant_values=-1)
+            ew = np.pad(w[sel], (0, c - len(sel))).astype(np.float32)
+            chunks.append((idx, int(bs[j]), ew))
+            a = j + 1
+        steps.append(IIDStep(chunks, float((1.0 - momentum) ** n), n))
+    return steps
+
+
 def train_plan(
     split: Split,
     batch_size: int,

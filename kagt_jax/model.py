@@ -42,6 +42,10 @@ def conv(features: int, kernel, padding, fan_in: int, name: str):
                    bias_init=_torch_bias(fan_in), name=name)
 
 
+def _uniform01(key, shape, dtype=jnp.float32):
+    return jax.random.uniform(key, shape, dtype, 0.0, 1.0)
+
+
 class MaskedBatchNorm(nn.Module):
     """BatchNorm over ``x [B, T, N, C]`` (features last) that sees only real pedestrians.
 
@@ -50,16 +54,24 @@ class MaskedBatchNorm(nn.Module):
     ``B`` successive PyTorch updates would. ``mode="batch"``: one set of statistics over all
     real entries of the batch, one running-average update. Test time uses the running
     averages. The running variance is the unbiased one, as in PyTorch.
+
+    ``ema_weights [B]`` (window mode only): instead of updating the running averages, store
+    ``sum_i ema_weights[i] * stats_i`` in them, the contribution of these windows to an update
+    that the caller completes. This lets a batch be processed in micro-batches (the caller adds
+    the contributions and the decayed old value) and gives population averages
+    (``ema_weights = 1 / K``).
     """
 
     momentum: float = 0.1
     eps: float = 1e-5
     mode: str = "window"
+    scale_init: str = "ones"  # "ones" (PyTorch >= 1.2) or "uniform" (U(0, 1), PyTorch <= 1.1)
 
     @nn.compact
-    def __call__(self, x, mask, train: bool):
+    def __call__(self, x, mask, train: bool, ema_weights=None):
         C = x.shape[-1]
-        scale = self.param("scale", nn.initializers.ones, (C,))
+        init = nn.initializers.ones if self.scale_init == "ones" else _uniform01
+        scale = self.param("scale", init, (C,))
         bias = self.param("bias", nn.initializers.zeros, (C,))
         ra_mean = self.variable("batch_stats", "mean", lambda: jnp.zeros((C,), jnp.float32))
         ra_var = self.variable("batch_stats", "var", lambda: jnp.ones((C,), jnp.float32))
@@ -77,7 +89,10 @@ class MaskedBatchNorm(nn.Module):
         if not self.is_initializing():
             mom = self.momentum
             unbiased = var * cnt / jnp.maximum(cnt - 1.0, 1.0)
-            if self.mode == "window":
+            if self.mode == "window" and ema_weights is not None:
+                ra_mean.value = ema_weights @ mean.reshape(-1, C)
+                ra_var.value = ema_weights @ unbiased.reshape(-1, C)
+            elif self.mode == "window":
                 mean_w = mean.reshape(-1, C)
                 var_w = unbiased.reshape(-1, C)
                 valid = (cnt.reshape(-1) > 0).astype(x.dtype)  # filler windows do not count
@@ -148,17 +163,18 @@ class TrajectoryModel(nn.Module):
     pred_len: int = 12
 
     @nn.compact
-    def __call__(self, obs_rel, mask, train: bool = False, return_graphs: bool = False):
+    def __call__(self, obs_rel, mask, train: bool = False, return_graphs: bool = False,
+                 bn_weights=None):
         c = self.cfg
         B, T, N, _ = obs_rel.shape
         m4 = mask[:, None, :, None]
 
         def bn(name):
-            return MaskedBatchNorm(c.bn_momentum, c.bn_eps, c.bn_stats, name=name)
+            return MaskedBatchNorm(c.bn_momentum, c.bn_eps, c.bn_stats, c.bn_scale_init, name=name)
 
         graphs = {}
         x_in = obs_rel * m4
-        res = bn("res_bn")(dense(c.feat, 2, "res_conv")(x_in), mask, train)
+        res = bn("res_bn")(dense(c.feat, 2, "res_conv")(x_in), mask, train, bn_weights)
         x = dense(c.feat, 2, "lift")(x_in) * m4
 
         # Spatial graph over the pedestrians of each frame.
@@ -175,10 +191,10 @@ class TrajectoryModel(nn.Module):
             if return_graphs:
                 graphs["spatial"] = a.reshape(B, T, c.heads, N, N)
 
-        x = bn("tcn_bn1")(x, mask, train)
+        x = bn("tcn_bn1")(x, mask, train, bn_weights)
         x = PReLU(name="tcn_prelu")(x)
         x = conv(c.feat, (3, 1), ((1, 1), (0, 0)), c.feat * 3, "tcn_conv")(x) * m4
-        x = bn("tcn_bn2")(x, mask, train)
+        x = bn("tcn_bn2")(x, mask, train, bn_weights)
 
         # Temporal graph over the frames of each pedestrian.
         if c.variant in ("t_graph", "st_graph"):

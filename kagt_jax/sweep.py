@@ -25,7 +25,9 @@ from .config import Config
 from .train import (
     Compiled,
     TrainingDiverged,
+    bn_eval_plan,
     check_finite,
+    eval_batch_stats,
     history_row,
     init_state,
     load_data,
@@ -73,6 +75,7 @@ def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = Fal
     comp = Compiled(cfg, tx, members=True)
     dtrain, dval = to_device(train_s, cfg.data.buckets), to_device(val_s, cfg.data.buckets)
     M = len(members)
+    stats_plan = bn_eval_plan(train_s, cfg) if cfg.train.bn_eval == "recompute" else None
     hist = [[] for _ in range(M)]
     best = [{"epoch": -1, "val_loss": math.inf, "state": None} for _ in range(M)]
     t_run = time.perf_counter()
@@ -83,6 +86,7 @@ def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = Fal
         t1 = time.perf_counter()
         for m, (a, s) in enumerate(members):
             check_finite(losses[:, m, 0], epoch, spe, what=f"member alpha={a:g} seed={s}: ")
+        state["batch_stats"] = eval_batch_stats(comp, state, dtrain, stats_plan, cfg)
         val = np.asarray(validate(comp, {"params": state["params"],
                                          "batch_stats": state["batch_stats"]}, val_s, dval, cfg))
         for m in range(M):

@@ -21,9 +21,10 @@ import optax
 
 from .checkpoint import RunDir
 from .config import Config
-from .data import Split, bucket_size, eval_plan, load_split, train_plan
-from .losses import nll_per_window, total_loss
+from .data import Split, bucket_size, eval_plan, iid_plan, load_split, train_plan
+from .losses import mmd_loss, nll_per_window, total_loss
 from .model import TrajectoryModel, init_variables
+from .results import save_variables_npz
 
 
 class TrainingDiverged(RuntimeError):
@@ -55,9 +56,17 @@ def gather(data: DeviceSplit, idx, n_pad: int):
     return pos, rel, mask
 
 
+def epoch_plan(split: Split, cfg: Config, epoch: int):
+    """The epoch's updates: ``[(idx, n_pad)]`` or, for ``batching = "iid"``, ``[IIDStep]``."""
+    t = cfg.train
+    if t.batching == "iid":
+        return iid_plan(split, t.batch_size, cfg.data.buckets, t.data_seed, epoch,
+                        t.micro_nodes, cfg.model.bn_momentum)
+    return train_plan(split, t.batch_size, cfg.data.buckets, t.data_seed, epoch, t.batching)
+
+
 def steps_per_epoch(split: Split, cfg: Config) -> int:
-    return len(train_plan(split, cfg.train.batch_size, cfg.data.buckets, cfg.train.data_seed, 0,
-                          cfg.train.batching))
+    return len(epoch_plan(split, cfg, 0))
 
 
 def make_optimizer(cfg: Config, steps: int) -> optax.GradientTransformation:
@@ -112,6 +121,70 @@ def make_step(cfg: Config, tx: optax.GradientTransformation):
     return step
 
 
+def make_micro(cfg: Config, tx: optax.GradientTransformation):
+    """The two pure halves of an ``iid`` update.
+
+    ``chunk(acc, state, data, idx, ema_w, alpha, loss_root, ci, n_pad) -> acc``: adds one
+    micro-batch's gradient of ``sum_w NLL_w + alpha * n_real * MMD`` (sums, not means), its
+    metrics and its running-statistics contributions to ``acc``.
+    ``update(state, acc, keep, n_real) -> (state, (loss, nll, mmd))``: the SGD step with the
+    batch-mean gradient ``acc / n_real`` and ``running = keep * running + contributions``.
+    The sum over micro-batches of the window sums is the padded batch's gradient (up to
+    rounding); the MMD term is estimated per micro-batch and weighted by its windows.
+    """
+    model = TrajectoryModel(cfg.model, cfg.data.pred_len)
+    obs_len = cfg.data.obs_len
+
+    def chunk(acc, state, data, idx, ema_w, alpha, loss_root, ci, n_pad):
+        _, rel, mask = gather(data, idx, n_pad)
+        key = jax.random.fold_in(jax.random.fold_in(loss_root, state["step"]), ci)
+        real = jnp.sum((jnp.sum(mask, axis=-1) > 0).astype(jnp.float32))
+
+        def loss_fn(params):
+            out, upd = model.apply({"params": params, "batch_stats": state["batch_stats"]},
+                                   rel[:, :obs_len], mask, train=True, mutable=["batch_stats"],
+                                   bn_weights=ema_w)
+            nll = jnp.sum(nll_per_window(out, rel[:, obs_len:], mask))
+            mmd = mmd_loss(key, out, rel[:, obs_len:], mask, cfg.train.mmd_max) * real
+            return nll + alpha * mmd, (upd["batch_stats"], nll, mmd)
+
+        (loss, (bs, nll, mmd)), g = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
+        new = {"g": g, "bs": bs, "m": jnp.stack([loss, nll, mmd])}
+        return jax.tree_util.tree_map(jnp.add, acc, new)
+
+    def update(state, acc, keep, n_real):
+        g = jax.tree_util.tree_map(lambda x: x / n_real, acc["g"])
+        updates, opt = tx.update(g, state["opt_state"], state["params"])
+        bs = jax.tree_util.tree_map(lambda old, c: keep * old + c, state["batch_stats"],
+                                    acc["bs"])
+        new = {"params": optax.apply_updates(state["params"], updates), "batch_stats": bs,
+               "opt_state": opt, "step": state["step"] + 1}
+        return new, acc["m"] / n_real
+
+    def zeros(state):
+        z = lambda t: jax.tree_util.tree_map(jnp.zeros_like, t)
+        return {"g": z(state["params"]), "bs": z(state["batch_stats"]),
+                "m": jnp.zeros(jnp.shape(state["step"]) + (3,), jnp.float32)}
+
+    return chunk, update, zeros
+
+
+def make_population_stats(cfg: Config):
+    """Pure ``stats(variables, data, idx, weights, n_pad) -> batch_stats contributions``:
+    ``sum_i weights[i] * (per-window mean, unbiased variance)`` of every BatchNorm layer,
+    in training mode. With ``weights = 1/K`` over K windows: their average statistics."""
+    model = TrajectoryModel(cfg.model, cfg.data.pred_len)
+    obs_len = cfg.data.obs_len
+
+    def stats(variables, data, idx, weights, n_pad):
+        _, rel, mask = gather(data, idx, n_pad)
+        _, upd = model.apply(variables, rel[:, :obs_len], mask, train=True,
+                             mutable=["batch_stats"], bn_weights=weights)
+        return upd["batch_stats"]
+
+    return stats
+
+
 def make_val(cfg: Config):
     """Pure ``val(variables, data, idx, n_pad) -> sum over real windows of the window NLL``."""
     model = TrajectoryModel(cfg.model, cfg.data.pred_len)
@@ -130,17 +203,47 @@ class Compiled:
 
     def __init__(self, cfg: Config, tx, members: bool = False):
         step, val = make_step(cfg, tx), make_val(cfg)
+        chunk, update, zeros = make_micro(cfg, tx)
+        stats = make_population_stats(cfg)
         if members:
             step = jax.vmap(step, in_axes=(0, None, None, 0, 0, None))
             val = jax.vmap(val, in_axes=(0, None, None, None))
+            chunk = jax.vmap(chunk, in_axes=(0, 0, None, None, None, 0, 0, None, None))
+            update = jax.vmap(update, in_axes=(0, 0, None, None))
+            zeros = jax.vmap(zeros)
+            stats = jax.vmap(stats, in_axes=(0, None, None, None, None))
         self._step = jax.jit(step, static_argnums=5, donate_argnums=0)
         self._val = jax.jit(val, static_argnums=3)
+        self._chunk = jax.jit(chunk, static_argnums=8, donate_argnums=0)
+        self._update = jax.jit(update, donate_argnums=0)
+        self._zeros = jax.jit(zeros)
+        self._stats = jax.jit(stats, static_argnums=4)
 
     def step(self, state, data, idx, alpha, loss_root, n_pad):
         return self._step(state, data, idx, alpha, loss_root, n_pad)
 
     def val(self, variables, data, idx, n_pad):
         return self._val(variables, data, idx, n_pad)
+
+    def iid_step(self, state, data, plan_step, alpha, loss_root):
+        acc = self._zeros(state)
+        for ci, (idx, n_pad, w) in enumerate(plan_step.chunks):
+            acc = self._chunk(acc, state, data, jnp.asarray(idx, jnp.int32),
+                              jnp.asarray(w, jnp.float32), alpha, loss_root,
+                              jnp.asarray(ci, jnp.int32), n_pad)
+        return self._update(state, acc, jnp.float32(plan_step.keep),
+                            jnp.float32(plan_step.n_real))
+
+    def population_stats(self, variables, data, plan):
+        """Average per-window statistics over the windows of ``plan`` (``[(idx, n_pad)]``)."""
+        total = None
+        k = sum(int((np.asarray(idx) >= 0).sum()) for idx, _ in plan)
+        for idx, n_pad in plan:
+            idx = np.asarray(idx)
+            w = jnp.asarray((idx >= 0) / k, jnp.float32)
+            c = self._stats(variables, data, jnp.asarray(idx, jnp.int32), w, n_pad)
+            total = c if total is None else jax.tree_util.tree_map(jnp.add, total, c)
+        return total
 
 
 def load_data(cfg: Config, data_root=None):
@@ -159,13 +262,35 @@ def load_data(cfg: Config, data_root=None):
 def run_epoch(comp: Compiled, state, train: Split, dtrain: DeviceSplit, cfg: Config, epoch,
               alpha, loss_root):
     """One epoch of updates; returns ``(state, losses [steps, (members,) 3])`` (on device)."""
-    plan = train_plan(train, cfg.train.batch_size, cfg.data.buckets, cfg.train.data_seed,
-                      epoch, cfg.train.batching)
     losses = []
-    for idx, n_pad in plan:
-        state, m = comp.step(state, dtrain, jnp.asarray(idx, jnp.int32), alpha, loss_root, n_pad)
+    for item in epoch_plan(train, cfg, epoch):
+        if cfg.train.batching == "iid":
+            state, m = comp.iid_step(state, dtrain, item, alpha, loss_root)
+        else:
+            idx, n_pad = item
+            state, m = comp.step(state, dtrain, jnp.asarray(idx, jnp.int32), alpha, loss_root,
+                                 n_pad)
         losses.append(m)
     return state, jnp.stack(losses)
+
+
+def bn_eval_plan(train: Split, cfg: Config):
+    """The fixed training windows whose average statistics ``train.bn_eval = "recompute"``
+    uses: ``train.bn_eval_windows`` of them, drawn once from ``train.data_seed``."""
+    k = min(cfg.train.bn_eval_windows, train.num_windows)
+    rng = np.random.default_rng([cfg.train.data_seed, 7919])
+    idx = np.sort(rng.choice(train.num_windows, k, replace=False))
+    sub = train.subset(idx)
+    return [(np.where(i >= 0, idx[np.maximum(i, 0)], -1), n)
+            for i, n in eval_plan(sub, cfg.data.buckets, nodes_per_batch=4096)]
+
+
+def eval_batch_stats(comp: Compiled, state, dtrain: DeviceSplit, plan, cfg: Config):
+    """The statistics validation and the saved checkpoints use (``train.bn_eval``)."""
+    if cfg.train.bn_eval == "running":
+        return state["batch_stats"]
+    variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
+    return comp.population_stats(variables, dtrain, plan)
 
 
 def validate(comp: Compiled, variables, val: Split, dval: DeviceSplit, cfg: Config):
@@ -250,6 +375,11 @@ def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: 
     dtrain, dval = to_device(train_s, cfg.data.buckets), to_device(val_s, cfg.data.buckets)
     loss_root = seed_keys(cfg.train.seed)[1]
     alpha = jnp.asarray(cfg.train.alpha, jnp.float32)
+    recompute = cfg.train.bn_eval == "recompute" or cfg.train.also_recompute
+    stats_plan = bn_eval_plan(train_s, cfg) if recompute else None
+    also = cfg.train.also_recompute and cfg.train.bn_eval == "running"
+    best_re = min((h["val_loss_recompute"] for h in history if "val_loss_recompute" in h),
+                  default=math.inf)
     bar = Progress(cfg.train.epochs, progress)
     t_run = time.perf_counter()
     end = cfg.train.epochs if stop_after is None else min(cfg.train.epochs, start + stop_after)
@@ -260,14 +390,26 @@ def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: 
             losses = np.asarray(losses)
             t1 = time.perf_counter()
             check_finite(losses[:, 0], epoch, spe)
+            # "recompute": the running averages are replaced by the average statistics of a
+            # fixed set of training windows (training itself never reads them).
+            state["batch_stats"] = eval_batch_stats(comp, state, dtrain, stats_plan, cfg)
             variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
             val_loss = float(validate(comp, variables, val_s, dval, cfg))
             if not math.isfinite(val_loss):
                 raise TrainingDiverged(f"non-finite validation loss at epoch {epoch}; "
                                        "the checkpoints of the last good epoch are kept")
             improved = val_loss < best["val_loss"]
+            if also:
+                v_re = {"params": state["params"],
+                        "batch_stats": comp.population_stats(variables, dtrain, stats_plan)}
+                val_re = float(validate(comp, v_re, val_s, dval, cfg))
+                if val_re < best_re:
+                    best_re = val_re
+                    save_variables_npz(run.path / "best_recompute.npz", v_re)
             row = history_row(cfg, epoch, losses, val_loss, train_s.num_windows, t1 - t0,
                               time.perf_counter() - t0, improved)
+            if also:
+                row["val_loss_recompute"] = val_re
             if improved:
                 best = {"epoch": epoch, "val_loss": val_loss}
                 run.save("best", epoch, state)

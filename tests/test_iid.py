@@ -1,0 +1,149 @@
+"""The reference's batch composition at bucketed cost (``batching = "iid"``), recomputed
+BatchNorm statistics, and the U(0, 1) BatchNorm scale init."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from kagt_jax.config import Config, ModelConfig
+from kagt_jax.data import iid_plan, load_split, make_batch, train_plan
+from kagt_jax.model import TrajectoryModel, init_variables
+from kagt_jax.train import (
+    Compiled,
+    RunDir,
+    init_state,
+    make_optimizer,
+    to_device,
+    train,
+)
+
+BUCKETS = (4, 8, 12, 16, 24, 32, 48, 64)
+
+
+@pytest.fixture(scope="module")
+def hotel():
+    return load_split("hotel", "train")
+
+
+def test_iid_plan_is_the_mixed_composition_packed_by_size(hotel):
+    plan = iid_plan(hotel, 128, BUCKETS, seed=3, epoch=5, micro_nodes=256)
+    mixed = train_plan(hotel, 128, BUCKETS, 3, 5, "mixed")
+    assert len(plan) == len(mixed)
+    seen = []
+    for step, (idx, _) in zip(plan, mixed, strict=True):
+        ids = np.concatenate([c[0] for c in step.chunks])
+        real = ids[ids >= 0]
+        assert sorted(real) == sorted(idx[idx >= 0])  # the same windows as the random batch
+        assert step.n_real == len(real)
+        seen.extend(real)
+        for cidx, n_pad, w in step.chunks:
+            assert len(cidx) == max(1, 256 // n_pad)  # one shape per bucket
+            assert hotel.n[cidx[cidx >= 0]].max() <= n_pad
+            assert np.all(w[cidx < 0] == 0)
+    assert sorted(seen) == list(range(hotel.num_windows))
+
+
+def test_iid_ema_weights_are_the_sequential_update(hotel):
+    """keep * r + sum w_i s_i equals updating r window by window in the batch's order."""
+    step = iid_plan(hotel, 128, BUCKETS, 0, 0, 256)[0]
+    mixed = train_plan(hotel, 128, BUCKETS, 0, 0, "mixed")[0][0]
+    stats = {int(i): float(i % 7) for i in mixed}  # any per-window statistic
+    r = 2.0
+    for i in mixed:
+        r = 0.9 * r + 0.1 * stats[int(i)]
+    got = step.keep * 2.0 + sum(float(w) * stats[int(i)] for c in step.chunks
+                                for i, w in zip(c[0], c[2], strict=True) if i >= 0)
+    assert got == pytest.approx(r, rel=1e-6)
+
+
+@pytest.mark.parametrize("variant", ["base", "st_graph"])
+def test_iid_step_equals_the_padded_batch_step(hotel, variant):
+    cfg = Config(scene="hotel").replace(model={"variant": variant},
+                                        train={"alpha": 0.0, "batching": "iid"})
+    tx = make_optimizer(cfg, 100)
+    comp = Compiled(cfg, tx)
+    d = to_device(hotel, BUCKETS)
+    root = jax.random.PRNGKey(1)
+    step = iid_plan(hotel, 128, BUCKETS, 0, 0, 256)[0]
+    batch = train_plan(hotel, 128, BUCKETS, 0, 0, "mixed")[0][0]
+    copy = lambda t: jax.tree_util.tree_map(jnp.array, t)
+    st = init_state(cfg, 100)
+    a, ma = comp.iid_step(copy(st), d, step, jnp.float32(0), root)
+    b, mb = comp.step(copy(st), d, jnp.asarray(batch, jnp.int32), jnp.float32(0), root, 64)
+    np.testing.assert_allclose(np.asarray(ma)[:2], np.asarray(mb)[:2], rtol=1e-5)
+    for col in ("params", "batch_stats"):
+        for x, y in zip(jax.tree_util.tree_leaves(a[col]), jax.tree_util.tree_leaves(b[col]),
+                        strict=True):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=2e-6)
+
+
+def test_population_stats_are_the_average_of_per_window_stats(hotel):
+    cfg = Config(scene="hotel").replace(model={"variant": "base", "bn_scale_init": "uniform"})
+    comp = Compiled(cfg, make_optimizer(cfg, 10))
+    st = init_state(cfg, 10)
+    v = {"params": st["params"], "batch_stats": st["batch_stats"]}
+    d = to_device(hotel, BUCKETS)
+    idx = np.array([0, 5, 17, 300, 1200, -1])
+    got = comp.population_stats(v, d, [(idx[:3], 16), (idx[3:], 64)])
+    one = TrajectoryModel(cfg.model.__class__(**{**cfg.model.__dict__, "bn_momentum": 1.0}))
+    per = []
+    for i in idx[idx >= 0]:
+        b = make_batch(hotel, [i], 64)
+        _, u = one.apply(v, b.rel[:, :8], b.mask, train=True, mutable=["batch_stats"])
+        per.append(u["batch_stats"])
+    want = jax.tree_util.tree_map(lambda *x: np.mean(np.stack(x), 0), *per)
+    for x, y in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want),
+                    strict=True):
+        np.testing.assert_allclose(np.asarray(x), y, rtol=1e-5, atol=1e-7)
+
+
+def test_bn_scale_init():
+    ones = init_variables(TrajectoryModel(ModelConfig(variant="base", bn_scale_init="ones")),
+                          jax.random.PRNGKey(0))
+    uni = init_variables(TrajectoryModel(ModelConfig(variant="base", bn_scale_init="uniform")),
+                         jax.random.PRNGKey(0))
+    for name in ("tcn_bn1", "tcn_bn2", "res_bn"):
+        np.testing.assert_array_equal(ones["params"][name]["scale"], 1.0)
+        s = np.asarray(uni["params"][name]["scale"])
+        assert np.all((s >= 0) & (s < 1)) and len(set(s.tolist())) == 5
+        np.testing.assert_array_equal(uni["params"][name]["bias"], 0.0)
+
+
+SMALL = Config(scene="eth").replace(
+    model={"variant": "base", "bn_scale_init": "uniform"},
+    data={"buckets": (16, 64)},
+    train={"epochs": 2, "max_train_windows": 192, "batch_size": 64, "batching": "iid",
+           "micro_nodes": 512, "also_recompute": True, "bn_eval_windows": 64},
+)
+
+
+def test_iid_resume_equals_uninterrupted_and_logs_recomputed_val(tmp_path):
+    a = train(SMALL, tmp_path / "a", progress=False)
+    train(SMALL, tmp_path / "b", progress=False, stop_after=1)
+    b = train(SMALL, tmp_path / "b", resume=True, progress=False)
+    for x, y in zip(jax.tree_util.tree_leaves(a["state"]), jax.tree_util.tree_leaves(b["state"]),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    hist = RunDir(tmp_path / "b").read_history()
+    assert len(hist) == 2 and all(np.isfinite(h["val_loss_recompute"]) for h in hist)
+    assert (tmp_path / "b" / "best_recompute.npz").is_file()
+
+
+def test_bn_eval_recompute_validates_with_the_recomputed_stats(tmp_path):
+    cfg = SMALL.replace(train={"bn_eval": "recompute", "also_recompute": False, "epochs": 1})
+    r = train(cfg, tmp_path / "r", progress=False)
+    # The saved statistics are the average over the fixed windows, not a running average:
+    # validating with them again gives the logged validation NLL.
+    from kagt_jax.train import bn_eval_plan, load_data, validate
+
+    tr, va = load_data(cfg)
+    comp = Compiled(cfg, make_optimizer(cfg, 10))
+    st = r["state"]
+    v = {"params": st["params"], "batch_stats": st["batch_stats"]}
+    re = comp.population_stats(v, to_device(tr, cfg.data.buckets), bn_eval_plan(tr, cfg))
+    for x, y in zip(jax.tree_util.tree_leaves(re), jax.tree_util.tree_leaves(st["batch_stats"]),
+                    strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6)
+    val = float(validate(comp, v, va, to_device(va, cfg.data.buckets), cfg))
+    assert val == pytest.approx(r["history"][0]["val_loss"], abs=1e-5)

@@ -1,0 +1,118 @@
+"""Committed result folders: export a run, evaluate the folder without orbax, same numbers."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kagt_jax.checkpoint import load_run_variables
+from kagt_jax.config import Config
+from kagt_jax.results import export_run, flatten_variables, load_variables_npz
+from kagt_jax.train import train
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "bin"))
+
+SMALL = Config(scene="eth").replace(
+    model={"variant": "base"},
+    data={"buckets": (16, 64)},
+    train={"epochs": 1, "max_train_windows": 128, "batch_size": 64, "alpha": 0.0},
+)
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("res")
+    train(SMALL, tmp / "run", progress=False)
+    dest = export_run(tmp / "run", tmp / "results", samples=5, seed=3)
+    return tmp, dest
+
+
+def test_export_writes_the_small_files(exported):
+    tmp, dest = exported
+    assert dest.name == "eth-base-a0-s0"
+    for f in ("config.json", "metrics.jsonl", "best.json", "result.json", "best.npz"):
+        assert (dest / f).is_file(), f
+    assert not (dest / "ckpt").exists()
+    r = json.loads((dest / "result.json").read_text())
+    assert r["samples"] == 5 and r["seed"] == 3 and r["scene"] == "eth"
+    for k in ("ade", "fde", "joint_ade", "joint_fde", "mean_ade", "mean_fde", "var_ade"):
+        assert np.isfinite(r[k]) and r[k] > 0
+    assert (dest / "best.npz").stat().st_size < 200_000
+
+
+def test_folder_loads_the_same_variables(exported):
+    tmp, dest = exported
+    _, a = load_run_variables(tmp / "run")
+    _, b = load_run_variables(dest)
+    fa, fb = flatten_variables(a), flatten_variables(b)
+    assert fa.keys() == fb.keys()
+    for k in fa:
+        np.testing.assert_array_equal(fa[k], fb[k])
+
+
+def test_eval_of_folder_reproduces_result_json(exported, tmp_path):
+    import eval as eval_cli  # bin/eval.py
+
+    _, dest = exported
+    out = tmp_path / "e.json"
+    rc = eval_cli.main(["--run", str(dest), "--scene", "eth", "--samples", "5", "--seed", "3",
+                        "--no-baselines", "--protocol", "both", "--json", str(out)])
+    assert rc == 0
+    got = json.loads(out.read_text())["models"]["base-a0-s0"]["scenes"]["eth"]
+    want = json.loads((dest / "result.json").read_text())
+    for k in ("ade", "fde", "joint_ade", "joint_fde", "mean_ade", "mean_fde", "var_ade",
+              "var_fde"):
+        assert got[k] == pytest.approx(want[k], abs=1e-6), k
+
+
+def test_mismatched_npz_is_a_clear_error(exported, tmp_path):
+    _, dest = exported
+    _, v = load_run_variables(dest)
+    flat = flatten_variables(v)
+    flat.pop("params/lift/kernel")
+    np.savez(tmp_path / "bad.npz", **flat)
+    with pytest.raises(ValueError, match="lift/kernel"):
+        load_variables_npz(tmp_path / "bad.npz", v)
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="junk.npz"):
+        load_variables_npz(tmp_path / "junk.npz", v)
+
+
+def test_parity_report_renders_a_row_per_scene_and_a_png(tmp_path):
+    from kagt_jax.parity import parity_report
+    from kagt_jax.study import RunSpec
+
+    rng = np.random.default_rng(0)
+    specs, minima = [], []
+    for seed in (0, 1):
+        spec = RunSpec(str(REPO / "configs" / "base.toml"), "hotel", seed)
+        d = tmp_path / "results" / spec.name
+        d.mkdir(parents=True)
+        val = -1.5 - 0.1 * seed + 0.01 * rng.standard_normal(250)
+        minima.append(val.min())
+        rows = [{"epoch": e, "val_loss": float(v), "train_nll": -1.8,
+                 "val_loss_recompute": float(v) - 0.05} for e, v in enumerate(val)]
+        (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        (d / "result.json").write_text(json.dumps({"ade": 0.5 + seed, "fde": 1.0}))
+        specs.append(spec)
+    text = parity_report(specs, tmp_path / "results", tmp_path / "fig")
+    row = next(line for line in text.splitlines() if line.startswith("| hotel | 0,1 |"))
+    best = [float(x) for x in row.split("|")[3].split("/")]
+    assert best == pytest.approx(minima, abs=6e-4)
+    assert f"{np.mean(minima):.3f}" in row and "-1.917" in row  # mean and the reference run
+    assert "1.00 ± 0.71 / 1.00 ± 0.00" in row  # test ADE/FDE mean +- sd (ddof 1) over seeds
+    png = tmp_path / "fig" / "parity_hotel.png"
+    assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_export_of_an_also_recompute_run_has_both_results(tmp_path):
+    cfg = SMALL.replace(train={"also_recompute": True, "bn_eval_windows": 32})
+    train(cfg, tmp_path / "run", progress=False)
+    dest = export_run(tmp_path / "run", tmp_path / "results", samples=3, seed=0)
+    r = json.loads((dest / "result.json").read_text())
+    assert (dest / "best_recompute.npz").is_file()
+    assert r["recompute"]["samples"] == 3 and np.isfinite(r["recompute"]["ade"])
+    assert r["recompute"]["best"]["epoch"] == 0  # one epoch: the only candidate
