@@ -91,6 +91,9 @@ def provenance() -> dict:
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO_ROOT,
                                 capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "kagt_jax", "bin",
+                                "configs"], cwd=REPO_ROOT, timeout=10).returncode != 0
+        commit += "+uncommitted-changes" if commit and dirty else ""
     except (OSError, subprocess.SubprocessError):
         commit = ""
     return {"machine": f"{platform.machine()} {platform.node()}, "
