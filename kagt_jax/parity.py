@@ -18,6 +18,9 @@ from .weights import default_weights_dir
 # The paper's Base (Social-STGCNN) row of Table 1, ADE/FDE per scene (earlier weights).
 PAPER_BASE = {"eth": (0.64, 1.11), "hotel": (0.49, 0.85), "univ": (0.44, 0.79),
               "zara1": (0.34, 0.53), "zara2": (0.30, 0.48)}
+# The paper's KAGT ("Proposed") row of Table 1.
+PAPER_KAGT = {"eth": (0.60, 1.11), "hotel": (0.37, 0.58), "univ": (0.47, 0.80),
+              "zara1": (0.33, 0.52), "zara2": (0.29, 0.55)}
 TAIL = (200, 250)  # epochs whose validation NLL gives the median and spread
 
 
@@ -77,9 +80,11 @@ def parity_report(specs, results_root="results/runs", figures="docs/figures",
     if not scenes:
         return "no finished runs under " + str(results_root) + "\n"
     rel = released_test(scenes)
+    kagt = specs[0].cfg().model.variant == "st_graph"
+    paper, pname = (PAPER_KAGT, "paper KAGT") if kagt else (PAPER_BASE, "paper Base")
     lines = [
         "| scene | seeds | best val NLL per seed | mean | reference | gap | median 200-249 "
-        "(ref) | sd 200-249 per seed (ref) | test ADE/FDE ours | released | paper Base |",
+        f"(ref) | sd 200-249 per seed (ref) | test ADE/FDE ours | released | {pname} |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     re_lines = []
@@ -97,7 +102,7 @@ def parity_report(specs, results_root="results/runs", figures="docs/figures",
             f"| {r['best_val_nll']:.3f} | {np.mean(best) - r['best_val_nll']:+.3f} "
             f"| {np.mean(meds):.3f} ({rmed:.3f}) | {' / '.join(f'{x:.3f}' for x in sds)} "
             f"({rsd:.3f}) | {_pm(ade)} / {_pm(fde)} | {rel[sc][0]:.2f}/{rel[sc][1]:.2f} "
-            f"| {PAPER_BASE[sc][0]:.2f}/{PAPER_BASE[sc][1]:.2f} |")
+            f"| {paper[sc][0]:.2f}/{paper[sc][1]:.2f} |")
         if all("val_re" in x for _, x in runs):
             bre = [float(x["val_re"].min()) for _, x in runs]
             sre = [tail_stats(x["val_re"])[1] for _, x in runs]
@@ -112,7 +117,17 @@ def parity_report(specs, results_root="results/runs", figures="docs/figures",
                             f"{np.mean(bre):.3f} | {np.mean(bre) - r['best_val_nll']:+.3f} | "
                             f"{np.mean(mre):.3f} | {' / '.join(f'{x:.3f}' for x in sre)} | "
                             f"{test_re} |")
-    out = "\n".join(lines) + "\n"
+    from .results import provenance
+
+    prov = provenance()
+    head = (f"# Training parity: {specs[0].cfg().model.variant} against the reference "
+            "Social-STGCNN runs\n\nWritten by `python scripts/parity_study.py report` from "
+            "`results/runs/` (runs made on the 2-core x86_64 dev box, CPU, jax "
+            f"{prov['jax']}; see each `result.json`). \"reference\": the reference run behind "
+            "the released weights of that scene (`curves.json`); \"released\": those weights "
+            "scored by this repo, per-agent best of 20, seed 0. Best validation NLL selects "
+            "the checkpoint; test numbers are reported, never used to choose.\n\n")
+    out = head + "\n".join(lines) + "\n"
     if re_lines:
         out += ("\nThe same runs, validation NLL under BatchNorm statistics recomputed from "
                 "512 fixed training windows (`train.also_recompute`); the test column is the "
@@ -121,7 +136,8 @@ def parity_report(specs, results_root="results/runs", figures="docs/figures",
                 "| sd 200-249 per seed | test ADE/FDE |\n|---|---|---|---|---|---|---|\n"
                 + "\n".join(re_lines) + "\n")
     if plot:
-        paths = plot_curves(by_scene, ref, figures)
+        label = specs[0].cfg().model.variant if specs else "base"
+        paths = plot_curves(by_scene, ref, figures, label)
         out += "\n" + "\n".join(f"![{Path(p).stem}]({_rel(p)})" for p in paths) + "\n"
     return out
 
@@ -134,8 +150,8 @@ def _rel(p) -> str:
         return str(p)
 
 
-def plot_curves(by_scene: dict, ref: dict, figures="docs/figures") -> list[str]:
-    """One PNG per scene: our validation NLL per seed against the reference run's."""
+def plot_curves(by_scene: dict, ref: dict, figures="docs/figures", label="base") -> list[str]:
+    """One PNG per scene: our validation NLL per seed against the (Base) reference run's."""
     try:
         import matplotlib
 
@@ -154,11 +170,11 @@ def plot_curves(by_scene: dict, ref: dict, figures="docs/figures") -> list[str]:
         ax.set_ylim(lo - 0.1, 0.5)
         ax.set_xlabel("epoch")
         ax.set_ylabel("validation NLL (per window)")
-        ax.set_title(f"Base on {sc}: validation NLL, ours vs the reference run")
+        ax.set_title(f"{label} on {sc}: validation NLL, ours vs the reference Base run")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper right")
         fig.tight_layout()
-        p = Path(figures) / f"parity_{sc}.png"
+        p = Path(figures) / (f"parity_{sc}.png" if label == "base" else f"parity_{label}_{sc}.png")
         fig.savefig(p)
         plt.close(fig)
         paths.append(str(p))
