@@ -42,10 +42,6 @@ def conv(features: int, kernel, padding, fan_in: int, name: str):
                    bias_init=_torch_bias(fan_in), name=name)
 
 
-def _uniform01(key, shape, dtype=jnp.float32):
-    return jax.random.uniform(key, shape, dtype, 0.0, 1.0)
-
-
 class MaskedBatchNorm(nn.Module):
     """BatchNorm over ``x [B, T, N, C]`` (features last) that sees only real pedestrians.
 
@@ -70,7 +66,7 @@ class MaskedBatchNorm(nn.Module):
     @nn.compact
     def __call__(self, x, mask, train: bool, ema_weights=None):
         C = x.shape[-1]
-        init = nn.initializers.ones if self.scale_init == "ones" else _uniform01
+        init = nn.initializers.ones if self.scale_init == "ones" else nn.initializers.uniform(1.0)
         scale = self.param("scale", init, (C,))
         bias = self.param("bias", nn.initializers.zeros, (C,))
         ra_mean = self.variable("batch_stats", "mean", lambda: jnp.zeros((C,), jnp.float32))
