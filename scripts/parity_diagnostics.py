@@ -4,6 +4,7 @@
     python scripts/parity_diagnostics.py [results/diagnostics/*]   # table of runs vs reference
     python scripts/parity_diagnostics.py --bn-scales [RUN ...]     # BatchNorm scales
     python scripts/parity_diagnostics.py --bn-modes hotel [RUN ...]  # val NLL vs BN statistics
+    python scripts/parity_diagnostics.py --from-released hotel     # is the released solution stable?
 
 Each folder holds a run's ``config.json`` and ``metrics.jsonl``; the table gives its batching
 and BatchNorm scale init, best validation NLL, median and sd of validation NLL over epochs
@@ -116,6 +117,49 @@ def bn_modes(scene: str, runs) -> None:
         print(f"{name:<24}" + "".join(f"{x:>10.3f}" for x in row))
 
 
+def from_released(scene: str, epochs: int = 12, lr: float = 0.002) -> None:
+    """Train the released weights further with this repo's trainer (iid batches, lr 0.002)
+    and print training / validation NLL and the first BatchNorm's scales per epoch."""
+    import jax
+    import jax.numpy as jnp
+
+    from kagt_jax.config import Config
+    from kagt_jax.train import (
+        Compiled,
+        init_state,
+        load_data,
+        make_optimizer,
+        run_epoch,
+        seed_keys,
+        steps_per_epoch,
+        to_device,
+        validate,
+    )
+    from kagt_jax.weights import load_social_stgcnn
+
+    cfg = Config(scene=scene).replace(model={"variant": "base"},
+                                      train={"alpha": 0.0, "batching": "mixed", "lr": lr})
+    tr, va = load_data(cfg)
+    spe = steps_per_epoch(tr, cfg)
+    tx = make_optimizer(cfg, spe)
+    st = init_state(cfg, spe)
+    v = jax.tree_util.tree_map(jnp.asarray, load_social_stgcnn(scene))
+    st.update(params=v["params"], batch_stats=v["batch_stats"], opt_state=tx.init(v["params"]))
+    comp = Compiled(cfg, tx)
+    dtr, dva = to_device(tr, cfg.data.buckets), to_device(va, cfg.data.buckets)
+
+    def val(s):
+        return float(validate(comp, {"params": s["params"], "batch_stats": s["batch_stats"]},
+                              va, dva, cfg))
+
+    print(f"released {scene}: val {val(st):.3f}")
+    for e in range(epochs):
+        st, losses = run_epoch(comp, st, tr, dtr, cfg, e, jnp.float32(0), seed_keys(0)[1])
+        g1 = np.asarray(st["params"]["tcn_bn1"]["scale"])
+        print(f"epoch {e}: train {float(np.asarray(losses)[:, 1].mean()):.3f} val {val(st):.3f}"
+              f" tcn_bn1 scale {np.round(g1, 3)}", flush=True)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("folders", nargs="*")
@@ -124,7 +168,12 @@ def main(argv=None) -> int:
                    help="validation NLL of the released weights and the given runs under "
                         "running, averaged (two sets of 300 training windows), pooled and "
                         "per-window BatchNorm statistics")
+    p.add_argument("--from-released", metavar="SCENE", default=None,
+                   help="train the released weights 12 more epochs at lr 0.002 (mixed batches)")
     a = p.parse_args(argv)
+    if a.from_released:
+        from_released(a.from_released)
+        return 0
     if a.bn_modes:
         bn_modes(a.bn_modes, a.folders)
         return 0
