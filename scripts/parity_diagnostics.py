@@ -4,7 +4,7 @@
     python scripts/parity_diagnostics.py [results/diagnostics/*]   # table of runs vs reference
     python scripts/parity_diagnostics.py --bn-scales [RUN ...]     # BatchNorm scales
     python scripts/parity_diagnostics.py --bn-modes hotel [RUN ...]  # val NLL vs BN statistics
-    python scripts/parity_diagnostics.py --from-released hotel     # is the released solution stable?
+    python scripts/parity_diagnostics.py --from-released hotel     # released weights: stable?
 
 Each folder holds a run's ``config.json`` and ``metrics.jsonl``; the table gives its batching
 and BatchNorm scale init, best validation NLL, median and sd of validation NLL over epochs
