@@ -2,11 +2,14 @@
 """Training throughput on one scene: windows/s, epoch-with-validation time and FLOP/s.
 
     python bench/train_speed.py [--scene hotel] [--variants base,st_graph] [--epochs 3]
-                                [--sweep 4x3] [--batching bucketed]
+                                [--sweep 4x3] [--sweep-mode processes|vmap] [--batching iid]
+                                [--json PATH]
 
 Compilation is excluded (a first epoch warms every shape up). FLOPs come from XLA's cost
 analysis of each compiled step, summed over the steps of an epoch. ``--sweep AxS`` also times
-an A-alpha x S-seed vmapped sweep against one member trained alone (same code path). The
+an A-alpha x S-seed sweep against one member trained alone: ``processes`` (the default on
+the CPU, ``bin/sweep.py``: per-epoch wall = the members' median epochs summed over the
+workers) or ``vmap`` (one program, this process). The
 reference trains ~540 windows/s and takes ~9.25 s per hotel epoch with validation on the
 2-core dev machine (READING section 2).
 """
@@ -14,6 +17,7 @@ reference trains ~540 windows/s and takes ~9.25 s per hotel epoch with validatio
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import sys
 import time
@@ -27,6 +31,7 @@ import numpy as np  # noqa: E402
 
 from kagt_jax.config import Config  # noqa: E402
 from kagt_jax.data import train_plan  # noqa: E402
+from kagt_jax.runtime import available_cores  # noqa: E402
 from kagt_jax.sweep import stack_members  # noqa: E402
 from kagt_jax.train import (  # noqa: E402
     Compiled,
@@ -90,38 +95,85 @@ def time_training(cfg, members=None, epochs=3):
     return float(np.median(tt)), float(np.median(tv)), train_s.num_windows, fl
 
 
+def sweep_processes(cfg, members, epochs, workers, root):
+    """Per-epoch wall of a process sweep: each member's median epoch (with validation, as
+    logged by its worker, start-up and compilation excluded) summed, over the workers."""
+    import shutil
+
+    from kagt_jax.study import RunSpec, run_queue
+
+    shutil.rmtree(root, ignore_errors=True)
+    c = cfg.replace(train={"epochs": epochs + 1})
+    specs = [RunSpec(c.replace(train={"alpha": al, "seed": sd})) for al, sd in members]
+    t0 = time.perf_counter()
+    st = run_queue(specs, root, None, workers, log=lambda m: None, table_every_s=None)
+    wall = time.perf_counter() - t0
+    if any(v != "done" for v in st.values()):
+        raise RuntimeError(f"sweep members failed: {st}")
+    per = []
+    for sp in specs:
+        rows = [json.loads(x) for x in (Path(root) / sp.name / "metrics.jsonl").read_text()
+                .splitlines()]
+        per.append(float(np.median([r["epoch_s"] for r in rows[1:]])))  # epoch 0 compiles
+    return sum(per) / workers, per, wall
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--scene", default="hotel")
     p.add_argument("--variants", default="base,st_graph")
     p.add_argument("--epochs", type=int, default=3)
-    p.add_argument("--batching", default="bucketed")
+    p.add_argument("--batching", default=None, help="default: the config's (iid)")
     p.add_argument("--sweep", default="4x3", help="AxS members, or 'none'")
+    p.add_argument("--sweep-mode", default="processes", choices=["processes", "vmap"])
+    p.add_argument("--workers", type=int, default=None, help="process sweep (default: cores)")
+    p.add_argument("--json", default=None, metavar="PATH", help="also write the numbers here")
     a = p.parse_args()
-    print(f"machine: {platform.machine()}, {jax.devices()[0].platform} x{len(jax.devices())}, "
-          f"jax {jax.__version__}; scene {a.scene}; batching {a.batching}; median of "
-          f"{a.epochs} epochs after compile")
+    base = Config(scene=a.scene)
+    batching = a.batching or base.train.batching
+    out = {"machine": f"{platform.machine()}, {jax.devices()[0].platform} "
+                      f"x{len(jax.devices())}, {available_cores()} core(s)",
+           "jax": jax.__version__, "scene": a.scene, "batching": batching,
+           "epochs_timed": a.epochs, "solo": {}}
+    print(f"machine: {out['machine']}, jax {jax.__version__}; scene {a.scene}; batching "
+          f"{batching}; median of {a.epochs} epochs after compile")
     head = (f"{'variant':<10}{'windows/s':>11}{'train s/ep':>12}{'val s/ep':>10}"
             f"{'epoch+val s':>13}{'GFLOP/ep':>10}{'GFLOP/s':>9}{'vs ref 9.25s':>14}")
     print(head)
     print("-" * len(head))
     for v in a.variants.split(","):
-        cfg = Config(scene=a.scene).replace(model={"variant": v}, train={"batching": a.batching})
+        cfg = base.replace(model={"variant": v}, train={"batching": batching})
+        if v == "base":
+            cfg = cfg.replace(train={"alpha": 0.0})  # the Base trains on the NLL alone
         tt, tv, w, fl = time_training(cfg, epochs=a.epochs)
+        out["solo"][v] = {"epoch_val_s": tt + tv, "train_s": tt, "val_s": tv,
+                          "windows_per_s": w / tt}
         print(f"{v:<10}{w / tt:>11.0f}{tt:>12.3f}{tv:>10.3f}{tt + tv:>13.3f}{fl / 1e9:>10.2f}"
               f"{fl / 1e9 / tt:>9.2f}{9.25 / (tt + tv):>13.1f}x")
-    print("reference: 540 windows/s, 9.25 s per hotel epoch with validation; goal <= 0.45 s")
+    print("reference: 540 windows/s, 9.25 s per hotel epoch with validation")
     if a.sweep != "none":
         na, ns = (int(x) for x in a.sweep.split("x"))
-        alphas = [0.1 * (i + 1) for i in range(na)]
+        alphas = [round(0.1 * (i + 1), 3) for i in range(na)]
         members = [(al, s) for al in alphas for s in range(ns)]
         v = a.variants.split(",")[-1]
-        cfg = Config(scene=a.scene).replace(model={"variant": v}, train={"batching": a.batching})
+        cfg = base.replace(model={"variant": v}, train={"batching": batching})
         t1, v1, w, _ = time_training(cfg, epochs=a.epochs)
-        tm, vm, _, _ = time_training(cfg, members=members, epochs=a.epochs)
-        print(f"sweep {na}x{ns} = {len(members)} members ({v}): {tm + vm:.3f} s/epoch vs one "
-              f"member {t1 + v1:.3f} s/epoch -> {(tm + vm) / (t1 + v1):.2f}x one member's wall "
-              f"time (goal <= 3x); {len(members) * w / tm:.0f} member-windows/s")
+        solo = t1 + v1
+        if a.sweep_mode == "vmap":
+            tm, vm, _, _ = time_training(cfg, members=members, epochs=a.epochs)
+            ep, per = tm + vm, None
+        else:
+            workers = a.workers or available_cores()
+            ep, per, wall = sweep_processes(cfg, members, a.epochs, workers,
+                                            "runs/bench-sweep")
+        out["sweep"] = {"members": len(members), "variant": v, "mode": a.sweep_mode,
+                        "epoch_s": ep, "solo_epoch_s": solo, "ratio": ep / solo,
+                        "member_epoch_s": per}
+        print(f"sweep {na}x{ns} = {len(members)} members ({v}, {a.sweep_mode}): {ep:.3f} s "
+              f"per epoch vs one member solo {solo:.3f} s -> {ep / solo:.2f}x (goal <= 5x)")
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(out, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -35,11 +35,16 @@ def parse_args(argv=None):
     p.add_argument("--no-baselines", action="store_true", help="omit the linear and cv rows")
     p.add_argument("--data-root", default=None)
     p.add_argument("--json", default=None, metavar="PATH", help="also write the results here")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   help="do not use the persistent compilation cache (kagt_jax.runtime)")
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from kagt_jax.runtime import configure
+
+    configure(cache=not args.no_compile_cache)
     from kagt_jax.config import SCENES, ModelConfig
     from kagt_jax.data import DataError
     from kagt_jax.evaluate import evaluate, format_tables

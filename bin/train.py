@@ -5,6 +5,7 @@
     python bin/train.py --scene eth --model s_graph --alpha 0.1 --epochs 50 --seed 1
     python bin/train.py --config configs/ablation_t_graph.toml --scene zara1
     python bin/train.py --scene hotel --resume          # continue an interrupted run
+    python bin/train.py --config runs/x/config.json     # a run's own config.json
 
 Writes ``--workdir`` (default ``runs/<scene>-<model>-a<alpha>-s<seed>``): config.json,
 metrics.jsonl (one line per epoch), best.json and orbax checkpoints (latest and best by
@@ -35,11 +36,23 @@ def parse_args(argv=None):
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
     p.add_argument("--data-root", default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--devices", type=int, default=None,
+                   help="split each update's micro-batches over this many CPU devices (cores); "
+                        "default 1 (docs/decisions.md, Throughput)")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   help="do not use the persistent compilation cache (kagt_jax.runtime)")
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
     a = parse_args(argv)
+    from kagt_jax.runtime import configure
+
+    if a.devices is not None and a.devices < 1:
+        print(f"error: --devices must be >= 1 (got {a.devices})", file=sys.stderr)
+        return 2
+    configure(devices=a.devices if a.devices and a.devices > 1 else None,
+              cache=not a.no_compile_cache)
     from kagt_jax.config import load_config
     from kagt_jax.data import DataError
     from kagt_jax.train import TrainingDiverged, default_workdir, train
@@ -64,7 +77,8 @@ def main(argv=None) -> int:
     print(f"training {cfg.model.variant} on {cfg.scene} (alpha {cfg.train.alpha:g}, seed "
           f"{cfg.train.seed}, {cfg.train.epochs} epochs) -> {workdir}", file=sys.stderr)
     try:
-        r = train(cfg, workdir, resume=a.resume, data_root=a.data_root, progress=not a.quiet)
+        r = train(cfg, workdir, resume=a.resume, data_root=a.data_root, progress=not a.quiet,
+                  devices=a.devices)
     except (DataError, FileExistsError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

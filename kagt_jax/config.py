@@ -8,6 +8,7 @@ settings). Unknown keys are an error that names the file and the key.
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import tomllib
 from dataclasses import dataclass, field
@@ -28,6 +29,9 @@ class DataConfig:
     min_peds: int = 2
     # Pedestrian-count buckets: a window with N pedestrians is padded to the smallest bucket >= N.
     buckets: tuple[int, ...] = (4, 8, 12, 16, 24, 32, 48, 64)
+    # Test-time buckets (kagt_jax.evaluate): fewer shapes, less compilation; the numbers do
+    # not depend on them (the samples are drawn per pedestrian).
+    eval_buckets: tuple[int, ...] = (8, 16, 32, 64)
     cache_dir: str | None = None  # None: $KAGT_CACHE_DIR, else ~/.cache/kagt-jax
 
 
@@ -131,12 +135,21 @@ def config_from_dict(d: dict, where: str = "<dict>") -> Config:
 
 
 def load_config(path: str | os.PathLike | None = None) -> Config:
-    """Load a TOML config (``None``: the defaults, which are the paper's settings)."""
+    """Load a TOML config (``None``: the defaults, which are the paper's settings); a
+    ``.json`` file is read as a run's ``config.json``."""
     if path is None:
         return Config()
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"config file not found: {path}")
+    if path.suffix == ".json":
+        try:
+            table = json.loads(path.read_text())
+        except (ValueError, UnicodeDecodeError) as e:
+            raise ValueError(f"{path}: invalid JSON: {e}") from e
+        if not isinstance(table, dict):
+            raise ValueError(f"{path}: a config must be a JSON object")
+        return config_from_dict(table, str(path))
     with open(path, "rb") as f:
         try:
             table = tomllib.load(f)
@@ -169,5 +182,7 @@ def validate(cfg: Config) -> None:
         raise ValueError("train.micro_nodes and train.bn_eval_windows must be >= 1")
     if t.batching == "iid" and m.bn_stats != "window":
         raise ValueError("train.batching = 'iid' needs model.bn_stats = 'window'")
-    if list(cfg.data.buckets) != sorted(set(cfg.data.buckets)):
-        raise ValueError("data.buckets must be strictly increasing")
+    for name in ("buckets", "eval_buckets"):
+        v = list(getattr(cfg.data, name))
+        if not v or v != sorted(set(v)) or v[0] < 1:
+            raise ValueError(f"data.{name} must be positive and strictly increasing (got {v})")

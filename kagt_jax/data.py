@@ -368,18 +368,23 @@ def make_batch(split: Split, idx: np.ndarray, n_pad: int) -> Batch:
     )
 
 
-def eval_plan(split: Split, buckets: tuple[int, ...], nodes_per_batch: int = 2048):
+def eval_plan(split: Split, buckets: tuple[int, ...], nodes_per_batch: int = 2048,
+              cap: bool = True):
     """Batches for evaluation: windows grouped by bucket, a fixed batch size per bucket.
 
     Returns a list of ``(idx [B_b], n_pad)``; ``idx`` is padded with ``-1``. Every window
-    appears exactly once. Shapes: one per bucket used.
+    appears exactly once. Shapes: one per bucket used. ``cap``: a bucket with few windows
+    gets a smaller batch (the next power of two), which saves filler work but makes the
+    shapes depend on the split; ``cap=False`` keeps ``nodes_per_batch // b`` everywhere, so
+    every split shares the same few compiled shapes.
     """
     plan = []
     sizes = bucket_sizes(split.n, buckets)
     for b in sorted(set(sizes.tolist())):
         members = np.flatnonzero(sizes == b)
         bs = max(1, nodes_per_batch // b)
-        bs = min(bs, 1 << int(np.ceil(np.log2(max(len(members), 1)))))  # no giant filler
+        if cap:  # no giant filler
+            bs = min(bs, 1 << int(np.ceil(np.log2(max(len(members), 1)))))
         for i in range(0, len(members), bs):
             chunk = members[i : i + bs]
             plan.append((np.pad(chunk, (0, bs - len(chunk)), constant_values=-1), int(b)))

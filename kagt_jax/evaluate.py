@@ -26,11 +26,11 @@ def _model_step(model_cfg: ModelConfig, samples: int, obs_len: int):
     model = TrajectoryModel(model_cfg)
 
     @jax.jit
-    def step(variables, pos, rel, mask, key):
+    def step(variables, pos, rel, mask, key, ids):
         out = model.apply(variables, rel[:, :obs_len], mask, train=False)
         last = pos[:, obs_len - 1]
         gt = pos[:, obs_len:]
-        errs = pedestrian_errors(sample_trajectories(key, out, last, samples), gt, mask)
+        errs = pedestrian_errors(sample_trajectories(key, out, last, samples, ids), gt, mask)
         e1 = pedestrian_errors(mean_trajectory(out, last)[None], gt, mask)
         errs["mean_ade"], errs["mean_fde"] = e1["ade"], e1["fde"]
         return errs
@@ -54,9 +54,13 @@ def _baseline_step(name: str, obs_len: int):
 
 
 def evaluate_split(source, split: Split, samples: int = 20, key=None, data_cfg=None,
-                   nodes_per_batch: int = 4096, scene: str | None = None) -> dict:
+                   nodes_per_batch: int = 1024, scene: str | None = None) -> dict:
     """Per-pedestrian arrays (``ade, fde, sq, fde_sq, mean_ade, mean_fde``) and per-window
-    ``joint_ade, joint_fde`` for one split, as concatenated numpy arrays."""
+    ``joint_ade, joint_fde`` for one split, as concatenated numpy arrays.
+
+    Batches use ``data_cfg.eval_buckets`` (few shapes: little compilation) at a fixed batch
+    size per bucket; the samples are drawn per pedestrian (``sampling.pedestrian_noise``),
+    so the numbers do not depend on the batching."""
     data_cfg = data_cfg or DataConfig()
     obs_len = data_cfg.obs_len
     acc: dict = {}
@@ -66,12 +70,13 @@ def evaluate_split(source, split: Split, samples: int = 20, key=None, data_cfg=N
     else:
         model_cfg, variables = source(scene) if callable(source) else source
         step = _model_step(model_cfg, samples, obs_len)
-        call = lambda b, k: step(variables, b.pos, b.rel, b.mask, k)
+        call = lambda b, ids: step(variables, b.pos, b.rel, b.mask, key, ids)
     key = jax.random.PRNGKey(0) if key is None else key
     outs = []
-    for i, (idx, n_pad) in enumerate(eval_plan(split, data_cfg.buckets, nodes_per_batch)):
+    plan = eval_plan(split, data_cfg.eval_buckets, nodes_per_batch, cap=False)
+    for idx, n_pad in plan:
         b = make_batch(split, idx, n_pad)
-        outs.append((call(b, jax.random.fold_in(key, i)), b.mask))
+        outs.append((call(b, np.maximum(idx, 0).astype(np.int32)), b.mask))
     for o, m in outs:  # fetch after dispatching everything
         gather_real(jax.device_get(o), m, acc)
     return {k: np.concatenate(v).astype(np.float64) for k, v in acc.items()}

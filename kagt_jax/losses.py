@@ -46,6 +46,25 @@ def nll_loss(out, target, mask):
     return jnp.sum(nll_per_window(out, target, mask)) / jnp.maximum(jnp.sum(wm), 1.0)
 
 
+def multiscale_kernel(d2, b0, scales=(-2, -1, 0, 1, 2)):
+    """``sum_k exp(-d2 / (b0 * 2^k))`` over consecutive integer ``scales``.
+
+    One ``exp`` for the widest scale, the narrower ones by repeated squaring
+    (``exp(-d2 / (b0 2^(k-1))) = exp(-d2 / (b0 2^k))^2``): the same kernel to float32
+    rounding (relative 2e-6 at the narrowest scale) at a fifth of the transcendental work,
+    which on the CPU was most of the MMD's cost (docs/decisions.md, "Throughput").
+    """
+    s = sorted(scales)
+    if s != list(range(s[0], s[-1] + 1)):
+        return sum(jnp.exp(-d2 / (b0 * 2.0**k)) for k in scales)
+    e = jnp.exp(-d2 / (b0 * 2.0 ** s[-1]))
+    total = e
+    for _ in s[:-1]:
+        e = e * e
+        total = total + e
+    return total
+
+
 def mmd2(x, y, w, scales=(-2, -1, 0, 1, 2)):
     """Biased MMD^2 between weighted sets ``x, y [M, D]`` (weights ``w [M]``, shared).
 
@@ -59,7 +78,7 @@ def mmd2(x, y, w, scales=(-2, -1, 0, 1, 2)):
     ww = wz[:, None] * wz[None, :]
     b0 = jax.lax.stop_gradient(jnp.sum(d2 * ww) / jnp.maximum(jnp.sum(ww), 1e-12))
     b0 = jnp.maximum(b0, 1e-6)
-    k = sum(jnp.exp(-d2 / (b0 * 2.0**s)) for s in scales)
+    k = multiscale_kernel(d2, b0, scales)
     m = x.shape[0]
     wn = w / jnp.maximum(jnp.sum(w), 1e-12)
     kxx, kyy, kxy = k[:m, :m], k[m:, m:], k[:m, m:]

@@ -106,8 +106,8 @@ def test_result(cfg: Config, variables: dict, samples: int = 20, seed: int = 0,
     """The run's test numbers on its own scene (see the module docstring)."""
     from .evaluate import evaluate
 
-    # Evaluation batches as bin/eval.py makes them (the default buckets), so that the same K
-    # and seed draw the same samples there.
+    # Evaluation as bin/eval.py does it (the default data config), so that the same K and
+    # seed give the same numbers there.
     data_cfg = dataclasses.replace(DataConfig(), obs_len=cfg.data.obs_len,
                                    pred_len=cfg.data.pred_len, min_peds=cfg.data.min_peds)
     src = {"run": lambda scene: (cfg.model, variables) if scene == cfg.scene else None}
@@ -117,6 +117,18 @@ def test_result(cfg: Config, variables: dict, samples: int = 20, seed: int = 0,
     out = {k: float(s[k]) for k in RESULT_KEYS}
     out.update({"scene": cfg.scene, "samples": samples, "seed": seed, "split": "test"})
     return out
+
+
+def reevaluate(folder, samples: int = 20, seed: int = 0, data_root=None) -> Path:
+    """Rewrite a results folder's ``result.json`` from its own ``best.npz`` (after a change
+    to evaluation); the tag (a name suffix) is kept."""
+    from .checkpoint import RunDir
+
+    folder = Path(folder).resolve()
+    cfg = RunDir(folder).read_config()
+    base = run_folder_name(cfg)
+    tag = folder.name[len(base) + 1:] if folder.name.startswith(base + "-") else None
+    return export_run(folder, folder.parent, tag, samples, seed, data_root)
 
 
 def export_run(run_dir, out_root="results/runs", tag: str | None = None, samples: int = 20,
@@ -129,15 +141,17 @@ def export_run(run_dir, out_root="results/runs", tag: str | None = None, samples
     cfg, variables = load_run_variables(run.path)
     dest = Path(out_root) / run_folder_name(cfg, tag)
     dest.mkdir(parents=True, exist_ok=True)
-    for f in ("config.json", "metrics.jsonl", "best.json"):
-        shutil.copyfile(run.path / f, dest / f)
-    save_variables_npz(dest / "best.npz", variables)
+    if dest.resolve() != run.path:  # else: re-evaluating a results folder in place
+        for f in ("config.json", "metrics.jsonl", "best.json"):
+            shutil.copyfile(run.path / f, dest / f)
+        save_variables_npz(dest / "best.npz", variables)
     result = test_result(cfg, variables, samples, seed, data_root)
     result.update(provenance())
     result["best"] = run.read_best()
     re = run.path / "best_recompute.npz"
     if re.is_file():  # train.also_recompute: the checkpoint that criterion selects
-        shutil.copyfile(re, dest / "best_recompute.npz")
+        if dest.resolve() != run.path:
+            shutil.copyfile(re, dest / "best_recompute.npz")
         v_re = load_variables_npz(re, variables)
         hist = [json.loads(x) for x in (run.path / "metrics.jsonl").read_text().splitlines()
                 if x.strip()]

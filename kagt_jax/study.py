@@ -1,15 +1,27 @@
-"""Multi-run studies: a resumable queue of training runs, N at a time, each pinned to a core.
+"""The run queue: many training runs, N at a time, each its own process pinned to a core.
 
-A run is ``RunSpec(config_path, scene, seed, tag)``. ``run_queue`` trains every spec whose
-results folder (``results/runs/<name>/result.json``, see ``kagt_jax.results``) does not exist
-yet, ``workers`` at a time, each as its own ``bin/train.py`` process pinned to one core
-(``taskset``) with its run folder under ``runs_root``; an interrupted run continues from its
-latest checkpoint (``--resume``). A finished run is exported to ``results_root`` right away,
-so a study survives the machine and continues where it stopped.
+A run is a ``RunSpec``: a config (a ``configs/*.toml`` path or a ``Config``) with the scene,
+seed and, optionally, alpha replaced. ``run_queue(specs, runs_root, results_root, workers)``
+trains every spec that is not finished yet, ``workers`` at a time (default: the cores this
+process may use), each as a ``bin/train.py`` process pinned to one core (``taskset``) with
+its run folder ``<runs_root>/<name>`` and log ``<runs_root>/<name>.log``:
+
+- finished runs are skipped: with ``results_root``, a run is finished when
+  ``<results_root>/<name>/result.json`` exists (the committed results, ``kagt_jax.results``;
+  a run is exported there as soon as it ends); without, when its run folder holds all epochs;
+- an interrupted run continues from its latest checkpoint (``--resume``);
+- a failed run is recorded in ``<runs_root>/<name>.failed`` (its error line) and does not
+  stop the others; it is retried by the next ``run_queue`` call.
+
+``status(specs, ...)`` reads the same state from disk, so another process can show it
+(``status_table``): done, running (epoch k of n), partial (interrupted), failed (with the
+error), queued. On one CPU core a solo run is faster than a vmapped group of members
+(docs/decisions.md, "Throughput"), so each worker trains one run at a time.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -18,43 +30,106 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .config import REPO_ROOT, load_config
+from .config import REPO_ROOT, Config, load_config
 from .results import export_run, run_folder_name
+from .runtime import available_cores
 
 
 @dataclass(frozen=True)
 class RunSpec:
-    config: str  # a configs/*.toml path
-    scene: str
-    seed: int
+    config: str | Config  # a configs/*.toml (or run config.json) path, or a Config
+    scene: str | None = None
+    seed: int | None = None
     tag: str | None = None
+    alpha: float | None = None
 
-    def cfg(self):
-        c = load_config(self.config)
-        return c.replace(scene=self.scene, train={"seed": self.seed})
+    def cfg(self) -> Config:
+        c = self.config if isinstance(self.config, Config) else load_config(self.config)
+        train = {k: v for k, v in (("seed", self.seed), ("alpha", self.alpha)) if v is not None}
+        return c.replace(**({"scene": self.scene} if self.scene else {}), train=train)
 
     @property
     def name(self) -> str:
         return run_folder_name(self.cfg(), self.tag)
 
 
-def status(specs, runs_root, results_root) -> dict[str, str]:
-    """``{name: "done" | "partial (epoch k)" | "queued"}``."""
+def _epochs_done(workdir: Path) -> int:
+    p = workdir / "metrics.jsonl"
+    if not p.is_file():
+        return 0
+    return sum(1 for line in p.read_text().splitlines() if line.strip())
+
+
+def run_finished(workdir: Path, cfg: Config) -> bool:
+    """A run folder that holds every epoch of its schedule and a best checkpoint."""
+    return (_epochs_done(workdir) >= cfg.train.epochs and (workdir / "best.json").is_file()
+            and (workdir / "ckpt" / "best").is_dir())
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except (OSError, ValueError):
+        return False
+    return True
+
+
+def status(specs, runs_root, results_root=None) -> dict[str, str]:
+    """``{name: "done" | "running (epoch k/n)" | "partial (epoch k/n)" | "failed: ..." |
+    "queued"}`` from what is on disk."""
+    runs_root = Path(runs_root)
     out = {}
     for s in specs:
-        if (Path(results_root) / s.name / "result.json").is_file():
-            out[s.name] = "done"
-        elif (Path(runs_root) / s.name / "metrics.jsonl").is_file():
-            n = sum(1 for _ in open(Path(runs_root) / s.name / "metrics.jsonl"))
-            out[s.name] = f"partial (epoch {n})"
+        name, cfg = s.name, s.cfg()
+        wd = runs_root / name
+        n = cfg.train.epochs
+        done = (Path(results_root) / name / "result.json").is_file() if results_root else \
+            run_finished(wd, cfg)
+        pidf = runs_root / f"{name}.pid"
+        failf = runs_root / f"{name}.failed"
+        if done:
+            out[name] = "done"
+        elif pidf.is_file() and _alive(int(pidf.read_text().strip() or 0)):
+            out[name] = f"running (epoch {_epochs_done(wd)}/{n})"
+        elif failf.is_file():
+            out[name] = f"failed: {failf.read_text().strip()}"
+        elif _epochs_done(wd):
+            out[name] = f"partial (epoch {_epochs_done(wd)}/{n})"
         else:
-            out[s.name] = "queued"
+            out[name] = "queued"
     return out
 
 
-def _command(spec: RunSpec, workdir: Path, core: int | None) -> list[str]:
-    cmd = [sys.executable, str(REPO_ROOT / "bin" / "train.py"), "--config", spec.config,
-           "--scene", spec.scene, "--seed", str(spec.seed), "--workdir", str(workdir), "--quiet"]
+def status_table(st: dict[str, str], best: dict[str, float] | None = None) -> str:
+    """A plain-text table of ``status`` (and best validation NLL where known)."""
+    w = max([len(k) for k in st] + [4])
+    lines = [f"{'run':<{w}}  {'best val':>9}  status", "-" * (w + 30)]
+    for k, v in st.items():
+        b = (best or {}).get(k)
+        lines.append(f"{k:<{w}}  {'' if b is None else f'{b:9.4f}':>9}  {v}")
+    counts: dict[str, int] = {}
+    for v in st.values():
+        key = v.split(" ")[0].rstrip(":")
+        counts[key] = counts.get(key, 0) + 1
+    lines.append(", ".join(f"{c} {k}" for k, c in sorted(counts.items())))
+    return "\n".join(lines)
+
+
+def best_vals(specs, runs_root) -> dict[str, float]:
+    out = {}
+    for s in specs:
+        p = Path(runs_root) / s.name / "best.json"
+        if p.is_file():
+            try:
+                out[s.name] = float(json.loads(p.read_text())["val_loss"])
+            except (ValueError, KeyError):
+                pass
+    return out
+
+
+def _command(spec: RunSpec, workdir: Path, spec_file: Path, core: int | None) -> list[str]:
+    cmd = [sys.executable, str(REPO_ROOT / "bin" / "train.py"), "--config", str(spec_file),
+           "--workdir", str(workdir), "--quiet"]
     if (workdir / "ckpt" / "latest").is_dir():
         cmd.append("--resume")
     elif workdir.exists():
@@ -64,39 +139,69 @@ def _command(spec: RunSpec, workdir: Path, core: int | None) -> list[str]:
     return cmd
 
 
+def _last_error(log: Path) -> str:
+    try:
+        lines = [x for x in log.read_text(errors="replace").splitlines() if x.strip()]
+    except OSError:
+        return "no log"
+    errs = [x for x in lines if x.startswith("error:") or "Error" in x]
+    return (errs or lines or ["(empty log)"])[-1][:200]
+
+
 def run_queue(specs, runs_root="runs/study", results_root="results/runs", workers=None,
-              log=print, samples: int = 20, seed: int = 0) -> dict[str, str]:
-    """Train and export every spec not yet in ``results_root``; returns the final status."""
-    workers = workers or os.cpu_count() or 1
-    runs_root, results_root = Path(runs_root), Path(results_root)
-    todo = [s for s in specs if not (results_root / s.name / "result.json").is_file()]
+              log=print, samples: int = 20, seed: int = 0, poll_s: float = 2.0,
+              table_every_s: float | None = 300.0) -> dict[str, str]:
+    """Train (and, with ``results_root``, export) every spec not finished yet; returns the
+    final ``status``. ``table_every_s``: log the status table that often (None: never)."""
+    workers = max(1, workers or available_cores())
+    runs_root = Path(runs_root)
+    runs_root.mkdir(parents=True, exist_ok=True)
+    before = status(specs, runs_root, results_root)
+    todo = [s for s in specs if before[s.name] != "done"]
+    names = [s.name for s in specs]
+    if len(set(names)) != len(names):
+        raise ValueError("two specs give the same run name; give them different tags")
     log(f"{len(specs) - len(todo)} of {len(specs)} runs already done; {len(todo)} to run "
         f"with {workers} worker(s)")
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     free = list(range(workers))
     running: dict = {}
-    failed: dict[str, str] = {}
+    last_table = time.time()
     while todo or running:
         while todo and free:
             spec = todo.pop(0)
-            core = free.pop(0)
+            slot = free.pop(0)
             wd = runs_root / spec.name
-            wd.parent.mkdir(parents=True, exist_ok=True)
+            spec_file = runs_root / ".specs" / f"{spec.name}.json"
+            spec_file.parent.mkdir(parents=True, exist_ok=True)
+            spec_file.write_text(json.dumps(spec.cfg().to_dict(), indent=2))
+            (runs_root / f"{spec.name}.failed").unlink(missing_ok=True)
             logf = open(runs_root / f"{spec.name}.log", "a")
-            p = subprocess.Popen(_command(spec, wd, core if workers > 1 else None),
-                                 stdout=logf, stderr=subprocess.STDOUT, cwd=REPO_ROOT)
-            running[p] = (spec, core, logf, time.time())
-            log(f"start {spec.name} on core {core}")
-        time.sleep(5)
+            core = cores[slot % len(cores)] if workers > 1 and cores else None
+            p = subprocess.Popen(_command(spec, wd, spec_file, core), stdout=logf,
+                                 stderr=subprocess.STDOUT, cwd=REPO_ROOT)
+            (runs_root / f"{spec.name}.pid").write_text(str(p.pid))
+            running[p] = (spec, slot, logf, time.time())
+            log(f"start {spec.name}" + (f" on core {core}" if core is not None else ""))
+        time.sleep(poll_s)
         for p in [p for p in running if p.poll() is not None]:
-            spec, core, logf, t0 = running.pop(p)
+            spec, slot, logf, t0 = running.pop(p)
             logf.close()
-            free.append(core)
+            free.append(slot)
+            (runs_root / f"{spec.name}.pid").unlink(missing_ok=True)
             if p.returncode != 0:
-                failed[spec.name] = f"exit {p.returncode} (see {runs_root}/{spec.name}.log)"
-                log(f"FAILED {spec.name}: {failed[spec.name]}")
+                err = (f"exit {p.returncode}: {_last_error(runs_root / f'{spec.name}.log')} "
+                       f"(log: {runs_root / spec.name}.log)")
+                (runs_root / f"{spec.name}.failed").write_text(err + "\n")
+                log(f"FAILED {spec.name}: {err}")
                 continue
-            dest = export_run(runs_root / spec.name, results_root, spec.tag, samples, seed)
-            log(f"done {spec.name} in {time.time() - t0:.0f} s -> {dest}")
-    st = status(specs, runs_root, results_root)
-    st.update({k: f"failed: {v}" for k, v in failed.items()})
-    return st
+            msg = f"done {spec.name} in {time.time() - t0:.0f} s"
+            if results_root:
+                dest = export_run(runs_root / spec.name, results_root, spec.tag, samples, seed)
+                msg += f" -> {dest}"
+            log(msg)
+        if table_every_s is not None and time.time() - last_table >= table_every_s:
+            last_table = time.time()
+            log(status_table(status(specs, runs_root, results_root),
+                             best_vals(specs, runs_root)))
+    return status(specs, runs_root, results_root)

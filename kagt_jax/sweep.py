@@ -1,12 +1,18 @@
-"""Vmapped sweeps: every (alpha, seed) member trained in one jitted program over the same batches.
+"""Alpha x seed sweeps: on every core (one solo run per worker process) or vmapped on a device.
 
     from kagt_jax.config import load_config
-    from kagt_jax.sweep import train_sweep, write_runs
-    res = train_sweep(load_config("configs/kagt.toml"), alphas=[0.1, 0.3, 0.5], seeds=[0, 1])
-    write_runs(res, "runs/sweep-hotel")     # one run folder per member, for bin/eval.py --run
+    from kagt_jax.sweep import train_sweep
+    res = train_sweep(load_config("configs/kagt.toml"), alphas=[0.1, 0.3, 0.5], seeds=[0, 1],
+                      root="runs/sweep-hotel")   # one run folder per member (bin/eval.py --run)
 
 A member uses the config with ``train.alpha`` and ``train.seed`` replaced; the shuffle
 (``train.data_seed``) is shared, so each member equals the same config trained alone.
+``mode``: ``"processes"`` runs the members through the run queue (``kagt_jax.study``),
+``workers`` at a time, each pinned to a core, resumable (finished members are skipped,
+interrupted ones continue from their checkpoint); ``"vmap"`` trains all members in one
+jitted program on one device; ``"auto"`` (default) picks ``vmap`` on an accelerator and
+``processes`` on the CPU, where a vmapped member costs more than a solo one
+(docs/decisions.md, "Throughput").
 """
 
 from __future__ import annotations
@@ -57,16 +63,36 @@ def _take(tree, i):
     return jax.tree_util.tree_map(lambda x: np.asarray(x[i]), tree)
 
 
+def sweep_mode(mode: str = "auto") -> str:
+    if mode == "auto":
+        return "vmap" if jax.default_backend() in ("gpu", "tpu") else "processes"
+    if mode not in ("vmap", "processes"):
+        raise ValueError(f"unknown sweep mode {mode!r} (auto, vmap or processes)")
+    return mode
+
+
+def sweep_specs(cfg: Config, alphas, seeds):
+    from .study import RunSpec
+
+    return [RunSpec(member_config(cfg, a, s)) for a, s in
+            itertools.product([float(a) for a in alphas], [int(s) for s in seeds])]
+
+
 def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = False,
-                epochs: int | None = None) -> dict:
-    """Train all ``len(alphas) * len(seeds)`` members together.
+                epochs: int | None = None, mode: str = "auto", workers: int | None = None,
+                root=None, log=None) -> dict:
+    """Train all ``len(alphas) * len(seeds)`` members.
 
     Returns ``{"members": [{"alpha", "seed", "config", "history", "best_epoch", "best_val",
-    "best_state"}], "wall_s"}``; ``best_state`` is the member's train state (numpy) at its
-    best validation epoch.
+    "best_state"}], "wall_s", "mode"}``; ``best_state`` is the member's train state (numpy)
+    at its best validation epoch. ``mode="processes"`` writes the member run folders under
+    ``root`` (default ``runs/sweep-<scene>``); ``data_root`` must then be the default one
+    (the worker processes read ``$KAGT_DATA_ROOT``).
     """
     if epochs is not None:
         cfg = cfg.replace(train={"epochs": epochs})
+    if sweep_mode(mode) == "processes":
+        return _sweep_processes(cfg, alphas, seeds, data_root, workers, root, log, progress)
     members = list(itertools.product([float(a) for a in alphas], [int(s) for s in seeds]))
     train_s, val_s = load_data(cfg, data_root)
     spe = steps_per_epoch(train_s, cfg)
@@ -107,7 +133,40 @@ def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = Fal
         out.append({"alpha": a, "seed": s, "config": member_config(cfg, a, s),
                     "history": hist[m], "best_epoch": best[m]["epoch"],
                     "best_val": best[m]["val_loss"], "best_state": best[m]["state"]})
-    return {"members": out, "wall_s": time.perf_counter() - t_run}
+    return {"members": out, "wall_s": time.perf_counter() - t_run, "mode": "vmap"}
+
+
+def _sweep_processes(cfg, alphas, seeds, data_root, workers, root, log, progress) -> dict:
+    import os
+
+    from .checkpoint import RunDir
+    from .study import run_queue
+
+    if data_root is not None:
+        os.environ["KAGT_DATA_ROOT"] = str(data_root)  # inherited by the workers
+    root = Path(root or f"runs/sweep-{cfg.scene}")
+    specs = sweep_specs(cfg, alphas, seeds)
+    t_run = time.perf_counter()
+    say = log or (print if progress else (lambda _m: None))
+    st = run_queue(specs, root, None, workers, log=say,
+                   table_every_s=60.0 if (progress or log) else None)
+    bad = {k: v for k, v in st.items() if v != "done"}
+    if bad:
+        raise RuntimeError("sweep members did not finish: "
+                           + "; ".join(f"{k}: {v}" for k, v in bad.items()))
+    out = []
+    for spec in specs:
+        mcfg = spec.cfg()
+        run = RunDir(root / spec.name)
+        best = run.read_best()
+        spe = steps_per_epoch(load_data(mcfg, data_root)[0], mcfg)
+        _, state = run.restore("best", init_state(mcfg, spe))
+        run.close()
+        out.append({"alpha": mcfg.train.alpha, "seed": mcfg.train.seed, "config": mcfg,
+                    "history": run.read_history(), "best_epoch": best["epoch"],
+                    "best_val": best["val_loss"], "path": str(run.path),
+                    "best_state": jax.tree_util.tree_map(np.asarray, state)})
+    return {"members": out, "wall_s": time.perf_counter() - t_run, "mode": "processes"}
 
 
 def write_runs(result: dict, root) -> list[Path]:

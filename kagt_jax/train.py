@@ -22,7 +22,7 @@ import optax
 from .checkpoint import RunDir
 from .config import Config
 from .data import Split, bucket_size, eval_plan, iid_plan, load_split, train_plan
-from .losses import mmd_loss, nll_per_window, total_loss
+from .losses import mmd_loss, nll_loss, nll_per_window, total_loss
 from .model import TrajectoryModel, init_variables
 from .results import save_variables_npz
 
@@ -37,13 +37,43 @@ class DeviceSplit(NamedTuple):
     mask: jax.Array
 
 
-def to_device(split: Split, buckets) -> DeviceSplit:
-    """Upload a split padded to the bucket of its largest window."""
+def to_device(split: Split, buckets, device=None) -> DeviceSplit:
+    """Upload a split padded to the bucket of its largest window (to ``device``, if given)."""
     n = bucket_size(split.max_n, buckets)
     pad = n - split.max_n
     p4 = ((0, 0), (0, 0), (0, pad), (0, 0))
-    return DeviceSplit(jnp.asarray(np.pad(split.pos, p4)), jnp.asarray(np.pad(split.rel, p4)),
-                       jnp.asarray(np.pad(split.mask, ((0, 0), (0, pad)))))
+    arrs = (np.pad(split.pos, p4), np.pad(split.rel, p4), np.pad(split.mask, ((0, 0), (0, pad))))
+    if device is None:
+        return DeviceSplit(*(jnp.asarray(a) for a in arrs))
+    return DeviceSplit(*(jax.device_put(a, device) for a in arrs))
+
+
+def replicate(split: Split, buckets, devices) -> tuple[DeviceSplit, ...]:
+    """The split on every one of ``devices`` (data-parallel ``iid`` training)."""
+    return tuple(to_device(split, buckets, d) for d in devices)
+
+
+def train_devices(cfg: Config, devices=None) -> list:
+    """The devices one run trains on: the first local device, or ``devices`` (an int: the
+    first that many local devices; a list: those), between which an ``iid`` run deals its
+    micro-batches. With ``XLA_FLAGS=--xla_force_host_platform_device_count=2``
+    (``kagt_jax.runtime.set_cpu_devices``) the two cores of this machine are two CPU devices.
+    One device is the default: on this CPU the split saves little per epoch and compiles
+    every shape once per device (docs/decisions.md, "Throughput")."""
+    local = list(jax.local_devices())
+    if devices is None:
+        devs = local[:1]
+    elif isinstance(devices, int):
+        if not 1 <= devices <= len(local):
+            raise ValueError(f"devices={devices}, but this process has {len(local)} device(s) "
+                             "(set XLA_FLAGS=--xla_force_host_platform_device_count=N first)")
+        devs = local[:devices]
+    else:
+        devs = list(devices)
+    if len(devs) > 1 and cfg.train.batching != "iid":
+        raise ValueError("training on several devices needs train.batching = 'iid' "
+                         f"(got {cfg.train.batching!r})")
+    return devs
 
 
 def gather(data: DeviceSplit, idx, n_pad: int):
@@ -96,8 +126,12 @@ def init_state(cfg: Config, steps_per_epoch: int, seed: int | None = None) -> di
             "opt_state": tx.init(v["params"]), "step": jnp.zeros((), jnp.int32)}
 
 
-def make_step(cfg: Config, tx: optax.GradientTransformation):
-    """Pure ``step(state, data, idx, alpha, loss_root, n_pad) -> (state, (loss, nll, mmd))``."""
+def make_step(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
+    """Pure ``step(state, data, idx, alpha, loss_root, n_pad) -> (state, (loss, nll, mmd))``.
+
+    ``mmd=False`` (a solo run with ``alpha = 0``) leaves the MMD term out of the program: the
+    same loss and gradient, without its cost; its metric is then NaN (logged as null).
+    """
     model = TrajectoryModel(cfg.model, cfg.data.pred_len)
     obs_len = cfg.data.obs_len
 
@@ -108,20 +142,23 @@ def make_step(cfg: Config, tx: optax.GradientTransformation):
         def loss_fn(params):
             out, upd = model.apply({"params": params, "batch_stats": state["batch_stats"]},
                                    rel[:, :obs_len], mask, train=True, mutable=["batch_stats"])
-            loss, (nll, mmd) = total_loss(key, out, rel[:, obs_len:], mask, alpha,
-                                          cfg.train.mmd_max)
-            return loss, (upd["batch_stats"], nll, mmd)
+            if not mmd:
+                nll = nll_loss(out, rel[:, obs_len:], mask)
+                return nll, (upd["batch_stats"], nll, jnp.float32(jnp.nan))
+            loss, (nll, mm) = total_loss(key, out, rel[:, obs_len:], mask, alpha,
+                                         cfg.train.mmd_max)
+            return loss, (upd["batch_stats"], nll, mm)
 
-        (loss, (bs, nll, mmd)), g = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
+        (loss, (bs, nll, mm)), g = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
         updates, opt = tx.update(g, state["opt_state"], state["params"])
         new = {"params": optax.apply_updates(state["params"], updates), "batch_stats": bs,
                "opt_state": opt, "step": state["step"] + 1}
-        return new, jnp.stack([loss, nll, mmd])
+        return new, jnp.stack([loss, nll, mm])
 
     return step
 
 
-def make_micro(cfg: Config, tx: optax.GradientTransformation):
+def make_micro(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
     """The two pure halves of an ``iid`` update.
 
     ``chunk(acc, state, data, idx, ema_w, alpha, loss_root, ci, n_pad) -> acc``: adds one
@@ -130,7 +167,8 @@ def make_micro(cfg: Config, tx: optax.GradientTransformation):
     ``update(state, acc, keep, n_real) -> (state, (loss, nll, mmd))``: the SGD step with the
     batch-mean gradient ``acc / n_real`` and ``running = keep * running + contributions``.
     The sum over micro-batches of the window sums is the padded batch's gradient (up to
-    rounding); the MMD term is estimated per micro-batch and weighted by its windows.
+    rounding); the MMD term is estimated per micro-batch and weighted by its windows
+    (``mmd=False``: left out, as in ``make_step``).
     """
     model = TrajectoryModel(cfg.model, cfg.data.pred_len)
     obs_len = cfg.data.obs_len
@@ -145,11 +183,13 @@ def make_micro(cfg: Config, tx: optax.GradientTransformation):
                                    rel[:, :obs_len], mask, train=True, mutable=["batch_stats"],
                                    bn_weights=ema_w)
             nll = jnp.sum(nll_per_window(out, rel[:, obs_len:], mask))
-            mmd = mmd_loss(key, out, rel[:, obs_len:], mask, cfg.train.mmd_max) * real
-            return nll + alpha * mmd, (upd["batch_stats"], nll, mmd)
+            if not mmd:
+                return nll, (upd["batch_stats"], nll, jnp.float32(jnp.nan))
+            mm = mmd_loss(key, out, rel[:, obs_len:], mask, cfg.train.mmd_max) * real
+            return nll + alpha * mm, (upd["batch_stats"], nll, mm)
 
-        (loss, (bs, nll, mmd)), g = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
-        new = {"g": g, "bs": bs, "m": jnp.stack([loss, nll, mmd])}
+        (loss, (bs, nll, mm)), g = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
+        new = {"g": g, "bs": bs, "m": jnp.stack([loss, nll, mm])}
         return jax.tree_util.tree_map(jnp.add, acc, new)
 
     def update(state, acc, keep, n_real):
@@ -199,11 +239,19 @@ def make_val(cfg: Config):
 
 
 class Compiled:
-    """jit (optionally vmapped over members) versions of step and val, one per ``n_pad``."""
+    """jit (optionally vmapped over members) versions of step and val, one per ``n_pad``.
+
+    ``iid_step`` with ``data`` a tuple of per-device splits (``replicate``) is data parallel:
+    the step's micro-batches are dealt to the devices (balanced by padded slots), each device
+    sums its share's gradient and statistics contributions, and device 0 adds them and
+    updates. The sum is the same as on one device up to float32 rounding (tested); the
+    devices run concurrently because dispatch is asynchronous.
+    """
 
     def __init__(self, cfg: Config, tx, members: bool = False):
-        step, val = make_step(cfg, tx), make_val(cfg)
-        chunk, update, zeros = make_micro(cfg, tx)
+        mmd = members or cfg.train.alpha != 0  # a sweep's alpha is traced: always computed
+        step, val = make_step(cfg, tx, mmd), make_val(cfg)
+        chunk, update, zeros = make_micro(cfg, tx, mmd)
         stats = make_population_stats(cfg)
         if members:
             step = jax.vmap(step, in_axes=(0, None, None, 0, 0, None))
@@ -218,6 +266,9 @@ class Compiled:
         self._update = jax.jit(update, donate_argnums=0)
         self._zeros = jax.jit(zeros)
         self._stats = jax.jit(stats, static_argnums=4)
+        self._add = jax.jit(lambda a, b: jax.tree_util.tree_map(jnp.add, a, b),
+                            donate_argnums=0)
+        self._consts: dict = {}
 
     def step(self, state, data, idx, alpha, loss_root, n_pad):
         return self._step(state, data, idx, alpha, loss_root, n_pad)
@@ -225,7 +276,42 @@ class Compiled:
     def val(self, variables, data, idx, n_pad):
         return self._val(variables, data, idx, n_pad)
 
+    def _on(self, devices, alpha, loss_root):
+        """``alpha`` and ``loss_root`` placed on each device (cached: they rarely change)."""
+        key = tuple(d.id for d in devices)
+        hit = self._consts.get(key)
+        if hit is None or hit[0] is not alpha or hit[1] is not loss_root:
+            hit = (alpha, loss_root, [(jax.device_put(alpha, d), jax.device_put(loss_root, d))
+                                      for d in devices])
+            self._consts[key] = hit
+        return hit[2]
+
+    def _iid_step_parallel(self, state, data, plan_step, alpha, loss_root):
+        devs = [next(iter(d.pos.devices())) for d in data]
+        consts = self._on(devs, alpha, loss_root)
+        rep = {k: state[k] for k in ("params", "batch_stats", "step")}
+        reps = [state] + [jax.device_put(rep, d) for d in devs[1:]]
+        accs = [self._zeros(r) for r in reps]
+        load = [0] * len(devs)
+        for ci, (idx, n_pad, w) in enumerate(plan_step.chunks):
+            k = load.index(min(load))
+            load[k] += len(idx) * n_pad
+            d = devs[k]
+            accs[k] = self._chunk(accs[k], reps[k], data[k],
+                                  jax.device_put(np.asarray(idx, np.int32), d),
+                                  jax.device_put(np.asarray(w, np.float32), d), consts[k][0],
+                                  consts[k][1], jax.device_put(np.int32(ci), d), n_pad)
+        acc = accs[0]
+        for k in range(1, len(devs)):
+            acc = self._add(acc, jax.device_put(accs[k], devs[0]))
+        return self._update(state, acc, jnp.float32(plan_step.keep),
+                            jnp.float32(plan_step.n_real))
+
     def iid_step(self, state, data, plan_step, alpha, loss_root):
+        if isinstance(data, tuple) and not isinstance(data, DeviceSplit):
+            if len(data) > 1:
+                return self._iid_step_parallel(state, data, plan_step, alpha, loss_root)
+            data = data[0]
         acc = self._zeros(state)
         for ci, (idx, n_pad, w) in enumerate(plan_step.chunks):
             acc = self._chunk(acc, state, data, jnp.asarray(idx, jnp.int32),
@@ -311,11 +397,16 @@ def check_finite(losses: np.ndarray, epoch: int, steps: int, what: str = "") -> 
         )
 
 
+def _finite_or_none(x: np.ndarray):
+    m = float(np.mean(x))
+    return m if math.isfinite(m) else None  # null: not computed (alpha = 0)
+
+
 def history_row(cfg: Config, epoch: int, losses: np.ndarray, val_loss: float, windows: int,
                 train_s: float, epoch_s: float, best: bool) -> dict:
     """One ``metrics.jsonl`` line; ``losses [steps, 3]`` holds (loss, nll, mmd) per step."""
     return {"epoch": epoch, "train_loss": float(losses[:, 0].mean()),
-            "train_nll": float(losses[:, 1].mean()), "train_mmd": float(losses[:, 2].mean()),
+            "train_nll": float(losses[:, 1].mean()), "train_mmd": _finite_or_none(losses[:, 2]),
             "val_loss": val_loss, "lr": lr_at_epoch(cfg, epoch),
             "windows_per_s": windows / train_s, "epoch_s": epoch_s, "best": best}
 
@@ -342,12 +433,13 @@ class Progress:
 
 
 def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: bool = True,
-          stop_after: int | None = None) -> dict:
+          stop_after: int | None = None, devices=None) -> dict:
     """Train ``cfg`` into ``workdir``; returns ``{"history", "best_epoch", "best_val", ...}``.
 
     ``resume``: continue from the latest checkpoint. Without it, a folder that already holds
     checkpoints is refused. ``stop_after``: stop (as if interrupted) after that many epochs
-    of this call.
+    of this call. ``devices``: see ``train_devices`` (default one; several give the same
+    result up to float32 rounding).
     """
     run = RunDir(workdir)
     train_s, val_s = load_data(cfg, data_root)
@@ -372,7 +464,13 @@ def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: 
         run.write_config(cfg)
         run.write_history([])
     comp = Compiled(cfg, tx)
-    dtrain, dval = to_device(train_s, cfg.data.buckets), to_device(val_s, cfg.data.buckets)
+    devs = train_devices(cfg, devices)
+    if len(devs) > 1:
+        dtrain_all = replicate(train_s, cfg.data.buckets, devs)
+        dtrain = dtrain_all[0]
+    else:
+        dtrain = dtrain_all = to_device(train_s, cfg.data.buckets)
+    dval = to_device(val_s, cfg.data.buckets)
     loss_root = seed_keys(cfg.train.seed)[1]
     alpha = jnp.asarray(cfg.train.alpha, jnp.float32)
     recompute = cfg.train.bn_eval == "recompute" or cfg.train.also_recompute
@@ -386,7 +484,8 @@ def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: 
     try:
         for epoch in range(start, end):
             t0 = time.perf_counter()
-            state, losses = run_epoch(comp, state, train_s, dtrain, cfg, epoch, alpha, loss_root)
+            state, losses = run_epoch(comp, state, train_s, dtrain_all, cfg, epoch, alpha,
+                                      loss_root)
             losses = np.asarray(losses)
             t1 = time.perf_counter()
             check_finite(losses[:, 0], epoch, spe)
@@ -425,6 +524,7 @@ def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: 
         run.close()
     return {"history": history, "best_epoch": best["epoch"], "best_val": best["val_loss"],
             "workdir": str(run.path), "wall_s": time.perf_counter() - t_run,
+            "devices": len(devs),
             "state": state}
 
 

@@ -5,7 +5,9 @@
                                          [--config configs/parity_base.toml] [--tag TAG]
     python scripts/parity_study.py report [--config ...] [--out docs/parity.md]
 
-``export`` rewrites the results folders of finished runs from their run folders.
+``export`` rewrites the results folders of finished runs from their run folders;
+``reevaluate`` rewrites every ``results/runs/*/result.json`` from its own ``best.npz``
+(after a change to evaluation; no run folders needed).
 ``train`` runs whatever is missing from ``results/runs/`` (resumable, two runs at a time, each
 pinned to a core) and exports each finished run there. ``report`` reads ``results/runs/`` and
 ``shared/reference/social_stgcnn/curves.json`` and writes the table (markdown) and one PNG of
@@ -25,7 +27,7 @@ from kagt_jax.config import SCENES  # noqa: E402
 
 def parse(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("what", choices=["train", "report", "status", "export"])
+    p.add_argument("what", choices=["train", "report", "status", "export", "reevaluate"])
     p.add_argument("--scenes", default="all")
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--config", default="configs/parity_base.toml")
@@ -40,6 +42,9 @@ def parse(argv=None):
 
 def main(argv=None) -> int:
     a = parse(argv)
+    from kagt_jax.runtime import configure
+
+    configure()
     from kagt_jax.study import RunSpec, run_queue, status
 
     scenes = list(SCENES) if a.scenes == "all" else a.scenes.split(",")
@@ -57,6 +62,13 @@ def main(argv=None) -> int:
             rows = (wd / "metrics.jsonl").read_text().splitlines() if wd.is_dir() else []
             if len(rows) == s.cfg().train.epochs:
                 print(export_run(wd, a.results, s.tag), flush=True)
+        return 0
+    if a.what == "reevaluate":
+        from kagt_jax.results import reevaluate
+
+        for f in sorted(Path(a.results).iterdir()):
+            if (f / "best.npz").is_file():
+                print(reevaluate(f), flush=True)
         return 0
     if a.what == "train":
         st = run_queue(specs, a.runs_root, a.results, a.workers, log=lambda m: print(m,

@@ -147,3 +147,55 @@ def test_bn_eval_recompute_validates_with_the_recomputed_stats(tmp_path):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6)
     val = float(validate(comp, v, va, to_device(va, cfg.data.buckets), cfg))
     assert val == pytest.approx(r["history"][0]["val_loss"], abs=1e-5)
+
+
+def test_data_parallel_iid_step_equals_one_device(hotel):
+    """Micro-batches dealt to two CPU devices (conftest exposes two) give the one-device
+    update up to float32 rounding, BatchNorm statistics included."""
+    from kagt_jax.train import replicate
+
+    devs = jax.local_devices()
+    if len(devs) < 2:
+        pytest.skip("needs XLA_FLAGS=--xla_force_host_platform_device_count=2 (conftest)")
+    cfg = Config(scene="hotel").replace(model={"variant": "st_graph"},
+                                        train={"alpha": 0.3, "batching": "iid"})
+    tx = make_optimizer(cfg, 100)
+    comp = Compiled(cfg, tx)
+    root = jax.random.PRNGKey(1)
+    step = iid_plan(hotel, 128, BUCKETS, 0, 0, 256)[1]
+    assert len(step.chunks) >= 3
+    copy = lambda t: jax.tree_util.tree_map(jnp.array, t)
+    st = init_state(cfg, 100)
+    a, ma = comp.iid_step(copy(st), to_device(hotel, BUCKETS), step, jnp.float32(0.3), root)
+    b, mb = comp.iid_step(copy(st), replicate(hotel, BUCKETS, devs[:2]), step,
+                          jnp.float32(0.3), root)
+    np.testing.assert_allclose(np.asarray(ma), np.asarray(mb), rtol=1e-5)
+    moved = 0
+    for col in ("params", "batch_stats"):
+        for x, y, x0 in zip(jax.tree_util.tree_leaves(a[col]), jax.tree_util.tree_leaves(b[col]),
+                            jax.tree_util.tree_leaves(st[col]), strict=True):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=2e-6)
+            moved += int(np.any(np.asarray(x) != np.asarray(x0)))
+    assert moved > 10  # the step did update (not a comparison of two unchanged states)
+
+
+def test_alpha_zero_skips_the_mmd_but_not_the_gradient(hotel):
+    """A solo alpha = 0 run leaves the MMD out: the same update as computing it times 0."""
+    cfg = Config(scene="hotel").replace(model={"variant": "base"},
+                                        train={"alpha": 0.0, "batching": "iid"})
+    tx = make_optimizer(cfg, 100)
+    step = iid_plan(hotel, 128, BUCKETS, 0, 0, 256)[0]
+    d = to_device(hotel, BUCKETS)
+    root = jax.random.PRNGKey(1)
+    st = init_state(cfg, 100)
+    copy = lambda t: jax.tree_util.tree_map(jnp.array, t)
+    a, ma = Compiled(cfg, tx).iid_step(copy(st), d, step, jnp.float32(0), root)
+    # members=True always computes the MMD (a sweep's alpha is traced): vmap over one member.
+    c, mc = Compiled(cfg, tx, members=True).iid_step(
+        jax.tree_util.tree_map(lambda x: x[None], copy(st)), d, step, jnp.zeros(1),
+        root[None])
+    assert np.isnan(np.asarray(ma)[2]) and np.isfinite(np.asarray(mc)[0, 2])
+    np.testing.assert_allclose(np.asarray(ma)[:2], np.asarray(mc)[0, :2], rtol=1e-6)
+    for x, y in zip(jax.tree_util.tree_leaves(a["params"]),
+                    jax.tree_util.tree_leaves(c["params"]), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y)[0], atol=1e-6)

@@ -8,7 +8,7 @@ import pytest
 from kagt_jax.attention import attention_adjacency
 from kagt_jax.config import ModelConfig
 from kagt_jax.data import load_split, make_batch
-from kagt_jax.losses import gaussian_nll, mmd2, mmd_loss, nll_loss
+from kagt_jax.losses import gaussian_nll, mmd2, mmd_loss, multiscale_kernel, nll_loss
 from kagt_jax.model import MaskedBatchNorm, TrajectoryModel, init_variables
 
 VARIANTS = ["base", "s_graph", "t_graph", "st_graph"]
@@ -115,6 +115,22 @@ def test_mmd_properties():
     w2 = w.at[30:].set(0.0)
     y2 = y.at[30:].set(1e3)
     assert abs(float(mmd2(x[:30], y[:30], w[:30])) - float(mmd2(x, y2, w2))) < 1e-5
+
+
+def test_multiscale_kernel_equals_the_sum_of_exponentials():
+    rng = np.random.default_rng(4)
+    d2 = jnp.asarray(rng.exponential(2.0, (60, 60)), jnp.float32)
+    b0 = jnp.float32(1.3)
+    direct = lambda d: sum(jnp.exp(-d / (b0 * 2.0**s)) for s in (-2, -1, 0, 1, 2))
+    want = direct(d2)
+    np.testing.assert_allclose(np.asarray(multiscale_kernel(d2, b0)), np.asarray(want),
+                               rtol=5e-6, atol=1e-30)
+    g1 = jax.grad(lambda d: jnp.sum(multiscale_kernel(d, b0)))(d2)
+    g2 = jax.grad(lambda d: jnp.sum(direct(d)))(d2)
+    np.testing.assert_allclose(np.asarray(g1), np.asarray(g2), rtol=2e-5, atol=1e-6)
+    # Non-consecutive scales fall back to one exponential each.
+    np.testing.assert_allclose(np.asarray(multiscale_kernel(d2, b0, (0, 2))),
+                               np.asarray(jnp.exp(-d2 / b0) + jnp.exp(-d2 / (4 * b0))), rtol=1e-6)
 
 
 def test_mmd_loss_fixed_shape_and_finite_gradients():

@@ -71,3 +71,25 @@ def test_baselines_exact_on_lines():
     # Noise on the observation: the least-squares line still passes through the mean.
     noisy = obs.at[0, 3, 0, 0].add(0.4)
     assert float(jnp.abs(linear(noisy) - fut).max()) < 0.4
+
+
+def test_evaluation_does_not_depend_on_batching():
+    """Samples are drawn per (window, pedestrian): buckets and batch sizes change nothing."""
+    import jax
+
+    from kagt_jax.config import DataConfig, ModelConfig
+    from kagt_jax.data import load_split
+    from kagt_jax.evaluate import evaluate_split, scene_summary
+    from kagt_jax.weights import load_social_stgcnn
+
+    split = load_split("zara1", "test")
+    split = split.subset(np.arange(0, split.num_windows, 3))
+    src = (ModelConfig(variant="base", reshape="reference"), load_social_stgcnn("zara1"))
+    key = jax.random.PRNGKey(5)
+    a = scene_summary(evaluate_split(src, split, 20, key, DataConfig(eval_buckets=(8, 16, 64))))
+    b = scene_summary(evaluate_split(src, split, 20, key, DataConfig(eval_buckets=(16,)),
+                                     nodes_per_batch=160))
+    c = scene_summary(evaluate_split(src, split, 20, jax.random.PRNGKey(6), DataConfig()))
+    for k in ("ade", "fde", "joint_ade", "joint_fde", "mean_ade", "var_ade"):
+        assert abs(a[k] - b[k]) < 1e-6, k
+    assert abs(a["ade"] - c["ade"]) > 1e-5  # the seed does matter

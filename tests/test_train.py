@@ -44,7 +44,7 @@ def test_resume_equals_uninterrupted(tmp_path):
 
 def test_sweep_member_equals_solo_run(tmp_path):
     cfg = SMALL.replace(train={"epochs": 1})
-    res = train_sweep(cfg, alphas=[0.3, 0.0], seeds=[0, 1])
+    res = train_sweep(cfg, alphas=[0.3, 0.0], seeds=[0, 1], mode="vmap")
     solo = train(cfg.replace(train={"alpha": 0.0, "seed": 1}), tmp_path / "solo", progress=False)
     mem = next(m for m in res["members"] if m["alpha"] == 0.0 and m["seed"] == 1)
     for x, y in zip(_leaves(mem["best_state"]["params"]), _leaves(solo["state"]["params"]),
@@ -57,6 +57,30 @@ def test_sweep_member_equals_solo_run(tmp_path):
     paths = write_runs(res, tmp_path / "sweep")
     cfg_r, v = load_run_variables(paths[0])
     assert cfg_r.train.alpha == 0.3 and "params" in v
+
+
+def test_process_sweep_members_equal_solo_runs_and_resume(tmp_path):
+    """bin/sweep.py's machinery: members run as pinned worker processes; an interrupted
+    member continues from its checkpoint and ends as if never stopped."""
+    from kagt_jax.sweep import member_config, sweep_specs
+
+    cfg = SMALL
+    solo = train(member_config(cfg, 0.3, 1), tmp_path / "solo", progress=False)
+    root = tmp_path / "sweep"
+    names = [s.name for s in sweep_specs(cfg, [0.3], [0, 1])]
+    train(member_config(cfg, 0.3, 1), root / names[1], progress=False, stop_after=1)
+    res = train_sweep(cfg, alphas=[0.3], seeds=[0, 1], mode="processes", workers=2,
+                      root=root)
+    assert res["mode"] == "processes" and len(res["members"]) == 2
+    mem = next(m for m in res["members"] if m["seed"] == 1)
+    assert len(mem["history"]) == 2 and mem["best_epoch"] == solo["best_epoch"]
+    best_solo = RunDir(tmp_path / "solo").restore("best", solo["state"])[1]
+    for x, y in zip(_leaves(mem["best_state"]["params"]), _leaves(best_solo["params"]),
+                    strict=True):
+        np.testing.assert_allclose(x, y, atol=1e-6)
+    # Everything is done: a second call trains nothing and returns the same members.
+    again = train_sweep(cfg, alphas=[0.3], seeds=[0, 1], mode="processes", root=root)
+    assert [m["best_val"] for m in again["members"]] == [m["best_val"] for m in res["members"]]
 
 
 def test_nan_guard_keeps_last_good_checkpoint(tmp_path, monkeypatch):

@@ -1,0 +1,87 @@
+"""Process set-up (compilation cache, CPU devices) and the run queue's bookkeeping."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from kagt_jax import runtime
+from kagt_jax.config import Config
+from kagt_jax.study import RunSpec, run_queue, status, status_table
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def test_compile_cache_dir_follows_env_and_turns_off(monkeypatch, tmp_path):
+    monkeypatch.delenv("KAGT_COMPILE_CACHE", raising=False)
+    monkeypatch.setenv("KAGT_CACHE_DIR", str(tmp_path / "data-cache"))
+    assert runtime.compile_cache_dir() == tmp_path / "data-cache" / "xla"
+    monkeypatch.setenv("KAGT_COMPILE_CACHE", str(tmp_path / "xla"))
+    assert runtime.compile_cache_dir() == tmp_path / "xla"
+    for off in ("off", "0", "none", "OFF", ""):
+        monkeypatch.setenv("KAGT_COMPILE_CACHE", off)
+        assert runtime.compile_cache_dir() is None
+    assert runtime.compile_cache_dir(tmp_path / "x") == tmp_path / "x"
+
+
+def test_cpu_devices_flag_is_merged_and_refused_late(monkeypatch):
+    import jax
+
+    jax.devices()  # the backend is up in this process
+    with pytest.raises(RuntimeError, match="before JAX starts"):
+        runtime.set_cpu_devices(2)
+    with pytest.raises(ValueError):
+        runtime.set_cpu_devices(0)
+    code = ("import os; from kagt_jax import runtime; runtime.set_cpu_devices(2); "
+            "print(os.environ['XLA_FLAGS']); import jax; print(len(jax.devices()))")
+    env = dict(os.environ, XLA_FLAGS="--xla_cpu_use_thunk_runtime=true "
+               "--xla_force_host_platform_device_count=5")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         cwd=REPO, timeout=120)
+    flags, n = out.stdout.split("\n")[:2]
+    assert flags.split() == ["--xla_cpu_use_thunk_runtime=true",
+                             "--xla_force_host_platform_device_count=2"]
+    assert n == "2"
+
+
+def test_warm_eval_process_uses_the_compile_cache(tmp_path):
+    """A second bin/eval.py process finds its programs in the persistent cache."""
+    env = dict(os.environ, KAGT_COMPILE_CACHE=str(tmp_path / "xla"))
+    cmd = [sys.executable, str(REPO / "bin" / "eval.py"), "--scene", "eth", "--samples", "5",
+           "--no-baselines"]
+    first = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    assert first.returncode == 0, first.stderr
+    files = sorted(p.name for p in (tmp_path / "xla").iterdir())
+    assert any("model_step" in f or "step" in f for f in files), files
+    second = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    assert second.returncode == 0
+    assert sorted(p.name for p in (tmp_path / "xla").iterdir()) == files  # nothing new
+    table = lambda s: [x for x in s.splitlines() if x.startswith("social-stgcnn")]
+    assert table(first.stdout) == table(second.stdout)
+    off = subprocess.run(cmd + ["--no-compile-cache"], capture_output=True, text=True,
+                         env=dict(env, KAGT_COMPILE_CACHE=str(tmp_path / "other")), timeout=600)
+    assert off.returncode == 0 and not (tmp_path / "other").exists()
+
+
+def test_run_queue_records_failures_and_status(tmp_path):
+    good = Config(scene="eth").replace(data={"buckets": (16, 64)},
+                                       train={"epochs": 1, "max_train_windows": 32,
+                                              "batch_size": 32})
+    bad = good.replace(train={"lr": float("nan")})  # every loss is NaN: the run fails
+    specs = [RunSpec(good, seed=0), RunSpec(bad, seed=1)]
+    assert set(status(specs, tmp_path).values()) == {"queued"}
+    logs = []
+    st = run_queue(specs, tmp_path, None, workers=2, log=logs.append, poll_s=0.5,
+                   table_every_s=None)
+    assert st[specs[0].name] == "done"
+    assert st[specs[1].name].startswith("failed: exit 3") and "non-finite" in st[specs[1].name]
+    table = status_table(st)
+    assert "1 done" in table and "1 failed" in table
+    # A second call skips the finished run and retries the failed one.
+    logs.clear()
+    run_queue(specs, tmp_path, None, workers=1, log=logs.append, poll_s=0.5, table_every_s=None)
+    assert logs[0].startswith("1 of 2 runs already done")
+    assert json.loads((tmp_path / specs[0].name / "best.json").read_text())["epoch"] == 0
