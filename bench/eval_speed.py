@@ -1,18 +1,25 @@
 #!/usr/bin/env python
 """Wall time of evaluating the released Social-STGCNN weights on all five test scenes.
 
-    python bench/eval_speed.py [--samples 20] [--runs 3]
+    python bench/eval_speed.py [--samples 20] [--runs 3] [--json PATH] [--no-process]
 
-Data loading (from the cache) and compilation are excluded: a first pass warms up, then the
-evaluation (forward pass, sampling, best-of-K metrics, host transfer) is timed ``--runs`` times.
-The reference's test script takes ~95 s for the same job on the 2-core dev machine (EVAL.md).
+In-process: data loading (from the cache) and compilation are excluded: a first pass warms
+up, then the evaluation (forward pass, sampling, best-of-K metrics, host transfer) is timed
+``--runs`` times. Whole process: ``bin/eval.py --weights social-stgcnn --scene all`` as a
+user runs it, first with an empty compilation cache (cold), then again (warm: the programs
+come from the persistent cache, ``kagt_jax.runtime``). The reference's test script takes
+~95 s for the same job on the 2-core dev machine (EVAL.md).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import platform
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -30,6 +37,8 @@ def main():
     p = argparse.ArgumentParser()
     p.add_argument("--samples", type=int, default=20)
     p.add_argument("--runs", type=int, default=3)
+    p.add_argument("--json", default=None, metavar="PATH", help="also write the numbers here")
+    p.add_argument("--no-process", action="store_true", help="skip the whole-process timings")
     a = p.parse_args()
     cfg = ModelConfig(variant="base", reshape="reference")
     splits = {s: load_split(s, "test") for s in SCENES}
@@ -81,6 +90,33 @@ def main():
     totals = [sum(r[s][0] for s in SCENES) for r in times]
     print(f"{'total':<25}{min(totals):>26.3f}   (median {sorted(totals)[len(totals)//2]:.3f}; "
           f"reference 95 s; goal <= 5 s)")
+    out = {"machine": f"{platform.machine()}, {jax.devices()[0].platform} x{len(jax.devices())}",
+           "jax": jax.__version__, "samples": a.samples, "in_process_s": min(totals),
+           "first_pass_s": first}
+    if not a.no_process:
+        out.update(whole_process(a.samples))
+        print(f"whole process, bin/eval.py --scene all: cold cache {out['cold_s']:.1f} s "
+              f"(goal <= 20 s), warm {out['warm_s']:.1f} s (goal <= 6 s)")
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(out, indent=2) + "\n")
+
+
+def whole_process(samples: int) -> dict:
+    """Wall time of two ``bin/eval.py --scene all`` processes sharing a fresh cache folder."""
+    repo = Path(__file__).resolve().parent.parent
+    cmd = [sys.executable, str(repo / "bin" / "eval.py"), "--weights", "social-stgcnn",
+           "--scene", "all", "--samples", str(samples)]
+    with tempfile.TemporaryDirectory() as d:
+        env = dict(os.environ, KAGT_COMPILE_CACHE=d)
+        walls = []
+        for _ in range(2):
+            t = time.perf_counter()
+            r = subprocess.run(cmd, env=env, capture_output=True, text=True)
+            walls.append(time.perf_counter() - t)
+            if r.returncode != 0:
+                raise RuntimeError(f"bin/eval.py failed: {r.stderr[-500:]}")
+    return {"cold_s": walls[0], "warm_s": walls[1]}
 
 
 if __name__ == "__main__":

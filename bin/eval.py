@@ -40,8 +40,42 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
+# Bytes of memory per sample and pedestrian slot in one evaluation batch: an estimate, six
+# float32 arrays of 12 x 2 values each (noise, displacements, positions, errors, temporaries).
+BYTES_PER_SAMPLE_SLOT = 12 * 2 * 4 * 6
+
+
+def check_args(args) -> str | None:
+    """The flags' ranges, checked before anything runs; a message or None."""
+    import os
+
+    if args.samples < 1:
+        return f"--samples must be >= 1 (got {args.samples})"
+    if args.repeats < 1:
+        return f"--repeats must be >= 1 (got {args.repeats})"
+    if args.weights == "none" and not args.run and args.no_baselines:
+        return "nothing to evaluate: --weights none, no --run and --no-baselines"
+    if args.json and Path(args.json).is_dir():
+        return f"--json {args.json} is a folder; give a file path"
+    slots = 1024  # kagt_jax.evaluate's pedestrian slots per batch
+    need = args.samples * slots * BYTES_PER_SAMPLE_SLOT
+    try:
+        avail = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        avail = None
+    if avail and need > avail // 2:
+        return (f"--samples {args.samples} needs about {need / 2**30:.1f} GiB per batch "
+                f"({slots} pedestrian slots x {BYTES_PER_SAMPLE_SLOT} bytes per sample), more "
+                f"than half of the {avail / 2**30:.1f} GiB free; use fewer samples")
+    return None
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
+    problem = check_args(args)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
     from kagt_jax.runtime import configure
 
     configure(cache=not args.no_compile_cache)
@@ -91,4 +125,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from kagt_jax.cli import run_cli
+
+    sys.exit(run_cli(main))

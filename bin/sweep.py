@@ -90,4 +90,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from kagt_jax.cli import run_cli
+
+    sys.exit(run_cli(main))

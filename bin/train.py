@@ -34,6 +34,9 @@ def parse_args(argv=None):
                    help="train on a random subset of this many windows (smoke runs)")
     p.add_argument("--workdir", default=None)
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
+    p.add_argument("--resume-from", choices=["latest", "best"], default="latest",
+                   help="with --resume: the checkpoint to continue from (best: when the latest "
+                        "one is damaged)")
     p.add_argument("--data-root", default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--devices", type=int, default=None,
@@ -78,7 +81,7 @@ def main(argv=None) -> int:
           f"{cfg.train.seed}, {cfg.train.epochs} epochs) -> {workdir}", file=sys.stderr)
     try:
         r = train(cfg, workdir, resume=a.resume, data_root=a.data_root, progress=not a.quiet,
-                  devices=a.devices)
+                  devices=a.devices, resume_from=a.resume_from)
     except (DataError, FileExistsError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -91,4 +94,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from kagt_jax.cli import run_cli
+
+    sys.exit(run_cli(main))

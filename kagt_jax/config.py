@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import tomllib
 from dataclasses import dataclass, field
@@ -106,15 +107,39 @@ class Config:
         return dataclasses.asdict(self)
 
 
+def check_type(value, annotation: str, where: str):
+    """``value`` checked against a field's annotation (``int``, ``float``, ``str``, ``bool``,
+    ``tuple[int, ...]``, optionally ``| None``); returns it normalised (int -> float for a
+    float field, list -> tuple). A mismatch is a ``ValueError`` naming ``where``."""
+    ann = annotation.replace(" ", "")
+    if value is None:
+        if "None" in ann.split("|"):
+            return None
+        raise ValueError(f"{where}: must be set (got nothing)")
+    base = ann.split("|")[0]
+    ok = {"int": lambda v: isinstance(v, int) and not isinstance(v, bool),
+          "float": lambda v: isinstance(v, int | float) and not isinstance(v, bool),
+          "str": lambda v: isinstance(v, str), "bool": lambda v: isinstance(v, bool)}
+    if base.startswith("tuple"):
+        if isinstance(value, list | tuple) and all(ok["int"](v) for v in value):
+            return tuple(value)
+        raise ValueError(f"{where}: must be a list of whole numbers (got {value!r})")
+    if base in ok and not ok[base](value):
+        kind = {"int": "a whole number", "float": "a number", "str": "a string",
+                "bool": "true or false"}[base]
+        raise ValueError(f"{where}: must be {kind} (got {value!r})")
+    return float(value) if base == "float" else value
+
+
 def _build(cls, table: dict, where: str):
     names = {f.name: f for f in dataclasses.fields(cls)}
     kwargs = {}
+    if not isinstance(table, dict):
+        raise ValueError(f"{where}: must be a table of keys (got {table!r})")
     for key, value in table.items():
         if key not in names:
             raise ValueError(f"{where}: unknown key {key!r} (known: {', '.join(names)})")
-        if isinstance(value, list):
-            value = tuple(value)
-        kwargs[key] = value
+        kwargs[key] = check_type(value, str(names[key].type), f"{where} {key}")
     return cls(**kwargs)
 
 
@@ -134,6 +159,18 @@ def config_from_dict(d: dict, where: str = "<dict>") -> Config:
     return cfg
 
 
+def load_json_config(path: str | os.PathLike) -> Config:
+    """A run's ``config.json`` (as ``Config.to_dict`` writes it), validated."""
+    path = Path(path)
+    try:
+        table = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(table, dict):
+        raise ValueError(f"{path}: a config must be a JSON object")
+    return config_from_dict(table, str(path))
+
+
 def load_config(path: str | os.PathLike | None = None) -> Config:
     """Load a TOML config (``None``: the defaults, which are the paper's settings); a
     ``.json`` file is read as a run's ``config.json``."""
@@ -143,13 +180,7 @@ def load_config(path: str | os.PathLike | None = None) -> Config:
     if not path.is_file():
         raise FileNotFoundError(f"config file not found: {path}")
     if path.suffix == ".json":
-        try:
-            table = json.loads(path.read_text())
-        except (ValueError, UnicodeDecodeError) as e:
-            raise ValueError(f"{path}: invalid JSON: {e}") from e
-        if not isinstance(table, dict):
-            raise ValueError(f"{path}: a config must be a JSON object")
-        return config_from_dict(table, str(path))
+        return load_json_config(path)
     with open(path, "rb") as f:
         try:
             table = tomllib.load(f)
@@ -158,7 +189,47 @@ def load_config(path: str | os.PathLike | None = None) -> Config:
     return config_from_dict(table, str(path))
 
 
+def _range(where: str, value, lo=None, hi=None, lo_open=False, none_ok=False) -> None:
+    if value is None and none_ok:
+        return
+    bad = not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value)
+    if not bad and lo is not None:
+        bad = value <= lo if lo_open else value < lo
+    if not bad and hi is not None:
+        bad = value > hi
+    if bad:
+        rng = (f"{'>' if lo_open else '>='} {lo:g}" if lo is not None else "") + \
+              (f" and <= {hi:g}" if hi is not None else "")
+        raise ValueError(f"{where} must be a finite number {rng.strip()} (got {value!r})")
+
+
+def validate_types(cfg: Config) -> None:
+    """Every field of every section has its declared type (``check_type``)."""
+    if not isinstance(cfg.scene, str):
+        raise ValueError(f"scene must be a string (got {cfg.scene!r})")
+    for sec in ("data", "model", "train"):
+        obj = getattr(cfg, sec)
+        for f in dataclasses.fields(obj):
+            check_type(getattr(obj, f.name), str(f.type), f"{sec}.{f.name}")
+
+
 def validate(cfg: Config) -> None:
+    """Types, ranges and combinations of every field; a ``ValueError`` names the key."""
+    validate_types(cfg)
+    d, m, t = cfg.data, cfg.model, cfg.train
+    for key, lo in (("epochs", 1), ("batch_size", 1), ("checkpoint_every", 1), ("mmd_max", 1),
+                    ("seed", 0), ("data_seed", 0), ("lr_decay_epoch", 0)):
+        _range(f"train.{key}", getattr(t, key), lo)
+    _range("train.max_train_windows", t.max_train_windows, 1, none_ok=True)
+    _range("train.lr", t.lr, 0, lo_open=True)
+    _range("train.lr_decay", t.lr_decay, 0, lo_open=True)
+    _range("train.alpha", t.alpha, 0)
+    for key, lo in (("feat", 1), ("heads", 1), ("d_k", 1), ("n_txpcnn", 2)):
+        _range(f"model.{key}", getattr(m, key), lo)
+    _range("model.bn_momentum", m.bn_momentum, 0, 1, lo_open=True)
+    _range("model.bn_eps", m.bn_eps, 0, lo_open=True)
+    for key, lo in (("obs_len", 2), ("pred_len", 1), ("min_peds", 1)):
+        _range(f"data.{key}", getattr(d, key), lo)
     if cfg.scene not in SCENES:
         raise ValueError(f"unknown scene {cfg.scene!r}; expected one of {SCENES}")
     m, t = cfg.model, cfg.train

@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
@@ -111,6 +112,13 @@ def parse_trajectory_text(text: str, name: str) -> np.ndarray:
     if bad.any():
         i = int(np.argmax(bad))
         raise DataError(f"{name}:{linenos[i]}: non-finite value in {' '.join(rows[i])!r}")
+    # The model computes in float32: a value that overflows it would become inf there.
+    big = (np.abs(arr) > np.finfo(np.float32).max).any(axis=1)
+    if big.any():
+        i = int(np.argmax(big))
+        raise DataError(f"{name}:{linenos[i]}: value out of the float32 range (|x| > 3.4e38) "
+                        f"in {' '.join(rows[i])!r}")
+    _warn_off_grid(arr[:, 0], linenos, name)
     # Duplicate (frame, ped) rows make a trajectory ambiguous.
     key = np.lexsort((arr[:, 0], arr[:, 1]))
     srt = arr[key]
@@ -124,9 +132,44 @@ def parse_trajectory_text(text: str, name: str) -> np.ndarray:
     return arr
 
 
+class DataWarning(UserWarning):
+    """Something in a data file that is kept as the reference would keep it, but is odd."""
+
+
+def _warn_off_grid(frames: np.ndarray, linenos: list[int], name: str) -> None:
+    """Warn (naming the line) about a frame id off the file's grid: the most common step
+    between consecutive frame ids, counted from the first. Such a frame is kept as a frame
+    of its own, as the reference does, which shifts the windows around it."""
+    u = np.unique(frames)
+    if len(u) < 3:
+        return
+    d = np.diff(u)
+    vals, counts = np.unique(d, return_counts=True)
+    step = float(vals[np.argmax(counts)])
+    k = (frames - u[0]) / step
+    off = np.abs(k - np.round(k)) > 1e-6
+    if off.any():
+        i = int(np.argmax(off))
+        warnings.warn(f"{name}:{linenos[i]}: frame {frames[i]:g} is off the file's grid (step "
+                      f"{step:g} from frame {u[0]:g}; {int(off.sum())} row(s) off it); it is "
+                      "kept as a frame of its own, as the reference does", DataWarning,
+                      stacklevel=3)
+
+
 def read_trajectory_file(path: str | os.PathLike) -> np.ndarray:
+    """Read and parse one file (UTF-8, with or without a byte-order mark)."""
     path = Path(path)
-    return parse_trajectory_text(path.read_text(), str(path))
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise DataError(f"{path}: cannot read ({e.strerror})") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = raw.count(b"\n", 0, e.start) + 1
+        raise DataError(f"{path}:{line}: not UTF-8 text (byte 0x{raw[e.start]:02x}); save the "
+                        "file as UTF-8 or plain ASCII") from None
+    return parse_trajectory_text(text, str(path))
 
 
 # ----------------------------------------------------------------------------- windowing
@@ -250,6 +293,15 @@ def _process(files: list[Path], seq_len: int, min_peds: int):
     )
 
 
+def _consistent(arrays, seq_len: int) -> bool:
+    """A cache entry whose arrays fit together (else it is rebuilt)."""
+    pos, rel, counts, file_index, starts = arrays
+    return bool(pos.ndim == 3 and pos.shape[1:] == (seq_len, 2) and rel.shape == pos.shape
+                and counts.ndim == 1 and len(file_index) == len(counts) == len(starts)
+                and int(counts.sum()) == len(pos) and (counts >= 1).all()
+                and np.isfinite(pos).all() and np.isfinite(rel).all())
+
+
 def load_split(
     scene: str,
     split: str,
@@ -278,6 +330,8 @@ def load_split(
         try:
             with np.load(cache) as z:
                 arrays = tuple(z[k] for k in ("pos", "rel", "counts", "file_index", "starts"))
+            if not _consistent(arrays, seq_len):
+                arrays = None
         except Exception:  # a corrupt cache entry is rebuilt, never trusted
             arrays = None
     if arrays is None:

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .checkpoint import RunDir
+from .checkpoint import CheckpointError, RunDir
 from .config import Config
 from .data import Split, bucket_size, eval_plan, iid_plan, load_split, train_plan
 from .losses import mmd_loss, nll_loss, nll_per_window, total_loss
@@ -386,15 +386,22 @@ def validate(comp: Compiled, variables, val: Split, dval: DeviceSplit, cfg: Conf
     return tot / val.num_windows
 
 
-def check_finite(losses: np.ndarray, epoch: int, steps: int, what: str = "") -> None:
+def check_finite(losses: np.ndarray, epoch: int, steps: int, what: str = "",
+                 kept: str = "the checkpoints of the last good epoch are kept") -> None:
     bad = ~np.isfinite(losses)
     if bad.any():
         j = int(np.argwhere(bad)[0][0])
         raise TrainingDiverged(
             f"{what}non-finite loss ({losses[j].ravel()[0]}) at epoch {epoch}, step {j} "
-            f"(global step {epoch * steps + j}); training stopped, the checkpoints of the "
-            "last good epoch are kept"
+            f"(global step {epoch * steps + j}); training stopped, {kept}"
         )
+
+
+def _kept(run: RunDir) -> str:
+    e = run.latest_epoch("latest")
+    if e is None:
+        return "no checkpoint had been written yet"
+    return f"the checkpoints of the last good epoch ({e}) are kept in {run.path}/ckpt"
 
 
 def _finite_or_none(x: np.ndarray):
@@ -433,33 +440,120 @@ class Progress:
 
 
 def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: bool = True,
-          stop_after: int | None = None, devices=None) -> dict:
+          stop_after: int | None = None, devices=None, resume_from: str = "latest",
+          _fault=None) -> dict:
     """Train ``cfg`` into ``workdir``; returns ``{"history", "best_epoch", "best_val", ...}``.
 
     ``resume``: continue from the latest checkpoint. Without it, a folder that already holds
     checkpoints is refused. ``stop_after``: stop (as if interrupted) after that many epochs
     of this call. ``devices``: see ``train_devices`` (default one; several give the same
-    result up to float32 rounding).
+    result up to float32 rounding). ``resume_from``: ``"latest"`` or ``"best"`` (when the
+    latest checkpoint is damaged). The folder is locked for the duration (``RunDir.lock``).
     """
+    from .config import validate
+
+    validate(cfg)  # before anything is written
     run = RunDir(workdir)
+    run.lock()
+    try:
+        return _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_from,
+                      _fault)
+    finally:
+        run.close()
+
+
+def resume_run(run: RunDir, like, resume_from: str = "latest"):
+    """Bring an interrupted run folder to a consistent state and restore it.
+
+    Derives everything from ``metrics.jsonl`` (an epoch is committed by its row) instead of
+    trusting the order of writes: checkpoints of uncommitted epochs are deleted, the state is
+    restored from the newest ``ckpt/<resume_from>`` checkpoint (verified), the history is cut
+    to that epoch, and the best epoch is recomputed from it, with ``ckpt/best`` and
+    ``best.json`` made to agree. Returns ``(epoch, state, history, best)``.
+    """
+    rows = run.read_history()
+    committed = rows[-1]["epoch"] if rows else -1
+    for which in ("latest", "best"):
+        for e in run.epochs(which):
+            if e > committed:
+                run.delete(which, e)  # killed after the save, before the metrics row
+    have = run.epochs(resume_from)
+    if not have:
+        raise CheckpointError(
+            f"cannot resume {run.path}: ckpt/{resume_from} holds no checkpoint (metrics.jsonl "
+            f"has {len(rows)} epoch(s)); start again with a new --workdir (or delete this one)")
+    last = have[-1]
+    try:
+        _, state = run.restore(resume_from, like, last)
+    except CheckpointError as e:
+        other = "best" if resume_from == "latest" else "latest"
+        hint = ""
+        for alt in reversed(run.epochs(other)):
+            try:
+                run.verify(other, alt)
+            except CheckpointError:
+                continue
+            hint = (f"; ckpt/{other}/{alt} is intact: continue from epoch {alt} with "
+                    f"--resume --resume-from {other}")
+            break
+        raise CheckpointError(f"{e}{hint}") from None
+    history = [h for h in rows if h["epoch"] <= last]
+    best = {"epoch": -1, "val_loss": math.inf}
+    for h in history:  # the training loop's rule: strictly better
+        if h["val_loss"] < best["val_loss"]:
+            best = {"epoch": h["epoch"], "val_loss": h["val_loss"]}
+    if best["epoch"] >= 0 and best["epoch"] not in run.epochs("best"):
+        if best["epoch"] != last:
+            raise CheckpointError(
+                f"cannot resume {run.path}: ckpt/best/{best['epoch']} (the best epoch in "
+                "metrics.jsonl) is missing; start again with a new --workdir")
+        run.save("best", last, state)  # the restored state is the best one
+        run.wait()
+    run.prune("best", [best["epoch"]])
+    for e in run.epochs("latest"):
+        if e > last:
+            run.delete("latest", e)
+    run.write_history(history)
+    if best["epoch"] >= 0:
+        run.write_best(best)
+    elif (run.path / "best.json").is_file():
+        (run.path / "best.json").unlink()
+    return last, state, history, best
+
+
+class _Fault(Exception):
+    """Raised by the ``_fault`` hook of ``train`` (tests simulate a kill at a given point)."""
+
+
+def _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_from, _fault):
+    fault = _fault or (lambda point, epoch: None)
     train_s, val_s = load_data(cfg, data_root)
     spe = steps_per_epoch(train_s, cfg)
     tx = make_optimizer(cfg, spe)
     state = init_state(cfg, spe)
     start, history, best = 0, [], {"epoch": -1, "val_loss": math.inf}
-    if run.latest_epoch("latest") is not None:
+    started = (run.path / "config.json").is_file() and (
+        run.read_history() or run.epochs("latest") or run.epochs("best"))
+    if started or (resume and (run.path / "config.json").is_file()):
         if not resume:
             raise FileExistsError(f"{run.path} already holds a run; pass --resume to continue "
                                   "it or choose another --workdir")
         saved = run.read_config()
         if saved.to_dict() != cfg.to_dict():
+            diff = [f"{sec}.{k}" for sec in ("data", "model", "train")
+                    for k, v in saved.to_dict()[sec].items() if cfg.to_dict()[sec][k] != v]
+            if saved.scene != cfg.scene:
+                diff.insert(0, "scene")
             raise ValueError(f"{run.path}: --resume with a config that differs from the run's "
-                             "config.json")
-        last, state = run.restore("latest", state)
-        start = last + 1
-        history = [h for h in run.read_history() if h["epoch"] <= last]
-        run.write_history(history)
-        best = run.read_best() or best
+                             f"config.json ({', '.join(diff)})")
+        if not run.read_history() and not run.epochs(resume_from):
+            pass  # nothing was committed: start from the beginning in the same folder
+        else:
+            last, state, history, best = resume_run(run, state, resume_from)
+            start = last + 1
+    elif resume:
+        raise CheckpointError(f"cannot resume {run.path}: it holds no run (no config.json); "
+                              "drop --resume to start one")
     else:
         run.write_config(cfg)
         run.write_history([])
@@ -481,47 +575,57 @@ def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: 
     bar = Progress(cfg.train.epochs, progress)
     t_run = time.perf_counter()
     end = cfg.train.epochs if stop_after is None else min(cfg.train.epochs, start + stop_after)
-    try:
-        for epoch in range(start, end):
-            t0 = time.perf_counter()
-            state, losses = run_epoch(comp, state, train_s, dtrain_all, cfg, epoch, alpha,
-                                      loss_root)
-            losses = np.asarray(losses)
-            t1 = time.perf_counter()
-            check_finite(losses[:, 0], epoch, spe)
-            # "recompute": the running averages are replaced by the average statistics of a
-            # fixed set of training windows (training itself never reads them).
-            state["batch_stats"] = eval_batch_stats(comp, state, dtrain, stats_plan, cfg)
-            variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
-            val_loss = float(validate(comp, variables, val_s, dval, cfg))
-            if not math.isfinite(val_loss):
-                raise TrainingDiverged(f"non-finite validation loss at epoch {epoch}; "
-                                       "the checkpoints of the last good epoch are kept")
-            improved = val_loss < best["val_loss"]
-            if also:
-                v_re = {"params": state["params"],
-                        "batch_stats": comp.population_stats(variables, dtrain, stats_plan)}
-                val_re = float(validate(comp, v_re, val_s, dval, cfg))
-                if val_re < best_re:
-                    best_re = val_re
-                    save_variables_npz(run.path / "best_recompute.npz", v_re)
-            row = history_row(cfg, epoch, losses, val_loss, train_s.num_windows, t1 - t0,
-                              time.perf_counter() - t0, improved)
-            if also:
-                row["val_loss_recompute"] = val_re
-            if improved:
-                best = {"epoch": epoch, "val_loss": val_loss}
-                run.save("best", epoch, state)
-            if (epoch + 1) % cfg.train.checkpoint_every == 0 or epoch + 1 == end:
-                run.save("latest", epoch, state)
-            run.wait()  # best.json must never point at an unfinished checkpoint
-            if improved:
-                run.write_best(best)
-            run.append_history(row)
-            history.append(row)
-            bar.update(row)
-    finally:
-        run.close()
+    for epoch in range(start, end):
+        t0 = time.perf_counter()
+        state, losses = run_epoch(comp, state, train_s, dtrain_all, cfg, epoch, alpha,
+                                  loss_root)
+        losses = np.asarray(losses)
+        t1 = time.perf_counter()
+        check_finite(losses[:, 0], epoch, spe, kept=_kept(run))
+        # "recompute": the running averages are replaced by the average statistics of a
+        # fixed set of training windows (training itself never reads them).
+        state["batch_stats"] = eval_batch_stats(comp, state, dtrain, stats_plan, cfg)
+        variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
+        val_loss = float(validate(comp, variables, val_s, dval, cfg))
+        if not math.isfinite(val_loss):
+            raise TrainingDiverged(f"non-finite validation loss at epoch {epoch}; training "
+                                   f"stopped, {_kept(run)}")
+        improved = val_loss < best["val_loss"]
+        if also:
+            v_re = {"params": state["params"],
+                    "batch_stats": comp.population_stats(variables, dtrain, stats_plan)}
+            val_re = float(validate(comp, v_re, val_s, dval, cfg))
+            if val_re < best_re:
+                best_re = val_re
+                save_variables_npz(run.path / "best_recompute.npz", v_re)
+        row = history_row(cfg, epoch, losses, val_loss, train_s.num_windows, t1 - t0,
+                          time.perf_counter() - t0, improved)
+        if also:
+            row["val_loss_recompute"] = val_re
+        # The epoch's writes, in an order whose every prefix resume_run can repair:
+        # checkpoints (the latest one also whenever the best improves, so the best epoch
+        # is never newer than the latest checkpoint), checksums, best.json, then the
+        # metrics row that commits the epoch, then pruning of older checkpoints.
+        if improved:
+            best = {"epoch": epoch, "val_loss": val_loss}
+            run.save("best", epoch, state)
+        fault("saved_best", epoch)
+        due = (epoch + 1) % cfg.train.checkpoint_every == 0 or epoch + 1 == end
+        if due or improved:
+            run.save("latest", epoch, state)
+        fault("saved_latest", epoch)
+        run.wait()  # best.json must never point at an unfinished checkpoint
+        fault("checksums", epoch)
+        if improved:
+            run.write_best(best)
+        fault("best_json", epoch)
+        run.append_history(row)
+        fault("metrics_row", epoch)
+        run.prune("best", [best["epoch"]])
+        if due or improved:
+            run.prune("latest", [epoch])
+        history.append(row)
+        bar.update(row)
     return {"history": history, "best_epoch": best["epoch"], "best_val": best["val_loss"],
             "workdir": str(run.path), "wall_s": time.perf_counter() - t_run,
             "devices": len(devs),

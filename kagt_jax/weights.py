@@ -102,5 +102,9 @@ def load_social_stgcnn(scene: str, weights_dir: str | os.PathLike | None = None)
         raise WeightsError(
             f"weights file not found: {path} (set the folder with --weights-dir DIR)"
         )
-    with np.load(path) as z:
-        return import_social_stgcnn({k: z[k] for k in z.files}, str(path))
+    try:
+        with np.load(path) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as e:  # zip, pickle and format errors all mean a damaged file
+        raise WeightsError(f"{path}: not a readable npz file ({type(e).__name__}: {e})") from None
+    return import_social_stgcnn(arrays, str(path))

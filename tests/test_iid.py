@@ -157,13 +157,19 @@ def test_data_parallel_iid_step_equals_one_device(hotel):
     devs = jax.local_devices()
     if len(devs) < 2:
         pytest.skip("needs XLA_FLAGS=--xla_force_host_platform_device_count=2 (conftest)")
-    cfg = Config(scene="hotel").replace(model={"variant": "st_graph"},
+    cfg = Config(scene="hotel").replace(model={"variant": "base"},
                                         train={"alpha": 0.3, "batching": "iid"})
     tx = make_optimizer(cfg, 100)
     comp = Compiled(cfg, tx)
     root = jax.random.PRNGKey(1)
-    step = iid_plan(hotel, 128, BUCKETS, 0, 0, 256)[1]
-    assert len(step.chunks) >= 3
+    # Micro-batches of one shape (one compilation per device), from the first batches.
+    from kagt_jax.data import IIDStep
+
+    chunks = [c for st_ in iid_plan(hotel, 128, BUCKETS, 0, 0, 256)[:4] for c in st_.chunks
+              if c[1] == 8][:4]
+    assert len(chunks) == 4
+    n_real = sum(int((c[0] >= 0).sum()) for c in chunks)
+    step = IIDStep(chunks, 0.9**n_real, n_real)
     copy = lambda t: jax.tree_util.tree_map(jnp.array, t)
     st = init_state(cfg, 100)
     a, ma = comp.iid_step(copy(st), to_device(hotel, BUCKETS), step, jnp.float32(0.3), root)

@@ -70,14 +70,15 @@ def test_run_queue_records_failures_and_status(tmp_path):
     good = Config(scene="eth").replace(data={"buckets": (16, 64)},
                                        train={"epochs": 1, "max_train_windows": 32,
                                               "batch_size": 32})
-    bad = good.replace(train={"lr": float("nan")})  # every loss is NaN: the run fails
+    bad = good.replace(train={"lr": float("nan")})  # refused by bin/train.py's validation
     specs = [RunSpec(good, seed=0), RunSpec(bad, seed=1)]
     assert set(status(specs, tmp_path).values()) == {"queued"}
     logs = []
     st = run_queue(specs, tmp_path, None, workers=2, log=logs.append, poll_s=0.5,
                    table_every_s=None)
     assert st[specs[0].name] == "done"
-    assert st[specs[1].name].startswith("failed: exit 3") and "non-finite" in st[specs[1].name]
+    assert st[specs[1].name].startswith("failed: exit 2") and "train.lr must be" in \
+        st[specs[1].name]
     table = status_table(st)
     assert "1 done" in table and "1 failed" in table
     # A second call skips the finished run and retries the failed one.

@@ -1,0 +1,83 @@
+"""The command-line tools' top-level error handler: one line for a user error, never a trace.
+
+    if __name__ == "__main__":
+        sys.exit(run_cli(main))
+
+``run_cli`` takes ``--debug`` off the argument list (then errors raise with their traceback)
+and maps the errors a user can cause (the project's own, and those its libraries raise for
+damaged or wrong files: npz/zip, orbax/tensorstore, JSON, text encoding, the file system) to
+``error: ...`` on stderr with exit code 2. A training run that diverges exits 3; anything
+else is an internal error: exit 1, with a one-line summary and the hint to rerun with
+``--debug``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import zipfile
+from collections.abc import Callable
+
+USER_ERRORS: tuple[type[BaseException], ...] = (
+    ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError,
+    PermissionError, zipfile.BadZipFile, json.JSONDecodeError, UnicodeError, EOFError,
+    MemoryError,
+)
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip()
+    return text.splitlines()[0][:400] if text else type(e).__name__
+
+
+def describe(e: BaseException) -> tuple[str, int]:
+    """``(message, exit code)`` for an exception escaping a CLI."""
+    from .data import DataError
+    from .train import TrainingDiverged
+
+    if isinstance(e, TrainingDiverged):
+        return str(e), 3
+    if isinstance(e, DataError):
+        return str(e), 2
+    try:
+        from .weights import WeightsError
+
+        if isinstance(e, WeightsError):
+            return str(e), 2
+    except ImportError:  # pragma: no cover
+        pass
+    if isinstance(e, zipfile.BadZipFile):
+        return f"not a readable .npz/zip file: {_first_line(e)}", 2
+    if isinstance(e, MemoryError):
+        return "out of memory; use fewer --samples or a smaller batch", 2
+    if isinstance(e, USER_ERRORS):
+        msg = str(e).strip() if isinstance(e, ValueError) else _first_line(e)
+        if isinstance(e, OSError) and getattr(e, "filename", None):
+            msg = f"{e.filename}: {e.strerror or _first_line(e)}"
+        return msg, 2
+    mod = type(e).__module__ or ""
+    if "orbax" in mod or "tensorstore" in mod:
+        return f"checkpoint cannot be read: {_first_line(e)}", 2
+    return (f"internal error ({type(e).__name__}: {_first_line(e)}); rerun with --debug for "
+            "the traceback and please report it"), 1
+
+
+def run_cli(main: Callable[[list[str]], int], argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
+    try:
+        return main(argv)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except SystemExit:
+        raise
+    except Exception as e:
+        if debug:
+            raise
+        msg, code = describe(e)
+        print(f"error: {msg}", file=sys.stderr)
+        if code == 1:
+            print("(--debug shows the traceback)", file=sys.stderr)
+        return code

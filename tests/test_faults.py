@@ -1,0 +1,211 @@
+"""The fault suite: a kill at each point of the checkpoint sequence, damaged checkpoints,
+the run-folder lock, bad config values and bad data files (issue 10)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from kagt_jax.checkpoint import CheckpointError, RunDir, RunLocked
+from kagt_jax.config import Config, config_from_dict, validate
+from kagt_jax.data import DataError, parse_trajectory_text, read_trajectory_file
+from kagt_jax.train import _Fault, train
+
+REPO = Path(__file__).resolve().parent.parent
+SMALL = Config(scene="eth").replace(
+    data={"buckets": (16, 64)},
+    train={"epochs": 3, "max_train_windows": 48, "batch_size": 24},
+)
+POINTS = ["saved_best", "saved_latest", "checksums", "best_json", "metrics_row"]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The uninterrupted run every interrupted one must end equal to."""
+    return train(SMALL, tmp_path_factory.mktemp("ref") / "run", progress=False)
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+
+
+def _strip(history):
+    return [{k: v for k, v in h.items() if k not in ("windows_per_s", "epoch_s")}
+            for h in history]
+
+
+def _kill_at(point, at_epoch):
+    def hook(p, epoch):
+        if p == point and epoch == at_epoch:
+            raise _Fault(f"killed at {p}, epoch {epoch}")
+    return hook
+
+
+@pytest.mark.parametrize("point", POINTS)
+def test_a_kill_at_any_write_resumes_to_the_uninterrupted_run(tmp_path, reference, point):
+    wd = tmp_path / "run"
+    with pytest.raises(_Fault):
+        train(SMALL, wd, progress=False, _fault=_kill_at(point, 1))
+    r = train(SMALL, wd, resume=True, progress=False)
+    for x, y in zip(_leaves(reference["state"]), _leaves(r["state"]), strict=True):
+        np.testing.assert_array_equal(x, y)
+    run = RunDir(wd)
+    assert _strip(run.read_history()) == _strip(reference["history"])  # no lost row
+    best = run.read_best()
+    assert best["epoch"] == reference["best_epoch"] and run.epochs("best") == [best["epoch"]]
+    assert run.epochs("latest") == [SMALL.train.epochs - 1]
+
+
+def test_damaged_checkpoint_is_refused_by_name_and_the_other_is_offered(tmp_path):
+    wd = tmp_path / "run"
+    two = SMALL.replace(train={"epochs": 2})
+    train(two, wd, progress=False)
+    run = RunDir(wd)
+    e = run.latest_epoch("latest")
+    files = sorted(p for p in (wd / "ckpt" / "latest" / str(e)).rglob("*") if p.is_file()
+                   and p.stat().st_size > 64)
+    f = files[-1]
+    b = bytearray(f.read_bytes())
+    b[len(b) // 2] ^= 0x10  # one bit
+    f.write_bytes(bytes(b))
+    with pytest.raises(CheckpointError, match=rf"ckpt/latest/{e} is damaged") as ei:
+        train(two, wd, resume=True, progress=False)
+    assert "--resume-from best" in str(ei.value)
+    # The evaluation path verifies the best checkpoint the same way.
+    fb = sorted(p for p in (wd / "ckpt" / "best").rglob("*") if p.is_file()
+                and p.stat().st_size > 64)[-1]
+    fb.write_bytes(fb.read_bytes()[:-3] + b"xyz")
+    from kagt_jax.checkpoint import load_run_variables
+
+    with pytest.raises(CheckpointError, match="ckpt/best/.* is damaged"):
+        load_run_variables(wd)
+
+
+def test_resume_from_best_when_latest_is_damaged(tmp_path, reference):
+    wd = tmp_path / "run"
+    train(SMALL, wd, progress=False)
+    run = RunDir(wd)
+    b = run.read_best()["epoch"]
+    (wd / "checksums" / f"latest-{run.latest_epoch('latest')}.json").write_text('{"x": "0"}')
+    r = train(SMALL, wd, resume=True, resume_from="best", progress=False)
+    assert r["best_epoch"] == reference["best_epoch"] == b
+    for x, y in zip(_leaves(reference["state"]), _leaves(r["state"]), strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_resume_refuses_a_folder_without_what_it_needs(tmp_path):
+    wd = tmp_path / "run"
+    one = SMALL.replace(train={"epochs": 1})
+    train(one, wd, progress=False)
+    import shutil
+
+    shutil.rmtree(wd / "ckpt" / "latest")
+    with pytest.raises(CheckpointError, match="ckpt/latest holds no checkpoint"):
+        train(one, wd, resume=True, progress=False)
+    with pytest.raises(CheckpointError, match="no config.json"):
+        train(SMALL, tmp_path / "empty", resume=True, progress=False)
+    assert len(RunDir(wd).read_history()) == 1  # nothing was rewritten
+
+
+def test_one_trainer_per_folder(tmp_path):
+    run = RunDir(tmp_path / "run")
+    run.lock()
+    try:
+        with pytest.raises(RunLocked, match=r"pid \d+"):
+            train(SMALL, tmp_path / "run", progress=False)
+        code = ("import sys; from kagt_jax.checkpoint import RunDir, RunLocked\n"
+                f"r = RunDir({str(tmp_path / 'run')!r})\n"
+                "try:\n    r.lock()\nexcept RunLocked as e:\n    print(e); sys.exit(7)\n")
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             cwd=REPO, timeout=120)
+        assert out.returncode == 7 and "in use by another trainer" in out.stdout
+    finally:
+        run.unlock()
+    # A holder that dies (even by kill -9) leaves no stale lock.
+    p = subprocess.Popen([sys.executable, "-c",
+                          "import time; from kagt_jax.checkpoint import RunDir; "
+                          f"r = RunDir({str(tmp_path / 'run2')!r}); r.lock(); print('locked', "
+                          "flush=True); time.sleep(60)"], stdout=subprocess.PIPE, text=True,
+                         cwd=REPO)
+    assert p.stdout.readline().strip() == "locked"
+    with pytest.raises(RunLocked):
+        RunDir(tmp_path / "run2").lock()
+    p.kill()
+    p.wait()
+    r2 = RunDir(tmp_path / "run2")
+    r2.lock()
+    r2.unlock()
+
+
+@pytest.mark.parametrize("section,key,value,msg", [
+    ("train", "epochs", 0, "train.epochs must be"),
+    ("train", "epochs", "ten", "epochs: must be a whole number"),
+    ("train", "batch_size", 0, "train.batch_size must be"),
+    ("train", "checkpoint_every", 0, "train.checkpoint_every must be"),
+    ("train", "max_train_windows", -5, "train.max_train_windows must be"),
+    ("train", "alpha", -1.0, "train.alpha must be"),
+    ("train", "lr", 0.0, "train.lr must be"),
+    ("model", "bn_momentum", 1.5, "model.bn_momentum must be"),
+    ("data", "buckets", [8, 4], "data.buckets must be"),
+])
+def test_bad_config_values_are_named(section, key, value, msg):
+    with pytest.raises(ValueError, match=msg):
+        config_from_dict({section: {key: value}})
+
+
+def test_nan_alpha_is_refused_before_training():
+    with pytest.raises(ValueError, match="train.alpha must be a finite number"):
+        validate(SMALL.replace(train={"alpha": float("nan")}))
+
+
+def test_run_config_json_is_validated_when_read(tmp_path):
+    wd = tmp_path / "run"
+    wd.mkdir()
+    (wd / "config.json").write_text("{not json")
+    with pytest.raises(ValueError, match="config.json"):
+        RunDir(wd).read_config()
+    cfg = SMALL.to_dict()
+    cfg["model"]["feat"] = "five"
+    (wd / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="feat: must be a whole number"):
+        RunDir(wd).read_config()
+
+
+def test_values_that_overflow_float32_are_refused():
+    with pytest.raises(DataError, match=r"f.txt:2: .*float32"):
+        parse_trajectory_text("10 1 1.0 2.0\n10 2 1e39 2.0\n", "f.txt")
+
+
+def test_encoding_errors_name_file_and_line_and_a_bom_is_accepted(tmp_path):
+    f = tmp_path / "bom.txt"
+    f.write_bytes(b"\xef\xbb\xbf10\t1\t1.0\t2.0\n20\t1\t1.5\t2.5\n")
+    assert read_trajectory_file(f).shape == (2, 4)
+    g = tmp_path / "latin.txt"
+    g.write_bytes(b"10 1 1.0 2.0\n20 1 1.5 2.5\n# caf\xe9\n")
+    with pytest.raises(DataError, match=r"latin.txt:3: not UTF-8"):
+        read_trajectory_file(g)
+
+
+def test_a_frame_off_the_grid_is_warned_about_by_line():
+    text = "".join(f"{f} 1 {f / 10} 0.0\n" for f in range(0, 200, 10)) + "170.5 2 1.0 1.0\n"
+    with pytest.warns(UserWarning, match=r"g.txt:21: frame 170.5 is off the file's grid"):
+        parse_trajectory_text(text, "g.txt")
+
+
+def test_an_inconsistent_cache_entry_is_rebuilt(tmp_path, monkeypatch):
+    from kagt_jax.data import load_split
+
+    monkeypatch.setenv("KAGT_CACHE_DIR", str(tmp_path))
+    good = load_split("eth", "test")
+    entry = next(tmp_path.glob("eth-test-*.npz"))
+    with np.load(entry) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["counts"] = arrays["counts"][:-1]  # loads fine, does not fit together
+    np.savez(entry, **arrays)
+    again = load_split("eth", "test")
+    assert again.num_windows == good.num_windows
+    np.testing.assert_array_equal(again.pos, good.pos)
