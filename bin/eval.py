@@ -53,6 +53,8 @@ def check_args(args) -> str | None:
         return f"--samples must be >= 1 (got {args.samples})"
     if args.repeats < 1:
         return f"--repeats must be >= 1 (got {args.repeats})"
+    if args.seed < 0:
+        return f"--seed must be >= 0 (got {args.seed})"
     if args.weights == "none" and not args.run and args.no_baselines:
         return "nothing to evaluate: --weights none, no --run and --no-baselines"
     if args.json and Path(args.json).is_dir():

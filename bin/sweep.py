@@ -71,6 +71,8 @@ def main(argv=None) -> int:
         if a.workers is not None and a.workers < 1:
             raise ValueError(f"--workers must be >= 1 (got {a.workers})")
         specs = sweep_specs(cfg, a.alphas, a.seeds)
+        for spec in specs:  # every member's config, before any worker starts
+            validate(spec.cfg())
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -189,6 +189,7 @@ class RunDir:
             raise CheckpointError(f"{self.path}: no {which!r} checkpoint (ckpt/{which} is "
                                   "missing or empty)")
         self.verify(which, epoch)
+        self._check_fits(which, epoch, like)
         abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like)
         try:
             state = self.manager(which).restore(epoch, args=ocp.args.StandardRestore(abstract))
@@ -197,6 +198,34 @@ class RunDir:
             raise CheckpointError(f"checkpoint {self.path}/ckpt/{which}/{epoch} cannot be read "
                                   f"for this model config: {first}") from e
         return epoch, state
+
+    def _check_fits(self, which: str, epoch: int, like) -> None:
+        """Compare the checkpoint's stored array shapes (orbax's ``_METADATA``) with ``like``
+        before restoring: a model config that does not match its checkpoint is a clear error
+        (orbax's own failure leaves tracebacks from its background threads)."""
+        meta = self._ckpt_dir(which, epoch) / "default" / "_METADATA"
+        try:
+            tree = json.loads(meta.read_text())["tree_metadata"]
+            stored = {tuple(str(k["key"]) for k in v["key_metadata"]):
+                      tuple(v["value_metadata"].get("write_shape") or ())
+                      for v in tree.values()}
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            return  # no readable metadata: let orbax decide
+        key = lambda k: str(getattr(k, "key", getattr(k, "idx", getattr(k, "name", k))))
+        want = {tuple(key(k) for k in path):
+                tuple(getattr(leaf, "shape", ()))
+                for path, leaf in jax.tree_util.tree_leaves_with_path(like)}
+        name = f"{self.path}/ckpt/{which}/{epoch}"
+        missing = sorted(set(want) - set(stored))
+        if missing:
+            raise CheckpointError(f"checkpoint {name} does not match the run's model config: "
+                                  f"it has no {'/'.join(missing[0])} (config.json changed?)")
+        for k, shape in want.items():
+            if stored[k] != shape:
+                raise CheckpointError(
+                    f"checkpoint {name} does not match the run's model config: {'/'.join(k)} "
+                    f"is {list(stored[k])} in the checkpoint, {list(shape)} for the config "
+                    "(config.json changed?)")
 
     def wait(self) -> None:
         """Complete the pending saves and write their checksums."""

@@ -62,10 +62,18 @@ def describe(e: BaseException) -> tuple[str, int]:
             "the traceback and please report it"), 1
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"warning: {message}", file=sys.stderr)
+
+
 def run_cli(main: Callable[[list[str]], int], argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
     argv = [a for a in argv if a != "--debug"]
+    if not debug:  # the project's warnings as one line each (data files, ...)
+        import warnings
+
+        warnings.showwarning = _show_warning
     try:
         return main(argv)
     except KeyboardInterrupt:

@@ -26,7 +26,7 @@ import numpy as np
 
 from .config import REPO_ROOT, SCENES, DataConfig
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: entries carry the files' DataWarnings ("notes")
 SPLITS = ("train", "val", "test")
 
 
@@ -78,24 +78,73 @@ def split_files(root: Path, scene: str, split: str) -> list[Path]:
 # ----------------------------------------------------------------------------- reading
 
 
-def parse_trajectory_text(text: str, name: str) -> np.ndarray:
-    """Parse ``frame ped_id x y`` lines (any whitespace, any row order) to ``[R, 4]`` float64.
+COLUMN_NAMES = {
+    "frame": ("frame", "frame_id", "frameid", "frame_number", "t"),
+    "ped": ("ped", "ped_id", "pedid", "pedestrian", "pedestrian_id", "id", "agent", "agent_id",
+            "track", "track_id"),
+    "x": ("x", "pos_x", "x_pos"),
+    "y": ("y", "pos_y", "y_pos"),
+}
 
-    Blank lines and lines starting with ``#`` are skipped. A malformed line raises
-    ``DataError`` with the file name, the 1-based line number and the text.
+
+def _fields(line: str, comma: bool) -> list[str]:
+    return [p.strip() for p in line.split(",")] if comma else line.split()
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True
+
+
+def _header_columns(parts: list[str], name: str, lineno: int) -> list[int]:
+    """Indices of (frame, ped, x, y) in a header line; a DataError when one is missing."""
+    low = [p.strip().strip('"').lower() for p in parts]
+    idx = []
+    for col, names in COLUMN_NAMES.items():
+        hit = [i for i, p in enumerate(low) if p in names]
+        if not hit:
+            raise DataError(f"{name}:{lineno}: header {parts!r} has no {col!r} column (accepted "
+                            f"names: {', '.join(names)})")
+        idx.append(hit[0])
+    return idx
+
+
+def parse_trajectory_text(text: str, name: str) -> np.ndarray:
+    """Parse trajectory lines to ``[R, 4]`` float64 columns ``frame, ped_id, x, y``.
+
+    Accepted: whitespace-, tab- or comma-separated fields (the separator is the first data
+    line's: commas if it has any); an optional header line naming the columns, in any order,
+    extra columns ignored (``frame``/``frame_id``, ``ped``/``ped_id``/``id``/``agent``/
+    ``track``, ``x``, ``y``; case-insensitive); without a header, exactly ``frame ped_id x
+    y``. Blank lines and lines starting with ``#`` are skipped, rows may come in any order.
+    A malformed line raises ``DataError`` with the file name, the 1-based line number and
+    the text.
     """
     rows = []
     linenos = []
+    comma = None
+    cols = None  # column indices of frame, ped, x, y (None: no header, the first four)
+    width = 4
     for i, line in enumerate(text.splitlines(), 1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
-        parts = s.split()
-        if len(parts) != 4:
-            raise DataError(
-                f"{name}:{i}: expected 4 fields 'frame ped_id x y', got {len(parts)}: {line!r}"
-            )
-        rows.append(parts)
+        if comma is None:
+            comma = "," in s
+            parts = _fields(s, comma)
+            if not all(_is_number(p) for p in parts):
+                cols = _header_columns(parts, name, i)
+                width = len(parts)
+                continue
+        parts = _fields(s, comma)
+        if len(parts) != width:
+            want = "'frame ped_id x y'" if cols is None else f"the header's {width}"
+            raise DataError(f"{name}:{i}: expected {width} fields ({want}), got {len(parts)}: "
+                            f"{line!r}")
+        rows.append(parts if cols is None else [parts[c] for c in cols])
         linenos.append(i)
     if not rows:
         raise DataError(f"{name}: no data lines")
@@ -334,17 +383,37 @@ def load_split(
                 arrays = None
         except Exception:  # a corrupt cache entry is rebuilt, never trusted
             arrays = None
+    notes = None  # the files' DataWarnings, kept with the cache entry and shown every time
+    if arrays is not None:
+        try:
+            with np.load(cache) as z:
+                notes = [str(x) for x in z["notes"]] if "notes" in z.files else []
+        except Exception:
+            notes = []
     if arrays is None:
-        arrays = _process(files, seq_len, cfg.min_peds)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", DataWarning)
+            arrays = _process(files, seq_len, cfg.min_peds)
+        notes = []
+        for w in caught:
+            if not issubclass(w.category, DataWarning):
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+                continue
+            msg = str(w.message)
+            k = next((i for i, f in enumerate(files) if msg.startswith(str(f) + ":")), None)
+            notes.append(f"{k}|{msg[len(str(files[k])):]}" if k is not None else f"-|{msg}")
         if use_cache:
             try:
                 cache.parent.mkdir(parents=True, exist_ok=True)
                 tmp = cache.with_suffix(f".tmp{os.getpid()}.npz")
                 np.savez(tmp, **dict(zip(("pos", "rel", "counts", "file_index", "starts"),
-                                         arrays, strict=True)))
+                                         arrays, strict=True)), notes=np.array(notes, dtype=str))
                 os.replace(tmp, cache)
             except OSError:
                 pass  # a read-only cache location only costs speed
+    for note in notes:
+        k, rest = note.split("|", 1)
+        warnings.warn(f"{files[int(k)]}{rest}" if k != "-" else rest, DataWarning, stacklevel=2)
     pos, rel, counts, file_index, starts = arrays
     if len(counts) == 0:
         raise DataError(

@@ -171,11 +171,12 @@ def cases(tmp: Path) -> list[Case]:
             ("a UTF-8 BOM", lambda r: b"\xef\xbb\xbf" + r, 0, "Table 1"),
             ("a malformed line", _replace_line(4, b"1 2 3"), 2, r"\.txt:4: expected 4 fields"),
             ("a frame off the grid", _replace_line(5, b"785.5\t999.0\t1.0\t1.0"), 0,
-             r"\.txt:5: frame 785.5 is off the file's grid")):
+             r"warning: \S+\.txt:5: frame 785.5 is off the file's grid")):
         root = tmp / f"data{len(c)}"
         add(f"eval: {name}", EVAL + ["--scene", "eth", "--data-root", str(root), "--samples",
                                      "5", "--no-baselines"], code, pat,
             setup=(lambda t, root=root, edit=edit: _data_root(root.parent, root.name, edit)))
+    # (warnings: one line each, "warning: <file>:<line>: ...")
     # -- the lock (a trainer holding the folder: a child process that keeps the lock)
     return c
 

@@ -139,3 +139,31 @@ def test_batches_pad_and_plans_cover_every_window():
         np.testing.assert_array_equal(flat(plan), flat(again))
         other = train_plan(s, 128, buckets, seed=3, epoch=2, mode=mode)
         assert not np.array_equal(flat(plan), flat(other))
+
+
+def test_formats_commas_tabs_headers_and_extra_columns():
+    """The same rows in the formats people have give the same array."""
+    from kagt_jax.data import parse_trajectory_text
+
+    want = parse_trajectory_text("10 1 1.5 2.5\n10 2 3.0 4.0\n20 1 1.7 2.6\n", "plain")
+    variants = {
+        "tabs": "10\t1\t1.5\t2.5\n10\t2\t3.0\t4.0\n20\t1\t1.7\t2.6\n",
+        "commas": "10,1,1.5,2.5\n10, 2, 3.0, 4.0\n20,1,1.7,2.6\n",
+        "header": "frame,ped,x,y\n10,1,1.5,2.5\n10,2,3.0,4.0\n20,1,1.7,2.6\n",
+        "header any order, extra columns": ("# exported\nX Y Frame_ID agent_id speed\n"
+                                            "1.5 2.5 10 1 0.3\n3.0 4.0 10 2 0.1\n"
+                                            "1.7 2.6 20 1 0.2\n"),
+    }
+    for name, text in variants.items():
+        np.testing.assert_array_equal(parse_trajectory_text(text, name), want, err_msg=name)
+
+
+def test_format_errors_name_file_and_line():
+    from kagt_jax.data import DataError, parse_trajectory_text
+
+    with pytest.raises(DataError, match=r"h.csv:1: header .* has no 'ped' column"):
+        parse_trajectory_text("frame,x,y\n1,2,3\n", "h.csv")
+    with pytest.raises(DataError, match=r"h.csv:3: expected 5 fields \(the header's 5\)"):
+        parse_trajectory_text("frame,ped,x,y,v\n1,2,3,4,5\n2,2,3,4\n", "h.csv")
+    with pytest.raises(DataError, match=r"h.csv:2: not a number"):
+        parse_trajectory_text("frame ped x y\n1 2 three 4\n", "h.csv")

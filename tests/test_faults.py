@@ -209,3 +209,18 @@ def test_an_inconsistent_cache_entry_is_rebuilt(tmp_path, monkeypatch):
     again = load_split("eth", "test")
     assert again.num_windows == good.num_windows
     np.testing.assert_array_equal(again.pos, good.pos)
+
+
+def test_data_warnings_survive_the_cache(tmp_path, monkeypatch):
+    from kagt_jax.data import DataWarning, load_split
+
+    monkeypatch.setenv("KAGT_CACHE_DIR", str(tmp_path / "cache"))
+    for where in ("a", "b"):  # the same content in two places: one cache entry
+        d = tmp_path / where / "eth" / "test"
+        d.mkdir(parents=True)
+        rows = "".join(f"{f} {p} {f / 10 + p} {p}.0\n" for f in range(0, 400, 10)
+                       for p in (1, 2))
+        (d / "x.txt").write_text(rows + "155 3 1.0 1.0\n")
+        with pytest.warns(DataWarning, match=rf"{where}/eth/test/x.txt:81: frame 155"):
+            load_split("eth", "test", data_root=tmp_path / where)
+    assert len(list((tmp_path / "cache").glob("*.npz"))) == 1

@@ -190,7 +190,12 @@ def test_alpha_zero_skips_the_mmd_but_not_the_gradient(hotel):
     cfg = Config(scene="hotel").replace(model={"variant": "base"},
                                         train={"alpha": 0.0, "batching": "iid"})
     tx = make_optimizer(cfg, 100)
-    step = iid_plan(hotel, 128, BUCKETS, 0, 0, 256)[0]
+    from kagt_jax.data import IIDStep
+
+    full = iid_plan(hotel, 128, BUCKETS, 0, 0, 256)[0]
+    chunks = [c for c in full.chunks if c[1] == 8][:2]  # one shape: one compilation each
+    n_real = sum(int((c[0] >= 0).sum()) for c in chunks)
+    step = IIDStep(chunks, 0.9**n_real, n_real)
     d = to_device(hotel, BUCKETS)
     root = jax.random.PRNGKey(1)
     st = init_state(cfg, 100)
