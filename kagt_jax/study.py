@@ -4,13 +4,15 @@ A run is a ``RunSpec``: a config (a ``configs/*.toml`` path or a ``Config``) wit
 seed and, optionally, alpha replaced. ``run_queue(specs, runs_root, results_root, workers)``
 trains every spec that is not finished yet, ``workers`` at a time (default: the cores this
 process may use), each as a ``bin/train.py`` process pinned to one core (``taskset``) with
-its run folder ``<runs_root>/<name>`` and log ``<runs_root>/<name>.log``:
+its run folder ``<runs_root>/<name>`` and log ``<runs_root>/.queue/<name>.log`` (the queue's
+own files live in the hidden ``.queue/``, so ``bin/eval.py --run <runs_root>/*`` sees only
+run folders):
 
 - finished runs are skipped: with ``results_root``, a run is finished when
   ``<results_root>/<name>/result.json`` exists (the committed results, ``kagt_jax.results``;
   a run is exported there as soon as it ends); without, when its run folder holds all epochs;
 - an interrupted run continues from its latest checkpoint (``--resume``);
-- a failed run is recorded in ``<runs_root>/<name>.failed`` (its error line) and does not
+- a failed run is recorded in ``<runs_root>/.queue/<name>.failed`` (its error line) and does not
   stop the others; it is retried by the next ``run_queue`` call.
 
 ``status(specs, ...)`` reads the same state from disk, so another process can show it
@@ -66,6 +68,14 @@ def run_finished(workdir: Path, cfg: Config) -> bool:
             and (workdir / "ckpt" / "best").is_dir())
 
 
+def _qfile(runs_root: Path, name: str, kind: str, create: bool = True) -> Path:
+    """The queue's own file ``<runs_root>/.queue/<name>.<kind>`` (log, pid, failed)."""
+    d = Path(runs_root) / ".queue"
+    if create:
+        d.mkdir(parents=True, exist_ok=True)
+    return d / f"{name}.{kind}"
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -85,8 +95,8 @@ def status(specs, runs_root, results_root=None) -> dict[str, str]:
         n = cfg.train.epochs
         done = (Path(results_root) / name / "result.json").is_file() if results_root else \
             run_finished(wd, cfg)
-        pidf = runs_root / f"{name}.pid"
-        failf = runs_root / f"{name}.failed"
+        pidf = _qfile(runs_root, name, "pid", create=False)
+        failf = _qfile(runs_root, name, "failed", create=False)
         if done:
             out[name] = "done"
         elif pidf.is_file() and _alive(int(pidf.read_text().strip() or 0)):
@@ -172,15 +182,15 @@ def run_queue(specs, runs_root="runs/study", results_root="results/runs", worker
             spec = todo.pop(0)
             slot = free.pop(0)
             wd = runs_root / spec.name
-            spec_file = runs_root / ".specs" / f"{spec.name}.json"
+            spec_file = runs_root / ".queue" / f"{spec.name}.config.json"
             spec_file.parent.mkdir(parents=True, exist_ok=True)
             spec_file.write_text(json.dumps(spec.cfg().to_dict(), indent=2))
-            (runs_root / f"{spec.name}.failed").unlink(missing_ok=True)
-            logf = open(runs_root / f"{spec.name}.log", "a")
+            _qfile(runs_root, spec.name, "failed").unlink(missing_ok=True)
+            logf = open(_qfile(runs_root, spec.name, "log"), "a")
             core = cores[slot % len(cores)] if workers > 1 and cores else None
             p = subprocess.Popen(_command(spec, wd, spec_file, core), stdout=logf,
                                  stderr=subprocess.STDOUT, cwd=REPO_ROOT)
-            (runs_root / f"{spec.name}.pid").write_text(str(p.pid))
+            _qfile(runs_root, spec.name, "pid").write_text(str(p.pid))
             running[p] = (spec, slot, logf, time.time())
             log(f"start {spec.name}" + (f" on core {core}" if core is not None else ""))
         time.sleep(poll_s)
@@ -188,11 +198,11 @@ def run_queue(specs, runs_root="runs/study", results_root="results/runs", worker
             spec, slot, logf, t0 = running.pop(p)
             logf.close()
             free.append(slot)
-            (runs_root / f"{spec.name}.pid").unlink(missing_ok=True)
+            _qfile(runs_root, spec.name, "pid").unlink(missing_ok=True)
             if p.returncode != 0:
-                err = (f"exit {p.returncode}: {_last_error(runs_root / f'{spec.name}.log')} "
-                       f"(log: {runs_root / spec.name}.log)")
-                (runs_root / f"{spec.name}.failed").write_text(err + "\n")
+                logp = _qfile(runs_root, spec.name, "log")
+                err = f"exit {p.returncode}: {_last_error(logp)} (log: {logp})"
+                _qfile(runs_root, spec.name, "failed").write_text(err + "\n")
                 log(f"FAILED {spec.name}: {err}")
                 continue
             msg = f"done {spec.name} in {time.time() - t0:.0f} s"

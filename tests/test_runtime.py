@@ -86,3 +86,19 @@ def test_run_queue_records_failures_and_status(tmp_path):
     run_queue(specs, tmp_path, None, workers=1, log=logs.append, poll_s=0.5, table_every_s=None)
     assert logs[0].startswith("1 of 2 runs already done")
     assert json.loads((tmp_path / specs[0].name / "best.json").read_text())["epoch"] == 0
+
+
+def test_queue_files_stay_out_of_the_run_glob(tmp_path):
+    """``bin/eval.py --run <root>/*`` must see only run folders: the queue's logs, pids and
+    failure markers live in ``<root>/.queue``."""
+    good = Config(scene="eth").replace(data={"buckets": (16, 64)},
+                                       train={"epochs": 1, "max_train_windows": 32,
+                                              "batch_size": 32})
+    spec = RunSpec(good, seed=3)
+    st = status([spec], tmp_path / "nothing")
+    assert st == {spec.name: "queued"} and not (tmp_path / "nothing").exists()
+    run_queue([spec], tmp_path, None, workers=1, log=lambda m: None, poll_s=0.5,
+              table_every_s=None)
+    shell_glob = sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith("."))
+    assert shell_glob == [spec.name]  # what a shell's <root>/* expands to
+    assert (tmp_path / ".queue" / f"{spec.name}.log").is_file()
