@@ -59,7 +59,7 @@ def check_args(args) -> str | None:
         return "nothing to evaluate: --weights none, no --run and --no-baselines"
     if args.json and Path(args.json).is_dir():
         return f"--json {args.json} is a folder; give a file path"
-    slots = 1024  # kagt_jax.evaluate's pedestrian slots per batch
+    from kagt_jax.evaluate import EVAL_NODES_PER_BATCH as slots
     need = args.samples * slots * BYTES_PER_SAMPLE_SLOT
     try:
         avail = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")

@@ -52,6 +52,7 @@ class RunDir:
         self.path = Path(path).resolve()
         self._mgr = {}
         self._lock = None
+        self._pending: list[tuple[str, int]] = []  # saves that wait() completes
 
     def manager(self, which: str) -> ocp.CheckpointManager:
         if which not in self._mgr:
@@ -130,7 +131,7 @@ class RunDir:
         if epoch in self.epochs(which):
             self.delete(which, epoch)
         m.save(epoch, args=ocp.args.StandardSave(state), force=True)
-        self._pending = getattr(self, "_pending", []) + [(which, epoch)]
+        self._pending.append((which, epoch))
 
     def epochs(self, which: str) -> list[int]:
         if not (self.path / "ckpt" / which).is_dir():
@@ -231,7 +232,7 @@ class RunDir:
         """Complete the pending saves and write their checksums."""
         for m in self._mgr.values():
             m.wait_until_finished()
-        for which, epoch in getattr(self, "_pending", []):
+        for which, epoch in self._pending:
             self._write_checksum(which, epoch)
         self._pending = []
 

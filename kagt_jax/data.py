@@ -375,21 +375,16 @@ def load_split(
     key = h.hexdigest()[:24]
     cache = _cache_dir(cfg) / f"{scene}-{split}-{key}.npz"
     arrays = None
+    notes: list[str] = []  # the files' DataWarnings, kept with the cache entry, shown each time
     if use_cache and cache.is_file():
         try:
             with np.load(cache) as z:
                 arrays = tuple(z[k] for k in ("pos", "rel", "counts", "file_index", "starts"))
+                notes = [str(x) for x in z["notes"]] if "notes" in z.files else []
             if not _consistent(arrays, seq_len):
                 arrays = None
         except Exception:  # a corrupt cache entry is rebuilt, never trusted
             arrays = None
-    notes = None  # the files' DataWarnings, kept with the cache entry and shown every time
-    if arrays is not None:
-        try:
-            with np.load(cache) as z:
-                notes = [str(x) for x in z["notes"]] if "notes" in z.files else []
-        except Exception:
-            notes = []
     if arrays is None:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", DataWarning)

@@ -20,6 +20,8 @@ from .metrics import cross_scene_variance, gather_real, pedestrian_errors, summa
 from .model import TrajectoryModel
 from .sampling import mean_trajectory, sample_trajectories
 
+EVAL_NODES_PER_BATCH = 1024  # pedestrian slots per evaluation batch (bin/eval.py's memory check)
+
 
 @functools.lru_cache(maxsize=32)
 def _model_step(model_cfg: ModelConfig, samples: int, obs_len: int):
@@ -54,7 +56,7 @@ def _baseline_step(name: str, obs_len: int):
 
 
 def evaluate_split(source, split: Split, samples: int = 20, key=None, data_cfg=None,
-                   nodes_per_batch: int = 1024, scene: str | None = None) -> dict:
+                   nodes_per_batch: int = EVAL_NODES_PER_BATCH, scene: str | None = None) -> dict:
     """Per-pedestrian arrays (``ade, fde, sq, fde_sq, mean_ade, mean_fde``) and per-window
     ``joint_ade, joint_fde`` for one split, as concatenated numpy arrays.
 

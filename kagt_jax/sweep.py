@@ -159,8 +159,8 @@ def _sweep_processes(cfg, alphas, seeds, data_root, workers, root, log, progress
         mcfg = spec.cfg()
         run = RunDir(root / spec.name)
         best = run.read_best()
-        spe = steps_per_epoch(load_data(mcfg, data_root)[0], mcfg)
-        _, state = run.restore("best", init_state(mcfg, spe))
+        # The structure is all restore needs (as load_run_variables does): no data loading.
+        _, state = run.restore("best", init_state(mcfg, steps_per_epoch=1))
         run.close()
         out.append({"alpha": mcfg.train.alpha, "seed": mcfg.train.seed, "config": mcfg,
                     "history": run.read_history(), "best_epoch": best["epoch"],
