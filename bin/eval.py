@@ -1,8 +1,15 @@
 #!/usr/bin/env python
-"""Evaluate released weights, trained runs and baselines on the ETH/UCY test splits.
+"""Evaluate released weights, trained runs and baselines on test splits (ETH/UCY or yours).
 
     python bin/eval.py --weights social-stgcnn --samples 20 --scene all
     python bin/eval.py --run runs/hotel-st_graph-a0.3-s0 --scene hotel --json out.json
+    python bin/eval.py --data-root DIR --scene pets,mall --weights social-stgcnn:zara1
+    python bin/eval.py --files my_tracks/ --weights social-stgcnn:zara1 --plot-dir plots
+
+A scene is any folder under the data root with a test/ folder of trajectory files; --files
+takes loose files or folders as one test set. Plain --weights social-stgcnn pairs each
+ETH/UCY scene with the released model that held it out; social-stgcnn:SCENE picks one
+model for any data.
 """
 
 from __future__ import annotations
@@ -17,16 +24,25 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
 def parse_args(argv=None):
-    from kagt_jax.config import SCENES
-
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--weights", choices=["social-stgcnn", "none"], default=None,
-                   help="released weights to evaluate (default: social-stgcnn unless --run)")
+    p.add_argument("--weights", default=None, metavar="SPEC",
+                   help="released weights: social-stgcnn (each ETH/UCY scene with its held-out "
+                        "model), social-stgcnn:SCENE (that one model, for any data) or none "
+                        "(default: social-stgcnn unless --run)")
     p.add_argument("--weights-dir", default=None,
                    help="folder of social_stgcnn_<scene>.npz (default ../shared/reference/...)")
     p.add_argument("--run", nargs="+", default=[], metavar="DIR",
                    help="trained run folder(s): evaluates each one's best checkpoint")
-    p.add_argument("--scene", default="all", help=f"'all' or a comma list of {','.join(SCENES)}")
+    p.add_argument("--scene", default="all",
+                   help="'all' (every scene under the data root) or a comma list of names")
+    p.add_argument("--files", nargs="+", default=None, metavar="PATH",
+                   help="evaluate these trajectory files (or folders of them) as one test set")
+    p.add_argument("--name", default=None,
+                   help="the column name of the --files test set (default: after the path)")
+    p.add_argument("--plot-dir", default=None, metavar="DIR",
+                   help="save pictures of test windows of each model here (needs matplotlib)")
+    p.add_argument("--plot-windows", type=int, default=4, metavar="K",
+                   help="with --plot-dir: this many windows per scene, evenly spread (default 4)")
     p.add_argument("--samples", type=int, default=20, help="K for best-of-K (default 20)")
     p.add_argument("--protocol", choices=["per-agent", "joint", "both"], default="per-agent")
     p.add_argument("--seed", type=int, default=0)
@@ -57,6 +73,10 @@ def check_args(args) -> str | None:
         return f"--seed must be >= 0 (got {args.seed})"
     if args.weights == "none" and not args.run and args.no_baselines:
         return "nothing to evaluate: --weights none, no --run and --no-baselines"
+    if args.plot_windows < 1:
+        return f"--plot-windows must be >= 1 (got {args.plot_windows})"
+    if args.files and args.scene != "all":
+        return "--files and --scene both choose the test data; give one of them"
     if args.json and Path(args.json).is_dir():
         return f"--json {args.json} is a folder; give a file path"
     from kagt_jax.evaluate import EVAL_NODES_PER_BATCH as slots
@@ -81,40 +101,58 @@ def main(argv=None) -> int:
     from kagt_jax.runtime import configure
 
     configure(cache=not args.no_compile_cache)
-    from kagt_jax.config import SCENES, ModelConfig
-    from kagt_jax.data import DataError
+    from kagt_jax.config import DataConfig
+    from kagt_jax.data import (
+        DataError,
+        collect_files,
+        load_files,
+        load_split,
+        resolve_data_root,
+        resolve_scenes,
+    )
+    from kagt_jax.data_report import summary_line
     from kagt_jax.evaluate import evaluate, format_tables
-    from kagt_jax.weights import WeightsError, load_social_stgcnn
+    from kagt_jax.weights import WeightsError, released_source
 
-    scenes = list(SCENES) if args.scene == "all" else [s.strip() for s in args.scene.split(",")]
-    bad = [s for s in scenes if s not in SCENES]
-    if bad:
-        print(f"error: unknown scene(s) {bad}; expected {','.join(SCENES)} or all",
-              file=sys.stderr)
-        return 2
-    sources: dict = {}
-    weights = args.weights or ("none" if args.run else "social-stgcnn")
-    if weights == "social-stgcnn":
-        base = ModelConfig(variant="base", reshape="reference")
-        sources["social-stgcnn"] = lambda s: (base, load_social_stgcnn(s, args.weights_dir))
-    if args.run:
-        from kagt_jax.checkpoint import run_sources
-
-        try:
-            sources.update(run_sources(args.run))
-        except (FileNotFoundError, ValueError) as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
-    if not args.no_baselines:
-        sources["linear"] = "linear"
-        sources["cv"] = "cv"
+    data_cfg = DataConfig()
     t0 = time.perf_counter()
     try:
-        res = evaluate(sources, scenes, samples=args.samples, seed=args.seed,
-                       data_root=args.data_root, repeats=args.repeats)
+        if args.files:
+            files = collect_files(args.files)
+            name = args.name or files_name(args.files)
+            splits = {name: load_files(files, name, data_cfg)}
+        else:
+            root = resolve_data_root(args.data_root)
+            scenes = resolve_scenes(root, args.scene)
+            if args.scene.strip() == "all":  # the scenes that have a test split
+                scenes = [s for s in scenes if (root / s / "test").is_dir()] or scenes
+            splits = {s: load_split(s, "test", data_cfg, root) for s in scenes}
+        for sp in splits.values():
+            print(summary_line(sp.report), file=sys.stderr)
+            for w in sp.report["warnings"]:
+                print(f"warning: {w}", file=sys.stderr)
+        sources: dict = {}
+        weights = args.weights or ("none" if args.run else "social-stgcnn")
+        if weights != "none":
+            row, source = released_source(weights, args.weights_dir)
+            for s in splits:  # fail before any evaluation when a scene has no model
+                source(s)
+            sources[row] = source
+        if args.run:
+            from kagt_jax.checkpoint import run_sources
+
+            sources.update(run_sources(args.run, scenes=list(splits)))
+        if not args.no_baselines:
+            sources["linear"] = "linear"
+            sources["cv"] = "cv"
+        res = evaluate(sources, samples=args.samples, seed=args.seed, data_cfg=data_cfg,
+                       repeats=args.repeats, splits=splits)
     except (DataError, WeightsError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.plot_dir:
+        written = plot_models(sources, splits, args, data_cfg)
+        print(f"{len(written)} picture(s) in {args.plot_dir}", file=sys.stderr)
     res["wall_s"] = time.perf_counter() - t0
     protocols = ["per-agent", "joint"] if args.protocol == "both" else [args.protocol]
     print(format_tables(res, protocols))
@@ -124,6 +162,45 @@ def main(argv=None) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(res, indent=2))
     return 0
+
+
+def files_name(paths) -> str:
+    """The column name of a --files test set: the folder's or file's name, else 'files'."""
+    if len(paths) == 1:
+        p = Path(paths[0]).resolve()
+        if p.is_dir():  # a split folder is named after its scene
+            return p.parent.name if p.name in ("train", "val", "test") else p.name
+        return p.stem
+    return "files"
+
+
+def plot_models(sources, splits, args, data_cfg) -> list:
+    """``--plot-dir``: ``--plot-windows`` evenly spread test windows per scene and model."""
+    import jax
+    import numpy as np
+
+    from kagt_jax.evaluate import scene_index
+    from kagt_jax.plots import plot_windows
+    from kagt_jax.predict import Predictor
+
+    written = []
+    for name, source in sources.items():
+        if isinstance(source, str):  # the baselines have no samples to draw
+            continue
+        for scene, split in splits.items():
+            got = source(scene)
+            if got is None:
+                continue
+            model_cfg, variables = got
+            pred = Predictor(model_cfg, variables, name=name, obs_len=data_cfg.obs_len,
+                             pred_len=data_cfg.pred_len)
+            k = min(args.plot_windows, split.num_windows)
+            windows = np.unique(np.linspace(0, split.num_windows - 1, k).round().astype(int))
+            key = jax.random.fold_in(jax.random.PRNGKey(args.seed), scene_index(scene))
+            safe = name.replace(":", "-").replace("/", "-")
+            written += plot_windows(pred, split, windows, args.plot_dir, args.samples, key,
+                                    prefix=f"{safe}-")
+    return written
 
 
 if __name__ == "__main__":

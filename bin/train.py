@@ -6,6 +6,7 @@
     python bin/train.py --config configs/ablation_t_graph.toml --scene zara1
     python bin/train.py --scene hotel --resume          # continue an interrupted run
     python bin/train.py --config runs/x/config.json     # a run's own config.json
+    python bin/train.py --data-root DIR --scene mine     # your data: DIR/mine/{train,val}/
 
 Writes ``--workdir`` (default ``runs/<scene>-<model>-a<alpha>-s<seed>``): config.json,
 metrics.jsonl (one line per epoch), best.json and orbax checkpoints (latest and best by
@@ -24,7 +25,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--config", default=None, help="a configs/*.toml file (default: the paper's)")
-    p.add_argument("--scene", default=None, help="eth, hotel, univ, zara1 or zara2")
+    p.add_argument("--scene", default=None,
+                   help="eth, hotel, univ, zara1, zara2, or any scene folder under --data-root "
+                        "(one with train/ and val/ inside)")
     p.add_argument("--model", default=None, choices=["base", "s_graph", "t_graph", "st_graph"])
     p.add_argument("--alpha", type=float, default=None, help="MMD weight (paper: 0.3)")
     p.add_argument("--epochs", type=int, default=None)
@@ -62,13 +65,15 @@ def main(argv=None) -> int:
 
     try:
         cfg = load_config(a.config)
-        over = {"train": {}, "model": {}}
+        over: dict = {"train": {}, "model": {}}
         for arg, sec, key in (("alpha", "train", "alpha"), ("epochs", "train", "epochs"),
                               ("seed", "train", "seed"), ("data_seed", "train", "data_seed"),
                               ("max_train_windows", "train", "max_train_windows"),
                               ("model", "model", "variant")):
             if getattr(a, arg) is not None:
                 over[sec][key] = getattr(a, arg)
+        if a.data_root:  # recorded in config.json: a run on own data says where it was
+            over["data"] = {"data_root": str(Path(a.data_root).resolve())}
         cfg = cfg.replace(**over, **({"scene": a.scene} if a.scene else {}))
         from kagt_jax.config import validate
 
@@ -81,7 +86,8 @@ def main(argv=None) -> int:
           f"{cfg.train.seed}, {cfg.train.epochs} epochs) -> {workdir}", file=sys.stderr)
     try:
         r = train(cfg, workdir, resume=a.resume, data_root=a.data_root, progress=not a.quiet,
-                  devices=a.devices, resume_from=a.resume_from)
+                  devices=a.devices, resume_from=a.resume_from,
+                  report=lambda line: print(line, file=sys.stderr))
     except (DataError, FileExistsError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -269,16 +269,22 @@ def load_run_variables(path) -> tuple[Config, dict]:
     return cfg, {"params": state["params"], "batch_stats": state["batch_stats"]}
 
 
-def run_sources(paths) -> dict:
+def run_sources(paths, scenes=None) -> dict:
     """Group run folders into table rows: ``{name: scene -> (ModelConfig, variables) | None}``.
 
     Runs of the same variant, alpha and seed on different scenes share one row; a second run
-    of a row on a scene it already has gets its own row, named after its folder.
+    of a row on a scene it already has gets its own row, named after its folder. An ETH/UCY
+    scene is covered only by a run of that scene (leave-one-out: the others trained on it);
+    any other scene (own data, ``--files``) by every run. When ``scenes`` includes such a
+    scene, each run folder is its own row, named after the folder.
     """
+    from .config import SCENES
+
+    own_data = any(s not in SCENES for s in (scenes or ()))
     rows: dict[str, dict] = {}
     for p in paths:
         cfg = RunDir(p).read_config()
-        name = run_name(cfg)
+        name = Path(p).resolve().name if own_data else run_name(cfg)
         if cfg.scene in rows.get(name, {}):  # two runs of one row on one scene: use folders
             name = Path(p).resolve().name
         rows.setdefault(name, {})[cfg.scene] = Path(p)
@@ -287,12 +293,15 @@ def run_sources(paths) -> dict:
         cache = {}
 
         def get(scene):
-            if scene not in by_scene:
+            path = by_scene.get(scene)
+            if path is None and scene not in SCENES and len(by_scene) == 1:
+                path = next(iter(by_scene.values()))
+            if path is None:
                 return None
-            if scene not in cache:
-                cfg, variables = load_run_variables(by_scene[scene])
-                cache[scene] = (cfg.model, variables)
-            return cache[scene]
+            if path not in cache:
+                cfg, variables = load_run_variables(path)
+                cache[path] = (cfg.model, variables)
+            return cache[path]
 
         return get
 

@@ -11,11 +11,13 @@ import dataclasses
 import json
 import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
+SCENES = ("eth", "hotel", "univ", "zara1", "zara2")  # ETH/UCY, the standard data root
+SCENE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")  # any scene folder under a data root
 VARIANTS = ("base", "s_graph", "t_graph", "st_graph")
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -230,8 +232,9 @@ def validate(cfg: Config) -> None:
     _range("model.bn_eps", m.bn_eps, 0, lo_open=True)
     for key, lo in (("obs_len", 2), ("pred_len", 1), ("min_peds", 1)):
         _range(f"data.{key}", getattr(d, key), lo)
-    if cfg.scene not in SCENES:
-        raise ValueError(f"unknown scene {cfg.scene!r}; expected one of {SCENES}")
+    if not SCENE_NAME.fullmatch(cfg.scene):
+        raise ValueError(f"scene {cfg.scene!r} is not a folder name (letters, digits, '_', '-', "
+                         f"'.'; the ETH/UCY scenes: {', '.join(SCENES)})")
     m, t = cfg.model, cfg.train
     if m.variant not in VARIANTS:
         raise ValueError(f"unknown model variant {m.variant!r}; expected one of {VARIANTS}")

@@ -1,15 +1,19 @@
-"""ETH/UCY: reading ``frame ped_id x y`` files, 20-frame windows, a cache, padded batches.
+"""Trajectory data: scenes and splits on disk, their 20-frame windows, and a cache.
 
-Shapes (B windows, T = 20 frames = 8 observed + 12 predicted, N padded pedestrians):
+A *data root* holds scene folders; a *scene* is any folder with split subfolders
+(``train/``, ``val/``, ``test/``; a command needs only the ones it reads), each holding
+trajectory files (``*.txt``, ``*.csv``, ``*.tsv``; formats: ``kagt_jax.readers``). The
+standard root is ETH/UCY's five scenes. Loose files (``load_files``) form a split too.
+
+Shapes (W windows, T = 20 frames = 8 observed + 12 predicted, N_max pedestrians):
 
 * ``Split.pos``  ``[W, T, N_max, 2]`` absolute positions (metres, rounded to 4 decimals)
 * ``Split.rel``  ``[W, T, N_max, 2]`` displacements ``pos[t] - pos[t-1]``, ``rel[:, 0] = 0``
 * ``Split.mask`` ``[W, N_max]`` 1.0 for a real pedestrian, 0.0 for padding
-* ``Batch``      the same fields for ``B`` windows padded to one bucket size ``N_b``,
-  plus ``wmask [B]`` (1.0 for a real window, 0.0 for a window that only fills the batch).
 
 Pedestrians of a window are ordered by ascending id and left-aligned: real ones first, so
 slicing ``[..., :N_b, :]`` of a split padded to ``N_max`` gives the ``N_b``-padded window.
+Batches and epoch plans are in ``kagt_jax.batching`` (re-exported here).
 """
 
 from __future__ import annotations
@@ -17,251 +21,168 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 
+from .batching import (  # noqa: F401  (re-exported: the data API in one place)
+    Batch,
+    IIDStep,
+    bucket_size,
+    bucket_sizes,
+    eval_plan,
+    iid_plan,
+    make_batch,
+    train_plan,
+)
 from .config import REPO_ROOT, SCENES, DataConfig
+from .readers import (  # noqa: F401
+    COLUMN_NAMES,
+    DataError,
+    DataWarning,
+    parse_trajectory_text,
+    read_trajectory_file,
+)
+from .windows import window_file, windows_from_rows  # noqa: F401
 
-CACHE_VERSION = 2  # 2: entries carry the files' DataWarnings ("notes")
+CACHE_VERSION = 3  # 2: entries carry the files' DataWarnings ("notes"); 3: the data report
 SPLITS = ("train", "val", "test")
-
-
-class DataError(ValueError):
-    """Bad or missing trajectory data; the message names the file, line or split."""
-
+TRAJECTORY_SUFFIXES = (".txt", ".csv", ".tsv")
 
 # ----------------------------------------------------------------------------- locating data
+
+
+def default_data_root() -> Path:
+    return REPO_ROOT.parent / "shared" / "datasets" / "eth_ucy"
+
+
+def _splits_in(d: Path) -> list[str]:
+    return [s for s in SPLITS if (d / s).is_dir()]
+
+
+def scene_names(root: str | os.PathLike) -> list[str]:
+    """The scenes under ``root``: its subfolders that hold at least one split folder; the
+    ETH/UCY names first in their standard order, then the others sorted."""
+    root = Path(root)
+    found = sorted(p.name for p in root.iterdir() if p.is_dir() and _splits_in(p)) \
+        if root.is_dir() else []
+    return [s for s in SCENES if s in found] + [s for s in found if s not in SCENES]
+
+
+def _listing(d: Path, limit: int = 8) -> str:
+    names = sorted(p.name + ("/" if p.is_dir() else "") for p in d.iterdir())
+    if not names:
+        return "nothing (it is empty)"
+    more = f", ... ({len(names) - limit} more)" if len(names) > limit else ""
+    return ", ".join(names[:limit]) + more
 
 
 def resolve_data_root(data_root: str | os.PathLike | None = None) -> Path:
     """``data_root`` if given, else ``$KAGT_DATA_ROOT``, else ``<repo>/../shared/datasets/eth_ucy``.
 
-    Raises ``DataError`` listing every place it looked and how to set the root.
+    The root must be a folder holding at least one scene folder. Raises ``DataError`` saying
+    where it looked, what it found there and how to set the root.
     """
-    looked = []
-    candidates = []
     if data_root is not None:
-        candidates.append(("--data-root", Path(data_root)))
+        how, path = "--data-root", Path(data_root)
     elif os.environ.get("KAGT_DATA_ROOT"):
-        candidates.append(("$KAGT_DATA_ROOT", Path(os.environ["KAGT_DATA_ROOT"])))
+        how, path = "$KAGT_DATA_ROOT", Path(os.environ["KAGT_DATA_ROOT"])
     else:
-        candidates.append(("default", REPO_ROOT.parent / "shared" / "datasets" / "eth_ucy"))
-    for how, path in candidates:
-        if path.is_dir() and any((path / s).is_dir() for s in SCENES):
-            return path
-        looked.append(f"  {path} ({how})")
-    raise DataError(
-        "ETH/UCY data root not found. Looked in:\n"
-        + "\n".join(looked)
-        + "\nIt must hold <scene>/{train,val,test}/*.txt for scenes "
-        + ", ".join(SCENES)
-        + ". Set it with --data-root DIR or the environment variable KAGT_DATA_ROOT=DIR."
-    )
+        how, path = "default", default_data_root()
+    fix = "Set it with --data-root DIR or the environment variable KAGT_DATA_ROOT=DIR."
+    layout = ("A data root holds scene folders, each with train/, val/ and/or test/ "
+              "subfolders of trajectory files (the ETH/UCY root: eth, hotel, univ, zara1, "
+              "zara2).")
+    if not path.is_dir():
+        what = "a file, not a folder" if path.exists() else "it does not exist"
+        raise DataError(f"data root not found. Looked in:\n  {path} ({how}): {what}\n{layout} "
+                        f"{fix}")
+    if scene_names(path):
+        return path
+    if _splits_in(path):
+        raise DataError(
+            f"data root {path} ({how}) is itself a scene folder (it holds "
+            f"{', '.join(s + '/' for s in _splits_in(path))}). Use --data-root {path.parent} "
+            f"--scene {path.name}, or evaluate its files with --files {path / 'test'}.")
+    raise DataError(f"data root {path} ({how}) holds no scene folder; it holds: "
+                    f"{_listing(path)}.\n{layout} {fix}")
+
+
+def resolve_scenes(root: Path, scenes: str | Sequence[str]) -> list[str]:
+    """``"all"`` (every scene under ``root``), a comma list or a list of names -> names, each
+    checked to exist (a ``DataError`` lists the scenes that do)."""
+    found = scene_names(root)
+    if isinstance(scenes, str):
+        names = found if scenes.strip() == "all" else [s.strip() for s in scenes.split(",")]
+    else:
+        names = list(scenes)
+    names = [s for s in names if s]
+    if not names:
+        raise DataError(f"no scene given; scenes under {root}: {', '.join(found)}")
+    missing = [s for s in names if s not in found]
+    if missing:
+        raise DataError(f"scene(s) {', '.join(missing)} not found under {root}: a scene is a "
+                        f"folder there with train/, val/ or test/ inside; scenes found: "
+                        f"{', '.join(found) or 'none'}")
+    return names
+
+
+def _trajectory_files(d: Path) -> list[Path]:
+    return sorted(p for p in d.iterdir() if p.is_file() and p.suffix.lower()
+                  in TRAJECTORY_SUFFIXES and not p.name.startswith("."))
 
 
 def split_files(root: Path, scene: str, split: str) -> list[Path]:
-    if scene not in SCENES:
-        raise DataError(f"unknown scene {scene!r}; expected one of {SCENES}")
+    """The trajectory files of ``<root>/<scene>/<split>/`` in name order; a ``DataError``
+    says what is there when the scene, the split folder or its files are missing."""
     if split not in SPLITS:
         raise DataError(f"unknown split {split!r}; expected one of {SPLITS}")
-    d = Path(root) / scene / split
-    files = sorted(p for p in d.glob("*.txt") if p.is_file()) if d.is_dir() else []
+    root = Path(root)
+    sd = root / scene
+    if not sd.is_dir():
+        raise DataError(f"scene {scene!r} not found: no folder {sd}; scenes under {root}: "
+                        f"{', '.join(scene_names(root)) or 'none'}")
+    d = sd / split
+    if not d.is_dir():
+        have = _splits_in(sd)
+        raise DataError(f"scene {scene!r} has no {split}/ folder ({d}), which this command "
+                        f"needs; it has: " + (", ".join(s + "/" for s in have) or
+                                              _listing(sd)))
+    files = _trajectory_files(d)
     if not files:
-        raise DataError(f"split {scene}/{split}: no *.txt files in {d}")
+        raise DataError(f"split {scene}/{split}: no trajectory files "
+                        f"({', '.join('*' + s for s in TRAJECTORY_SUFFIXES)}) in {d}; it "
+                        f"holds: {_listing(d)}")
     return files
 
 
-# ----------------------------------------------------------------------------- reading
+def collect_files(paths: Sequence[str | os.PathLike]) -> list[Path]:
+    """Files named on a command line: each path a trajectory file, or a folder whose
+    trajectory files (found recursively, in path order) are taken."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_file():
+            out.append(p)
+        elif p.is_dir():
+            got = sorted(q for q in p.rglob("*") if q.is_file() and q.suffix.lower()
+                         in TRAJECTORY_SUFFIXES and not q.name.startswith("."))
+            if not got:
+                raise DataError(f"{p}: no trajectory files "
+                                f"({', '.join('*' + s for s in TRAJECTORY_SUFFIXES)}) in it or "
+                                f"its subfolders; it holds: {_listing(p)}")
+            out.extend(got)
+        else:
+            raise DataError(f"{p}: no such file or folder")
+    if not out:
+        raise DataError("no trajectory files given")
+    return out
 
 
-COLUMN_NAMES = {
-    "frame": ("frame", "frame_id", "frameid", "frame_number", "t"),
-    "ped": ("ped", "ped_id", "pedid", "pedestrian", "pedestrian_id", "id", "agent", "agent_id",
-            "track", "track_id"),
-    "x": ("x", "pos_x", "x_pos"),
-    "y": ("y", "pos_y", "y_pos"),
-}
-
-
-def _fields(line: str, comma: bool) -> list[str]:
-    return [p.strip() for p in line.split(",")] if comma else line.split()
-
-
-def _is_number(s: str) -> bool:
-    try:
-        float(s)
-    except ValueError:
-        return False
-    return True
-
-
-def _header_columns(parts: list[str], name: str, lineno: int) -> list[int]:
-    """Indices of (frame, ped, x, y) in a header line; a DataError when one is missing."""
-    low = [p.strip().strip('"').lower() for p in parts]
-    idx = []
-    for col, names in COLUMN_NAMES.items():
-        hit = [i for i, p in enumerate(low) if p in names]
-        if not hit:
-            raise DataError(f"{name}:{lineno}: header {parts!r} has no {col!r} column (accepted "
-                            f"names: {', '.join(names)})")
-        idx.append(hit[0])
-    return idx
-
-
-def parse_trajectory_text(text: str, name: str) -> np.ndarray:
-    """Parse trajectory lines to ``[R, 4]`` float64 columns ``frame, ped_id, x, y``.
-
-    Accepted: whitespace-, tab- or comma-separated fields (the separator is the first data
-    line's: commas if it has any); an optional header line naming the columns, in any order,
-    extra columns ignored (``frame``/``frame_id``, ``ped``/``ped_id``/``id``/``agent``/
-    ``track``, ``x``, ``y``; case-insensitive); without a header, exactly ``frame ped_id x
-    y``. Blank lines and lines starting with ``#`` are skipped, rows may come in any order.
-    A malformed line raises ``DataError`` with the file name, the 1-based line number and
-    the text.
-    """
-    rows = []
-    linenos = []
-    comma = None
-    cols = None  # column indices of frame, ped, x, y (None: no header, the first four)
-    width = 4
-    for i, line in enumerate(text.splitlines(), 1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        if comma is None:
-            comma = "," in s
-            parts = _fields(s, comma)
-            if not all(_is_number(p) for p in parts):
-                cols = _header_columns(parts, name, i)
-                width = len(parts)
-                continue
-        parts = _fields(s, comma)
-        if len(parts) != width:
-            want = "'frame ped_id x y'" if cols is None else f"the header's {width}"
-            raise DataError(f"{name}:{i}: expected {width} fields ({want}), got {len(parts)}: "
-                            f"{line!r}")
-        rows.append(parts if cols is None else [parts[c] for c in cols])
-        linenos.append(i)
-    if not rows:
-        raise DataError(f"{name}: no data lines")
-    try:
-        arr = np.array(rows, dtype=np.float64)
-    except ValueError:
-        for parts, i in zip(rows, linenos, strict=True):
-            try:
-                [float(p) for p in parts]
-            except ValueError:
-                raise DataError(f"{name}:{i}: not a number in {' '.join(parts)!r}") from None
-        raise
-    bad = ~np.isfinite(arr).all(axis=1)
-    if bad.any():
-        i = int(np.argmax(bad))
-        raise DataError(f"{name}:{linenos[i]}: non-finite value in {' '.join(rows[i])!r}")
-    # The model computes in float32: a value that overflows it would become inf there.
-    big = (np.abs(arr) > np.finfo(np.float32).max).any(axis=1)
-    if big.any():
-        i = int(np.argmax(big))
-        raise DataError(f"{name}:{linenos[i]}: value out of the float32 range (|x| > 3.4e38) "
-                        f"in {' '.join(rows[i])!r}")
-    _warn_off_grid(arr[:, 0], linenos, name)
-    # Duplicate (frame, ped) rows make a trajectory ambiguous.
-    key = np.lexsort((arr[:, 0], arr[:, 1]))
-    srt = arr[key]
-    dup = (np.diff(srt[:, 0]) == 0) & (np.diff(srt[:, 1]) == 0)
-    if dup.any():
-        j = int(key[int(np.argmax(dup)) + 1])
-        raise DataError(
-            f"{name}:{linenos[j]}: duplicate row for frame {arr[j, 0]:g} pedestrian "
-            f"{arr[j, 1]:g}: {' '.join(rows[j])!r}"
-        )
-    return arr
-
-
-class DataWarning(UserWarning):
-    """Something in a data file that is kept as the reference would keep it, but is odd."""
-
-
-def _warn_off_grid(frames: np.ndarray, linenos: list[int], name: str) -> None:
-    """Warn (naming the line) about a frame id off the file's grid: the most common step
-    between consecutive frame ids, counted from the first. Such a frame is kept as a frame
-    of its own, as the reference does, which shifts the windows around it."""
-    u = np.unique(frames)
-    if len(u) < 3:
-        return
-    d = np.diff(u)
-    vals, counts = np.unique(d, return_counts=True)
-    step = float(vals[np.argmax(counts)])
-    k = (frames - u[0]) / step
-    off = np.abs(k - np.round(k)) > 1e-6
-    if off.any():
-        i = int(np.argmax(off))
-        warnings.warn(f"{name}:{linenos[i]}: frame {frames[i]:g} is off the file's grid (step "
-                      f"{step:g} from frame {u[0]:g}; {int(off.sum())} row(s) off it); it is "
-                      "kept as a frame of its own, as the reference does", DataWarning,
-                      stacklevel=3)
-
-
-def read_trajectory_file(path: str | os.PathLike) -> np.ndarray:
-    """Read and parse one file (UTF-8, with or without a byte-order mark)."""
-    path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as e:
-        raise DataError(f"{path}: cannot read ({e.strerror})") from None
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        line = raw.count(b"\n", 0, e.start) + 1
-        raise DataError(f"{path}:{line}: not UTF-8 text (byte 0x{raw[e.start]:02x}); save the "
-                        "file as UTF-8 or plain ASCII") from None
-    return parse_trajectory_text(text, str(path))
-
-
-# ----------------------------------------------------------------------------- windowing
-
-
-def windows_from_rows(
-    rows: np.ndarray, seq_len: int = 20, min_peds: int = 2
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Slide a ``seq_len``-frame window (stride 1 over the sorted unique frame ids) over one file.
-
-    A pedestrian belongs to a window only if present in all of its frames; a window is kept
-    if it has at least ``min_peds`` of them. Returns ``(pos [P, seq_len, 2] float64 rounded to
-    4 decimals, counts [W], starts [W])``: the pedestrians of window ``w`` are the rows
-    ``sum(counts[:w]) ...`` in ascending id order; ``starts`` is the window's first frame index.
-    """
-    frames = np.unique(rows[:, 0])
-    fidx = np.searchsorted(frames, rows[:, 0])
-    order = np.lexsort((fidx, rows[:, 1]))  # by pedestrian id, then frame
-    ped = rows[order, 1]
-    fi = fidx[order]
-    xy = rows[order, 2:4]
-    # Runs of consecutive frame indices of one pedestrian.
-    brk = np.ones(len(ped), dtype=bool)
-    brk[1:] = (ped[1:] != ped[:-1]) | (fi[1:] != fi[:-1] + 1)
-    run_start = np.flatnonzero(brk)
-    run_len = np.diff(np.append(run_start, len(ped)))
-    ok = run_len >= seq_len
-    run_start, run_len = run_start[ok], run_len[ok]
-    n_win = run_len - seq_len + 1  # windows each long run covers
-    r0 = np.repeat(run_start, n_win)
-    off = np.arange(n_win.sum()) - np.repeat(np.cumsum(n_win) - n_win, n_win)
-    first_row = r0 + off  # row (in sorted order) of the window's first frame
-    s = fi[first_row]
-    pid = ped[first_row]
-    o2 = np.lexsort((pid, s))  # group by window start, ascending id inside
-    first_row, s = first_row[o2], s[o2]
-    starts, counts = np.unique(s, return_counts=True)
-    keep_w = counts >= min_peds
-    keep_p = np.repeat(keep_w, counts)
-    first_row = first_row[keep_p]
-    pos = xy[first_row[:, None] + np.arange(seq_len)[None, :]]
-    pos = np.around(pos, decimals=4)
-    return pos, counts[keep_w], starts[keep_w]
+# ----------------------------------------------------------------------------- splits
 
 
 @dataclass
@@ -276,6 +197,9 @@ class Split:
     file_index: np.ndarray  # [W] which file of the split
     start_frame: np.ndarray  # [W] first frame index inside its file
     files: tuple[str, ...]
+    # The data report of the split's files (kagt_jax.data_report.split_report); None when
+    # the split was built by hand.
+    report: dict | None = None
 
     @property
     def num_windows(self) -> int:
@@ -301,6 +225,7 @@ class Split:
             self.file_index[idx],
             self.start_frame[idx],
             self.files,
+            self.report,
         )
 
 
@@ -323,23 +248,26 @@ def _cache_dir(cfg: DataConfig) -> Path:
 
 
 def _process(files: list[Path], seq_len: int, min_peds: int):
-    pos_l, cnt_l, fi_l, st_l = [], [], [], []
+    """Read and window ``files``: the five arrays of a cache entry and each file's stats."""
+    pos_l, cnt_l, fi_l, st_l, stats = [], [], [], [], []
     for k, f in enumerate(files):
-        pos, counts, starts = windows_from_rows(read_trajectory_file(f), seq_len, min_peds)
+        pos, counts, starts, st = window_file(read_trajectory_file(f), seq_len, min_peds)
         pos_l.append(pos)
         cnt_l.append(counts)
         fi_l.append(np.full(len(counts), k, dtype=np.int32))
         st_l.append(starts.astype(np.int32))
+        stats.append(st)
     pos = np.concatenate(pos_l)  # float64, rounded
     rel = np.zeros_like(pos)
     rel[:, 1:] = pos[:, 1:] - pos[:, :-1]
-    return (
+    arrays = (
         pos.astype(np.float32),
         rel.astype(np.float32),
         np.concatenate(cnt_l).astype(np.int32),
         np.concatenate(fi_l),
         np.concatenate(st_l),
     )
+    return arrays, stats
 
 
 def _consistent(arrays, seq_len: int) -> bool:
@@ -351,6 +279,13 @@ def _consistent(arrays, seq_len: int) -> bool:
                 and np.isfinite(pos).all() and np.isfinite(rel).all())
 
 
+def _stats_ok(stats, n_files: int) -> bool:
+    from .windows import STATS_KEYS
+
+    return (isinstance(stats, list) and len(stats) == n_files
+            and all(isinstance(s, dict) and set(s) == set(STATS_KEYS) for s in stats))
+
+
 def load_split(
     scene: str,
     split: str,
@@ -358,37 +293,53 @@ def load_split(
     data_root: str | os.PathLike | None = None,
     use_cache: bool = True,
 ) -> Split:
-    """Windows of ``<root>/<scene>/<split>/*.txt`` (files in name order).
-
-    Processed windows are cached under ``cfg.cache_dir`` (else ``$KAGT_CACHE_DIR``, else
-    ``~/.cache/kagt-jax``), keyed by the files' content and the windowing parameters.
-    """
+    """Windows of ``<root>/<scene>/<split>/`` (files in name order), named ``scene/split``."""
     cfg = cfg or DataConfig()
     root = resolve_data_root(data_root if data_root is not None else cfg.data_root)
-    files = split_files(root, scene, split)
+    return load_files(split_files(root, scene, split), f"{scene}/{split}", cfg, use_cache)
+
+
+def load_files(files: Sequence[str | os.PathLike], name: str, cfg: DataConfig | None = None,
+               use_cache: bool = True) -> Split:
+    """Windows of ``files`` (in the order given) as one split called ``name``.
+
+    Processed windows are cached under ``cfg.cache_dir`` (else ``$KAGT_CACHE_DIR``, else
+    ``~/.cache/kagt-jax``), keyed by the files' names and content and the windowing
+    parameters; the entry keeps the files' ``DataWarning``s (shown again on every load) and
+    the data report (``Split.report``).
+    """
+    from .data_report import split_report
+
+    cfg = cfg or DataConfig()
+    files = [Path(f) for f in files]
     seq_len = cfg.obs_len + cfg.pred_len
     h = hashlib.sha256()
     h.update(json.dumps([CACHE_VERSION, seq_len, cfg.min_peds]).encode())
     for f in files:
         h.update(f.name.encode())
-        h.update(f.read_bytes())
+        try:
+            h.update(f.read_bytes())
+        except OSError as e:
+            raise DataError(f"{f}: cannot read ({e.strerror})") from None
     key = h.hexdigest()[:24]
-    cache = _cache_dir(cfg) / f"{scene}-{split}-{key}.npz"
-    arrays = None
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip("-") or "files"
+    cache = _cache_dir(cfg) / f"{safe}-{key}.npz"
+    arrays = stats = None
     notes: list[str] = []  # the files' DataWarnings, kept with the cache entry, shown each time
     if use_cache and cache.is_file():
         try:
             with np.load(cache) as z:
                 arrays = tuple(z[k] for k in ("pos", "rel", "counts", "file_index", "starts"))
                 notes = [str(x) for x in z["notes"]] if "notes" in z.files else []
-            if not _consistent(arrays, seq_len):
+                stats = json.loads(str(z["stats"])) if "stats" in z.files else None
+            if not _consistent(arrays, seq_len) or not _stats_ok(stats, len(files)):
                 arrays = None
         except Exception:  # a corrupt cache entry is rebuilt, never trusted
             arrays = None
     if arrays is None:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", DataWarning)
-            arrays = _process(files, seq_len, cfg.min_peds)
+            arrays, stats = _process(files, seq_len, cfg.min_peds)
         notes = []
         for w in caught:
             if not issubclass(w.category, DataWarning):
@@ -402,7 +353,8 @@ def load_split(
                 cache.parent.mkdir(parents=True, exist_ok=True)
                 tmp = cache.with_suffix(f".tmp{os.getpid()}.npz")
                 np.savez(tmp, **dict(zip(("pos", "rel", "counts", "file_index", "starts"),
-                                         arrays, strict=True)), notes=np.array(notes, dtype=str))
+                                         arrays, strict=True)), notes=np.array(notes, dtype=str),
+                         stats=np.array(json.dumps(stats)))
                 os.replace(tmp, cache)
             except OSError:
                 pass  # a read-only cache location only costs speed
@@ -410,17 +362,18 @@ def load_split(
         k, rest = note.split("|", 1)
         warnings.warn(f"{files[int(k)]}{rest}" if k != "-" else rest, DataWarning, stacklevel=2)
     pos, rel, counts, file_index, starts = arrays
+    report = split_report(name, [str(f) for f in files], stats, cfg)
     if len(counts) == 0:
         raise DataError(
-            f"split {scene}/{split} has no usable window: no {seq_len}-frame window with at "
+            f"split {name} has no usable window: no {seq_len}-frame window with at "
             f"least {cfg.min_peds} pedestrians present in every frame (files: "
-            + ", ".join(f.name for f in files) + ")"
+            + ", ".join(f.name for f in files) + ")\n" + report_text(report)
         )
     n_max = int(counts.max())
     mask = np.zeros((len(counts), n_max), dtype=np.float32)
     mask[np.arange(n_max)[None, :] < counts[:, None]] = 1.0
     return Split(
-        name=f"{scene}/{split}",
+        name=name,
         pos=_dense(pos, counts, n_max),
         rel=_dense(rel, counts, n_max),
         mask=mask,
@@ -428,181 +381,11 @@ def load_split(
         file_index=file_index,
         start_frame=starts,
         files=tuple(f.name for f in files),
+        report=report,
     )
 
 
-# ----------------------------------------------------------------------------- batches
+def report_text(report: dict) -> str:
+    from .data_report import format_report
 
-
-class Batch(NamedTuple):
-    """``B`` windows padded to ``N`` pedestrians (a JAX pytree)."""
-
-    pos: np.ndarray  # [B, T, N, 2]
-    rel: np.ndarray  # [B, T, N, 2]
-    mask: np.ndarray  # [B, N]  (already multiplied by wmask)
-    wmask: np.ndarray  # [B]
-
-
-def bucket_size(n: int, buckets: tuple[int, ...]) -> int:
-    """Smallest bucket >= n (n itself when it exceeds every bucket)."""
-    for b in buckets:
-        if n <= b:
-            return b
-    return int(n)
-
-
-def bucket_sizes(n: np.ndarray, buckets: tuple[int, ...]) -> np.ndarray:
-    """``bucket_size`` for every entry of ``n`` at once."""
-    n = np.asarray(n)
-    b = np.asarray(buckets)
-    i = np.searchsorted(b, n)
-    return np.where(i < len(b), b[np.minimum(i, len(b) - 1)], n)
-
-
-def make_batch(split: Split, idx: np.ndarray, n_pad: int) -> Batch:
-    """Gather windows ``idx`` (``-1`` = an empty filler window) padded to ``n_pad`` pedestrians."""
-    idx = np.asarray(idx)
-    valid = idx >= 0
-    safe = np.where(valid, idx, 0)
-    need = int(split.n[safe[valid]].max()) if valid.any() else 1
-    if n_pad < need:
-        raise ValueError(f"n_pad={n_pad} is smaller than the largest window ({need})")
-
-    def fit(a, axis):
-        a = a[safe]
-        width = a.shape[axis]
-        if width >= n_pad:
-            return np.take(a, np.arange(n_pad), axis=axis)
-        pad = [(0, 0)] * a.ndim
-        pad[axis] = (0, n_pad - width)
-        return np.pad(a, pad)
-
-    wm = valid.astype(np.float32)
-    return Batch(
-        pos=fit(split.pos, 2) * wm[:, None, None, None],
-        rel=fit(split.rel, 2) * wm[:, None, None, None],
-        mask=fit(split.mask, 1) * wm[:, None],
-        wmask=wm,
-    )
-
-
-def eval_plan(split: Split, buckets: tuple[int, ...], nodes_per_batch: int = 2048,
-              cap: bool = True):
-    """Batches for evaluation: windows grouped by bucket, a fixed batch size per bucket.
-
-    Returns a list of ``(idx [B_b], n_pad)``; ``idx`` is padded with ``-1``. Every window
-    appears exactly once. Shapes: one per bucket used. ``cap``: a bucket with few windows
-    gets a smaller batch (the next power of two), which saves filler work but makes the
-    shapes depend on the split; ``cap=False`` keeps ``nodes_per_batch // b`` everywhere, so
-    every split shares the same few compiled shapes.
-    """
-    plan = []
-    sizes = bucket_sizes(split.n, buckets)
-    for b in sorted(set(sizes.tolist())):
-        members = np.flatnonzero(sizes == b)
-        bs = max(1, nodes_per_batch // b)
-        if cap:  # no giant filler
-            bs = min(bs, 1 << int(np.ceil(np.log2(max(len(members), 1)))))
-        for i in range(0, len(members), bs):
-            chunk = members[i : i + bs]
-            plan.append((np.pad(chunk, (0, bs - len(chunk)), constant_values=-1), int(b)))
-    return plan
-
-
-class IIDStep(NamedTuple):
-    """One update of ``batching = "iid"``: the reference's random batch, cut into micro-batches.
-
-    ``chunks``: ``(idx [c], n_pad, ema_w [c])`` per micro-batch (``-1`` = filler, weight 0;
-    ``c`` depends only on ``n_pad``); ``ema_w[i] = m (1 - m)^later_i`` with ``later_i``
-    the number of the batch's windows after window ``i`` in the batch's random order, so the
-    running statistics come out as if the windows had been seen one at a time in that order;
-    ``keep = (1 - m)^n_real``.
-    """
-
-    chunks: list
-    keep: float
-    n_real: int
-
-
-def iid_plan(split: Split, batch_size: int, buckets: tuple[int, ...], seed: int, epoch: int,
-             micro_nodes: int, momentum: float = 0.1) -> list[IIDStep]:
-    """One epoch of the reference's batches at bucketed cost (``batching = "iid"``).
-
-    The windows of the epoch are the same random permutation as ``mode="mixed"`` cut into
-    batches of ``batch_size`` (an i.i.d. draw of windows of every size, as the reference
-    trains). Each batch is sorted by pedestrian count and packed greedily into micro-batches
-    of at most ``micro_nodes`` padded pedestrian slots: a micro-batch padded to bucket ``b``
-    holds ``max(1, micro_nodes // b)`` windows (fillers make up the rest), so its shape is one
-    of one per bucket and a batch of mostly small windows no longer pays for its largest.
-    """
-    rng = np.random.default_rng([seed, epoch])
-    perm = rng.permutation(split.num_windows)
-    sizes = bucket_sizes(split.n, buckets)
-    cap = lambda b: max(1, min(batch_size, micro_nodes // int(b)))
-    steps = []
-    for i in range(0, len(perm), batch_size):
-        batch = perm[i : i + batch_size]
-        n = len(batch)
-        later = n - 1 - np.arange(n)
-        w = momentum * (1.0 - momentum) ** later
-        order = np.argsort(split.n[batch], kind="stable")
-        bs = sizes[batch[order]]
-        chunks = []
-        a = 0
-        while a < n:
-            j = a
-            while j + 1 < n and j + 2 - a <= cap(bs[j + 1]):
-                j += 1
-            sel = order[a : j + 1]
-            c = cap(bs[j])
-            idx = np.pad(batch[sel], (0, c - len(sel)), constant_values=-1)
-            ew = np.pad(w[sel], (0, c - len(sel))).astype(np.float32)
-            chunks.append((idx, int(bs[j]), ew))
-            a = j + 1
-        steps.append(IIDStep(chunks, float((1.0 - momentum) ** n), n))
-    return steps
-
-
-def train_plan(
-    split: Split,
-    batch_size: int,
-    buckets: tuple[int, ...],
-    seed: int,
-    epoch: int,
-    mode: str = "bucketed",
-):
-    """One epoch of training batches: a list of ``(idx [B], n_pad)``.
-
-    Deterministic in ``(seed, epoch)``. ``mixed``: a random permutation cut into batches of
-    ``batch_size`` (the reference's composition), each padded to the bucket of its largest
-    window; the last batch is filled with ``-1`` (empty windows that carry no loss).
-    ``bucketed``: the permutation is split by bucket and cut into full batches inside each
-    bucket; a bucket's leftover windows (fewer than ``batch_size``) join the next larger
-    bucket, so only the top bucket leaves a remainder, which forms one last batch of
-    ``W mod batch_size`` windows (a constant, so one extra shape). The batches' order is
-    then shuffled. Every window appears exactly once per epoch.
-    """
-    rng = np.random.default_rng([seed, epoch])
-    perm = rng.permutation(split.num_windows)
-    sizes = bucket_sizes(split.n, buckets)
-    plan = []
-    if mode == "mixed":
-        for i in range(0, len(perm), batch_size):
-            chunk = perm[i : i + batch_size]
-            n_pad = int(sizes[chunk].max())
-            plan.append((np.pad(chunk, (0, batch_size - len(chunk)), constant_values=-1), n_pad))
-        return plan
-    if mode != "bucketed":
-        raise ValueError(f"unknown batching mode {mode!r}")
-    carry = np.zeros(0, dtype=perm.dtype)
-    levels = sorted(set(sizes.tolist()))
-    for b in levels:
-        g = np.concatenate([carry, perm[sizes[perm] == b]])
-        full = len(g) // batch_size * batch_size
-        for i in range(0, full, batch_size):
-            plan.append((g[i : i + batch_size], int(b)))
-        carry = g[full:]
-    if len(carry):
-        plan.append((carry, int(levels[-1])))
-    order = rng.permutation(len(plan))
-    return [plan[i] for i in order]
+    return format_report(report)

@@ -8,6 +8,7 @@ A *source* is either a baseline name (``"linear"``, ``"cv"``) or a callable
 from __future__ import annotations
 
 import functools
+import zlib
 from collections.abc import Callable, Sequence
 
 import jax
@@ -21,6 +22,14 @@ from .model import TrajectoryModel
 from .sampling import mean_trajectory, sample_trajectories
 
 EVAL_NODES_PER_BATCH = 1024  # pedestrian slots per evaluation batch (bin/eval.py's memory check)
+
+
+def scene_index(scene: str) -> int:
+    """The integer folded into a scene's sampling key: the ETH/UCY scenes keep their index
+    (the published numbers' draws), any other name a stable hash of it."""
+    if scene in SCENES:
+        return SCENES.index(scene)
+    return 1000 + zlib.crc32(scene.encode()) % (1 << 20)
 
 
 @functools.lru_cache(maxsize=32)
@@ -94,14 +103,20 @@ def scene_summary(per_ped: dict) -> dict:
 def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples: int = 20,
              seed: int = 0, data_cfg: DataConfig | None = None, data_root=None,
              split: str = "test", repeats: int = 1,
-             progress: Callable[[str], None] | None = None) -> dict:
+             progress: Callable[[str], None] | None = None,
+             splits: dict[str, Split] | None = None) -> dict:
     """Evaluate every source on every scene's ``split``; returns the results dict.
 
-    ``repeats > 1`` draws the samples with seeds ``seed .. seed + repeats - 1`` and reports the
-    mean of each number over the repeats (``ade_sd``/``fde_sd`` give their spread).
+    ``splits``: ``{name: Split}`` already loaded (any data, e.g. ``load_files``); then
+    ``scenes`` is ignored and the table's columns are these names. A source that returns
+    ``None`` for a scene leaves its cell empty. ``repeats > 1`` draws the samples with seeds
+    ``seed .. seed + repeats - 1`` and reports the mean of each number over the repeats
+    (``ade_sd``/``fde_sd`` give their spread).
     """
     data_cfg = data_cfg or DataConfig()
-    splits = {s: load_split(s, split, data_cfg, data_root) for s in scenes}
+    if splits is None:
+        splits = {s: load_split(s, split, data_cfg, data_root) for s in scenes}
+    scenes = list(splits)
     res = {"samples": samples, "seed": seed, "repeats": repeats, "split": split,
            "scenes": list(scenes), "models": {}}
     for name, source in sources.items():
@@ -116,7 +131,7 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
         for r in range(n_rep):
             raw = []
             for scene in covered:
-                key = jax.random.fold_in(jax.random.PRNGKey(seed + r), SCENES.index(scene))
+                key = jax.random.fold_in(jax.random.PRNGKey(seed + r), scene_index(scene))
                 arrs = evaluate_split(source, splits[scene], samples, key, data_cfg, scene=scene)
                 per_scene.setdefault(scene, []).append(scene_summary(arrs))
                 raw.append(arrs)

@@ -441,7 +441,7 @@ class Progress:
 
 def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: bool = True,
           stop_after: int | None = None, devices=None, resume_from: str = "latest",
-          _fault=None) -> dict:
+          _fault=None, report=None) -> dict:
     """Train ``cfg`` into ``workdir``; returns ``{"history", "best_epoch", "best_val", ...}``.
 
     ``resume``: continue from the latest checkpoint. Without it, a folder that already holds
@@ -449,6 +449,8 @@ def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: 
     of this call. ``devices``: see ``train_devices`` (default one; several give the same
     result up to float32 rounding). ``resume_from``: ``"latest"`` or ``"best"`` (when the
     latest checkpoint is damaged). The folder is locked for the duration (``RunDir.lock``).
+    ``report(line)``: called with the one-line data summary of the train and validation
+    splits and each data warning (``kagt_jax.data_report``).
     """
     from .config import validate
 
@@ -457,7 +459,7 @@ def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: 
     run.lock()
     try:
         return _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_from,
-                      _fault)
+                      _fault, report)
     finally:
         run.close()
 
@@ -525,9 +527,18 @@ class _Fault(Exception):
     """Raised by the ``_fault`` hook of ``train`` (tests simulate a kill at a given point)."""
 
 
-def _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_from, _fault):
+def _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_from, _fault,
+           report=None):
     fault = _fault or (lambda point, epoch: None)
     train_s, val_s = load_data(cfg, data_root)
+    if report is not None:
+        from .data_report import summary_line
+
+        for s in (train_s, val_s):
+            if s.report:
+                report(summary_line(s.report))
+                for w in s.report["warnings"]:
+                    report(f"warning: {w}")
     spe = steps_per_epoch(train_s, cfg)
     tx = make_optimizer(cfg, spe)
     state = init_state(cfg, spe)

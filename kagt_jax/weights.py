@@ -108,3 +108,44 @@ def load_social_stgcnn(scene: str, weights_dir: str | os.PathLike | None = None)
     except Exception as e:  # zip, pickle and format errors all mean a damaged file
         raise WeightsError(f"{path}: not a readable npz file ({type(e).__name__}: {e})") from None
     return import_social_stgcnn(arrays, str(path))
+
+
+RELEASED = "social-stgcnn"
+
+
+def parse_weights_spec(spec: str) -> str | None:
+    """``"social-stgcnn"`` -> None (each ETH/UCY scene its own held-out model),
+    ``"social-stgcnn:zara1"`` -> ``"zara1"`` (the model trained without zara1, for any data).
+    A ``WeightsError`` for anything else."""
+    from .config import SCENES
+
+    name, _, scene = spec.partition(":")
+    if name != RELEASED or (scene and scene not in SCENES) or (_ and not scene):
+        raise WeightsError(f"--weights {spec!r}: expected {RELEASED} (each ETH/UCY scene with "
+                           f"the model that held it out) or {RELEASED}:SCENE with SCENE one of "
+                           f"{', '.join(SCENES)} (that scene's released model, for any data)")
+    return scene or None
+
+
+def released_source(spec: str, weights_dir=None):
+    """``(row name, source)`` for ``bin/eval.py --weights SPEC``: the source maps a scene to
+    ``(ModelConfig, variables)``. Plain ``social-stgcnn`` pairs each ETH/UCY scene with the
+    model that held it out and refuses other scenes (it cannot know which model to use)."""
+    from .config import SCENES, ModelConfig
+
+    fixed = parse_weights_spec(spec)
+    base = ModelConfig(variant="base", reshape="reference")
+    cache: dict = {}
+
+    def source(scene):
+        which = fixed or scene
+        if which not in SCENES:
+            raise WeightsError(
+                f"scene {scene!r} is not an ETH/UCY scene, so --weights {RELEASED} has no "
+                f"held-out model for it; name one: --weights {RELEASED}:SCENE with SCENE one of "
+                f"{', '.join(SCENES)} (e.g. {RELEASED}:zara1, the model trained without zara1)")
+        if which not in cache:
+            cache[which] = (base, load_social_stgcnn(which, weights_dir))
+        return cache[which]
+
+    return (RELEASED if fixed is None else f"{RELEASED}:{fixed}"), source
