@@ -46,9 +46,22 @@ def parse_args(argv=None):
     p.add_argument("--samples", type=int, default=20, help="K for best-of-K (default 20)")
     p.add_argument("--protocol", choices=["per-agent", "joint", "both"], default="per-agent")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sampler", choices=["mc", "qmc", "coherent"], default="mc",
+                   help="how the K samples are drawn: mc (independent per step, the "
+                        "reference's), qmc (randomised Sobol over the 24-d future), coherent "
+                        "(noise correlated across the 12 steps)")
+    p.add_argument("--coherence", type=float, default=1.0,
+                   help="with --sampler coherent: the step-to-step noise correlation (0..1)")
     p.add_argument("--repeats", type=int, default=1,
                    help="average over this many sampling seeds (seed, seed+1, ...)")
-    p.add_argument("--no-baselines", action="store_true", help="omit the linear and cv rows")
+    p.add_argument("--no-baselines", action="store_true", help="omit the baseline rows")
+    p.add_argument("--baselines", default="linear,cv",
+                   help="baseline rows, a comma list of linear, cv and scv (sampled constant "
+                        "velocity, its heading and speed spreads chosen on each scene's val "
+                        "split); default linear,cv")
+    p.add_argument("--scv-spreads", default=None, metavar="H,S",
+                   help="fix the scv spreads (heading sd in radians, relative speed sd) "
+                        "instead of choosing them on the val splits")
     p.add_argument("--data-root", default=None)
     p.add_argument("--json", default=None, metavar="PATH", help="also write the results here")
     p.add_argument("--no-compile-cache", action="store_true",
@@ -73,6 +86,17 @@ def check_args(args) -> str | None:
         return f"--seed must be >= 0 (got {args.seed})"
     if args.weights == "none" and not args.run and args.no_baselines:
         return "nothing to evaluate: --weights none, no --run and --no-baselines"
+    if not 0.0 <= args.coherence <= 1.0:
+        return f"--coherence must be in [0, 1] (got {args.coherence})"
+    bad = [b for b in args.baselines.split(",") if b.strip() not in ("linear", "cv", "scv", "")]
+    if bad:
+        return f"--baselines: unknown {', '.join(bad)} (expected linear, cv, scv)"
+    if args.scv_spreads is not None:
+        try:
+            h, sp = (float(x) for x in args.scv_spreads.split(","))
+            assert h >= 0 and sp >= 0
+        except (ValueError, AssertionError):
+            return f"--scv-spreads must be two numbers >= 0, H,S (got {args.scv_spreads!r})"
     if args.plot_windows < 1:
         return f"--plot-windows must be >= 1 (got {args.plot_windows})"
     if args.files and args.scene != "all":
@@ -143,10 +167,15 @@ def main(argv=None) -> int:
 
             sources.update(run_sources(args.run, scenes=list(splits)))
         if not args.no_baselines:
-            sources["linear"] = "linear"
-            sources["cv"] = "cv"
+            for b in [x.strip() for x in args.baselines.split(",") if x.strip()]:
+                if b == "scv":
+                    sources["scv"] = scv_source(args, splits, data_cfg,
+                                                None if args.files else root)
+                else:
+                    sources[b] = b
         res = evaluate(sources, samples=args.samples, seed=args.seed, data_cfg=data_cfg,
-                       repeats=args.repeats, splits=splits)
+                       repeats=args.repeats, splits=splits, sampler=args.sampler,
+                       coherence=args.coherence)
     except (DataError, WeightsError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -162,6 +191,26 @@ def main(argv=None) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(res, indent=2))
     return 0
+
+
+def scv_source(args, splits, data_cfg, root):
+    """The sampled-CV row: fixed spreads, or per scene the best on its val split."""
+    from kagt_jax.data import DataError, load_split
+    from kagt_jax.evaluate import SampledCV, tune_sampled_cv
+
+    if args.scv_spreads is not None:
+        return SampledCV(tuple(float(x) for x in args.scv_spreads.split(",")))
+    if root is None:
+        raise DataError("--baselines scv chooses its spreads on a val split, and --files has "
+                        "none: give --scv-spreads H,S")
+    spreads = {}
+    for scene in splits:
+        t = tune_sampled_cv(load_split(scene, "val", data_cfg, root), args.samples, args.seed,
+                            data_cfg)
+        spreads[scene] = (t["heading_sd"], t["speed_sd"])
+        print(f"scv {scene}: heading sd {t['heading_sd']:g} rad, speed sd {t['speed_sd']:g} "
+              f"(val best-of-{args.samples} ADE {t['ade']:.4f})", file=sys.stderr)
+    return SampledCV(spreads)
 
 
 def files_name(paths) -> str:
@@ -185,7 +234,7 @@ def plot_models(sources, splits, args, data_cfg) -> list:
 
     written = []
     for name, source in sources.items():
-        if isinstance(source, str):  # the baselines have no samples to draw
+        if not callable(source):  # the baselines are not models
             continue
         for scene, split in splits.items():
             got = source(scene)

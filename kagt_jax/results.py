@@ -30,7 +30,11 @@ import numpy as np
 from .config import REPO_ROOT, Config, DataConfig
 
 RESULT_KEYS = ("ade", "fde", "joint_ade", "joint_fde", "mean_ade", "mean_fde", "var_ade",
-               "var_fde")
+               "var_fde", "nll")
+# The other samplers of every result.json (the mc numbers are the top-level keys), with the
+# coherence chosen on the validation splits (docs/decisions.md, "Samplers and baselines").
+OTHER_SAMPLERS = {"qmc": {}, "coherent": {"coherence": 1.0}}
+SAMPLER_KEYS = ("ade", "fde", "joint_ade", "joint_fde", "var_ade", "var_fde")
 
 
 def run_folder_name(cfg: Config, tag: str | None = None) -> str:
@@ -115,7 +119,13 @@ def test_result(cfg: Config, variables: dict, samples: int = 20, seed: int = 0,
                    data_root=data_root)
     s = res["models"]["run"]["scenes"][cfg.scene]
     out = {k: float(s[k]) for k in RESULT_KEYS}
-    out.update({"scene": cfg.scene, "samples": samples, "seed": seed, "split": "test"})
+    out.update({"scene": cfg.scene, "samples": samples, "seed": seed, "split": "test",
+                "sampler": "mc", "samplers": {}})
+    for name, kw in OTHER_SAMPLERS.items():
+        r = evaluate(src, [cfg.scene], samples=samples, seed=seed, data_cfg=data_cfg,
+                     data_root=data_root, sampler=name, **kw)
+        o = r["models"]["run"]["scenes"][cfg.scene]
+        out["samplers"][name] = {**{k: float(o[k]) for k in SAMPLER_KEYS}, **kw}
     return out
 
 

@@ -64,8 +64,17 @@ def test_eval_of_folder_reproduces_result_json(exported, tmp_path):
     got = json.loads(out.read_text())["models"]["base-a0-s0"]["scenes"]["eth"]
     want = json.loads((dest / "result.json").read_text())
     for k in ("ade", "fde", "joint_ade", "joint_fde", "mean_ade", "mean_fde", "var_ade",
-              "var_fde"):
+              "var_fde", "nll"):
         assert got[k] == pytest.approx(want[k], abs=1e-6), k
+    # The other samplers' numbers too.
+    for sampler, extra in (("qmc", []), ("coherent", ["--coherence", "1"])):
+        rc = eval_cli.main(["--run", str(dest), "--scene", "eth", "--samples", "5", "--seed",
+                            "3", "--no-baselines", "--protocol", "both", "--sampler", sampler,
+                            *extra, "--json", str(out)])
+        assert rc == 0
+        got = json.loads(out.read_text())["models"]["base-a0-s0"]["scenes"]["eth"]
+        for k in ("ade", "fde", "joint_ade", "joint_fde"):
+            assert got[k] == pytest.approx(want["samplers"][sampler][k], abs=1e-6), (sampler, k)
 
 
 def test_mismatched_npz_is_a_clear_error(exported, tmp_path):

@@ -1,0 +1,99 @@
+"""Samplers (mc, qmc, coherent) and the test NLL of the evaluation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from kagt_jax.config import ModelConfig
+from kagt_jax.data import load_split, make_batch
+from kagt_jax.evaluate import evaluate_split
+from kagt_jax.losses import nll_per_window
+from kagt_jax.model import TrajectoryModel
+from kagt_jax.sampling import ar1_matrix, pedestrian_noise, sampler_noise, sobol_base
+from kagt_jax.weights import load_social_stgcnn
+
+KEY = jax.random.PRNGKey(5)
+IDS = jnp.arange(64, dtype=jnp.int32)
+
+
+def test_coherence_zero_is_mc_and_one_is_one_draw_per_sample():
+    mc = pedestrian_noise(KEY, IDS, 3, 20, 12)
+    c0 = sampler_noise("coherent", KEY, IDS, 3, 20, 12, coherence=0.0)
+    np.testing.assert_allclose(c0, mc, atol=1e-6)
+    c1 = sampler_noise("coherent", KEY, IDS, 3, 20, 12, coherence=1.0)
+    np.testing.assert_allclose(c1, jnp.broadcast_to(mc[:, :, :1], mc.shape), atol=1e-6)
+    # Every step stays a standard normal; neighbouring steps correlate by the coherence.
+    z = np.asarray(sampler_noise("coherent", KEY, jnp.arange(2000), 2, 20, 12, coherence=0.6))
+    assert abs(z.std() - 1) < 0.02 and abs(z.mean()) < 0.02
+    r = np.corrcoef(z[:, :, 3].ravel(), z[:, :, 4].ravel())[0, 1]
+    assert abs(r - 0.6) < 0.02
+    L = np.asarray(ar1_matrix(12, 0.6))
+    np.testing.assert_allclose((L * L).sum(1), 1.0, atol=1e-6)
+
+
+def test_qmc_noise_is_standard_normal_and_more_even_than_mc():
+    base = sobol_base(16, 24, seed=0)
+    z = np.asarray(sampler_noise("qmc", KEY, jnp.arange(500), 4, 16, 12, base))
+    assert z.shape == (16, 500, 12, 4, 2)
+    assert abs(z.mean()) < 0.01 and abs(z.std() - 1) < 0.02
+    # Per pedestrian, the 16 shifted Sobol points are balanced: the sample mean of each
+    # dimension strays from 0 far less than 16 independent normals would.
+    m_q = np.abs(z.mean(axis=0)).mean()
+    m_mc = np.abs(np.asarray(pedestrian_noise(KEY, jnp.arange(500), 4, 16, 12)).mean(0)).mean()
+    assert m_q < 0.5 * m_mc
+    with pytest.raises(ValueError, match="unknown sampler"):
+        sampler_noise("nope", KEY, IDS, 3, 20, 12)
+
+
+@pytest.fixture(scope="module")
+def hotel():
+    return (ModelConfig(variant="base", reshape="reference"), load_social_stgcnn("hotel"),
+            load_split("hotel", "test"))
+
+
+@pytest.mark.parametrize("sampler", ["qmc", "coherent"])
+def test_samplers_do_not_depend_on_batching(hotel, sampler):
+    mcfg, v, split = hotel
+    a = evaluate_split((mcfg, v), split, 20, KEY, sampler=sampler, coherence=0.7)
+    b = evaluate_split((mcfg, v), split, 20, KEY, sampler=sampler, coherence=0.7,
+                       nodes_per_batch=128)
+    for k in ("ade", "fde", "nll"):
+        np.testing.assert_allclose(a[k], b[k], atol=2e-5)
+
+
+def test_test_nll_equals_the_training_loss_on_the_same_windows(hotel):
+    mcfg, v, split = hotel
+    per_ped = evaluate_split((mcfg, v), split, 2, KEY)["nll"]
+    # The training NLL of a window is the mean over its steps and pedestrians.
+    model = TrajectoryModel(mcfg)
+    idx = np.arange(split.num_windows)
+    b = make_batch(split, idx, split.max_n)
+    out = model.apply(v, b.rel[:, :8], b.mask, train=False)
+    want = np.asarray(nll_per_window(out, b.rel[:, 8:], b.mask))
+    starts = np.concatenate([[0], np.cumsum(split.n)[:-1]])
+    got = np.add.reduceat(per_ped, starts) / split.n
+    np.testing.assert_allclose(got, want, atol=2e-4)
+
+
+def test_sampled_cv_with_no_spread_is_cv_and_is_batching_invariant(hotel):
+    from kagt_jax.evaluate import SampledCV
+
+    split = hotel[2]
+    zero = evaluate_split(SampledCV((0.0, 0.0)), split, 5, KEY)
+    cv = evaluate_split("cv", split, 5, KEY)
+    np.testing.assert_allclose(zero["ade"], cv["ade"], atol=1e-5)
+    a = evaluate_split(SampledCV((0.3, 0.2)), split, 20, KEY)
+    b = evaluate_split(SampledCV((0.3, 0.2)), split, 20, KEY, nodes_per_batch=64)
+    np.testing.assert_allclose(a["ade"], b["ade"], atol=1e-5)
+    assert a["ade"].mean() < cv["ade"].mean()  # sampling spread helps best-of-20
+
+
+def test_sampled_cv_spreads_are_chosen_on_the_split_given(hotel):
+    from kagt_jax.evaluate import tune_sampled_cv
+
+    val = load_split("hotel", "val")
+    t = tune_sampled_cv(val, samples=5, headings=(0.0, 0.3), speeds=(0.0, 0.3))
+    assert len(t["grid"]) == 4
+    assert t["ade"] == min(r[2] for r in t["grid"])
+    assert (t["heading_sd"], t["speed_sd"]) != (0.0, 0.0)
