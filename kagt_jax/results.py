@@ -120,7 +120,7 @@ def test_result(cfg: Config, variables: dict, samples: int = 20, seed: int = 0,
     s = res["models"]["run"]["scenes"][cfg.scene]
     out = {k: float(s[k]) for k in RESULT_KEYS}
     out.update({"scene": cfg.scene, "samples": samples, "seed": seed, "split": "test",
-                "sampler": "mc", "samplers": {}})
+                "n_peds": int(s["n_peds"]), "sampler": "mc", "samplers": {}})
     for name, kw in OTHER_SAMPLERS.items():
         r = evaluate(src, [cfg.scene], samples=samples, seed=seed, data_cfg=data_cfg,
                      data_root=data_root, sampler=name, **kw)

@@ -1,0 +1,110 @@
+#!/usr/bin/env python
+"""The reproduction study (issue 8): train what is missing for the paper's tables.
+
+    python bin/study.py --tables 1,3,4 [--seeds 0,1,2] [--workers N]   # train, resumable
+    python bin/study.py --status                                       # done / running / ...
+    python bin/study.py --list                                         # the runs, in order
+    python bin/study.py --baselines                                    # results/baselines/
+
+Seven configurations (kagt_jax.paper.STUDY) x 5 scenes x the seeds, 250 epochs each, run
+``--workers`` at a time (default: one per core), each pinned to a core. The order puts the
+most important numbers first: Table 1 with every seed, then Tables 3 and 4 with the first
+seed, then their other seeds. A run whose ``results/runs/<name>/result.json`` is committed is
+skipped; an interrupted one resumes from its checkpoint in ``--runs-root``; each finished run
+is exported to ``results/runs/<name>/`` at once (commit it). ``--baselines`` evaluates the
+released Social-STGCNN weights and the linear, cv and sampled-cv baselines on the test splits
+with every sampler (the scv spreads chosen on the val splits) into
+``results/baselines/<sampler>.json``. Then ``python bin/report.py`` writes docs/RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--tables", default="1,3,4")
+    p.add_argument("--seeds", default="0,1,2")
+    p.add_argument("--scenes", default="all")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--runs-root", default="runs/study")
+    p.add_argument("--results", default="results/runs")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--status", action="store_true", help="print the status table and stop")
+    g.add_argument("--list", action="store_true", help="print the runs in their order and stop")
+    g.add_argument("--baselines", action="store_true",
+                   help="evaluate the released weights and baselines into results/baselines/")
+    return p.parse_args(argv)
+
+
+def baselines(out_dir: Path, samples: int = 20, seed: int = 0) -> list[Path]:
+    """``results/baselines/<sampler>.json``: the released weights and the baselines."""
+    from kagt_jax.config import SCENES
+    from kagt_jax.data import load_split
+    from kagt_jax.evaluate import SampledCV, evaluate, tune_sampled_cv
+    from kagt_jax.results import OTHER_SAMPLERS, provenance
+    from kagt_jax.weights import released_source
+
+    tuned = {s: tune_sampled_cv(load_split(s, "val"), samples, seed) for s in SCENES}
+    name, released = released_source("social-stgcnn")
+    sources = {name: released, "linear": "linear", "cv": "cv",
+               "scv": SampledCV({s: (t["heading_sd"], t["speed_sd"]) for s, t in tuned.items()})}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for sampler, kw in {"mc": {}, **OTHER_SAMPLERS}.items():
+        res = evaluate(sources, SCENES, samples, seed, sampler=sampler, **kw)
+        res["scv_spreads"] = {s: {k: t[k] for k in ("heading_sd", "speed_sd", "ade", "fde")}
+                              for s, t in tuned.items()}
+        res["provenance"] = provenance()
+        path = out_dir / f"{sampler}.json"
+        path.write_text(json.dumps(res, indent=1, sort_keys=True) + "\n")
+        written.append(path)
+        print(f"wrote {path}")
+    return written
+
+
+def main(argv=None) -> int:
+    a = parse_args(argv)
+    from kagt_jax.runtime import configure
+
+    configure()
+    from kagt_jax.config import SCENES
+    from kagt_jax.paper import study_specs
+    from kagt_jax.study import best_vals, run_queue, status, status_table
+
+    if a.baselines:
+        baselines(Path(a.results).parent / "baselines")
+        return 0
+    try:
+        tables = [int(t) for t in a.tables.split(",")]
+        seeds = [int(s) for s in a.seeds.split(",")]
+        scenes = list(SCENES) if a.scenes == "all" else a.scenes.split(",")
+        specs = study_specs(tables, seeds, scenes)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if a.list:
+        for i, s in enumerate(specs, 1):
+            print(f"{i:>4}  {s.name}")
+        return 0
+    if a.status:
+        st = status(specs, a.runs_root, a.results)
+        print(status_table(st, {**best_vals(specs, a.results), **best_vals(specs, a.runs_root)}))
+        done = sum(v == "done" for v in st.values())
+        print(f"{done} of {len(st)} done")
+        return 0
+    st = run_queue(specs, a.runs_root, a.results, a.workers, log=lambda m: print(m, flush=True))
+    print(status_table(st, {**best_vals(specs, a.results), **best_vals(specs, a.runs_root)}))
+    return 0 if all(v == "done" for v in st.values()) else 1
+
+
+if __name__ == "__main__":
+    from kagt_jax.cli import run_cli
+
+    sys.exit(run_cli(main))

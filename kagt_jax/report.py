@@ -1,0 +1,424 @@
+"""docs/RESULTS.md from the committed results: the paper's tables beside ours, the claims.
+
+``load(root)`` reads ``<root>/runs/*/`` (the study's run folders: ``result.json``,
+``metrics.jsonl``, ``config.json``) and ``<root>/baselines/<sampler>.json``;
+``render(data)`` returns the markdown, a pure function of what was read (no clock, no
+machine state: the same results give the same bytes); ``figures(data, out_dir)`` draws the
+PNGs it links (matplotlib). A cell is ``mean ± sd`` over the seeds found (``[n]`` when fewer
+than three); AVG and Var are computed per seed over the five scenes, then over seeds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .config import SCENES
+from .paper import CLAIMS, LABELS, STUDY, TABLE1, TABLE2, TABLE3, TABLE4, TABLES, config_of
+
+STUDY_SEEDS = (0, 1, 2)
+FULL_SEEDS = len(STUDY_SEEDS)
+FIG_DIR = "figures"  # relative to the markdown file
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def load(root: str | Path = "results", seeds=STUDY_SEEDS) -> dict:
+    """``{"runs": {config: {scene: {seed: run}}}, "baselines": {sampler: eval json}}``, the
+    runs of the study's ``seeds`` only (extra seeds of a diagnostic are left out)."""
+    root = Path(root)
+    runs: dict = {}
+    for f in sorted((root / "runs").iterdir()) if (root / "runs").is_dir() else []:
+        key = config_of(f.name)
+        if key is None or not (f / "result.json").is_file():
+            continue
+        res = json.loads((f / "result.json").read_text())
+        cfg = json.loads((f / "config.json").read_text())
+        val = []
+        if (f / "metrics.jsonl").is_file():
+            for line in (f / "metrics.jsonl").read_text().splitlines():
+                if line.strip():
+                    val.append(json.loads(line)["val_loss"])
+        seed = int(cfg["train"]["seed"])
+        if seed not in seeds:
+            continue
+        runs.setdefault(key, {}).setdefault(cfg["scene"], {})[seed] = {
+            "name": f.name, "result": res, "val": val}
+    base = {}
+    for f in sorted((root / "baselines").glob("*.json")) if (root / "baselines").is_dir() else []:
+        base[f.stem] = json.loads(f.read_text())
+    return {"runs": runs, "baselines": base}
+
+
+def _metric(run: dict, key: str, sampler: str = "mc") -> float:
+    r = run["result"]
+    if sampler != "mc":
+        r = r.get("samplers", {}).get(sampler, {})
+    v = r.get(key)
+    return float("nan") if v is None else float(v)
+
+
+def seeds_of(data: dict, config: str) -> list[int]:
+    by_scene = data["runs"].get(config, {})
+    return sorted({s for sc in by_scene.values() for s in sc})
+
+
+def per_seed(data: dict, config: str, key: str, sampler: str = "mc") -> dict:
+    """``{scene: {seed: value}}`` plus ``"avg"``/``"var"``: ``{seed: value}`` over the seeds
+    that have all five scenes."""
+    by_scene = data["runs"].get(config, {})
+    out = {sc: {s: _metric(r, key, sampler) for s, r in by_scene.get(sc, {}).items()}
+           for sc in SCENES}
+    full = [s for s in seeds_of(data, config) if all(s in out[sc] for sc in SCENES)]
+    out["avg"] = {s: float(np.mean([out[sc][s] for sc in SCENES])) for s in full}
+    out["var"] = {s: float(np.var([out[sc][s] for sc in SCENES])) for s in full}
+    return out
+
+
+def _var_all(data: dict, config: str, which: str) -> dict:
+    """Table 2's VarAll per seed, pooled from each scene's (value, Var, pedestrian count)."""
+    by_scene = data["runs"].get(config, {})
+    out = {}
+    for s in seeds_of(data, config):
+        if not all(s in by_scene.get(sc, {}) for sc in SCENES):
+            continue
+        rs = [by_scene[sc][s]["result"] for sc in SCENES]
+        if any("n_peds" not in r for r in rs):
+            continue
+        n = np.array([r["n_peds"] for r in rs], float)
+        m = np.array([r[which] for r in rs])
+        v = np.array([r[f"var_{which}"] for r in rs])
+        pooled = (n * (v * v + m * m)).sum() / n.sum() - ((n * m).sum() / n.sum()) ** 2
+        out[s] = float(math.sqrt(max(pooled, 0.0)))
+    return out
+
+
+# ----------------------------------------------------------------------------- formatting
+
+
+def _ms(vals, digits: int = 2) -> str:
+    v = [x for x in vals if x == x]
+    if not v:
+        return "-"
+    m = float(np.mean(v))
+    if len(v) == 1:
+        return f"{m:.{digits}f} [1]"
+    sd = float(np.std(v, ddof=1))
+    tail = "" if len(v) >= FULL_SEEDS else f" [{len(v)}]"
+    return f"{m:.{digits}f}±{sd:.{digits}f}{tail}"
+
+
+def _pair(a, b, digits: int = 2) -> str:
+    x, y = _ms(a, digits), _ms(b, digits)
+    return "-" if x == "-" else f"{x} / {y}"
+
+
+def _paper_pair(p, digits: int = 2) -> str:
+    return f"{p[0]:.{digits}f} / {p[1]:.{digits}f}"
+
+
+def _row(name: str, cells: list[str]) -> str:
+    return "| " + " | ".join([name, *cells]) + " |"
+
+
+def _head(last: str | None) -> list[str]:
+    cols = ["", *[s.upper() for s in SCENES], "AVG"] + ([last] if last else [])
+    return ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+
+
+def _ours(data: dict, config: str, a: str, b: str, sampler: str = "mc", last: str = "var"):
+    pa, pb = per_seed(data, config, a, sampler), per_seed(data, config, b, sampler)
+    cells = [_pair(pa[sc].values(), pb[sc].values()) for sc in SCENES]
+    cells.append(_pair(pa["avg"].values(), pb["avg"].values()))
+    if last == "var":
+        cells.append(_pair(pa["var"].values(), pb["var"].values(), 3))
+    elif last == "var_all":
+        cells.append(_pair(_var_all(data, config, "ade").values(),
+                           _var_all(data, config, "fde").values()))
+    return cells
+
+
+def _baseline_cells(ev: dict, model: str, a: str, b: str, last: str | None = "var"):
+    m = ev["models"].get(model)
+    if m is None:
+        return None
+    cells = [f"{m['scenes'][sc][a]:.2f} / {m['scenes'][sc][b]:.2f}" for sc in SCENES]
+    cells.append(f"{m['avg'][a]:.2f} / {m['avg'][b]:.2f}")
+    if last == "var":
+        va, vb = (m["var"].get(a), m["var"].get(b))
+        cells.append("-" if va is None else f"{va:.3f} / {vb:.3f}")
+    elif last == "var_all":
+        cells.append(f"{m['var_all']['ade']:.2f} / {m['var_all']['fde']:.2f}")
+    return cells
+
+
+BASELINE_ROWS = (("social-stgcnn", "released Social-STGCNN weights"), ("linear", "linear"),
+                 ("cv", "constant velocity"), ("scv", "sampled constant velocity"))
+
+
+# ----------------------------------------------------------------------------- sections
+
+
+def _table1(data, a="ade", b="fde", sampler="mc", paper=True) -> list[str]:
+    out = _head("Var")
+    if paper:
+        for name, p in TABLE1.items():
+            out.append(_row(f"paper: {name}", [_paper_pair(p[sc]) for sc in SCENES]
+                            + [_paper_pair(p["avg"]), _paper_pair(p["var"], 3)]))
+    ev = data["baselines"].get(sampler)
+    for model, label in BASELINE_ROWS if ev else ():
+        c = _baseline_cells(ev, model, a, b)
+        if c is not None:
+            out.append(_row(label, c))
+    for cfg in TABLES[1]:
+        out.append(_row(LABELS[cfg], _ours(data, cfg, a, b, sampler)))
+    return out
+
+
+def _small_table(data, paper_rows: dict, configs) -> list[str]:
+    out = _head(None)
+    for cfg in configs:
+        if cfg in paper_rows:
+            p = paper_rows[cfg]
+            out.append(_row(f"paper: {LABELS[cfg].replace(' (ours)', '')}",
+                            [_paper_pair(p[sc]) for sc in SCENES] + [_paper_pair(p["avg"])]))
+        out.append(_row(LABELS[cfg], _ours(data, cfg, "ade", "fde", last="")))
+    return out
+
+
+def _table2(data) -> list[str]:
+    out = _head("VarAll")
+    for name, p in TABLE2.items():
+        out.append(_row(f"paper: {name}", [_paper_pair(p[sc]) for sc in SCENES]
+                        + [_paper_pair(p["avg"]), _paper_pair(p["var_all"])]))
+    ev = data["baselines"].get("mc")
+    if ev and "social-stgcnn" in ev["models"]:
+        out.append(_row("released Social-STGCNN weights",
+                        _baseline_cells(ev, "social-stgcnn", "var_ade", "var_fde", "var_all")))
+    for cfg in TABLES[1]:
+        out.append(_row(LABELS[cfg], _ours(data, cfg, "var_ade", "var_fde", last="var_all")))
+    return out
+
+
+def _samplers(data) -> list[str]:
+    out = ["| model | mc | qmc | coherent |", "|---|---|---|---|"]
+    cfgs = [c for c in STUDY if data["runs"].get(c)]
+    for cfg in cfgs:
+        cells = []
+        for smp in ("mc", "qmc", "coherent"):
+            pa, pb = per_seed(data, cfg, "ade", smp), per_seed(data, cfg, "fde", smp)
+            cells.append(_pair(pa["avg"].values(), pb["avg"].values()))
+        out.append(_row(LABELS[cfg], cells))
+    ev = {s: data["baselines"].get(s) for s in ("mc", "qmc", "coherent")}
+    if all(ev.values()) and "social-stgcnn" in ev["mc"]["models"]:
+        out.append(_row("released Social-STGCNN weights",
+                        [f"{ev[s]['models']['social-stgcnn']['avg']['ade']:.2f} / "
+                         f"{ev[s]['models']['social-stgcnn']['avg']['fde']:.2f}"
+                         for s in ("mc", "qmc", "coherent")]))
+    if ev["mc"] and "scv" in ev["mc"]["models"]:
+        a = ev["mc"]["models"]["scv"]["avg"]
+        out.append(_row("sampled constant velocity (its own noise)",
+                        [f"{a['ade']:.2f} / {a['fde']:.2f}", "", ""]))
+    return out
+
+
+def _nll(data) -> list[str]:
+    out = _head(None)
+    for cfg in STUDY:
+        if data["runs"].get(cfg):
+            p = per_seed(data, cfg, "nll")
+            out.append(_row(LABELS[cfg], [_ms(p[sc].values()) for sc in SCENES]
+                            + [_ms(p["avg"].values())]))
+    ev = data["baselines"].get("mc")
+    if ev and "social-stgcnn" in ev["models"]:
+        m = ev["models"]["social-stgcnn"]
+        out.append(_row("released Social-STGCNN weights",
+                        [f"{m['scenes'][sc]['nll']:.2f}" for sc in SCENES]
+                        + [f"{m['avg']['nll']:.2f}"]))
+    return out
+
+
+def paired(data, a_cfg: str, b_cfg: str, key: str) -> dict:
+    """``{scene or "avg": [a - b per seed present in both]}``."""
+    pa, pb = per_seed(data, a_cfg, key), per_seed(data, b_cfg, key)
+    return {k: [pa[k][s] - pb[k][s] for s in sorted(pa[k]) if s in pb[k]]
+            for k in (*SCENES, "avg")}
+
+
+def _diff_table(data) -> list[str]:
+    out = _head(None)
+    for key in ("ade", "fde"):
+        d = paired(data, "st_graph-a0.3", "base", key)
+        out.append(_row(f"KAGT - Base, {key.upper()} (m)",
+                        [_ms(d[k], 3) for k in (*SCENES, "avg")]))
+    return out
+
+
+def _avg_mean(data, cfg, key, sampler="mc"):
+    v = list(per_seed(data, cfg, key, sampler)["avg"].values())
+    return (float(np.mean(v)), len(v)) if v else (float("nan"), 0)
+
+
+def claims(data) -> list[tuple[str, str]]:
+    """``[(claim, verdict)]``: holds / does not hold / not measurable yet (and why)."""
+    out = []
+
+    def verdict(cfgs, test, detail):
+        means = {c: _avg_mean(data, c, "ade") for c in cfgs}
+        missing = [LABELS[c] for c, (_, n) in means.items() if n == 0]
+        if missing:
+            return f"not measurable yet: no seed with all five scenes for {', '.join(missing)}"
+        few = min(n for _, n in means.values())
+        ok = test({c: m for c, (m, _) in means.items()})
+        return (("holds" if ok else "does not hold") + f" here ({detail(means)}; "
+                f"{few} seed(s) with all five scenes)")
+
+    def pct(means):
+        b, k = means["base"][0], means["st_graph-a0.3"][0]
+        fb, fk = _avg_mean(data, "base", "fde")[0], _avg_mean(data, "st_graph-a0.3", "fde")[0]
+        return (f"AVG ADE {k:.3f} vs {b:.3f}, {100 * (k - b) / b:+.1f}%; FDE "
+                f"{fk:.3f} vs {fb:.3f}, {100 * (fk - fb) / fb:+.1f}%")
+
+    out.append((CLAIMS["kagt_beats_base"],
+                verdict(("base", "st_graph-a0.3"),
+                        lambda m: m["st_graph-a0.3"] < m["base"], pct)))
+    alphas = ("st_graph-a0.1", "st_graph-a0.3", "st_graph-a0.5")
+    out.append((CLAIMS["alpha_0.3_best"],
+                verdict(alphas, lambda m: min(m, key=m.get) == "st_graph-a0.3",
+                        lambda m: "AVG ADE " + ", ".join(f"{LABELS[c]} {v[0]:.3f}"
+                                                         for c, v in m.items()))))
+    abl = ("s_graph-a0.3", "t_graph-a0.3", "st_graph-a0.3")
+    out.append((CLAIMS["st_beats_s_and_t"],
+                verdict(abl, lambda m: min(m, key=m.get) == "st_graph-a0.3",
+                        lambda m: "AVG ADE " + ", ".join(f"{LABELS[c]} {v[0]:.3f}"
+                                                         for c, v in m.items()))))
+    return out
+
+
+def _provenance(data) -> list[str]:
+    seen = {}
+    for by_scene in data["runs"].values():
+        for by_seed in by_scene.values():
+            for r in by_seed.values():
+                res = r["result"]
+                k = (res.get("machine", "?"), res.get("jax", "?"), res.get("commit", "?"))
+                seen[k] = seen.get(k, 0) + 1
+    for ev in data["baselines"].values():
+        p = ev.get("provenance", {})
+        k = (p.get("machine", "?"), p.get("jax", "?"), p.get("commit", "?"))
+        seen[k] = seen.get(k, 0) + 1
+    return [f"- {n} result file(s): machine `{m}`, jax {j}, commit `{c}`"
+            for (m, j, c), n in sorted(seen.items())]
+
+
+def _coverage(data) -> list[str]:
+    out = ["| configuration | runs | seeds with all five scenes |", "|---|---|---|"]
+    for cfg in STUDY:
+        by_scene = data["runs"].get(cfg, {})
+        n = sum(len(v) for v in by_scene.values())
+        full = [s for s in seeds_of(data, cfg) if all(s in by_scene.get(sc, {})
+                                                       for sc in SCENES)]
+        out.append(f"| {LABELS[cfg]} | {n} of {5 * FULL_SEEDS} | "
+                   f"{', '.join(map(str, full)) or 'none'} |")
+    return out
+
+
+def render(data: dict, figures: bool = True) -> str:
+    """The whole of docs/RESULTS.md."""
+    L = ["# Results: the paper's tables reproduced", "",
+         "Written by `python bin/report.py` from the committed results (`results/runs/*/`, "
+         "`results/baselines/*.json`); do not edit by hand. Cells: mean ± sd over the seeds "
+         "found, `[n]` when fewer than three; AVG and Var per seed over the five scenes, then "
+         "over seeds. ADE / FDE in metres, best of 20 samples per pedestrian (the paper's "
+         "protocol) unless a table says otherwise. `paper:` rows are the published numbers "
+         "(`kagt_jax/paper.py`). Test numbers are reported, never used to choose anything: "
+         "checkpoints are chosen by validation NLL, the sampled-CV spreads on the val splits.",
+         "", "## What exists", "", *_coverage(data), "", "## Claims", ""]
+    for c, v in claims(data):
+        L.append(f"- **{c}**: {v}.")
+    L += ["", "## Table 1: ADE / FDE, per-agent best of 20", "", *_table1(data), "",
+          "## Table 1, joint protocol (per window best of 20)", "",
+          *_table1(data, "joint_ade", "joint_fde", paper=False), "",
+          "## K = 1, the mean trajectory", "",
+          *_table1(data, "mean_ade", "mean_fde", paper=False), "",
+          "## Table 2: Var(ADE) / Var(FDE)", "", *_table2(data), "",
+          "## Table 3: alpha (and alpha = 0: attention without MMD)", "",
+          *_small_table(data, TABLE3, ("base", "st_graph-a0.1", "st_graph-a0.3",
+                                       "st_graph-a0.5", "st_graph-a0")), "",
+          "## Table 4: which attention graph", "",
+          *_small_table(data, TABLE4, ("base", "s_graph-a0.3", "t_graph-a0.3",
+                                       "st_graph-a0.3")), "",
+          "## KAGT minus Base, paired by seed", "", *_diff_table(data), "",
+          "## Samplers (AVG ADE / FDE, per-agent best of 20)", "",
+          "mc: independent per step (the reference's); qmc: randomised Sobol points over each "
+          "pedestrian's 24-d future; coherent: one noise draw per sample for all 12 steps "
+          "(coherence 1, chosen on the val splits).", "", *_samplers(data), "",
+          "## Test NLL (nats per step, mean over pedestrian-windows)", "", *_nll(data), ""]
+    if figures:
+        L += ["## Figures", "", f"![Table 1]({FIG_DIR}/results_table1.png)", "",
+              f"![validation curves]({FIG_DIR}/results_val.png)", ""]
+    L += ["## Where these numbers come from", "", *_provenance(data), ""]
+    return "\n".join(L)
+
+
+# ----------------------------------------------------------------------------- figures
+
+
+def figures(data: dict, out_dir: str | Path) -> list[Path]:
+    """``results_table1.png`` (bars with seed error bars) and ``results_val.png``
+    (validation NLL per configuration and scene: mean over seeds, min-max band)."""
+    from .plots import _pyplot
+
+    plt = _pyplot()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), dpi=110)
+    cols = [*SCENES, "avg"]
+    x = np.arange(len(cols))
+    rows = [c for c in STUDY if data["runs"].get(c)]
+    width = 0.8 / max(1, len(rows))
+    for ax, key in zip(axes, ("ade", "fde"), strict=True):
+        for i, cfg in enumerate(rows):
+            p = per_seed(data, cfg, key)
+            m = [np.mean(list(p[c].values())) if p[c] else np.nan for c in cols]
+            e = [np.std(list(p[c].values()), ddof=1) if len(p[c]) > 1 else 0 for c in cols]
+            ax.bar(x + (i - (len(rows) - 1) / 2) * width, m, width, yerr=e, capsize=2,
+                   label=LABELS[cfg])
+        ax.set_xticks(x, [c.upper() for c in cols])
+        ax.set_ylabel(f"{key.upper()} (m)")
+    axes[0].legend(fontsize=7)
+    written.append(_save(plt, fig, out_dir / "results_table1.png"))
+    fig, axes = plt.subplots(1, len(SCENES), figsize=(15, 3.2), dpi=100, sharey=True)
+    for ax, sc in zip(axes, SCENES, strict=True):
+        for cfg in rows:
+            curves = [r["val"] for r in data["runs"][cfg].get(sc, {}).values() if r["val"]]
+            if not curves:
+                continue
+            n = min(len(c) for c in curves)
+            a = np.array([c[:n] for c in curves])
+            ep = np.arange(n)
+            ax.plot(ep, np.median(a, 0), lw=1, label=LABELS[cfg])
+            ax.fill_between(ep, a.min(0), a.max(0), alpha=0.2)
+        ax.set_title(sc)
+        ax.set_ylim(-2.2, 0.5)
+        ax.set_xlabel("epoch")
+    axes[0].set_ylabel("validation NLL")
+    seen = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            seen.setdefault(lab, h)
+    axes[0].legend(list(seen.values()), list(seen), fontsize=6)
+    written.append(_save(plt, fig, out_dir / "results_val.png"))
+    return written
+
+
+def _save(plt, fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -1,0 +1,79 @@
+"""docs/RESULTS.md: the rendering of a small fixture of results, and the committed file."""
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from kagt_jax.config import SCENES
+from kagt_jax.report import claims, load, render
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "bin"))
+
+
+def _run(root, scene, variant, alpha, seed, ade, fde):
+    d = root / "runs" / f"{scene}-{variant}-a{alpha:g}-s{seed}"
+    d.mkdir(parents=True)
+    (d / "config.json").write_text(json.dumps({"scene": scene, "train": {"seed": seed}}))
+    keys = {"ade": ade, "fde": fde, "joint_ade": ade + 0.1, "joint_fde": fde + 0.1,
+            "mean_ade": ade + 0.2, "mean_fde": fde + 0.2, "var_ade": 0.5, "var_fde": 0.8,
+            "nll": -1.5, "n_peds": 100}
+    samplers = {"qmc": {k: v - 0.01 for k, v in keys.items() if k != "n_peds"},
+                "coherent": {k: v - 0.05 for k, v in keys.items() if k != "n_peds"}}
+    (d / "result.json").write_text(json.dumps({**keys, "samplers": samplers,
+                                               "machine": "box", "jax": "0.x",
+                                               "commit": "abc1234"}))
+    (d / "metrics.jsonl").write_text("\n".join(json.dumps({"epoch": e, "val_loss": -e / 10})
+                                               for e in range(3)) + "\n")
+
+
+@pytest.fixture()
+def fixture(tmp_path):
+    root = tmp_path / "results"
+    for seed, off in ((0, 0.0), (1, 0.1), (2, 0.2)):
+        for sc in SCENES:
+            _run(root, sc, "base", 0, seed, 0.5 + off, 1.0 + off)
+            _run(root, sc, "st_graph", 0.3, seed, 0.45 + off, 0.9 + off)
+    _run(root, "eth", "s_graph", 0.3, 0, 0.4, 0.8)  # one run of a table-4 row
+    _run(root, "eth", "base", 0, 7, 9.0, 9.0)  # a seed outside the study: left out
+    (root / "runs" / "hotel-base-a0-s0-diag").mkdir()  # a tagged folder: not a study run
+    return root
+
+
+def test_cells_are_mean_sd_over_seeds_and_the_claims_follow(fixture):
+    data = load(fixture)
+    md = render(data, figures=False)
+    assert "| Base (ours) | 0.60±0.10 / 1.10±0.10 | 0.60±0.10 / 1.10±0.10" in md
+    assert "| KAGT a=0.3 (ours) | 0.55±0.10 / 1.00±0.10" in md
+    assert "| S-Graph a=0.3 (ours) | 0.40 [1] / 0.80 [1] | - |" in md
+    assert "9.00" not in md  # seed 7 is not part of the study
+    verdicts = dict(claims(data))
+    kagt = next(v for c, v in verdicts.items() if c.startswith("KAGT"))
+    assert kagt.startswith("holds here") and "-8.3%" in kagt
+    assert all(v.startswith("not measurable yet") for c, v in verdicts.items()
+               if not c.startswith("KAGT"))
+    # Paired by seed: KAGT - Base = -0.05 ADE on every scene and seed.
+    assert "| KAGT - Base, ADE (m) | -0.050±0.000 |" in md
+    # The samplers table: AVG under mc, qmc and coherent.
+    assert ("| Base (ours) | 0.60±0.10 / 1.10±0.10 | 0.59±0.10 / 1.09±0.10 | "
+            "0.55±0.10 / 1.05±0.10 |") in md
+    assert md == render(load(fixture), figures=False)  # the same results, the same bytes
+
+
+def test_bin_report_writes_and_checks(fixture, tmp_path):
+    import report as report_cli  # bin/report.py
+
+    out = tmp_path / "R.md"
+    args = ["--results", str(fixture), "--out", str(out), "--no-figures"]
+    assert report_cli.main(args) == 0
+    assert report_cli.main([*args, "--check"]) == 0
+    out.write_text(out.read_text() + "edited\n")
+    assert report_cli.main([*args, "--check"]) == 1
+
+
+def test_committed_results_md_is_the_render_of_the_committed_results():
+    md = REPO / "docs" / "RESULTS.md"
+    assert md.read_text() == render(load(REPO / "results")), \
+        "docs/RESULTS.md is stale: run python bin/report.py"
