@@ -41,28 +41,30 @@ def _density(points: np.ndarray, extent, bins: int, blur: float) -> np.ndarray:
     return h / h.max() if h.max() > 0 else h
 
 
-def plot_moment(path: str | os.PathLike, observed, samples, ground_truth=None,
-                title: str | None = None, bins: int = 200, blur: float = 3.0) -> Path:
-    """Save a PNG of one scene moment.
-
-    ``observed [N, 8, 2]``, ``samples [K, N, 12, 2]`` (metres), ``ground_truth
-    [N, 12, 2]`` or None (NaN rows: unknown). Returns the path written.
-    """
-    plt = _pyplot()
+def scene_extent(observed, samples, ground_truth=None):
+    """``((x0, x1), (y0, y1))`` holding every observed and true point and 98% of samples."""
     obs = np.asarray(observed, np.float64)
-    smp = np.asarray(samples, np.float64)
-    gt = None if ground_truth is None else np.asarray(ground_truth, np.float64)
     known = [obs.reshape(-1, 2)]  # always inside the picture; far outlying samples need not be
+    gt = None if ground_truth is None else np.asarray(ground_truth, np.float64)
     if gt is not None and np.isfinite(gt).any():
         known.append(gt[np.isfinite(gt).all(-1)])
     known = np.concatenate(known)
-    flat = smp.reshape(-1, 2)
+    flat = np.asarray(samples, np.float64).reshape(-1, 2)
     lo = np.minimum(known.min(0), np.percentile(flat, 1, axis=0))
     hi = np.maximum(known.max(0), np.percentile(flat, 99, axis=0))
     c, half = (lo + hi) / 2, np.maximum((hi - lo) / 2 * 1.1, 1.0)
-    extent = ((c[0] - half[0], c[0] + half[0]), (c[1] - half[1], c[1] + half[1]))
-    aspect = float(np.clip(half[1] / half[0], 0.25, 1.6))
-    fig, ax = plt.subplots(figsize=(7, 1.9 + 6.0 * aspect), dpi=110)
+    return ((c[0] - half[0], c[0] + half[0]), (c[1] - half[1], c[1] + half[1]))
+
+
+def draw_moment(ax, observed, samples, ground_truth=None, title: str | None = None,
+                extent=None, bins: int = 200, blur: float = 3.0, legend: bool = True):
+    """Draw one scene moment into a matplotlib axis (see ``plot_moment``)."""
+    import matplotlib.pyplot as plt
+
+    obs = np.asarray(observed, np.float64)
+    smp = np.asarray(samples, np.float64)
+    gt = None if ground_truth is None else np.asarray(ground_truth, np.float64)
+    extent = extent or scene_extent(obs, smp, gt)
     cmap = plt.get_cmap("tab10")
     for j in range(obs.shape[0]):
         col = cmap(j % 10)
@@ -78,19 +80,36 @@ def plot_moment(path: str | os.PathLike, observed, samples, ground_truth=None,
         if gt is not None and np.isfinite(gt[j]).all():
             g = np.concatenate([obs[j, -1:], gt[j]])
             ax.plot(g[:, 0], g[:, 1], "--", color="black", lw=1.1, zorder=4)
-    ax.plot([], [], "-o", color="gray", ms=2.5, label="observed")
-    if gt is not None and np.isfinite(gt).any():
-        ax.plot([], [], "--", color="black", label="ground truth")
-    ax.fill_between([], [], color="gray", alpha=0.5, label=f"{smp.shape[0]} samples (density)")
     ax.set_xlim(*extent[0])
     ax.set_ylim(*extent[1])
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3, fontsize=8,
-              frameon=False)
+    if legend:
+        ax.plot([], [], "-o", color="gray", ms=2.5, label="observed")
+        if gt is not None and np.isfinite(gt).any():
+            ax.plot([], [], "--", color="black", label="ground truth")
+        ax.fill_between([], [], color="gray", alpha=0.5,
+                        label=f"{smp.shape[0]} samples (density)")
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3, fontsize=8,
+                  frameon=False)
     if title:
         ax.set_title(title, fontsize=9)
+
+
+def plot_moment(path: str | os.PathLike, observed, samples, ground_truth=None,
+                title: str | None = None, bins: int = 200, blur: float = 3.0) -> Path:
+    """Save a PNG of one scene moment.
+
+    ``observed [N, 8, 2]``, ``samples [K, N, 12, 2]`` (metres), ``ground_truth
+    [N, 12, 2]`` or None (NaN rows: unknown). Returns the path written.
+    """
+    plt = _pyplot()
+    extent = scene_extent(observed, samples, ground_truth)
+    half = np.array([extent[0][1] - extent[0][0], extent[1][1] - extent[1][0]]) / 2
+    aspect = float(np.clip(half[1] / half[0], 0.25, 1.6))
+    fig, ax = plt.subplots(figsize=(7, 1.9 + 6.0 * aspect), dpi=110)
+    draw_moment(ax, observed, samples, ground_truth, title, extent, bins, blur)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

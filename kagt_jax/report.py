@@ -51,7 +51,7 @@ def load(root: str | Path = "results", seeds=STUDY_SEEDS) -> dict:
     base = {}
     for f in sorted((root / "baselines").glob("*.json")) if (root / "baselines").is_dir() else []:
         base[f.stem] = json.loads(f.read_text())
-    return {"runs": runs, "baselines": base}
+    return {"runs": runs, "baselines": base, "root": str(root)}
 
 
 def _metric(run: dict, key: str, sampler: str = "mc") -> float:
@@ -359,8 +359,18 @@ def render(data: dict, figures: bool = True) -> str:
           "(coherence 1, chosen on the val splits).", "", *_samplers(data), "",
           "## Test NLL (nats per step, mean over pedestrian-windows)", "", *_nll(data), ""]
     if figures:
-        L += ["## Figures", "", f"![Table 1]({FIG_DIR}/results_table1.png)", "",
-              f"![validation curves]({FIG_DIR}/results_val.png)", ""]
+        L += ["## Figures", "", "Table 1 (bars: mean over seeds, error bars: sd):", "",
+              f"![Table 1]({FIG_DIR}/results_table1.png)", "",
+              "Validation NLL per configuration (median over seeds, band: min to max):", "",
+              f"![validation curves]({FIG_DIR}/results_val.png)", "",
+              "AVG ADE per sampler (dashed: the sampled constant-velocity baseline):", "",
+              f"![samplers]({FIG_DIR}/results_samplers.png)", ""]
+        for sc in SCENES:
+            if all(data["runs"].get(m, {}).get(sc, {}).get(0) for m in ("base",
+                                                                         "st_graph-a0.3")):
+                L += [f"Sampled futures on {sc} (Figure 3 style; seed 0 of each, fixed test "
+                      "windows, the evaluation's samples; dashed: ground truth):", "",
+                      f"![samples {sc}]({FIG_DIR}/results_samples_{sc}.png)", ""]
     L += ["## Where these numbers come from", "", *_provenance(data), ""]
     return "\n".join(L)
 
@@ -414,7 +424,89 @@ def figures(data: dict, out_dir: str | Path) -> list[Path]:
             seen.setdefault(lab, h)
     axes[0].legend(list(seen.values()), list(seen), fontsize=6)
     written.append(_save(plt, fig, out_dir / "results_val.png"))
+    written.append(sampler_figure(data, out_dir))
+    written += sample_figures(data, out_dir)
     return written
+
+
+SAMPLE_FIGURE_WINDOWS = 3  # test windows per scene in results_samples_<scene>.png
+
+
+def sample_windows(split, k: int = SAMPLE_FIGURE_WINDOWS) -> list[int]:
+    """Fixed test windows for the sample pictures: evenly spread over the windows with 3 to 6
+    pedestrians (busy enough to show interaction, few enough to read)."""
+    cand = np.flatnonzero((split.n >= 3) & (split.n <= 6))
+    if len(cand) == 0:
+        cand = np.arange(split.num_windows)
+    return sorted({int(cand[i]) for i in np.linspace(0, len(cand) - 1, k + 2)[1:-1].round()
+                   .astype(int)})
+
+
+def sample_figures(data: dict, out_dir: Path, models=("base", "st_graph-a0.3"), seed: int = 0,
+                   samples: int = 20) -> list[Path]:
+    """``results_samples_<scene>.png``: for each scene where every one of ``models`` has its
+    ``seed`` run, the futures each samples for ``sample_windows`` (Figure 3 of the paper:
+    Base vs KAGT vs the ground truth), drawn with the evaluation's key and window index."""
+    import jax
+
+    from .data import load_split
+    from .evaluate import scene_index
+    from .plots import _pyplot, draw_moment, scene_extent
+    from .predict import Predictor
+
+    plt = _pyplot()
+    out = []
+    for sc in SCENES:
+        runs = [data["runs"].get(m, {}).get(sc, {}).get(seed) for m in models]
+        if any(r is None for r in runs):
+            continue
+        preds = [Predictor.from_run(Path(data["root"]) / "runs" / r["name"]) for r in runs]
+        split = load_split(sc, "test")
+        wins = sample_windows(split)
+        key = jax.random.fold_in(jax.random.PRNGKey(0), scene_index(sc))
+        fig, axes = plt.subplots(len(wins), len(models), figsize=(5 * len(models),
+                                                                  3.6 * len(wins)),
+                                 dpi=90, squeeze=False)
+        for i, w in enumerate(wins):
+            n = int(split.n[w])
+            pos = split.pos[w, :, :n].transpose(1, 0, 2)
+            smp = [p.predict(pos[:, :8], samples, key, window_id=w).samples for p in preds]
+            ext = scene_extent(pos[:, :8], np.concatenate(smp, axis=0), pos[:, 8:])
+            for j, (m, sm) in enumerate(zip(models, smp, strict=True)):
+                draw_moment(axes[i, j], pos[:, :8], sm, pos[:, 8:], f"{LABELS[m]}, {sc} "
+                            f"test window {w}, seed {seed}", ext, legend=False)
+        out.append(_save(plt, fig, out_dir / f"results_samples_{sc}.png"))
+    return out
+
+
+def sampler_figure(data: dict, out_dir: Path) -> Path:
+    """``results_samplers.png``: AVG per-agent ADE of each model under each sampler."""
+    from .plots import _pyplot
+
+    plt = _pyplot()
+    rows = []
+    for cfg in STUDY:
+        v = [list(per_seed(data, cfg, "ade", s)["avg"].values()) for s in SAMPLER_NAMES]
+        if all(v):
+            rows.append((LABELS[cfg], [float(np.mean(x)) for x in v]))
+    ev = data["baselines"]
+    if all(s in ev for s in SAMPLER_NAMES):
+        rows.append(("released weights", [ev[s]["models"]["social-stgcnn"]["avg"]["ade"]
+                                          for s in SAMPLER_NAMES]))
+    fig, ax = plt.subplots(figsize=(7, 3.2), dpi=110)
+    x = np.arange(len(rows))
+    for i, s in enumerate(SAMPLER_NAMES):
+        ax.bar(x + (i - 1) * 0.27, [r[1][i] for r in rows], 0.27, label=s)
+    if "mc" in ev and "scv" in ev["mc"]["models"]:
+        ax.axhline(ev["mc"]["models"]["scv"]["avg"]["ade"], color="black", ls="--", lw=1,
+                   label="sampled constant velocity")
+    ax.set_xticks(x, [r[0] for r in rows], fontsize=7)
+    ax.set_ylabel("AVG ADE (m), best of 20")
+    ax.legend(fontsize=7)
+    return _save(plt, fig, out_dir / "results_samplers.png")
+
+
+SAMPLER_NAMES = ("mc", "qmc", "coherent")
 
 
 def _save(plt, fig, path: Path) -> Path:
