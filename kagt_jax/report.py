@@ -258,44 +258,49 @@ def _diff_table(data) -> list[str]:
     return out
 
 
-def _avg_mean(data, cfg, key, sampler="mc"):
-    v = list(per_seed(data, cfg, key, sampler)["avg"].values())
-    return (float(np.mean(v)), len(v)) if v else (float("nan"), 0)
+def _avg_mean(data, cfg, key, seeds, sampler="mc"):
+    v = [x for s, x in per_seed(data, cfg, key, sampler)["avg"].items() if s in seeds]
+    return float(np.mean(v)) if v else float("nan")
 
 
 def claims(data) -> list[tuple[str, str]]:
-    """``[(claim, verdict)]``: holds / does not hold / not measurable yet (and why)."""
+    """``[(claim, verdict)]``: holds / does not hold / not measurable yet (and why). Each
+    claim compares its configurations on the seeds that all of them have on all five scenes
+    (paired by seed)."""
     out = []
 
-    def verdict(cfgs, test, detail):
-        means = {c: _avg_mean(data, c, "ade") for c in cfgs}
-        missing = [LABELS[c] for c, (_, n) in means.items() if n == 0]
-        if missing:
-            return f"not measurable yet: no seed with all five scenes for {', '.join(missing)}"
-        few = min(n for _, n in means.values())
-        ok = test({c: m for c, (m, _) in means.items()})
-        return (("holds" if ok else "does not hold") + f" here ({detail(means)}; "
-                f"{few} seed(s) with all five scenes)")
+    def common(cfgs):
+        sets = [set(per_seed(data, c, "ade")["avg"]) for c in cfgs]
+        return sorted(set.intersection(*sets)), [c for c, st in zip(cfgs, sets, strict=True)
+                                                 if not st]
 
-    def pct(means):
-        b, k = means["base"][0], means["st_graph-a0.3"][0]
-        fb, fk = _avg_mean(data, "base", "fde")[0], _avg_mean(data, "st_graph-a0.3", "fde")[0]
+    def verdict(cfgs, detail):
+        seeds, missing = common(cfgs)
+        if missing:
+            return ("not measurable yet: no seed with all five scenes for "
+                    + ", ".join(LABELS[c] for c in missing))
+        if not seeds:
+            return "not measurable yet: no seed has all five scenes for all of them"
+        means = {c: _avg_mean(data, c, "ade", seeds) for c in cfgs}
+        ok = min(means, key=means.get) == cfgs[-1]
+        return (("holds" if ok else "does not hold") + f" here ({detail(means, seeds)}; "
+                f"seed(s) {', '.join(map(str, seeds))}, each with all five scenes)")
+
+    def pct(means, seeds):
+        b, k = means["base"], means["st_graph-a0.3"]
+        fb = _avg_mean(data, "base", "fde", seeds)
+        fk = _avg_mean(data, "st_graph-a0.3", "fde", seeds)
         return (f"AVG ADE {k:.3f} vs {b:.3f}, {100 * (k - b) / b:+.1f}%; FDE "
                 f"{fk:.3f} vs {fb:.3f}, {100 * (fk - fb) / fb:+.1f}%")
 
-    out.append((CLAIMS["kagt_beats_base"],
-                verdict(("base", "st_graph-a0.3"),
-                        lambda m: m["st_graph-a0.3"] < m["base"], pct)))
-    alphas = ("st_graph-a0.1", "st_graph-a0.3", "st_graph-a0.5")
+    def listing(means, seeds):
+        return "AVG ADE " + ", ".join(f"{LABELS[c]} {v:.3f}" for c, v in means.items())
+
+    out.append((CLAIMS["kagt_beats_base"], verdict(("base", "st_graph-a0.3"), pct)))
     out.append((CLAIMS["alpha_0.3_best"],
-                verdict(alphas, lambda m: min(m, key=m.get) == "st_graph-a0.3",
-                        lambda m: "AVG ADE " + ", ".join(f"{LABELS[c]} {v[0]:.3f}"
-                                                         for c, v in m.items()))))
-    abl = ("s_graph-a0.3", "t_graph-a0.3", "st_graph-a0.3")
+                verdict(("st_graph-a0.1", "st_graph-a0.5", "st_graph-a0.3"), listing)))
     out.append((CLAIMS["st_beats_s_and_t"],
-                verdict(abl, lambda m: min(m, key=m.get) == "st_graph-a0.3",
-                        lambda m: "AVG ADE " + ", ".join(f"{LABELS[c]} {v[0]:.3f}"
-                                                         for c, v in m.items()))))
+                verdict(("s_graph-a0.3", "t_graph-a0.3", "st_graph-a0.3"), listing)))
     return out
 
 
