@@ -147,9 +147,7 @@ def main(argv=None) -> int:
             splits = {name: load_files(files, name, data_cfg)}
         else:
             root = resolve_data_root(args.data_root)
-            scenes = resolve_scenes(root, args.scene)
-            if args.scene.strip() == "all":  # the scenes that have a test split
-                scenes = [s for s in scenes if (root / s / "test").is_dir()] or scenes
+            scenes = resolve_scenes(root, args.scene, "test")
             splits = {s: load_split(s, "test", data_cfg, root) for s in scenes}
         for sp in splits.values():
             print(summary_line(sp.report), file=sys.stderr)
@@ -215,20 +213,21 @@ def scv_source(args, splits, data_cfg, root):
 
 def files_name(paths) -> str:
     """The column name of a --files test set: the folder's or file's name, else 'files'."""
+    from kagt_jax.data import SPLITS
+
     if len(paths) == 1:
         p = Path(paths[0]).resolve()
         if p.is_dir():  # a split folder is named after its scene
-            return p.parent.name if p.name in ("train", "val", "test") else p.name
+            return p.parent.name if p.name in SPLITS else p.name
         return p.stem
     return "files"
 
 
 def plot_models(sources, splits, args, data_cfg) -> list:
     """``--plot-dir``: ``--plot-windows`` evenly spread test windows per scene and model."""
-    import jax
     import numpy as np
 
-    from kagt_jax.evaluate import scene_index
+    from kagt_jax.evaluate import scene_key
     from kagt_jax.plots import plot_windows
     from kagt_jax.predict import Predictor
 
@@ -245,7 +244,7 @@ def plot_models(sources, splits, args, data_cfg) -> list:
                              pred_len=data_cfg.pred_len)
             k = min(args.plot_windows, split.num_windows)
             windows = np.unique(np.linspace(0, split.num_windows - 1, k).round().astype(int))
-            key = jax.random.fold_in(jax.random.PRNGKey(args.seed), scene_index(scene))
+            key = scene_key(args.seed, scene)
             safe = name.replace(":", "-").replace("/", "-")
             written += plot_windows(pred, split, windows, args.plot_dir, args.samples, key,
                                     prefix=f"{safe}-")

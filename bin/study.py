@@ -52,13 +52,15 @@ def baselines(out_dir: Path, samples: int = 20, seed: int = 0) -> list[Path]:
     from kagt_jax.weights import released_source
 
     tuned = {s: tune_sampled_cv(load_split(s, "val"), samples, seed) for s in SCENES}
+    splits = {s: load_split(s, "test") for s in SCENES}
     name, released = released_source("social-stgcnn")
     sources = {name: released, "linear": "linear", "cv": "cv",
                "scv": SampledCV({s: (t["heading_sd"], t["speed_sd"]) for s, t in tuned.items()})}
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for sampler, kw in {"mc": {}, **OTHER_SAMPLERS}.items():
-        res = evaluate(sources, SCENES, samples, seed, sampler=sampler, **kw)
+        res = evaluate(sources, samples=samples, seed=seed, splits=splits, sampler=sampler,
+                       **kw)
         res["scv_spreads"] = {s: {k: t[k] for k in ("heading_sd", "speed_sd", "ade", "fde")}
                               for s, t in tuned.items()}
         res["provenance"] = provenance()

@@ -112,12 +112,17 @@ def resolve_data_root(data_root: str | os.PathLike | None = None) -> Path:
                     f"{_listing(path)}.\n{layout} {fix}")
 
 
-def resolve_scenes(root: Path, scenes: str | Sequence[str]) -> list[str]:
-    """``"all"`` (every scene under ``root``), a comma list or a list of names -> names, each
-    checked to exist (a ``DataError`` lists the scenes that do)."""
+def resolve_scenes(root: Path, scenes: str | Sequence[str], split: str | None = None) -> list[str]:
+    """``"all"`` (every scene under ``root``; with ``split``, every one that has that split),
+    a comma list or a list of names -> names, each checked to exist (a ``DataError`` lists the
+    scenes that do)."""
     found = scene_names(root)
     if isinstance(scenes, str):
-        names = found if scenes.strip() == "all" else [s.strip() for s in scenes.split(",")]
+        if scenes.strip() == "all":
+            names = [s for s in found if split is None or (Path(root) / s / split).is_dir()]
+            names = names or found  # none has it: split_files names what is missing
+        else:
+            names = [s.strip() for s in scenes.split(",")]
     else:
         names = list(scenes)
     names = [s for s in names if s]

@@ -42,6 +42,11 @@ def scene_index(scene: str) -> int:
     return 1000 + zlib.crc32(scene.encode()) % (1 << 20)
 
 
+def scene_key(seed: int, scene: str):
+    """The evaluation's sampling key of ``scene`` for sampling seed ``seed``."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), scene_index(scene))
+
+
 @functools.lru_cache(maxsize=32)
 def _model_step(model_cfg: ModelConfig, samples: int, obs_len: int, sampler: str = "mc",
                 coherence: float = 1.0):
@@ -204,7 +209,7 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
         for r in range(n_rep):
             raw = []
             for scene in covered:
-                key = jax.random.fold_in(jax.random.PRNGKey(seed + r), scene_index(scene))
+                key = scene_key(seed + r, scene)
                 arrs = evaluate_split(source, splits[scene], samples, key, data_cfg, scene=scene,
                                       sampler=sampler, sampler_seed=seed + r,
                                       coherence=coherence)

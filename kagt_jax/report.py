@@ -452,10 +452,8 @@ def sample_figures(data: dict, out_dir: Path, models=("base", "st_graph-a0.3"), 
     """``results_samples_<scene>.png``: for each scene where every one of ``models`` has its
     ``seed`` run, the futures each samples for ``sample_windows`` (Figure 3 of the paper:
     Base vs KAGT vs the ground truth), drawn with the evaluation's key and window index."""
-    import jax
-
     from .data import load_split
-    from .evaluate import scene_index
+    from .evaluate import scene_key
     from .plots import _pyplot, draw_moment, scene_extent
     from .predict import Predictor
 
@@ -468,7 +466,7 @@ def sample_figures(data: dict, out_dir: Path, models=("base", "st_graph-a0.3"), 
         preds = [Predictor.from_run(Path(data["root"]) / "runs" / r["name"]) for r in runs]
         split = load_split(sc, "test")
         wins = sample_windows(split)
-        key = jax.random.fold_in(jax.random.PRNGKey(0), scene_index(sc))
+        key = scene_key(0, sc)
         fig, axes = plt.subplots(len(wins), len(models), figsize=(5 * len(models),
                                                                   3.6 * len(wins)),
                                  dpi=90, squeeze=False)

@@ -108,6 +108,7 @@ def provenance() -> dict:
 def test_result(cfg: Config, variables: dict, samples: int = 20, seed: int = 0,
                 data_root=None) -> dict:
     """The run's test numbers on its own scene (see the module docstring)."""
+    from .data import load_split
     from .evaluate import evaluate
 
     # Evaluation as bin/eval.py does it (the default data config), so that the same K and
@@ -115,15 +116,15 @@ def test_result(cfg: Config, variables: dict, samples: int = 20, seed: int = 0,
     data_cfg = dataclasses.replace(DataConfig(), obs_len=cfg.data.obs_len,
                                    pred_len=cfg.data.pred_len, min_peds=cfg.data.min_peds)
     src = {"run": lambda scene: (cfg.model, variables) if scene == cfg.scene else None}
-    res = evaluate(src, [cfg.scene], samples=samples, seed=seed, data_cfg=data_cfg,
-                   data_root=data_root)
+    splits = {cfg.scene: load_split(cfg.scene, "test", data_cfg, data_root)}
+    res = evaluate(src, samples=samples, seed=seed, data_cfg=data_cfg, splits=splits)
     s = res["models"]["run"]["scenes"][cfg.scene]
     out = {k: float(s[k]) for k in RESULT_KEYS}
     out.update({"scene": cfg.scene, "samples": samples, "seed": seed, "split": "test",
                 "n_peds": int(s["n_peds"]), "sampler": "mc", "samplers": {}})
     for name, kw in OTHER_SAMPLERS.items():
-        r = evaluate(src, [cfg.scene], samples=samples, seed=seed, data_cfg=data_cfg,
-                     data_root=data_root, sampler=name, **kw)
+        r = evaluate(src, samples=samples, seed=seed, data_cfg=data_cfg, splits=splits,
+                     sampler=name, **kw)
         o = r["models"]["run"]["scenes"][cfg.scene]
         out["samplers"][name] = {**{k: float(o[k]) for k in SAMPLER_KEYS}, **kw}
     return out

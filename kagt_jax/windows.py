@@ -81,11 +81,13 @@ def window_file(rows: np.ndarray, seq_len: int = 20, min_peds: int = 2):
     raw = rows[order, 0]
     same = ped[1:] == ped[:-1]
     d, who = np.diff(raw)[same], np.searchsorted(uids, ped[1:][same])
-    own = [_mode(d[who == i]) for i in range(len(uids))] if len(d) else [None] * len(uids)
-    own_steps: dict[str, int] = {}
-    for v in own:
-        if v is not None:
-            own_steps[f"{v:g}"] = own_steps.get(f"{v:g}", 0) + 1
+    pairs, n = np.unique(np.stack([who, d], axis=1), axis=0, return_counts=True)
+    # Per track (pairs are sorted by track, then step), the step with the most counts; ties
+    # go to the smallest step, as np.unique + argmax would.
+    order = np.lexsort((pairs[:, 1], -n, pairs[:, 0]))
+    first = order[np.r_[True, pairs[order[1:], 0] != pairs[order[:-1], 0]]] if len(n) else order
+    vals, cnt = np.unique(pairs[first, 1], return_counts=True)
+    own_steps = {f"{v:g}": int(c) for v, c in zip(vals, cnt, strict=True)}
     steps = np.diff(frames)
     vals, cnt = np.unique(steps, return_counts=True)
     stats = {
