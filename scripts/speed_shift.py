@@ -86,7 +86,7 @@ def main() -> None:
                              (TrajectoryModel(cfg.model), variables))["sigma"]
         by_cfg[config_name(run)].append((run.name, per["ade"], sig))
     print(f"scene {a.scene}: {len(speed)} test pedestrians; machine-independent (no timing)")
-    print(f"observed speed bins (m per 0.4 s step) cut at the training split's p50/p90/p99")
+    print("observed speed bins (m per 0.4 s step) cut at the training split's p50/p90/p99")
     head = "| configuration | runs | all |" + "".join(f" {n} |" for n in names)
     print(head)
     print("|" + "---|" * (3 + len(names)))
