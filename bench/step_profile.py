@@ -7,7 +7,9 @@ For each variant and micro-batch shape ``B x N`` (windows x pedestrian slots; ``
 training uses about 256 slots per micro-batch), the median wall time of the jitted forward
 pass in training mode and of forward+backward with the window NLL, after compilation. The
 ``base-2txp`` row applies two TXP-CNN convolutions instead of five (their share of the
-step). Pin it to one core (``taskset -c 0``) for the per-core figures in docs/decisions.md.
+step). ``--small-group 0`` sends every attention group through the batched-matmul route
+(the code before the block-diagonal route for groups of <= 8 nodes). Pin it to one core
+(``taskset -c 0``) for the per-core figures in docs/decisions.md.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
+from kagt_jax import attention  # noqa: E402
 from kagt_jax.config import Config  # noqa: E402
 from kagt_jax.losses import nll_per_window  # noqa: E402
 from kagt_jax.model import TrajectoryModel  # noqa: E402
@@ -41,7 +44,11 @@ def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--variants", default="base,base-2txp,st_graph")
     p.add_argument("--shapes", default="64x4,32x8,16x16,128x8")
+    p.add_argument("--small-group", type=int, default=None,
+                   help="kagt_jax.attention.SMALL_GROUP (default: the module's)")
     a = p.parse_args()
+    if a.small_group is not None:
+        attention.SMALL_GROUP = a.small_group
     print(f"{'variant':<11}{'B x N':>9}{'slots':>7}{'fwd ms':>9}{'fwd+bwd ms':>12}")
     for v in a.variants.split(","):
         variant, n_txp = ("base", 2) if v == "base-2txp" else (v, 5)

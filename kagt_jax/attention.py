@@ -38,13 +38,26 @@ def attention_adjacency(q, k, mask):
     return normalized_adjacency(s, mask[:, None, :])
 
 
+# Groups of at most this many nodes take the block-diagonal route (``_aggregate_small``).
+SMALL_GROUP = 8
+
+
 def attention_aggregate(q, k, v, mask):
     """``attention_adjacency(q, k, mask) @ v`` without building the normalised matrix.
 
     ``v [G, M, H, C]`` -> ``[G, M, H, C]``. Uses ``deg = 1 + (rowsum(S) + colsum(S)) / 2``
     with ``rowsum(S) = 1`` on real rows, and ``(S + S^T) u = S u + S^T u``: two batched
     matmuls with ``S`` instead of several elementwise passes over ``[G, H, M, M]``.
+    Groups of ``M <= SMALL_GROUP`` nodes (the temporal graph, small spatial buckets) use
+    ``_aggregate_small``: the same numbers, faster on the CPU (docs/decisions.md).
     """
+    if q.shape[1] <= SMALL_GROUP:
+        return _aggregate_small(q, k, v, mask)
+    return _aggregate_batched(q, k, v, mask)
+
+
+def _aggregate_batched(q, k, v, mask):
+    """``attention_aggregate`` as batched matmuls over ``(G, H)``: the route for larger groups."""
     s = attention_scores(q, k, mask)
     m = mask[:, None, :]  # [G, 1, M]
     deg = 1.0 + 0.5 * (m + jnp.sum(s, axis=-2))  # [G, H, M]
@@ -53,6 +66,40 @@ def attention_aggregate(q, k, v, mask):
     su = jnp.einsum("ghmn,ghnc->ghmc", s, u) + jnp.einsum("ghnm,ghnc->ghmc", s, u)
     out = dinv[..., None] * (0.5 * su + u)
     return jnp.swapaxes(out, 1, 2)
+
+
+def _block_heads(x):
+    """``x [G, M, H, F]`` -> block-diagonal ``[G, M * H, H * F]``: row ``(m, h)`` holds
+    ``x[g, m, h]`` in column block ``h`` and zeros elsewhere."""
+    G, M, H, F = x.shape
+    eye = jnp.eye(H, dtype=x.dtype)
+    return (x[:, :, :, None, :] * eye[None, None, :, :, None]).reshape(G, M * H, H * F)
+
+
+def _aggregate_small(q, k, v, mask):
+    """``attention_aggregate`` for small groups, in the layout ``[G, M(query), H, N(key)]``.
+
+    XLA's CPU backend runs a batched matmul as one small matmul per batch element, so the
+    ``G * H`` per-head products of size ``M x M`` cost far more than their arithmetic. Here
+    the heads go into one matmul per group through block-diagonal operands
+    (``_block_heads``): ``H`` times the (tiny) arithmetic, ``H`` times fewer calls.
+    """
+    G, M, H, d = q.shape
+    C = v.shape[-1]
+    kbd = jnp.swapaxes(_block_heads(k), 1, 2)  # [G, H * d, M * H]: columns (n, h)
+    logits = jnp.matmul(q.reshape(G, M, H * d), kbd).reshape(G, M, M, H)  # [g, m, n, h]
+    logits = jnp.swapaxes(logits, 2, 3) / jnp.sqrt(jnp.asarray(d, q.dtype))  # [g, m, h, n]
+    keys = mask[:, None, None, :]
+    s = jax.nn.softmax(jnp.where(keys > 0, logits, NEG), axis=-1)
+    s = s * (mask[:, :, None, None] * keys)
+    m = mask[:, :, None]  # [G, M, 1]
+    deg = 1.0 + 0.5 * (m + jnp.swapaxes(jnp.sum(s, axis=1), 1, 2))  # [G, M, H]
+    dinv = jnp.where(m > 0, 1.0 / jnp.sqrt(deg), 0.0)
+    u = _block_heads(v * dinv[..., None])  # [G, M * H, H * C]: rows (n, h)
+    s_rows = jnp.swapaxes(s, 2, 3).reshape(G, M, M * H)  # [g, m, (n, h)] = S
+    s_cols = jnp.transpose(s, (0, 3, 1, 2)).reshape(G, M, M * H)  # [g, m, (n, h)] = S^T
+    su = (jnp.matmul(s_rows, u) + jnp.matmul(s_cols, u)).reshape(G, M, H, C)
+    return dinv[..., None] * (0.5 * su + v * dinv[..., None])
 
 
 class PReLU(nn.Module):

@@ -165,11 +165,14 @@ def test_window_batchnorm_running_stats_equal_sequential_updates():
     np.testing.assert_allclose(upd["batch_stats"]["var"], var, atol=1e-5)
 
 
-def test_fast_aggregation_equals_explicit_adjacency():
-    from kagt_jax.attention import attention_aggregate
+@pytest.mark.parametrize("M", [7, 12])
+def test_fast_aggregation_equals_explicit_adjacency(M):
+    """Both routes of ``attention_aggregate`` (small groups, M <= 8; batched) against the
+    explicit adjacency, and their gradients against each other."""
+    from kagt_jax.attention import _aggregate_batched, _aggregate_small, attention_aggregate
 
     rng = np.random.default_rng(5)
-    G, M, H, d, C = 4, 7, 3, 5, 6
+    G, H, d, C = 4, 3, 5, 6
     q, k = (rng.normal(size=(G, M, H, d)).astype(np.float32) for _ in range(2))
     v = rng.normal(size=(G, M, H, C)).astype(np.float32)
     mask = np.ones((G, M), np.float32)
@@ -178,3 +181,12 @@ def test_fast_aggregation_equals_explicit_adjacency():
     a = attention_adjacency(q, k, mask)
     want = np.einsum("ghmn,gnhc->gmhc", np.asarray(a), v)
     np.testing.assert_allclose(np.asarray(attention_aggregate(q, k, v, mask)), want, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(_aggregate_small(q, k, v, mask)), want, atol=1e-5)
+    w = rng.normal(size=(G, M, H, C)).astype(np.float32)
+
+    def grads(f):
+        return jax.grad(lambda *x: jnp.sum(w * f(*x, mask)), argnums=(0, 1, 2))(q, k, v)
+
+    for gs, gb in zip(grads(_aggregate_small), grads(_aggregate_batched), strict=True):
+        assert np.abs(np.asarray(gs)).max() > 0
+        np.testing.assert_allclose(np.asarray(gs), np.asarray(gb), atol=1e-5)
