@@ -7,7 +7,8 @@ For each variant and micro-batch shape ``B x N`` (windows x pedestrian slots; ``
 training uses about 256 slots per micro-batch), the median wall time of the jitted forward
 pass in training mode and of forward+backward with the window NLL, after compilation. The
 ``base-2txp`` row applies two TXP-CNN convolutions instead of five (their share of the
-step). ``--small-group 0`` sends every attention group through the batched-matmul route
+step). ``--alpha A`` adds the MMD term of training with alpha > 0.
+``--small-group 0`` sends every attention group through the batched-matmul route
 (the code before the block-diagonal route for groups of <= 8 nodes). Pin it to one core
 (``taskset -c 0``) for the per-core figures in docs/decisions.md.
 """
@@ -26,7 +27,7 @@ import jax.numpy as jnp  # noqa: E402
 
 from kagt_jax import attention  # noqa: E402
 from kagt_jax.config import Config  # noqa: E402
-from kagt_jax.losses import nll_per_window  # noqa: E402
+from kagt_jax.losses import mmd_loss, nll_per_window  # noqa: E402
 from kagt_jax.model import TrajectoryModel  # noqa: E402
 from kagt_jax.train import init_state  # noqa: E402
 
@@ -44,6 +45,8 @@ def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--variants", default="base,base-2txp,st_graph")
     p.add_argument("--shapes", default="64x4,32x8,16x16,128x8")
+    p.add_argument("--alpha", type=float, default=0.0,
+                   help="add alpha * MMD, as training with alpha > 0 does (default: NLL only)")
     p.add_argument("--small-group", type=int, default=None,
                    help="kagt_jax.attention.SMALL_GROUP (default: the module's)")
     a = p.parse_args()
@@ -60,10 +63,14 @@ def main() -> None:
             rel = jax.random.normal(jax.random.PRNGKey(0), (B, 20, N, 2)) * 0.3
             mask = jnp.ones((B, N))
 
-            def fwd(params, stats, rel, mask, model=model):
+            def fwd(params, stats, rel, mask, model=model, B=B, cfg=cfg):
                 out, upd = model.apply({"params": params, "batch_stats": stats}, rel[:, :8],
                                        mask, train=True, mutable=["batch_stats"])
-                return jnp.sum(nll_per_window(out, rel[:, 8:], mask)), upd
+                loss = jnp.sum(nll_per_window(out, rel[:, 8:], mask))
+                if a.alpha:  # the training step's MMD term (kagt_jax.train.make_micro)
+                    mmd = mmd_loss(jax.random.PRNGKey(1), out, rel[:, 8:], mask, cfg.train.mmd_max)
+                    loss = loss + a.alpha * B * mmd
+                return loss, upd
 
             args = (st["params"], st["batch_stats"], rel, mask)
             f = per_call_ms(jax.jit(fwd), *args)

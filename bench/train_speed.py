@@ -3,7 +3,7 @@
 
     python bench/train_speed.py [--scene hotel] [--variants base,st_graph] [--epochs 3]
                                 [--sweep 4x3] [--sweep-mode processes|vmap] [--batching iid]
-                                [--json PATH]
+                                [--alpha A] [--json PATH]
 
 Compilation is excluded (a first epoch warms every shape up). FLOPs come from XLA's cost
 analysis of each compiled step, summed over the steps of an epoch. ``--sweep AxS`` also times
@@ -127,6 +127,9 @@ def main():
     p.add_argument("--sweep", default="4x3", help="AxS members, or 'none'")
     p.add_argument("--sweep-mode", default="processes", choices=["processes", "vmap"])
     p.add_argument("--workers", type=int, default=None, help="process sweep (default: cores)")
+    p.add_argument("--alpha", type=float, default=None,
+                   help="the KAGT variants' MMD weight (default: the config's, 0.3; 0 leaves "
+                        "the MMD out of the step)")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the numbers here")
     a = p.parse_args()
     base = Config(scene=a.scene)
@@ -145,6 +148,8 @@ def main():
         cfg = base.replace(model={"variant": v}, train={"batching": batching})
         if v == "base":
             cfg = cfg.replace(train={"alpha": 0.0})  # the Base trains on the NLL alone
+        elif a.alpha is not None:
+            cfg = cfg.replace(train={"alpha": a.alpha})
         tt, tv, w, fl = time_training(cfg, epochs=a.epochs)
         out["solo"][v] = {"epoch_val_s": tt + tv, "train_s": tt, "val_s": tv,
                           "windows_per_s": w / tt}

@@ -11,6 +11,7 @@ from __future__ import annotations
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .graph import normalized_adjacency, pair_mask
 
@@ -76,30 +77,64 @@ def _block_heads(x):
     return (x[:, :, :, None, :] * eye[None, None, :, :, None]).reshape(G, M * H, H * F)
 
 
-def _aggregate_small(q, k, v, mask):
-    """``attention_aggregate`` for small groups, in the layout ``[G, M(query), H, N(key)]``.
+def _small_forward(q, k, v, mask):
+    """The forward pass of ``_aggregate_small`` and what its backward pass needs.
 
-    XLA's CPU backend runs a batched matmul as one small matmul per batch element, so the
-    ``G * H`` per-head products of size ``M x M`` cost far more than their arithmetic. Here
-    the heads go into one matmul per group through block-diagonal operands
-    (``_block_heads``): ``H`` times the (tiny) arithmetic, ``H`` times fewer calls.
+    Layout ``[G, M(query), N(key), H]`` for the attention; ``S + S^T`` is applied in one
+    matmul (``(S + S^T) u = S u + S^T u``).
     """
     G, M, H, d = q.shape
     C = v.shape[-1]
     kbd = jnp.swapaxes(_block_heads(k), 1, 2)  # [G, H * d, M * H]: columns (n, h)
-    logits = jnp.matmul(q.reshape(G, M, H * d), kbd).reshape(G, M, M, H)  # [g, m, n, h]
-    logits = jnp.swapaxes(logits, 2, 3) / jnp.sqrt(jnp.asarray(d, q.dtype))  # [g, m, h, n]
-    keys = mask[:, None, None, :]
-    s = jax.nn.softmax(jnp.where(keys > 0, logits, NEG), axis=-1)
-    s = s * (mask[:, :, None, None] * keys)
+    logits = jnp.matmul(q.reshape(G, M, H * d), kbd).reshape(G, M, M, H) / np.sqrt(d)
+    keys = mask[:, None, :, None]
+    pm = mask[:, :, None, None] * keys  # [G, M, N, 1]: both nodes real
+    p = jax.nn.softmax(jnp.where(keys > 0, logits, NEG), axis=2)
+    s = p * pm
     m = mask[:, :, None]  # [G, M, 1]
-    deg = 1.0 + 0.5 * (m + jnp.swapaxes(jnp.sum(s, axis=1), 1, 2))  # [G, M, H]
-    dinv = jnp.where(m > 0, 1.0 / jnp.sqrt(deg), 0.0)
-    u = _block_heads(v * dinv[..., None])  # [G, M * H, H * C]: rows (n, h)
-    s_rows = jnp.swapaxes(s, 2, 3).reshape(G, M, M * H)  # [g, m, (n, h)] = S
-    s_cols = jnp.transpose(s, (0, 3, 1, 2)).reshape(G, M, M * H)  # [g, m, (n, h)] = S^T
-    su = (jnp.matmul(s_rows, u) + jnp.matmul(s_cols, u)).reshape(G, M, H, C)
-    return dinv[..., None] * (0.5 * su + v * dinv[..., None])
+    r = jnp.where(m > 0, jax.lax.rsqrt(1.0 + 0.5 * (m + jnp.sum(s, axis=1))), 0.0)  # [G, M, H]
+    u = v * r[..., None]
+    ssym = (s + jnp.swapaxes(s, 1, 2)).reshape(G, M, M * H)  # rows m, columns (n, h)
+    z = 0.5 * jnp.matmul(ssym, _block_heads(u)).reshape(G, M, H, C) + u
+    return r[..., None] * z, (q, k, v, mask, p, pm, ssym, r, u, z)
+
+
+@jax.custom_vjp
+def _aggregate_small(q, k, v, mask):
+    """``attention_aggregate`` for small groups (``M <= SMALL_GROUP``), same numbers.
+
+    XLA's CPU backend runs a batched matmul as one small matmul per batch element, so the
+    ``G * H`` per-head products of size ``M x M`` cost far more than their arithmetic. Here
+    the heads go into one matmul per group through block-diagonal operands
+    (``_block_heads``): ``H`` times the (tiny) arithmetic, ``H`` times fewer calls. The
+    backward pass is written out (``_small_backward``: four such matmuls) because autodiff
+    of this forward pass costs about 40% more on the CPU; the tests check it against
+    autodiff of ``_aggregate_batched``. The mask gets a zero cotangent.
+    """
+    return _small_forward(q, k, v, mask)[0]
+
+
+def _small_backward(res, g):
+    """With ``a = r g``: ``du = (S + S^T) a / 2 + a``, ``dv = r du``; ``dS = (a u^T + u a^T) / 2``
+    plus the degree's share ``dc = -r^3 (g . z + du . v) / 4`` on every entry of column
+    ``n``; then the softmax backward and ``dq = dL k``, ``dk = dL^T q`` (scaled by
+    ``1 / sqrt(d)``)."""
+    q, k, v, mask, p, pm, ssym, r, u, z = res
+    G, M, H, d = q.shape
+    C = v.shape[-1]
+    a = r[..., None] * g
+    du = 0.5 * jnp.matmul(ssym, _block_heads(a)).reshape(G, M, H, C) + a
+    dc = -0.25 * r * r * r * jnp.sum(g * z + du * v, axis=-1)  # [G, N, H]
+    x = jnp.matmul(a.reshape(G, M, H * C), jnp.swapaxes(_block_heads(u), 1, 2))
+    x = x.reshape(G, M, M, H)  # x[m, n, h] = a[m, h] . u[n, h]
+    ds = (0.5 * (x + jnp.swapaxes(x, 1, 2)) + dc[:, None]) * pm
+    dl = p * (ds - jnp.sum(ds * p, axis=2, keepdims=True)) / np.sqrt(d)
+    dq = jnp.matmul(dl.reshape(G, M, M * H), _block_heads(k)).reshape(G, M, H, d)
+    dk = jnp.matmul(jnp.swapaxes(dl, 1, 2).reshape(G, M, M * H), _block_heads(q))
+    return dq, dk.reshape(G, M, H, d), r[..., None] * du, jnp.zeros_like(mask)
+
+
+_aggregate_small.defvjp(_small_forward, _small_backward)
 
 
 class PReLU(nn.Module):

@@ -78,11 +78,12 @@ def mmd2(x, y, w, scales=(-2, -1, 0, 1, 2)):
     ww = wz[:, None] * wz[None, :]
     b0 = jax.lax.stop_gradient(jnp.sum(d2 * ww) / jnp.maximum(jnp.sum(ww), 1e-12))
     b0 = jnp.maximum(b0, 1e-6)
-    k = multiscale_kernel(d2, b0, scales)
-    m = x.shape[0]
     wn = w / jnp.maximum(jnp.sum(w), 1e-12)
-    kxx, kyy, kxy = k[:m, :m], k[m:, m:], k[:m, m:]
-    return wn @ kxx @ wn + wn @ kyy @ wn - 2.0 * wn @ kxy @ wn
+    # wn Kxx wn + wn Kyy wn - 2 wn Kxy wn as one quadratic form c^T K c, c = [wn, -wn]: XLA
+    # fuses it into one pass over K, and its gradient is 3.7x cheaper on the CPU than that
+    # of the three blocks (docs/decisions.md, "Throughput").
+    c = jnp.concatenate([wn, -wn], axis=0)
+    return jnp.sum(c[:, None] * multiscale_kernel(d2, b0, scales) * c[None, :])
 
 
 def mmd_loss(key, out, target, mask, max_peds: int = 256):

@@ -314,11 +314,11 @@ class Compiled:
             data = data[0]
         acc = self._zeros(state)
         for ci, (idx, n_pad, w) in enumerate(plan_step.chunks):
-            acc = self._chunk(acc, state, data, jnp.asarray(idx, jnp.int32),
-                              jnp.asarray(w, jnp.float32), alpha, loss_root,
-                              jnp.asarray(ci, jnp.int32), n_pad)
-        return self._update(state, acc, jnp.float32(plan_step.keep),
-                            jnp.float32(plan_step.n_real))
+            # numpy operands, not jnp ones: jnp.asarray/jnp.float32 of host values run eager
+            # conversions that wait for the queued steps (a third of an epoch in cProfile).
+            acc = self._chunk(acc, state, data, np.asarray(idx, np.int32),
+                              np.asarray(w, np.float32), alpha, loss_root, np.int32(ci), n_pad)
+        return self._update(state, acc, np.float32(plan_step.keep), np.float32(plan_step.n_real))
 
     def population_stats(self, variables, data, plan):
         """Average per-window statistics over the windows of ``plan`` (``[(idx, n_pad)]``)."""

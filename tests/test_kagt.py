@@ -117,6 +117,37 @@ def test_mmd_properties():
     assert abs(float(mmd2(x[:30], y[:30], w[:30])) - float(mmd2(x, y2, w2))) < 1e-5
 
 
+def test_mmd2_equals_the_three_block_formula():
+    """``mmd2`` (one quadratic form) against the textbook weighted estimate
+    ``wn Kxx wn + wn Kyy wn - 2 wn Kxy wn`` in float64 numpy, and its gradient in y against
+    the same formula's autodiff."""
+    rng = np.random.default_rng(8)
+    m = 50
+    x = rng.normal(size=(m, 24))
+    y = rng.normal(size=(m, 24)) * 1.2 + 0.3
+    w = (rng.uniform(size=m) > 0.3).astype(np.float64)
+
+    def blocks(x, y, w, xp):
+        z = xp.concatenate([x, y], axis=0)
+        wz = xp.concatenate([w, w], axis=0)
+        d2 = xp.sum((z[:, None] - z[None, :]) ** 2, axis=-1)
+        ww = wz[:, None] * wz[None, :]
+        b0 = xp.sum(d2 * ww) / xp.sum(ww)  # the bandwidth carries no gradient
+        b0 = jax.lax.stop_gradient(b0) if xp is jnp else b0
+        k = sum(xp.exp(-d2 / (b0 * 2.0**s)) for s in (-2, -1, 0, 1, 2))
+        wn = w / xp.sum(w)
+        return (wn @ k[:m, :m] @ wn + wn @ k[m:, m:] @ wn - 2.0 * wn @ k[:m, m:] @ wn)
+
+    f32 = lambda a: jnp.asarray(a, jnp.float32)
+    want = blocks(x, y, w, np)
+    assert want > 1e-3
+    assert abs(float(mmd2(f32(x), f32(y), f32(w))) - want) < 1e-5 * max(1.0, want) + 1e-6
+    g = jax.grad(lambda yy: mmd2(f32(x), yy, f32(w)))(f32(y))
+    g_ref = jax.grad(lambda yy: blocks(f32(x), yy, f32(w), jnp))(f32(y))
+    assert float(jnp.abs(g_ref).max()) > 0
+    np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), rtol=1e-3, atol=1e-7)
+
+
 def test_multiscale_kernel_equals_the_sum_of_exponentials():
     rng = np.random.default_rng(4)
     d2 = jnp.asarray(rng.exponential(2.0, (60, 60)), jnp.float32)
@@ -178,6 +209,7 @@ def test_fast_aggregation_equals_explicit_adjacency(M):
     mask = np.ones((G, M), np.float32)
     mask[1, 4:] = 0
     mask[3, 1:] = 0
+    mask[2] = 0  # a group of padding only
     a = attention_adjacency(q, k, mask)
     want = np.einsum("ghmn,gnhc->gmhc", np.asarray(a), v)
     np.testing.assert_allclose(np.asarray(attention_aggregate(q, k, v, mask)), want, atol=1e-5)
