@@ -6,7 +6,8 @@
                                 [--alpha A] [--json PATH]
 
 Compilation is excluded (a first epoch warms every shape up). FLOPs come from XLA's cost
-analysis of each compiled step, summed over the steps of an epoch. ``--sweep AxS`` also times
+analysis of each compiled step, summed over the steps of an epoch (``n/a`` for ``iid``
+batching, the default, whose steps are several programs). ``--sweep AxS`` also times
 an A-alpha x S-seed sweep against one member trained alone: ``processes`` (the default on
 the CPU, ``bin/sweep.py``: per-epoch wall = the members' median epochs summed over the
 workers) or ``vmap`` (one program, this process). The
@@ -153,8 +154,10 @@ def main():
         tt, tv, w, fl = time_training(cfg, epochs=a.epochs)
         out["solo"][v] = {"epoch_val_s": tt + tv, "train_s": tt, "val_s": tv,
                           "windows_per_s": w / tt}
-        print(f"{v:<10}{w / tt:>11.0f}{tt:>12.3f}{tv:>10.3f}{tt + tv:>13.3f}{fl / 1e9:>10.2f}"
-              f"{fl / 1e9 / tt:>9.2f}{9.25 / (tt + tv):>13.1f}x")
+        gf = "n/a" if np.isnan(fl) else f"{fl / 1e9:.2f}"  # iid: no single program per step
+        gfs = "n/a" if np.isnan(fl) else f"{fl / 1e9 / tt:.2f}"
+        print(f"{v:<10}{w / tt:>11.0f}{tt:>12.3f}{tv:>10.3f}{tt + tv:>13.3f}{gf:>10}"
+              f"{gfs:>9}{9.25 / (tt + tv):>13.1f}x")
     print("reference: 540 windows/s, 9.25 s per hotel epoch with validation")
     if a.sweep != "none":
         na, ns = (int(x) for x in a.sweep.split("x"))
