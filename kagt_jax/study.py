@@ -162,7 +162,11 @@ def run_queue(specs, runs_root="runs/study", results_root="results/runs", worker
               log=print, samples: int = 20, seed: int = 0, poll_s: float = 2.0,
               table_every_s: float | None = 300.0) -> dict[str, str]:
     """Train (and, with ``results_root``, export) every spec not finished yet; returns the
-    final ``status``. ``table_every_s``: log the status table that often (None: never)."""
+    final ``status``. ``table_every_s``: log the status table that often (None: never).
+
+    A run that another queue on the same ``runs_root`` is training (its pid file names a live
+    process) is skipped, checked again just before each start, so two queues over
+    overlapping runs never train one run twice."""
     workers = max(1, workers or available_cores())
     runs_root = Path(runs_root)
     runs_root.mkdir(parents=True, exist_ok=True)
@@ -180,6 +184,10 @@ def run_queue(specs, runs_root="runs/study", results_root="results/runs", worker
     while todo or running:
         while todo and free:
             spec = todo.pop(0)
+            now = status([spec], runs_root, results_root)[spec.name]
+            if now == "done" or now.startswith("running"):
+                log(f"skip {spec.name}: {now} in another queue")
+                continue
             slot = free.pop(0)
             wd = runs_root / spec.name
             spec_file = runs_root / ".queue" / f"{spec.name}.config.json"

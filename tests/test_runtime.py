@@ -88,6 +88,24 @@ def test_run_queue_records_failures_and_status(tmp_path):
     assert json.loads((tmp_path / specs[0].name / "best.json").read_text())["epoch"] == 0
 
 
+def test_run_queue_skips_a_run_another_queue_is_training(tmp_path):
+    """A run whose pid file names a live process (here: this test's) is left alone; the
+    other run is trained."""
+    good = Config(scene="eth").replace(data={"buckets": (16, 64)},
+                                       train={"epochs": 1, "max_train_windows": 32,
+                                              "batch_size": 32})
+    busy, free = RunSpec(good, seed=4), RunSpec(good, seed=5)
+    (tmp_path / ".queue").mkdir()
+    (tmp_path / ".queue" / f"{busy.name}.pid").write_text(str(os.getpid()))
+    logs = []
+    st = run_queue([busy, free], tmp_path, None, workers=1, log=logs.append, poll_s=0.5,
+                   table_every_s=None)
+    assert st[free.name] == "done"
+    assert st[busy.name].startswith("running")
+    assert not (tmp_path / busy.name).exists()  # never started here
+    assert any(m.startswith(f"skip {busy.name}: running") for m in logs)
+
+
 def test_queue_files_stay_out_of_the_run_glob(tmp_path):
     """``bin/eval.py --run <root>/*`` must see only run folders: the queue's logs, pids and
     failure markers live in ``<root>/.queue``."""
