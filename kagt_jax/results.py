@@ -91,18 +91,31 @@ def load_variables_npz(path, like: dict) -> dict:
     return unflatten_variables({k: flat[k].astype(want[k].dtype) for k in want})
 
 
-def provenance() -> dict:
+def _git_state() -> str:
+    """``<short HEAD>`` (``+uncommitted-changes`` when kagt_jax/, bin/ or configs/ differ from
+    it), or ``""`` outside a git checkout."""
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO_ROOT,
                                 capture_output=True, text=True, timeout=10).stdout.strip()
         dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "kagt_jax", "bin",
                                 "configs"], cwd=REPO_ROOT, timeout=10).returncode != 0
-        commit += "+uncommitted-changes" if commit and dirty else ""
+        return commit + ("+uncommitted-changes" if commit and dirty else "")
     except (OSError, subprocess.SubprocessError):
-        commit = ""
+        return ""
+
+
+# Read once, when this process loads the package: the code it runs. A study queue exports
+# runs for hours while the checkout moves on; asking git at export time would name a commit
+# whose code this process never loaded.
+LOADED_COMMIT = _git_state()
+
+
+def provenance() -> dict:
+    """Machine, jax version and ``commit``: the checkout's state when this process imported
+    ``kagt_jax.results`` (``LOADED_COMMIT``), not at the time of the call."""
     return {"machine": f"{platform.machine()} {platform.node()}, "
                        f"{jax.devices()[0].platform}", "jax": jax.__version__,
-            "commit": commit or "unknown"}
+            "commit": LOADED_COMMIT or "unknown"}
 
 
 def test_result(cfg: Config, variables: dict, samples: int = 20, seed: int = 0,

@@ -125,3 +125,20 @@ def test_export_of_an_also_recompute_run_has_both_results(tmp_path):
     assert (dest / "best_recompute.npz").is_file()
     assert r["recompute"]["samples"] == 3 and np.isfinite(r["recompute"]["ade"])
     assert r["recompute"]["best"]["epoch"] == 0  # one epoch: the only candidate
+
+
+def test_provenance_names_the_commit_this_process_loaded(monkeypatch):
+    """``provenance()`` reports the checkout as it was when the package was imported: an
+    export hours later (the checkout moved on, or git is gone) still names the code that ran."""
+    import subprocess
+
+    from kagt_jax import results
+
+    def no_git(*a, **k):
+        raise AssertionError("provenance() must not ask git at call time")
+
+    monkeypatch.setattr(subprocess, "run", no_git)
+    monkeypatch.setattr(results.subprocess, "run", no_git)
+    assert results.provenance()["commit"] == (results.LOADED_COMMIT or "unknown")
+    monkeypatch.setattr(results, "LOADED_COMMIT", "abc1234")
+    assert results.provenance()["commit"] == "abc1234"
