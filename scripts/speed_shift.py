@@ -16,14 +16,12 @@ each row's total equals the run's committed ``result.json`` ADE (mc sampler).
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from collections import defaultdict
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from kagt_jax.batching import eval_plan, make_batch  # noqa: E402
@@ -32,6 +30,7 @@ from kagt_jax.data import Split, load_split  # noqa: E402
 from kagt_jax.evaluate import evaluate_split, scene_key  # noqa: E402
 from kagt_jax.metrics import gather_real  # noqa: E402
 from kagt_jax.model import TrajectoryModel, gaussian_params  # noqa: E402
+from kagt_jax.paper import config_of  # noqa: E402
 
 
 def observed_speed(split: Split, buckets, obs_len: int = 8, out=None) -> dict:
@@ -52,10 +51,6 @@ def observed_speed(split: Split, buckets, obs_len: int = 8, out=None) -> dict:
     return {k: np.concatenate(v) for k, v in acc.items()}
 
 
-def config_name(run: Path) -> str:
-    return re.sub(r"-s\d+$", "", run.name.split("-", 1)[1])
-
-
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--scene", default="eth")
@@ -64,8 +59,7 @@ def main() -> None:
     a = p.parse_args()
     root = Path(__file__).resolve().parent.parent
     runs = [Path(r) for r in a.runs] if a.runs else sorted(
-        d for d in (root / "results" / "runs").glob(f"{a.scene}-*-s[0-9]*")
-        if re.fullmatch(rf"{a.scene}-[a-z_]+-a[0-9.]+-s\d+", d.name))
+        d for d in (root / "results" / "runs").glob(f"{a.scene}-*") if config_of(d.name))
     if not runs:
         sys.exit(f"no runs for scene {a.scene!r}")
     cfg0, _ = load_run_variables(runs[0])
@@ -76,7 +70,7 @@ def main() -> None:
     bins = np.digitize(speed, cuts)
     names = [f"<= {cuts[0]:.2f}", f"{cuts[0]:.2f}-{cuts[1]:.2f}", f"{cuts[1]:.2f}-{cuts[2]:.2f}",
              f"> {cuts[2]:.2f}"]
-    share_train = [0.5, 0.4, 0.09, 0.01]
+    train_bins = np.digitize(train["speed"], cuts)
     by_cfg: dict = defaultdict(list)
     for run in runs:
         cfg, variables = load_run_variables(run)
@@ -84,14 +78,14 @@ def main() -> None:
                              cfg.data, scene=a.scene)
         sig = observed_speed(test, cfg.data.eval_buckets, cfg.data.obs_len,
                              (TrajectoryModel(cfg.model), variables))["sigma"]
-        by_cfg[config_name(run)].append((run.name, per["ade"], sig))
+        by_cfg[config_of(run.name) or run.name].append((run.name, per["ade"], sig))
     print(f"scene {a.scene}: {len(speed)} test pedestrians; machine-independent (no timing)")
     print("observed speed bins (m per 0.4 s step) cut at the training split's p50/p90/p99")
     head = "| configuration | runs | all |" + "".join(f" {n} |" for n in names)
     print(head)
     print("|" + "---|" * (3 + len(names)))
     share = "| test share (train share) | | 100% |" + "".join(
-        f" {np.mean(bins == i) * 100:.0f}% ({share_train[i] * 100:.0f}%) |"
+        f" {np.mean(bins == i) * 100:.0f}% ({np.mean(train_bins == i) * 100:.0f}%) |"
         for i in range(len(names)))
     print(share)
     for name, lst in by_cfg.items():
@@ -102,7 +96,6 @@ def main() -> None:
                 vals = [float(r[col][sel].mean()) if sel.any() else float("nan") for r in lst]
                 cells.append(f"{np.mean(vals):.2f} (worst {max(vals):.2f})")
             print(f"| {name} {what} | {len(lst)} | " + " | ".join(cells) + " |")
-    jax.clear_caches()
 
 
 if __name__ == "__main__":
