@@ -2,6 +2,7 @@
 """The reproduction study (issue 8): train what is missing for the paper's tables.
 
     python bin/study.py --tables 1,3,4 [--seeds 0,1,2] [--workers N]   # train, resumable
+    python bin/study.py --tables 3 --configs st_graph-a0 --scenes eth  # a part of it
     python bin/study.py --status                                       # done / running / ...
     python bin/study.py --list                                         # the runs, in order
     python bin/study.py --baselines                                    # results/baselines/
@@ -32,6 +33,9 @@ def parse_args(argv=None):
     p.add_argument("--tables", default="1,3,4")
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--scenes", default="all")
+    p.add_argument("--configs", default=None,
+                   help="only these configurations of the tables, e.g. st_graph-a0,base "
+                        "(kagt_jax.paper.STUDY; default: all)")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--runs-root", default="runs/study")
     p.add_argument("--results", default="results/runs")
@@ -87,7 +91,8 @@ def main(argv=None) -> int:
         tables = [int(t) for t in a.tables.split(",")]
         seeds = [int(s) for s in a.seeds.split(",")]
         scenes = list(SCENES) if a.scenes == "all" else a.scenes.split(",")
-        specs = study_specs(tables, seeds, scenes)
+        configs = a.configs.split(",") if a.configs else None
+        specs = study_specs(tables, seeds, scenes, configs)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -93,17 +93,25 @@ LABELS = {"base": "Base (ours)", "st_graph-a0.3": "KAGT a=0.3 (ours)",
 
 
 def study_specs(tables: Sequence[int] = (1, 3, 4), seeds: Sequence[int] = (0, 1, 2),
-                scenes: Sequence[str] = SCENES) -> list:
+                scenes: Sequence[str] = SCENES, configs: Sequence[str] | None = None) -> list:
     """The study's runs (``study.RunSpec``), most important first: Table 1 with every seed,
-    then the other tables with the first seed, then the other tables' remaining seeds."""
+    then the other tables with the first seed, then the other tables' remaining seeds.
+    ``configs``: only these ``STUDY`` configurations of the chosen tables (None: all)."""
     from .study import RunSpec
 
     bad = [t for t in tables if t not in TABLES]
     if bad:
         raise ValueError(f"unknown table(s) {bad}; the study has tables {sorted(TABLES)}")
+    in_tables = [c for t in tables for c in TABLES[t]]
+    if configs is not None:
+        bad = [c for c in configs if c not in in_tables]
+        if bad:
+            raise ValueError(f"configuration(s) {bad} are not in table(s) {list(tables)}, "
+                             f"which have {in_tables}")
+    keep = set(in_tables if configs is None else configs)
     seeds = list(seeds)
-    first = [c for c in TABLES.get(1, ()) if 1 in tables]
-    rest = [c for t in tables if t != 1 for c in TABLES[t]]
+    first = [c for c in TABLES.get(1, ()) if 1 in tables and c in keep]
+    rest = [c for t in tables if t != 1 for c in TABLES[t] if c in keep]
     order = [(c, s) for s in seeds for c in first]
     order += [(c, s) for s in seeds[:1] for c in rest]
     order += [(c, s) for s in seeds[1:] for c in rest]

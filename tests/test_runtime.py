@@ -120,3 +120,32 @@ def test_queue_files_stay_out_of_the_run_glob(tmp_path):
     shell_glob = sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith("."))
     assert shell_glob == [spec.name]  # what a shell's <root>/* expands to
     assert (tmp_path / ".queue" / f"{spec.name}.log").is_file()
+
+
+def test_study_order_and_config_filter():
+    from kagt_jax.paper import study_specs
+
+    names = [s.name for s in study_specs((1, 3, 4), (0, 1), ("eth", "hotel"))]
+    assert len(names) == len(set(names)) == 7 * 2 * 2
+    # Table 1 with every seed first, then the other tables with seed 0, then seed 1
+    assert names[:8] == ["eth-base-a0-s0", "hotel-base-a0-s0", "eth-st_graph-a0.3-s0",
+                         "hotel-st_graph-a0.3-s0", "eth-base-a0-s1", "hotel-base-a0-s1",
+                         "eth-st_graph-a0.3-s1", "hotel-st_graph-a0.3-s1"]
+    assert names.index("eth-t_graph-a0.3-s0") < names.index("eth-st_graph-a0.1-s1")
+    part = [s.name for s in study_specs((3,), (1, 2), ("eth",), ["st_graph-a0"])]
+    assert part == ["eth-st_graph-a0-s1", "eth-st_graph-a0-s2"]
+    with pytest.raises(ValueError, match="not in table"):
+        study_specs((3,), (0,), ("eth",), ["base"])
+
+
+def test_study_cli_lists_a_filtered_part(capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("study_cli", REPO / "bin" / "study.py")
+    cli = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cli)
+    assert cli.main(["--tables", "3", "--configs", "st_graph-a0", "--scenes", "eth",
+                     "--seeds", "1,2", "--list"]) == 0
+    assert capsys.readouterr().out.split() == ["1", "eth-st_graph-a0-s1", "2",
+                                               "eth-st_graph-a0-s2"]
+    assert cli.main(["--tables", "1", "--configs", "st_graph-a0", "--list"]) == 2
