@@ -31,6 +31,7 @@ import json
 import platform
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -111,6 +112,7 @@ def profile(cfg: Config, reps: int) -> dict:
         st, _ = run_epoch(comp, jax.tree_util.tree_map(np.array, state0), train_s, dtrain,
                           cfg, 1, alpha, root)
         jax.block_until_ready(validate(comp, variables(st), val_s, dval, cfg))
+    counts = Counter((len(i), n) for step in plan for i, n, _ in step.chunks)
     res: dict = {}
     for name, comp in comps.items():
         shapes, upd, val, ep = [], [], [], []
@@ -132,8 +134,7 @@ def profile(cfg: Config, reps: int) -> dict:
         res[name] = {
             "chunks_s": {f"{b}x{n}": float(np.median([s[(b, n)] for s in shapes]))
                          for b, n in keys},
-            "chunk_counts": {f"{b}x{n}": sum(1 for step in plan for i, m, _ in step.chunks
-                                             if (len(i), m) == (b, n)) for b, n in keys},
+            "chunk_counts": {f"{b}x{n}": counts[(b, n)] for b, n in keys},
             "updates_s": float(np.median(upd)), "val_s": float(np.median(val)),
             "epoch_val_s": float(np.median(ep)),
         }
@@ -161,7 +162,7 @@ def show(v: str, r: dict) -> None:
     top = mmd or nll
     if mmd:
         m = sum(mmd["chunks_s"].values()) - tot_chunks
-        rows.append(("MMD term (with - without)", r["p_micro"], m))
+        rows.append(("MMD term (with - without)", p["micro_batches"], m))
     rows.append(("validation", None, top["val_s"]))
     for name, calls, s in rows:
         per = f"{s / calls * 1e3:>9.2f}" if calls else f"{'':>9}"
@@ -211,7 +212,6 @@ def main() -> None:
         elif a.alpha is not None:
             cfg = cfg.replace(train={"alpha": a.alpha})
         r = profile(cfg, a.reps)
-        r["p_micro"] = r["padding"]["micro_batches"]
         out["variants"][v] = r
         show(v, r)
     if a.json:
