@@ -243,18 +243,29 @@ def _nll(data) -> list[str]:
 
 
 def paired(data, a_cfg: str, b_cfg: str, key: str) -> dict:
-    """``{scene or "avg": [a - b per seed present in both]}``."""
+    """``{scene, "avg" or "avg_no_eth": [a - b per seed present in both]}``. ``avg_no_eth``
+    averages the four scenes other than eth per seed (seeds with those four in both)."""
     pa, pb = per_seed(data, a_cfg, key), per_seed(data, b_cfg, key)
-    return {k: [pa[k][s] - pb[k][s] for s in sorted(pa[k]) if s in pb[k]]
-            for k in (*SCENES, "avg")}
+    out = {k: [pa[k][s] - pb[k][s] for s in sorted(pa[k]) if s in pb[k]]
+           for k in (*SCENES, "avg")}
+    rest = [sc for sc in SCENES if sc != "eth"]
+    seeds = sorted(set.intersection(*[set(pa[sc]) & set(pb[sc]) for sc in rest]))
+    out["avg_no_eth"] = [float(np.mean([pa[sc][s] - pb[sc][s] for sc in rest]))
+                         for s in seeds]
+    return out
 
 
 def _diff_table(data) -> list[str]:
-    out = _head(None)
-    for key in ("ade", "fde"):
-        d = paired(data, "st_graph-a0.3", "base", key)
-        out.append(_row(f"KAGT - Base, {key.upper()} (m)",
-                        [_ms(d[k], 3) for k in (*SCENES, "avg")]))
+    """Every trained configuration minus the Base, per scene and seed, then over seeds."""
+    out = _head("AVG without ETH")
+    for cfg in STUDY:
+        if cfg == "base" or cfg not in data["runs"]:
+            continue
+        name = LABELS[cfg].removesuffix(" (ours)")
+        for key in ("ade", "fde"):
+            d = paired(data, cfg, "base", key)
+            out.append(_row(f"{name} - Base, {key.upper()} (m)",
+                            [_ms(d[k], 3) for k in (*SCENES, "avg", "avg_no_eth")]))
     return out
 
 
@@ -357,7 +368,11 @@ def render(data: dict, figures: bool = True) -> str:
           "## Table 4: which attention graph", "",
           *_small_table(data, TABLE4, ("base", "s_graph-a0.3", "t_graph-a0.3",
                                        "st_graph-a0.3")), "",
-          "## KAGT minus Base, paired by seed", "", *_diff_table(data), "",
+          "## Each configuration minus Base, paired by seed", "",
+          "Negative: better than the Base. A cell is the mean ± sd over seeds of (config - "
+          "Base) for the same seed; AVG over the five scenes, and over the four without ETH "
+          "(not the paper's protocol: it shows how much of the AVG is ETH alone).", "",
+          *_diff_table(data), "",
           "## Samplers (AVG ADE / FDE, per-agent best of 20)", "",
           "mc: independent per step (the reference's); qmc: randomised Sobol points over each "
           "pedestrian's 24-d future; coherent: one noise draw per sample for all 12 steps "
