@@ -22,6 +22,7 @@ from .paper import CLAIMS, LABELS, STUDY, TABLE1, TABLE2, TABLE3, TABLE4, TABLES
 STUDY_SEEDS = (0, 1, 2)
 FULL_SEEDS = len(STUDY_SEEDS)
 FIG_DIR = "figures"  # relative to the markdown file
+NO_ETH = tuple(sc for sc in SCENES if sc != "eth")  # the AVG without ETH's fast walkers
 
 
 # ----------------------------------------------------------------------------- reading
@@ -248,9 +249,8 @@ def paired(data, a_cfg: str, b_cfg: str, key: str) -> dict:
     pa, pb = per_seed(data, a_cfg, key), per_seed(data, b_cfg, key)
     out = {k: [pa[k][s] - pb[k][s] for s in sorted(pa[k]) if s in pb[k]]
            for k in (*SCENES, "avg")}
-    rest = [sc for sc in SCENES if sc != "eth"]
-    seeds = sorted(set.intersection(*[set(pa[sc]) & set(pb[sc]) for sc in rest]))
-    out["avg_no_eth"] = [float(np.mean([pa[sc][s] - pb[sc][s] for sc in rest]))
+    seeds = sorted(set.intersection(*[set(pa[sc]) & set(pb[sc]) for sc in NO_ETH]))
+    out["avg_no_eth"] = [float(np.mean([pa[sc][s] - pb[sc][s] for sc in NO_ETH]))
                          for s in seeds]
     return out
 
@@ -269,15 +269,23 @@ def _diff_table(data) -> list[str]:
     return out
 
 
-def _avg_mean(data, cfg, key, seeds, sampler="mc"):
-    v = [x for s, x in per_seed(data, cfg, key, sampler)["avg"].items() if s in seeds]
+def _avg_mean(data, cfg, key, seeds, sampler="mc", scenes=None):
+    """Mean over ``seeds`` of the per-seed AVG over ``scenes`` (None: all five)."""
+    ps = per_seed(data, cfg, key, sampler)
+    if scenes is None:
+        v = [x for s, x in ps["avg"].items() if s in seeds]
+    else:
+        v = [float(np.mean([ps[sc][s] for sc in scenes])) for s in seeds
+             if all(s in ps[sc] for sc in scenes)]
     return float(np.mean(v)) if v else float("nan")
+
 
 
 def claims(data) -> list[tuple[str, str]]:
     """``[(claim, verdict)]``: holds / does not hold / not measurable yet (and why). Each
     claim compares its configurations on the seeds that all of them have on all five scenes
-    (paired by seed)."""
+    (paired by seed); each verdict then says whether it also holds on the four scenes
+    without ETH (not the paper's protocol: ETH's fast walkers dominate the AVG here)."""
     out = []
 
     def common(cfgs):
@@ -294,17 +302,21 @@ def claims(data) -> list[tuple[str, str]]:
             return "not measurable yet: no seed has all five scenes for all of them"
         means = {c: _avg_mean(data, c, "ade", seeds) for c in cfgs}
         ok = min(means, key=means.get) == cfgs[-1]
-        return (("holds" if ok else "does not hold") + f" here ({detail(means, seeds)}; "
-                f"seed(s) {', '.join(map(str, seeds))}, each with all five scenes)")
+        rest = {c: _avg_mean(data, c, "ade", seeds, scenes=NO_ETH) for c in cfgs}
+        ok_rest = min(rest, key=rest.get) == cfgs[-1]
+        return (("holds" if ok else "does not hold") + f" here ({detail(means, seeds, None)}; "
+                f"seed(s) {', '.join(map(str, seeds))}, each with all five scenes). Without "
+                f"ETH it {'holds' if ok_rest else 'does not hold'} "
+                f"({detail(rest, seeds, NO_ETH)}, the other four scenes)")
 
-    def pct(means, seeds):
+    def pct(means, seeds, scenes):
         b, k = means["base"], means["st_graph-a0.3"]
-        fb = _avg_mean(data, "base", "fde", seeds)
-        fk = _avg_mean(data, "st_graph-a0.3", "fde", seeds)
+        fb = _avg_mean(data, "base", "fde", seeds, scenes=scenes)
+        fk = _avg_mean(data, "st_graph-a0.3", "fde", seeds, scenes=scenes)
         return (f"AVG ADE {k:.3f} vs {b:.3f}, {100 * (k - b) / b:+.1f}%; FDE "
                 f"{fk:.3f} vs {fb:.3f}, {100 * (fk - fb) / fb:+.1f}%")
 
-    def listing(means, seeds):
+    def listing(means, seeds, scenes):
         return "AVG ADE " + ", ".join(f"{LABELS[c]} {v:.3f}" for c, v in means.items())
 
     out.append((CLAIMS["kagt_beats_base"], verdict(("base", "st_graph-a0.3"), pct)))

@@ -52,6 +52,7 @@ def test_cells_are_mean_sd_over_seeds_and_the_claims_follow(fixture):
     verdicts = dict(claims(data))
     kagt = next(v for c, v in verdicts.items() if c.startswith("KAGT"))
     assert kagt.startswith("holds here") and "-8.3%" in kagt
+    assert "Without ETH it holds (AVG ADE 0.550 vs 0.600, -8.3%" in kagt
     assert all(v.startswith("not measurable yet") for c, v in verdicts.items()
                if not c.startswith("KAGT"))
     # Paired by seed: KAGT - Base = -0.05 ADE on every scene and seed.
