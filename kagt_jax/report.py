@@ -243,6 +243,35 @@ def _nll(data) -> list[str]:
     return out
 
 
+def best_val(data: dict, config: str) -> dict:
+    """``{scene: {seed: lowest validation NLL of the run}}`` plus ``"avg"`` over the seeds
+    with all five scenes: what choosing a checkpoint, or a configuration, on val sees."""
+    by_scene = data["runs"].get(config, {})
+    out = {sc: {s: min(r["val"]) for s, r in by_scene.get(sc, {}).items() if r["val"]}
+           for sc in SCENES}
+    full = [s for s in seeds_of(data, config) if all(s in out[sc] for sc in SCENES)]
+    out["avg"] = {s: float(np.mean([out[sc][s] for sc in SCENES])) for s in full}
+    return out
+
+
+def _val_table(data) -> list[str]:
+    out = _head(None)
+    means: dict = {}
+    for cfg in STUDY:
+        if data["runs"].get(cfg):
+            b = best_val(data, cfg)
+            out.append(_row(LABELS[cfg], [_ms(b[k].values()) for k in (*SCENES, "avg")]))
+            means[cfg] = {k: float(np.mean(list(b[k].values()))) for k in (*SCENES, "avg")
+                          if b[k]}
+    if means:
+        picks = [f"{k.upper() if k != 'avg' else 'AVG'}: "
+                 + LABELS[min((c for c in means if k in means[c]), key=lambda c: means[c][k])]
+                 for k in (*SCENES, "avg") if any(k in m for m in means.values())]
+        out += ["", "Lowest mean validation NLL (the configuration validation would choose): "
+                + "; ".join(picks) + "."]
+    return out
+
+
 def paired(data, a_cfg: str, b_cfg: str, key: str) -> dict:
     """``{scene, "avg" or "avg_no_eth": [a - b per seed present in both]}``. ``avg_no_eth``
     averages the four scenes other than eth per seed (seeds with those four in both)."""
@@ -389,7 +418,11 @@ def render(data: dict, figures: bool = True) -> str:
           "mc: independent per step (the reference's); qmc: randomised Sobol points over each "
           "pedestrian's 24-d future; coherent: one noise draw per sample for all 12 steps "
           "(coherence 1, chosen on the val splits).", "", *_samplers(data), "",
-          "## Test NLL (nats per step, mean over pedestrian-windows)", "", *_nll(data), ""]
+          "## Test NLL (nats per step, mean over pedestrian-windows)", "", *_nll(data), "",
+          "## Best validation NLL (what model selection sees)", "",
+          "Each run's lowest validation NLL over its 250 epochs (the checkpoint it is tested "
+          "with); the val splits are the training scenes' own val files, never the test "
+          "scene.", "", *_val_table(data), ""]
     if figures:
         L += ["## Figures", "", "Table 1 (bars: mean over seeds, error bars: sd):", "",
               f"![Table 1]({FIG_DIR}/results_table1.png)", "",

@@ -63,6 +63,10 @@ def test_cells_are_mean_sd_over_seeds_and_the_claims_follow(fixture):
     # The samplers table: AVG under mc, qmc and coherent.
     assert ("| Base (ours) | 0.60±0.10 / 1.10±0.10 | 0.59±0.10 / 1.09±0.10 | "
             "0.55±0.10 / 1.05±0.10 |") in md
+    # Best validation NLL: every fixture run's lowest val_loss is -0.2; ties go to the first.
+    assert "| Base (ours) | " + " | ".join(["-0.20±0.00"] * 6) + " |" in md
+    assert "| S-Graph a=0.3 (ours) | -0.20 [1] | - | - | - | - | - |" in md
+    assert "validation would choose): ETH: Base (ours); HOTEL: Base (ours)" in md
     assert md == render(load(fixture), figures=False)  # the same results, the same bytes
 
 
