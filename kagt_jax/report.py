@@ -68,16 +68,21 @@ def seeds_of(data: dict, config: str) -> list[int]:
     return sorted({s for sc in by_scene.values() for s in sc})
 
 
-def per_seed(data: dict, config: str, key: str, sampler: str = "mc") -> dict:
-    """``{scene: {seed: value}}`` plus ``"avg"``/``"var"``: ``{seed: value}`` over the seeds
-    that have all five scenes."""
+def _by_seed(data: dict, config: str, value) -> dict:
+    """``{scene: {seed: value(run)}}`` (runs where ``value`` gives None are left out) plus
+    ``"avg"``/``"var"``: ``{seed: value}`` over the seeds that have all five scenes."""
     by_scene = data["runs"].get(config, {})
-    out = {sc: {s: _metric(r, key, sampler) for s, r in by_scene.get(sc, {}).items()}
+    out = {sc: {s: v for s, r in by_scene.get(sc, {}).items() if (v := value(r)) is not None}
            for sc in SCENES}
     full = [s for s in seeds_of(data, config) if all(s in out[sc] for sc in SCENES)]
     out["avg"] = {s: float(np.mean([out[sc][s] for sc in SCENES])) for s in full}
     out["var"] = {s: float(np.var([out[sc][s] for sc in SCENES])) for s in full}
     return out
+
+
+def per_seed(data: dict, config: str, key: str, sampler: str = "mc") -> dict:
+    """``_by_seed`` of the result ``key`` under ``sampler``."""
+    return _by_seed(data, config, lambda r: _metric(r, key, sampler))
 
 
 def _var_all(data: dict, config: str, which: str) -> dict:
@@ -244,14 +249,9 @@ def _nll(data) -> list[str]:
 
 
 def best_val(data: dict, config: str) -> dict:
-    """``{scene: {seed: lowest validation NLL of the run}}`` plus ``"avg"`` over the seeds
-    with all five scenes: what choosing a checkpoint, or a configuration, on val sees."""
-    by_scene = data["runs"].get(config, {})
-    out = {sc: {s: min(r["val"]) for s, r in by_scene.get(sc, {}).items() if r["val"]}
-           for sc in SCENES}
-    full = [s for s in seeds_of(data, config) if all(s in out[sc] for sc in SCENES)]
-    out["avg"] = {s: float(np.mean([out[sc][s] for sc in SCENES])) for s in full}
-    return out
+    """``_by_seed`` of each run's lowest validation NLL: what choosing a checkpoint, or a
+    configuration, on val sees."""
+    return _by_seed(data, config, lambda r: min(r["val"]) if r["val"] else None)
 
 
 def _val_table(data) -> list[str]:
@@ -263,10 +263,13 @@ def _val_table(data) -> list[str]:
             out.append(_row(LABELS[cfg], [_ms(b[k].values()) for k in (*SCENES, "avg")]))
             means[cfg] = {k: float(np.mean(list(b[k].values()))) for k in (*SCENES, "avg")
                           if b[k]}
-    if means:
-        picks = [f"{k.upper() if k != 'avg' else 'AVG'}: "
-                 + LABELS[min((c for c in means if k in means[c]), key=lambda c: means[c][k])]
-                 for k in (*SCENES, "avg") if any(k in m for m in means.values())]
+    picks = []
+    for k in (*SCENES, "avg"):
+        have = [c for c in means if k in means[c]]
+        if have:
+            best = min(have, key=lambda c: means[c][k])
+            picks.append(f"{k.upper()}: {LABELS[best]}")
+    if picks:
         out += ["", "Lowest mean validation NLL (the configuration validation would choose): "
                 + "; ".join(picks) + "."]
     return out
@@ -298,16 +301,12 @@ def _diff_table(data) -> list[str]:
     return out
 
 
-def _avg_mean(data, cfg, key, seeds, sampler="mc", scenes=None):
-    """Mean over ``seeds`` of the per-seed AVG over ``scenes`` (None: all five)."""
+def _avg_mean(data, cfg, key, seeds, sampler="mc", scenes=SCENES):
+    """Mean over ``seeds`` of the per-seed AVG over ``scenes`` (seeds with all of them)."""
     ps = per_seed(data, cfg, key, sampler)
-    if scenes is None:
-        v = [x for s, x in ps["avg"].items() if s in seeds]
-    else:
-        v = [float(np.mean([ps[sc][s] for sc in scenes])) for s in seeds
-             if all(s in ps[sc] for sc in scenes)]
+    v = [float(np.mean([ps[sc][s] for sc in scenes])) for s in seeds
+         if all(s in ps[sc] for sc in scenes)]
     return float(np.mean(v)) if v else float("nan")
-
 
 
 def claims(data) -> list[tuple[str, str]]:
@@ -333,7 +332,7 @@ def claims(data) -> list[tuple[str, str]]:
         ok = min(means, key=means.get) == cfgs[-1]
         rest = {c: _avg_mean(data, c, "ade", seeds, scenes=NO_ETH) for c in cfgs}
         ok_rest = min(rest, key=rest.get) == cfgs[-1]
-        return (("holds" if ok else "does not hold") + f" here ({detail(means, seeds, None)}; "
+        return (("holds" if ok else "does not hold") + f" here ({detail(means, seeds, SCENES)}; "
                 f"seed(s) {', '.join(map(str, seeds))}, each with all five scenes). Without "
                 f"ETH it {'holds' if ok_rest else 'does not hold'} "
                 f"({detail(rest, seeds, NO_ETH)}, the other four scenes)")
