@@ -1,0 +1,83 @@
+"""Golden training numerics: a smoke training's per-epoch losses, bit for bit.
+
+SGD amplifies rounding, so a change in the trainer's float operations (an op reordered, a
+fused sum split) makes committed runs irreproducible long before any test of a single step
+notices. This test pins the per-epoch ``train_loss``, ``train_nll``, ``train_mmd`` and
+``val_loss`` of two short runs (the Base, and ST-Graph with the MMD term) to the float32
+values in ``tests/golden/training_losses.json``, compared as exact hex floats.
+
+A change that alters training numerics on purpose regenerates the file in its own commit,
+which says so: ``KAGT_UPDATE_GOLDEN=1 python -m pytest tests/test_golden.py``.
+On another CPU or jax version than the one recorded in the file, XLA may pick other kernels;
+there the test checks the numbers to 1e-4 relative instead of bit for bit, and says so.
+"""
+
+import json
+import os
+import platform
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from kagt_jax.config import Config
+from kagt_jax.train import train
+
+GOLDEN = Path(__file__).resolve().parent / "golden" / "training_losses.json"
+KEYS = ("train_loss", "train_nll", "train_mmd", "val_loss")
+SMOKE = Config(scene="eth").replace(
+    data={"buckets": (16, 64)},
+    train={"epochs": 3, "max_train_windows": 192, "batch_size": 64},
+)
+CASES = {
+    "base": SMOKE.replace(model={"variant": "base"}, train={"alpha": 0.0}),
+    "st_graph": SMOKE.replace(model={"variant": "st_graph"}, train={"alpha": 0.3}),
+}
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _machine() -> dict:
+    return {"machine": platform.machine(), "cpu": _cpu(), "jax": jax.__version__}
+
+
+def _hex(v):
+    return None if v is None else float(np.float64(v)).hex()
+
+
+def _losses(cfg, workdir) -> list[dict]:
+    hist = train(cfg, workdir, progress=False)["history"]
+    return [{k: _hex(h[k]) for k in KEYS} for h in hist]
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_training_losses_match_golden(name, tmp_path):
+    got = _losses(CASES[name], tmp_path / name)
+    if os.environ.get("KAGT_UPDATE_GOLDEN"):
+        data = json.loads(GOLDEN.read_text()) if GOLDEN.is_file() else {}
+        data["recorded_on"] = _machine()
+        data.setdefault("cases", {})[name] = got
+        GOLDEN.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+        pytest.skip(f"golden losses of {name} rewritten")
+    data = json.loads(GOLDEN.read_text())
+    want = data["cases"][name]
+    assert len(got) == len(want) == CASES[name].train.epochs
+    if data["recorded_on"] == _machine():
+        assert got == want, f"{name}: per-epoch losses differ from tests/golden (bit for bit)"
+    else:  # another CPU or jax: XLA's kernels may differ, the numbers must still be close
+        for g, w in zip(got, want, strict=True):
+            for k in KEYS:
+                if w[k] is None:
+                    assert g[k] is None
+                else:
+                    np.testing.assert_allclose(float.fromhex(g[k]), float.fromhex(w[k]),
+                                               rtol=1e-4, err_msg=f"{name} {k}")
