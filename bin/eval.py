@@ -5,6 +5,7 @@
     python bin/eval.py --run runs/hotel-st_graph-a0.3-s0 --scene hotel --json out.json
     python bin/eval.py --data-root DIR --scene pets,mall --weights social-stgcnn:zara1
     python bin/eval.py --files my_tracks/ --weights social-stgcnn:zara1 --plot-dir plots
+    python bin/eval.py --run results/runs/eth-st_graph-a0.3-s2 --health --stress
 
 A scene is any folder under the data root with a test/ folder of trajectory files; --files
 takes loose files or folders as one test set. Plain --weights social-stgcnn pairs each
@@ -64,6 +65,12 @@ def parse_args(argv=None):
                         "instead of choosing them on the val splits")
     p.add_argument("--data-root", default=None)
     p.add_argument("--json", default=None, metavar="PATH", help="also write the results here")
+    p.add_argument("--health", action="store_true",
+                   help="with --run: each run's BatchNorm running variances and test-time "
+                        "gains, with a warning on a collapsed layer (no test split is read)")
+    p.add_argument("--stress", action="store_true",
+                   help="with --run: the stress test on each run's val split (walkers 1.5, 2 "
+                        "and 3 times faster; best-of---samples ADE/FDE, NLL, constant velocity)")
     p.add_argument("--no-compile-cache", action="store_true",
                    help="do not use the persistent compilation cache (kagt_jax.runtime)")
     return p.parse_args(argv)
@@ -101,6 +108,8 @@ def check_args(args) -> str | None:
         return f"--plot-windows must be >= 1 (got {args.plot_windows})"
     if args.files and args.scene != "all":
         return "--files and --scene both choose the test data; give one of them"
+    if (args.health or args.stress) and not args.run:
+        return "--health and --stress look at trained runs: give --run DIR"
     if args.json and Path(args.json).is_dir():
         return f"--json {args.json} is a folder; give a file path"
     from kagt_jax.evaluate import EVAL_NODES_PER_BATCH as slots
@@ -140,6 +149,8 @@ def main(argv=None) -> int:
 
     data_cfg = DataConfig()
     t0 = time.perf_counter()
+    if args.health or args.stress:
+        return health_main(args)
     try:
         if args.files:
             files = collect_files(args.files)
@@ -188,6 +199,35 @@ def main(argv=None) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(res, indent=2))
+    return 0
+
+
+def health_main(args) -> int:
+    """``--health`` / ``--stress``: per run, its BatchNorm health and its val stress test."""
+    from kagt_jax.checkpoint import load_run_variables
+    from kagt_jax.data import DataError, load_split
+    from kagt_jax.health import bn_health, format_health, format_stress, stress_test
+
+    out = {}
+    try:
+        for path in args.run:
+            cfg, variables = load_run_variables(path)
+            name = Path(path).resolve().name
+            out[name] = {}
+            if args.health:
+                out[name]["health"] = h = bn_health(variables, cfg.model.bn_eps, cfg.model)
+                print(format_health(name, h))
+            if args.stress:
+                val = load_split(cfg.scene, "val", data_root=args.data_root)
+                out[name]["stress"] = st = stress_test(cfg, variables, val, samples=args.samples,
+                                                       seed=args.seed)
+                print(format_stress(name, st))
+    except (DataError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(out, indent=2))
     return 0
 
 

@@ -1,8 +1,11 @@
 """Masked multi-head self-attention that produces graphs (READING section 3).
 
-Head ``i``: ``S_i = softmax(Q_i K_i^T / sqrt(d_k))`` over the real keys, symmetrised
+Head ``i``: ``S_i = softmax(Q_i K_i^T / sqrt(d_k) + B_i)`` over the real keys, symmetrised
 ``(S_i + S_i^T) / 2``, ``A_i = D^-1/2 (S_i + I) D^-1/2``; ``head_i = A_i X W_i^V``;
-``out = PReLU(concat_i(head_i) W^O)``. Groups ``G`` are frames (spatial graph, nodes =
+``out = PReLU(concat_i(head_i) W^O)`` (``activation=False``: without the PReLU, the paper's
+one activation per graph layer then being the block's). ``B_i`` is an optional logit bias
+``[G, H, M, M]``: the spatial graph's distance term ``-w_i ||p_m - p_n||``
+(``distance_bias``), zero otherwise. Groups ``G`` are frames (spatial graph, nodes =
 pedestrians) or pedestrians (temporal graph, nodes = frames).
 """
 
@@ -20,21 +23,25 @@ NEG = -1e9
 INIT = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
 
 
-def attention_scores(q, k, mask):
-    """Masked softmax ``S [G, H, M, M]`` (rows: queries); padded rows and columns are zero."""
+def attention_scores(q, k, mask, bias=None):
+    """Masked softmax ``S [G, H, M, M]`` (rows: queries); padded rows and columns are zero.
+
+    ``bias [G, H, M, M]`` (optional) is added to the logits before the softmax."""
     d = q.shape[-1]
     logits = jnp.einsum("gmhd,gnhd->ghmn", q, k) / jnp.sqrt(jnp.asarray(d, q.dtype))
+    if bias is not None:
+        logits = logits + bias
     logits = jnp.where(mask[:, None, None, :] > 0, logits, NEG)
     return jax.nn.softmax(logits, axis=-1) * pair_mask(mask)[:, None]
 
 
-def attention_adjacency(q, k, mask):
+def attention_adjacency(q, k, mask, bias=None):
     """Symmetric, degree-normalised attention graphs, explicitly.
 
     ``q, k [G, M, H, d]``, ``mask [G, M]`` -> ``[G, H, M, M]``. Padded keys get zero weight,
     padded queries zero rows, and padded nodes zero rows and columns in the result.
     """
-    s = attention_scores(q, k, mask)
+    s = attention_scores(q, k, mask, bias)
     s = 0.5 * (s + jnp.swapaxes(s, -1, -2))
     return normalized_adjacency(s, mask[:, None, :])
 
@@ -43,23 +50,41 @@ def attention_adjacency(q, k, mask):
 SMALL_GROUP = 8
 
 
-def attention_aggregate(q, k, v, mask):
+def attention_aggregate(q, k, v, mask, bias=None):
     """``attention_adjacency(q, k, mask) @ v`` without building the normalised matrix.
 
     ``v [G, M, H, C]`` -> ``[G, M, H, C]``. Uses ``deg = 1 + (rowsum(S) + colsum(S)) / 2``
     with ``rowsum(S) = 1`` on real rows, and ``(S + S^T) u = S u + S^T u``: two batched
     matmuls with ``S`` instead of several elementwise passes over ``[G, H, M, M]``.
     Groups of ``M <= SMALL_GROUP`` nodes (the temporal graph, small spatial buckets) use
-    ``_aggregate_small``: the same numbers, faster on the CPU (docs/decisions.md).
+    ``_aggregate_small``: the same numbers, faster on the CPU (docs/decisions.md). A logit
+    ``bias`` always takes the batched route (autodiff; ``_aggregate_small``'s hand-written
+    backward pass has no bias term).
     """
-    if q.shape[1] <= SMALL_GROUP:
+    if bias is None and q.shape[1] <= SMALL_GROUP:
         return _aggregate_small(q, k, v, mask)
-    return _aggregate_batched(q, k, v, mask)
+    return _aggregate_batched(q, k, v, mask, bias)
 
 
-def _aggregate_batched(q, k, v, mask):
+def distance_bias(pos, mask, weight):
+    """The spatial graph's distance term: ``-weight[h] * ||pos_m - pos_n||`` ``[G, H, M, M]``.
+
+    ``pos [G, M, 2]`` positions (metres) of the nodes of each group, ``weight [H] >= 0``:
+    nearer pairs get larger logits ("pairs with close distance will obtain larger
+    coefficients", the paper's spatial graph). Padded nodes get 0 (they are masked anyway).
+    The distance's gradient at ``m == n`` (zero distance) is defined as 0.
+    """
+    d = pos[:, :, None, :] - pos[:, None, :, :]
+    d2 = jnp.sum(d * d, axis=-1)
+    pos_d = d2 > 0
+    dist = jnp.where(pos_d, jnp.sqrt(jnp.where(pos_d, d2, 1.0)), 0.0)
+    dist = dist * mask[:, :, None] * mask[:, None, :]
+    return -weight[None, :, None, None] * dist[:, None]
+
+
+def _aggregate_batched(q, k, v, mask, bias=None):
     """``attention_aggregate`` as batched matmuls over ``(G, H)``: the route for larger groups."""
-    s = attention_scores(q, k, mask)
+    s = attention_scores(q, k, mask, bias)
     m = mask[:, None, :]  # [G, 1, M]
     deg = 1.0 + 0.5 * (m + jnp.sum(s, axis=-2))  # [G, H, M]
     dinv = jnp.where(m > 0, 1.0 / jnp.sqrt(deg), 0.0)
@@ -146,25 +171,41 @@ class PReLU(nn.Module):
         return jnp.where(x >= 0, x, a[0] * x)
 
 
+# softplus(DIST_INIT) = 1: the distance term starts at one logit per metre.
+DIST_INIT = 0.5413248546129181
+
+
 class AttentionGraphConv(nn.Module):
     """``x [G, M, C]``, ``mask [G, M]`` -> ``(out [G, M, C], adjacency [G, H, M, M] or None)``.
 
     The adjacency is built explicitly only when ``return_graph`` (for inspection and tests);
-    the forward pass uses ``attention_aggregate``.
+    the forward pass uses ``attention_aggregate``. ``activation``: the PReLU on the output
+    (``model.attn_act = "inner"``); without it the layer is linear in its values.
+    ``pos [G, M, 2]`` (with ``distance``): node positions for the distance term, whose
+    per-head weight ``softplus(dist_w)`` is learned (init 1 per metre).
     """
 
     heads: int = 4
     d_k: int = 8
+    activation: bool = True
+    distance: bool = False
 
     @nn.compact
-    def __call__(self, x, mask, return_graph: bool = False):
+    def __call__(self, x, mask, return_graph: bool = False, pos=None):
         G, M, C = x.shape
         H, d = self.heads, self.d_k
         q = nn.Dense(H * d, use_bias=False, kernel_init=INIT, name="query")(x).reshape(G, M, H, d)
         k = nn.Dense(H * d, use_bias=False, kernel_init=INIT, name="key")(x).reshape(G, M, H, d)
         v = nn.Dense(H * C, use_bias=False, kernel_init=INIT, name="value")(x).reshape(G, M, H, C)
-        heads = attention_aggregate(q, k, v, mask).reshape(G, M, H * C)
+        bias = None
+        if self.distance:
+            if pos is None:
+                raise ValueError("a distance-aware attention needs the nodes' positions (pos)")
+            w = jax.nn.softplus(self.param("dist_w", nn.initializers.constant(DIST_INIT), (H,)))
+            bias = distance_bias(pos, mask, w)
+        heads = attention_aggregate(q, k, v, mask, bias).reshape(G, M, H * C)
         out = nn.Dense(C, use_bias=False, kernel_init=INIT, name="out")(heads)
-        out = PReLU(name="prelu")(out)
-        adj = attention_adjacency(q, k, mask) if return_graph else None
+        if self.activation:
+            out = PReLU(name="prelu")(out)
+        adj = attention_adjacency(q, k, mask, bias) if return_graph else None
         return out * mask[..., None], adj

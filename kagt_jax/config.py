@@ -55,6 +55,11 @@ class ModelConfig:
     # Social-STGCNN runs were trained with: their BatchNorm scales are spread over (0, 1)) or
     # "ones" (PyTorch >= 1.2). docs/decisions.md, "Training parity".
     bn_scale_init: str = "uniform"
+    # The KAGT readings (docs/decisions.md, "KAGT readings"); the defaults are the reading
+    # of the committed study (configs/kagt_study.toml).
+    attn_act: str = "inner"  # "inner" (PReLU inside each attention graph conv) or "block"
+    attn_distance: bool = False  # spatial attention logits get -w_h * distance (metres)
+    spatial_norm: str = "bn"  # after the spatial attention: "bn", "residual" or "layer"
 
 
 @dataclass(frozen=True)
@@ -84,6 +89,14 @@ class TrainConfig:
     # With bn_eval = "running": also log the validation NLL under recomputed statistics
     # (``val_loss_recompute``) and keep that criterion's best variables (best_recompute.npz).
     also_recompute: bool = False
+    # The MMD term: "squared" (biased MMD^2, the committed study's reading) or "unsquared"
+    # (sqrt(MMD^2), the paper's definition of L_mmd as the discrepancy itself).
+    mmd_form: str = "squared"
+    # Training-time augmentation (beyond the paper; off by default): each window rotated by
+    # a uniform random angle, and its speed scaled by a log-uniform factor in
+    # [1 / augment_speed, augment_speed] (1.0: off).
+    augment_rotate: bool = False
+    augment_speed: float = 1.0
     max_train_windows: int | None = None  # subsample (for smoke tests)
     checkpoint_every: int = 1
 
@@ -245,6 +258,14 @@ def validate(cfg: Config) -> None:
     if m.bn_scale_init not in ("ones", "uniform"):
         raise ValueError("model.bn_scale_init must be 'ones' or 'uniform', got "
                          f"{m.bn_scale_init!r}")
+    if m.attn_act not in ("inner", "block"):
+        raise ValueError(f"model.attn_act must be 'inner' or 'block', got {m.attn_act!r}")
+    if m.spatial_norm not in ("bn", "residual", "layer"):
+        raise ValueError("model.spatial_norm must be 'bn', 'residual' or 'layer', got "
+                         f"{m.spatial_norm!r}")
+    if t.mmd_form not in ("squared", "unsquared"):
+        raise ValueError(f"train.mmd_form must be 'squared' or 'unsquared', got {t.mmd_form!r}")
+    _range("train.augment_speed", t.augment_speed, 1.0)
     if t.batching not in ("bucketed", "mixed", "iid"):
         raise ValueError("train.batching must be 'bucketed', 'mixed' or 'iid', got "
                          f"{t.batching!r}")

@@ -54,7 +54,8 @@ def _model_step(model_cfg: ModelConfig, samples: int, obs_len: int, sampler: str
 
     @jax.jit
     def step(variables, pos, rel, mask, key, ids, base):
-        out = model.apply(variables, rel[:, :obs_len], mask, train=False)
+        out = model.apply(variables, rel[:, :obs_len], mask, train=False,
+                          obs_pos=pos[:, :obs_len])
         last = pos[:, obs_len - 1]
         gt = pos[:, obs_len:]
         smp = sample_trajectories(key, out, last, samples, ids, sampler, base, coherence)

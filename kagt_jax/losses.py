@@ -86,8 +86,12 @@ def mmd2(x, y, w, scales=(-2, -1, 0, 1, 2)):
     return jnp.sum(c[:, None] * multiscale_kernel(d2, b0, scales) * c[None, :])
 
 
-def mmd_loss(key, out, target, mask, max_peds: int = 256):
+def mmd_loss(key, out, target, mask, max_peds: int = 256, form: str = "squared"):
     """MMD^2 between true futures and one reparameterised sample per real pedestrian.
+
+    ``form = "unsquared"``: ``sqrt(MMD^2 + 1e-8)``, the discrepancy itself (the paper's
+    ``L_mmd = max_f E_x f(x) - E_y f(y)``), whose gradient does not vanish as the two sets
+    approach each other the way MMD^2's does.
 
     Futures are the 12 positions relative to the last observed one (24-d). When the batch
     has more than ``max_peds`` pedestrian slots, a random subset of the real ones is used
@@ -102,11 +106,14 @@ def mmd_loss(key, out, target, mask, max_peds: int = 256):
     m = min(max_peds, B * N)
     scores = jnp.where(w > 0, jax.random.uniform(kc, (B * N,)), -1.0)
     _, idx = jax.lax.top_k(scores, m)
-    return mmd2(x[idx], y[idx], w[idx])
+    d2 = mmd2(x[idx], y[idx], w[idx])
+    if form == "unsquared":
+        return jnp.sqrt(jnp.maximum(d2, 0.0) + 1e-8)
+    return d2
 
 
-def total_loss(key, out, target, mask, alpha, max_peds: int = 256):
-    """``L = NLL + alpha * MMD^2``; returns ``(L, (nll, mmd))``."""
+def total_loss(key, out, target, mask, alpha, max_peds: int = 256, form: str = "squared"):
+    """``L = NLL + alpha * MMD^2`` (or ``* MMD``, ``form``); returns ``(L, (nll, mmd))``."""
     nll = nll_loss(out, target, mask)
-    mmd = mmd_loss(key, out, target, mask, max_peds)
+    mmd = mmd_loss(key, out, target, mask, max_peds, form)
     return nll + alpha * mmd, (nll, mmd)

@@ -8,6 +8,14 @@ zero after every layer and take no part in any softmax, degree or BatchNorm stat
 Block (the reference's ST-GCN block, with the graph stages of READING section 3):
 lift (1x1 conv 2->C) -> spatial graph -> BN, PReLU, temporal conv k=3, BN -> temporal graph
 -> + residual (1x1 conv, BN) -> PReLU -> reshape -> TXP-CNN (3x3 convs, time as channels).
+
+The KAGT readings (``ModelConfig``; docs/decisions.md, "KAGT readings"): ``attn_act``
+("inner": a PReLU inside each attention graph conv, before the block's BN and PReLU;
+"block": none, the block's activation is the one sigma of the paper's equation),
+``attn_distance`` (the spatial attention's logits get ``-w_h * distance``, from
+``obs_pos [B, 8, N, 2]``), ``spatial_norm`` ("bn": the block's BN on the attention output;
+"residual": the BN on ``lift + attention``; "layer": a LayerNorm over the features of each
+node instead of that BN, no running statistics).
 """
 
 from __future__ import annotations
@@ -160,9 +168,12 @@ class TrajectoryModel(nn.Module):
 
     @nn.compact
     def __call__(self, obs_rel, mask, train: bool = False, return_graphs: bool = False,
-                 bn_weights=None):
+                 bn_weights=None, obs_pos=None):
+        """``obs_pos [B, T, N, 2]``: observed positions, needed by ``cfg.attn_distance``
+        (only their differences enter the model, so any common origin gives the same)."""
         c = self.cfg
         B, T, N, _ = obs_rel.shape
+        inner = c.attn_act == "inner"
         m4 = mask[:, None, :, None]
 
         def bn(name):
@@ -181,13 +192,23 @@ class TrajectoryModel(nn.Module):
         elif c.variant in ("s_graph", "st_graph"):
             xs = x.reshape(B * T, N, c.feat)
             ms = jnp.broadcast_to(mask[:, None, :], (B, T, N)).reshape(B * T, N)
-            xs, a = AttentionGraphConv(c.heads, c.d_k, name="spatial_attn")(xs, ms,
-                                                                            return_graphs)
-            x = xs.reshape(B, T, N, c.feat)
+            ps = None
+            if c.attn_distance:
+                if obs_pos is None:
+                    raise ValueError("model.attn_distance needs the observed positions: "
+                                     "call the model with obs_pos [B, T, N, 2]")
+                ps = obs_pos.reshape(B * T, N, 2)
+            xs, a = AttentionGraphConv(c.heads, c.d_k, inner, c.attn_distance,
+                                       name="spatial_attn")(xs, ms, return_graphs, ps)
+            xs = xs.reshape(B, T, N, c.feat)
+            x = x + xs if c.spatial_norm == "residual" else xs
             if return_graphs:
                 graphs["spatial"] = a.reshape(B, T, c.heads, N, N)
 
-        x = bn("tcn_bn1")(x, mask, train, bn_weights)
+        if c.spatial_norm == "layer" and c.variant in ("s_graph", "st_graph"):
+            x = nn.LayerNorm(epsilon=c.bn_eps, name="spatial_ln")(x) * m4
+        else:
+            x = bn("tcn_bn1")(x, mask, train, bn_weights)
         x = PReLU(name="tcn_prelu")(x)
         x = conv(c.feat, (3, 1), ((1, 1), (0, 0)), c.feat * 3, "tcn_conv")(x) * m4
         x = bn("tcn_bn2")(x, mask, train, bn_weights)
@@ -196,8 +217,8 @@ class TrajectoryModel(nn.Module):
         if c.variant in ("t_graph", "st_graph"):
             xt = x.transpose(0, 2, 1, 3).reshape(B * N, T, c.feat)
             mt = jnp.broadcast_to(mask[:, :, None], (B, N, T)).reshape(B * N, T)
-            xt, a = AttentionGraphConv(c.heads, c.d_k, name="temporal_attn")(xt, mt,
-                                                                             return_graphs)
+            xt, a = AttentionGraphConv(c.heads, c.d_k, inner, name="temporal_attn")(
+                xt, mt, return_graphs)
             x = xt.reshape(B, N, T, c.feat).transpose(0, 2, 1, 3)
             if return_graphs:
                 graphs["temporal"] = a.reshape(B, N, c.heads, T, T)
@@ -219,4 +240,4 @@ def gaussian_params(out):
 def init_variables(model: TrajectoryModel, key, n: int = 4, obs_len: int = 8):
     """Initialise ``{'params', 'batch_stats'}`` with a dummy ``[1, obs_len, n, 2]`` input."""
     x = jnp.zeros((1, obs_len, n, 2), jnp.float32)
-    return dict(model.init(key, x, jnp.ones((1, n), jnp.float32), train=False))
+    return dict(model.init(key, x, jnp.ones((1, n), jnp.float32), train=False, obs_pos=x))

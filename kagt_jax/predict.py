@@ -63,7 +63,7 @@ def _predict_fn(model_cfg: ModelConfig, samples: int, obs_len: int, pred_len: in
         # pos [B, obs_len, N, 2] -> displacements with rel[0] = 0, as the windows have.
         rel = jnp.concatenate([jnp.zeros_like(pos[:, :1]), pos[:, 1:] - pos[:, :-1]], axis=1)
         rel = rel * mask[:, None, :, None]
-        out = model.apply(variables, rel, mask, train=False)  # [B, T, N, 5]
+        out = model.apply(variables, rel, mask, train=False, obs_pos=pos)  # [B, T, N, 5]
         last = pos[:, -1]
         smp = sample_trajectories(key, out, last, samples, ids)  # [K, B, T, N, 2]
         mu, sigma, rho = gaussian_params(out)

@@ -170,6 +170,9 @@ def export_run(run_dir, out_root="results/runs", tag: str | None = None, samples
             shutil.copyfile(run.path / f, dest / f)
         save_variables_npz(dest / "best.npz", variables)
     result = test_result(cfg, variables, samples, seed, data_root)
+    from .health import run_health
+
+    result.update(run_health(cfg, variables, data_root, samples, seed))
     result.update(provenance())
     result["best"] = run.read_best()
     re = run.path / "best_recompute.npz"

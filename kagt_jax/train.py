@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from .augment import augment
 from .checkpoint import CheckpointError, RunDir
 from .config import Config
 from .data import Split, bucket_size, eval_plan, iid_plan, load_split, train_plan
@@ -136,17 +137,19 @@ def make_step(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
     obs_len = cfg.data.obs_len
 
     def step(state, data, idx, alpha, loss_root, n_pad):
-        _, rel, mask = gather(data, idx, n_pad)
+        pos, rel, mask = gather(data, idx, n_pad)
         key = jax.random.fold_in(loss_root, state["step"])
+        pos, rel = augment(key, pos, rel, cfg.train.augment_rotate, cfg.train.augment_speed)
 
         def loss_fn(params):
             out, upd = model.apply({"params": params, "batch_stats": state["batch_stats"]},
-                                   rel[:, :obs_len], mask, train=True, mutable=["batch_stats"])
+                                   rel[:, :obs_len], mask, train=True, mutable=["batch_stats"],
+                                   obs_pos=pos[:, :obs_len])
             if not mmd:
                 nll = nll_loss(out, rel[:, obs_len:], mask)
                 return nll, (upd["batch_stats"], nll, jnp.float32(jnp.nan))
             loss, (nll, mm) = total_loss(key, out, rel[:, obs_len:], mask, alpha,
-                                         cfg.train.mmd_max)
+                                         cfg.train.mmd_max, cfg.train.mmd_form)
             return loss, (upd["batch_stats"], nll, mm)
 
         (loss, (bs, nll, mm)), g = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
@@ -174,18 +177,20 @@ def make_micro(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
     obs_len = cfg.data.obs_len
 
     def chunk(acc, state, data, idx, ema_w, alpha, loss_root, ci, n_pad):
-        _, rel, mask = gather(data, idx, n_pad)
+        pos, rel, mask = gather(data, idx, n_pad)
         key = jax.random.fold_in(jax.random.fold_in(loss_root, state["step"]), ci)
+        pos, rel = augment(key, pos, rel, cfg.train.augment_rotate, cfg.train.augment_speed)
         real = jnp.sum((jnp.sum(mask, axis=-1) > 0).astype(jnp.float32))
 
         def loss_fn(params):
             out, upd = model.apply({"params": params, "batch_stats": state["batch_stats"]},
                                    rel[:, :obs_len], mask, train=True, mutable=["batch_stats"],
-                                   bn_weights=ema_w)
+                                   bn_weights=ema_w, obs_pos=pos[:, :obs_len])
             nll = jnp.sum(nll_per_window(out, rel[:, obs_len:], mask))
             if not mmd:
                 return nll, (upd["batch_stats"], nll, jnp.float32(jnp.nan))
-            mm = mmd_loss(key, out, rel[:, obs_len:], mask, cfg.train.mmd_max) * real
+            mm = mmd_loss(key, out, rel[:, obs_len:], mask, cfg.train.mmd_max,
+                          cfg.train.mmd_form) * real
             return nll + alpha * mm, (upd["batch_stats"], nll, mm)
 
         (loss, (bs, nll, mm)), g = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
@@ -217,9 +222,10 @@ def make_population_stats(cfg: Config):
     obs_len = cfg.data.obs_len
 
     def stats(variables, data, idx, weights, n_pad):
-        _, rel, mask = gather(data, idx, n_pad)
+        pos, rel, mask = gather(data, idx, n_pad)
         _, upd = model.apply(variables, rel[:, :obs_len], mask, train=True,
-                             mutable=["batch_stats"], bn_weights=weights)
+                             mutable=["batch_stats"], bn_weights=weights,
+                             obs_pos=pos[:, :obs_len])
         return upd["batch_stats"]
 
     return stats
@@ -231,8 +237,9 @@ def make_val(cfg: Config):
     obs_len = cfg.data.obs_len
 
     def val(variables, data, idx, n_pad):
-        _, rel, mask = gather(data, idx, n_pad)
-        out = model.apply(variables, rel[:, :obs_len], mask, train=False)
+        pos, rel, mask = gather(data, idx, n_pad)
+        out = model.apply(variables, rel[:, :obs_len], mask, train=False,
+                          obs_pos=pos[:, :obs_len])
         return jnp.sum(nll_per_window(out, rel[:, obs_len:], mask))
 
     return val
