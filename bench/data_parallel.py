@@ -12,11 +12,7 @@ still compile: a shape sent to a device for the first time compiles for that dev
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from kagt_jax.runtime import set_cpu_devices  # noqa: E402
 
@@ -27,7 +23,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from kagt_jax.config import Config  # noqa: E402
-from kagt_jax.train import (  # noqa: E402
+from kagt_jax.training.loop import (  # noqa: E402
     Compiled,
     init_state,
     load_data,

@@ -6,13 +6,13 @@
     python bench/epoch_profile.py --plan-only [--buckets 4,6,8,12,16] [--micro-nodes 128]
 
 For each variant, one ``iid`` epoch plan (epoch 1) is run three ways with the compiled
-programs ``kagt_jax.train.Compiled`` trains with, after a warm-up pass that compiles them:
+programs ``kagt_jax.training.loop.Compiled`` trains with, after a warm-up pass that compiles them:
 
 - ``blocked``: every micro-batch (``chunk``) and every update waits for its result, so each
   part's time is its own: the micro-batches summed per shape ``B x N``, the updates, and the
   validation pass. A KAGT variant is run twice, without and with the MMD term, so the MMD's
   share is the difference (the Base trains without it).
-- ``epoch``: ``kagt_jax.train.run_epoch`` as the trainer calls it (asynchronous dispatch),
+- ``epoch``: ``kagt_jax.training.loop.run_epoch`` as the trainer calls it (asynchronous dispatch),
   plus validation: the figure ``bench/train_speed.py`` reports.
 
 It also prints the plan's padding: the share of padded pedestrian slots that hold a real
@@ -29,28 +29,23 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import sys
 import time
 from collections import Counter
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from kagt_jax.config import Config  # noqa: E402
 from kagt_jax.runtime import available_cores  # noqa: E402
-from kagt_jax.train import (  # noqa: E402
+from kagt_jax.training.loop import (  # noqa: E402
     Compiled,
     epoch_plan,
     init_state,
     load_data,
-    make_optimizer,
     run_epoch,
     seed_keys,
-    steps_per_epoch,
-    to_device,
+    setup,
     validate,
 )
 
@@ -90,12 +85,10 @@ def blocked_pass(comp, state, dtrain, plan, alpha, root):
 
 
 def profile(cfg: Config, reps: int) -> dict:
-    train_s, val_s = load_data(cfg)
-    spe = steps_per_epoch(train_s, cfg)
-    tx = make_optimizer(cfg, spe)
+    su = setup(cfg)
+    train_s, val_s, spe, tx, dtrain, dval = su.train, su.val, su.steps, su.tx, su.dtrain, su.dval
     alpha = np.float32(cfg.train.alpha)
     root = seed_keys(cfg.train.seed)[1]
-    dtrain, dval = to_device(train_s, cfg.data.buckets), to_device(val_s, cfg.data.buckets)
     plan = epoch_plan(train_s, cfg, 1)
     out = {"windows": train_s.num_windows, "updates": len(plan),
            "padding": plan_padding(train_s, plan)}

@@ -23,14 +23,12 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
 import jax  # noqa: E402
 
 from kagt_jax.config import SCENES, ModelConfig  # noqa: E402
 from kagt_jax.data import load_split  # noqa: E402
-from kagt_jax.evaluate import evaluate_split, scene_summary  # noqa: E402
-from kagt_jax.weights import load_social_stgcnn  # noqa: E402
+from kagt_jax.evaluation.evaluate import evaluate_split, scene_summary  # noqa: E402
+from kagt_jax.model.weights import load_social_stgcnn  # noqa: E402
 
 
 def main():
@@ -70,7 +68,7 @@ def main():
     import jax.numpy as jnp
 
     from kagt_jax.data import eval_plan, make_batch
-    from kagt_jax.graph import base_adjacency
+    from kagt_jax.model.graph import base_adjacency
 
     adj = jax.jit(base_adjacency)
     for n_pad, bsz in ((8, 128), (64, 64)):

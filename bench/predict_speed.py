@@ -17,18 +17,15 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import sys
 import time
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from kagt_jax.config import ModelConfig  # noqa: E402
-from kagt_jax.model import TrajectoryModel, init_variables  # noqa: E402
-from kagt_jax.predict import Predictor  # noqa: E402
+from kagt_jax.evaluation.predict import Predictor  # noqa: E402
+from kagt_jax.model.network import TrajectoryModel, init_variables  # noqa: E402
 
 GOAL_MS = 5.0
 

@@ -16,20 +16,16 @@ step). ``--alpha A`` adds the MMD term of training with alpha > 0.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from kagt_jax import attention  # noqa: E402
 from kagt_jax.config import Config  # noqa: E402
-from kagt_jax.losses import mmd_loss, nll_per_window  # noqa: E402
-from kagt_jax.model import TrajectoryModel  # noqa: E402
-from kagt_jax.train import init_state  # noqa: E402
+from kagt_jax.model import attention  # noqa: E402
+from kagt_jax.model.losses import mmd_loss, nll_per_window  # noqa: E402
+from kagt_jax.model.network import TrajectoryModel  # noqa: E402
+from kagt_jax.training.loop import init_state  # noqa: E402
 
 
 def per_call_ms(f, *args, n: int = 50) -> float:
@@ -48,7 +44,7 @@ def main() -> None:
     p.add_argument("--alpha", type=float, default=0.0,
                    help="add alpha * MMD, as training with alpha > 0 does (default: NLL only)")
     p.add_argument("--small-group", type=int, default=None,
-                   help="kagt_jax.attention.SMALL_GROUP (default: the module's)")
+                   help="kagt_jax.model.attention.SMALL_GROUP (default: the module's)")
     a = p.parse_args()
     if a.small_group is not None:
         attention.SMALL_GROUP = a.small_group
@@ -67,7 +63,7 @@ def main() -> None:
                 out, upd = model.apply({"params": params, "batch_stats": stats}, rel[:, :8],
                                        mask, train=True, mutable=["batch_stats"])
                 loss = jnp.sum(nll_per_window(out, rel[:, 8:], mask))
-                if a.alpha:  # the training step's MMD term (kagt_jax.train.make_micro)
+                if a.alpha:  # the training step's MMD term (kagt_jax.training.loop.make_micro)
                     mmd = mmd_loss(jax.random.PRNGKey(1), out, rel[:, 8:], mask, cfg.train.mmd_max)
                     loss = loss + a.alpha * B * mmd
                 return loss, upd

@@ -20,11 +20,8 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import sys
 import time
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -33,18 +30,8 @@ import numpy as np  # noqa: E402
 from kagt_jax.config import Config  # noqa: E402
 from kagt_jax.data import train_plan  # noqa: E402
 from kagt_jax.runtime import available_cores  # noqa: E402
-from kagt_jax.sweep import stack_members  # noqa: E402
-from kagt_jax.train import (  # noqa: E402
-    Compiled,
-    init_state,
-    load_data,
-    make_optimizer,
-    run_epoch,
-    seed_keys,
-    steps_per_epoch,
-    to_device,
-    validate,
-)
+from kagt_jax.training.loop import init_state, run_epoch, seed_keys, setup, validate  # noqa: E402
+from kagt_jax.training.sweep import stack_members  # noqa: E402
 
 
 def flops_of_epoch(comp, state, dtrain, plan, alpha, root):
@@ -61,17 +48,15 @@ def flops_of_epoch(comp, state, dtrain, plan, alpha, root):
 
 def time_training(cfg, members=None, epochs=3):
     """Returns (train s/epoch, val s/epoch, windows, flops/epoch)."""
-    train_s, val_s = load_data(cfg)
-    spe = steps_per_epoch(train_s, cfg)
-    tx = make_optimizer(cfg, spe)
+    su = setup(cfg, members=bool(members))
+    train_s, val_s, spe, comp = su.train, su.val, su.steps, su.comp
+    dtrain, dval = su.dtrain, su.dval
     if members:
         state, alpha, root = stack_members(cfg, members, spe)
     else:
         state = init_state(cfg, spe)
         alpha = jnp.asarray(cfg.train.alpha, jnp.float32)
         root = seed_keys(cfg.train.seed)[1]
-    comp = Compiled(cfg, tx, members=bool(members))
-    dtrain, dval = to_device(train_s, cfg.data.buckets), to_device(val_s, cfg.data.buckets)
 
     def variables(st):
         return {"params": st["params"], "batch_stats": st["batch_stats"]}
@@ -101,7 +86,7 @@ def sweep_processes(cfg, members, epochs, workers, root):
     logged by its worker, start-up and compilation excluded) summed, over the workers."""
     import shutil
 
-    from kagt_jax.study import RunSpec, run_queue
+    from kagt_jax.training.queue import RunSpec, run_queue
 
     shutil.rmtree(root, ignore_errors=True)
     c = cfg.replace(train={"epochs": epochs + 1})

@@ -1,49 +1,9 @@
 #!/usr/bin/env python
-"""Write docs/RESULTS.md (and its figures) from the committed results; no training.
+"""``python bin/report.py ...``: the command ``kagt-report`` (``kagt_jax.commands.report``)."""
 
-    python bin/report.py [--results results] [--out docs/RESULTS.md] [--no-figures]
-    python bin/report.py --check      # exit 1 when docs/RESULTS.md is not the fresh render
-
-The markdown is a pure function of ``results/runs/*`` and ``results/baselines/*.json``
-(``kagt_jax.report``): the same results give the same bytes.
-"""
-
-from __future__ import annotations
-
-import argparse
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--results", default="results")
-    p.add_argument("--out", default="docs/RESULTS.md")
-    p.add_argument("--no-figures", action="store_true", help="skip the PNGs (no matplotlib)")
-    p.add_argument("--check", action="store_true",
-                   help="compare --out with a fresh render instead of writing it")
-    a = p.parse_args(argv)
-    from kagt_jax.report import figures, load, render
-
-    data = load(a.results)
-    text = render(data)
-    out = Path(a.out)
-    if a.check:
-        same = out.is_file() and out.read_text() == text
-        print(f"{out}: {'up to date' if same else 'differs from the render of ' + a.results}")
-        return 0 if same else 1
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
-    print(f"wrote {out}")
-    if not a.no_figures:
-        for f in figures(data, out.parent / "figures"):
-            print(f"wrote {f}")
-    return 0
-
+from kagt_jax.commands.report import cli
 
 if __name__ == "__main__":
-    from kagt_jax.cli import run_cli
-
-    sys.exit(run_cli(main))
+    sys.exit(cli())

@@ -18,6 +18,10 @@ import sys
 import zipfile
 from collections.abc import Callable
 
+from kagt_jax.data import DataError
+from kagt_jax.model.weights import WeightsError
+from kagt_jax.training.loop import TrainingDiverged
+
 USER_ERRORS: tuple[type[BaseException], ...] = (
     ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError,
     PermissionError, zipfile.BadZipFile, json.JSONDecodeError, UnicodeError, EOFError,
@@ -32,20 +36,12 @@ def _first_line(e: BaseException) -> str:
 
 def describe(e: BaseException) -> tuple[str, int]:
     """``(message, exit code)`` for an exception escaping a CLI."""
-    from .data import DataError
-    from .train import TrainingDiverged
-
     if isinstance(e, TrainingDiverged):
         return str(e), 3
     if isinstance(e, DataError):
         return str(e), 2
-    try:
-        from .weights import WeightsError
-
-        if isinstance(e, WeightsError):
-            return str(e), 2
-    except ImportError:  # pragma: no cover
-        pass
+    if isinstance(e, WeightsError):
+        return str(e), 2
     if isinstance(e, zipfile.BadZipFile):
         return f"not a readable .npz/zip file: {_first_line(e)}", 2
     if isinstance(e, MemoryError):

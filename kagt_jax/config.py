@@ -16,9 +16,10 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from kagt_jax.variants import VARIANTS  # noqa: F401  (re-exported)
+
 SCENES = ("eth", "hotel", "univ", "zara1", "zara2")  # ETH/UCY, the standard data root
 SCENE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")  # any scene folder under a data root
-VARIANTS = ("base", "s_graph", "t_graph", "st_graph")
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -32,8 +33,8 @@ class DataConfig:
     min_peds: int = 2
     # Pedestrian-count buckets: a window with N pedestrians is padded to the smallest bucket >= N.
     buckets: tuple[int, ...] = (4, 8, 12, 16, 24, 32, 48, 64)
-    # Test-time buckets (kagt_jax.evaluate): fewer shapes, less compilation; the numbers do
-    # not depend on them (the samples are drawn per pedestrian).
+    # Test-time buckets (kagt_jax.evaluation.evaluate): fewer shapes, less compilation; the
+    # numbers do not depend on them (the samples are drawn per pedestrian).
     eval_buckets: tuple[int, ...] = (8, 16, 32, 64)
     cache_dir: str | None = None  # None: $KAGT_CACHE_DIR, else ~/.cache/kagt-jax
 
@@ -250,7 +251,8 @@ def validate(cfg: Config) -> None:
                          f"'.'; the ETH/UCY scenes: {', '.join(SCENES)})")
     m, t = cfg.model, cfg.train
     if m.variant not in VARIANTS:
-        raise ValueError(f"unknown model variant {m.variant!r}; expected one of {VARIANTS}")
+        raise ValueError(f"unknown model variant {m.variant!r}; expected one of "
+                         f"{tuple(VARIANTS)}")
     if m.reshape not in ("reference", "transpose"):
         raise ValueError(f"model.reshape must be 'reference' or 'transpose', got {m.reshape!r}")
     if m.bn_stats not in ("window", "batch"):

@@ -5,7 +5,7 @@ Two things are decided here, once per process:
 - **CPU devices.** XLA sees one CPU device per process unless
   ``XLA_FLAGS=--xla_force_host_platform_device_count=K`` is set before the backend starts.
   ``configure(devices=K)`` sets it (keeping any other XLA flags), so one ``iid`` training run
-  can split its micro-batches over the cores (``kagt_jax.train.train_devices``). The default
+  can split its micro-batches over the cores (``kagt_jax.training.loop.train_devices``). The default
   ``devices=None`` leaves the flag alone (one device, or what the user set).
 - **The persistent compilation cache.** Compiled programs are stored on disk and reused by
   later processes (a warm ``bin/eval.py`` skips its compilation). Location:

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
 
 TRAIN = [sys.executable, str(REPO / "bin" / "train.py")]
 EVAL = [sys.executable, str(REPO / "bin" / "eval.py")]
@@ -182,7 +181,7 @@ def cases(tmp: Path) -> list[Case]:
 
 
 def _weights(d: Path, truncate: bool) -> None:
-    from kagt_jax.weights import default_weights_dir
+    from kagt_jax.model.weights import default_weights_dir
 
     d.mkdir(parents=True, exist_ok=True)
     src = default_weights_dir() / "social_stgcnn_eth.npz"
@@ -194,7 +193,7 @@ def lock_case(tmp: Path) -> tuple[str, int, str, str]:
     """A second trainer on a folder whose lock another live process holds."""
     wd = tmp / "locked"
     holder = subprocess.Popen([sys.executable, "-c",
-                               "import time; from kagt_jax.checkpoint import RunDir; "
+                               "import time; from kagt_jax.training.rundir import RunDir; "
                                f"r = RunDir({str(wd)!r}); r.lock(); print('ok', flush=True); "
                                "time.sleep(300)"], stdout=subprocess.PIPE, text=True, cwd=REPO)
     holder.stdout.readline()

@@ -21,11 +21,9 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
 import numpy as np  # noqa: E402
 
-from kagt_jax.parity import reference_curves, tail_stats  # noqa: E402
+from kagt_jax.study.parity import reference_curves, tail_stats  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -50,8 +48,8 @@ def table(folders) -> None:
 
 
 def bn_scales(runs) -> None:
-    from kagt_jax.checkpoint import load_run_variables
-    from kagt_jax.weights import load_social_stgcnn
+    from kagt_jax.model.weights import load_social_stgcnn
+    from kagt_jax.training.rundir import load_run_variables
 
     layers = ("tcn_bn1", "tcn_bn2", "res_bn")
     srcs = [(f"released {s}", load_social_stgcnn(s)) for s in ("eth", "hotel", "univ",
@@ -68,12 +66,12 @@ def bn_modes(scene: str, runs) -> None:
     import jax
     import jax.numpy as jnp
 
-    from kagt_jax.checkpoint import load_run_variables
     from kagt_jax.config import ModelConfig
     from kagt_jax.data import eval_plan, load_split, make_batch
-    from kagt_jax.losses import nll_per_window
-    from kagt_jax.model import TrajectoryModel
-    from kagt_jax.weights import load_social_stgcnn
+    from kagt_jax.model.losses import nll_per_window
+    from kagt_jax.model.network import TrajectoryModel
+    from kagt_jax.model.weights import load_social_stgcnn
+    from kagt_jax.training.rundir import load_run_variables
 
     val, tr = load_split(scene, "val"), load_split(scene, "train")
 
@@ -124,29 +122,16 @@ def from_released(scene: str, epochs: int = 12, lr: float = 0.002) -> None:
     import jax.numpy as jnp
 
     from kagt_jax.config import Config
-    from kagt_jax.train import (
-        Compiled,
-        init_state,
-        load_data,
-        make_optimizer,
-        run_epoch,
-        seed_keys,
-        steps_per_epoch,
-        to_device,
-        validate,
-    )
-    from kagt_jax.weights import load_social_stgcnn
+    from kagt_jax.model.weights import load_social_stgcnn
+    from kagt_jax.training.loop import init_state, run_epoch, seed_keys, setup, validate
 
     cfg = Config(scene=scene).replace(model={"variant": "base"},
                                       train={"alpha": 0.0, "batching": "mixed", "lr": lr})
-    tr, va = load_data(cfg)
-    spe = steps_per_epoch(tr, cfg)
-    tx = make_optimizer(cfg, spe)
+    su = setup(cfg)
+    tr, va, spe, tx, comp, dtr, dva = su.train, su.val, su.steps, su.tx, su.comp, su.dtrain, su.dval
     st = init_state(cfg, spe)
     v = jax.tree_util.tree_map(jnp.asarray, load_social_stgcnn(scene))
     st.update(params=v["params"], batch_stats=v["batch_stats"], opt_state=tx.init(v["params"]))
-    comp = Compiled(cfg, tx)
-    dtr, dva = to_device(tr, cfg.data.buckets), to_device(va, cfg.data.buckets)
 
     def val(s):
         return float(validate(comp, {"params": s["params"], "batch_stats": s["batch_stats"]},

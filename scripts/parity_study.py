@@ -20,8 +20,6 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
 from kagt_jax.config import SCENES  # noqa: E402
 
 
@@ -45,7 +43,8 @@ def main(argv=None) -> int:
     from kagt_jax.runtime import configure
 
     configure()
-    from kagt_jax.study import RunSpec, run_queue, status
+    from kagt_jax.study.results import export_run
+    from kagt_jax.training.queue import RunSpec, run_queue, status
 
     scenes = list(SCENES) if a.scenes == "all" else a.scenes.split(",")
     seeds = [int(s) for s in a.seeds.split(",")]
@@ -55,7 +54,6 @@ def main(argv=None) -> int:
             print(f"{k:<40} {v}")
         return 0
     if a.what == "export":  # (re)write results/runs/<name> from finished run folders
-        from kagt_jax.results import export_run
 
         for s in specs:
             wd = Path(a.runs_root) / s.name
@@ -64,19 +62,19 @@ def main(argv=None) -> int:
                 print(export_run(wd, a.results, s.tag), flush=True)
         return 0
     if a.what == "reevaluate":
-        from kagt_jax.results import reevaluate
+        from kagt_jax.study.results import reevaluate
 
         for f in sorted(Path(a.results).iterdir()):
             if (f / "best.npz").is_file():
                 print(reevaluate(f), flush=True)
         return 0
     if a.what == "train":
-        st = run_queue(specs, a.runs_root, a.results, a.workers, log=lambda m: print(m,
-                                                                                  flush=True))
+        st = run_queue(specs, a.runs_root, a.results, a.workers, log=lambda m: print(m, flush=True),
+                       export=export_run)
         for k, v in st.items():
             print(f"{k:<40} {v}")
         return 0 if all(v == "done" for v in st.values()) else 1
-    from kagt_jax.parity import parity_report
+    from kagt_jax.study.parity import parity_report
 
     text = parity_report(specs, a.results, a.figures)
     if a.out:

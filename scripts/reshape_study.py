@@ -10,14 +10,11 @@ written to runs/reshape-<reshape>-<scene>-s<seed>; an existing run is reused.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from kagt_jax.checkpoint import RunDir  # noqa: E402
 from kagt_jax.config import Config  # noqa: E402
-from kagt_jax.train import train  # noqa: E402
+from kagt_jax.training.loop import train  # noqa: E402
+from kagt_jax.training.rundir import RunDir  # noqa: E402
 
 
 def main():

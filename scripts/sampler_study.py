@@ -5,7 +5,7 @@
 
 For the released Social-STGCNN weights (each scene's held-out model), the per-agent
 best-of-K ADE/FDE averaged over the five *validation* splits for mc, qmc and coherent at each
-coherence. The default of ``kagt_jax.results.OTHER_SAMPLERS`` is the coherence with the
+coherence. The default of ``kagt_jax.study.results.OTHER_SAMPLERS`` is the coherence with the
 lowest validation ADE. Test splits are never read.
 """
 
@@ -13,9 +13,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
 def main() -> int:
@@ -28,8 +25,8 @@ def main() -> int:
 
     configure()
     from kagt_jax.config import SCENES
-    from kagt_jax.evaluate import evaluate
-    from kagt_jax.weights import released_source
+    from kagt_jax.evaluation.evaluate import evaluate
+    from kagt_jax.model.weights import released_source
 
     _, src = released_source("social-stgcnn")
     rows = [("mc", {}), ("qmc", {})]

@@ -7,10 +7,10 @@ import pytest
 
 from kagt_jax.config import SCENES, ModelConfig
 from kagt_jax.data import load_split, make_batch
-from kagt_jax.evaluate import evaluate_split, scene_summary
-from kagt_jax.graph import base_adjacency
-from kagt_jax.model import TrajectoryModel
-from kagt_jax.weights import WeightsError, import_social_stgcnn, load_social_stgcnn
+from kagt_jax.evaluation.evaluate import evaluate_split, scene_summary
+from kagt_jax.model.graph import base_adjacency
+from kagt_jax.model.network import TrajectoryModel
+from kagt_jax.model.weights import WeightsError, import_social_stgcnn, load_social_stgcnn
 
 BASE = ModelConfig(variant="base", reshape="reference")
 
@@ -92,7 +92,7 @@ def test_golden_best_of_20_hotel_fixed_seed():
 
 def test_importer_names_missing_and_misshapen_keys():
     with np.load(
-        __import__("kagt_jax.weights", fromlist=["x"]).default_weights_dir()
+        __import__("kagt_jax.model.weights", fromlist=["x"]).default_weights_dir()
         / "social_stgcnn_eth.npz"
     ) as z:
         arrays = {k: z[k] for k in z.files}
@@ -106,5 +106,9 @@ def test_importer_names_missing_and_misshapen_keys():
     wrong["st_gcns.0.tcn.2.weight"] = np.zeros((5, 5, 3, 3), np.float32)
     with pytest.raises(WeightsError, match=r"'st_gcns\.0\.tcn\.2\.weight' has shape"):
         import_social_stgcnn(wrong, "x.npz")
+    strings = dict(arrays)  # issue 20: a wrong dtype names the key, no internal error
+    strings["tpcnns.2.bias"] = np.array([str(i) for i in range(12)])
+    with pytest.raises(WeightsError, match=r"'tpcnns\.2\.bias' holds <U\d+ values"):
+        import_social_stgcnn(strings, "x.npz")
     with pytest.raises(WeightsError, match="not found"):
         load_social_stgcnn("eth", "/nonexistent/dir")

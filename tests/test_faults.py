@@ -10,10 +10,10 @@ import jax
 import numpy as np
 import pytest
 
-from kagt_jax.checkpoint import CheckpointError, RunDir, RunLocked
 from kagt_jax.config import Config, config_from_dict, validate
 from kagt_jax.data import DataError, parse_trajectory_text, read_trajectory_file
-from kagt_jax.train import _Fault, train
+from kagt_jax.training.loop import _Fault, train
+from kagt_jax.training.rundir import CheckpointError, RunDir, RunLocked
 
 REPO = Path(__file__).resolve().parent.parent
 SMALL = Config(scene="eth").replace(
@@ -79,7 +79,7 @@ def test_damaged_checkpoint_is_refused_by_name_and_the_other_is_offered(tmp_path
     fb = sorted(p for p in (wd / "ckpt" / "best").rglob("*") if p.is_file()
                 and p.stat().st_size > 64)[-1]
     fb.write_bytes(fb.read_bytes()[:-3] + b"xyz")
-    from kagt_jax.checkpoint import load_run_variables
+    from kagt_jax.training.rundir import load_run_variables
 
     with pytest.raises(CheckpointError, match="ckpt/best/.* is damaged"):
         load_run_variables(wd)
@@ -117,7 +117,7 @@ def test_one_trainer_per_folder(tmp_path):
     try:
         with pytest.raises(RunLocked, match=r"pid \d+"):
             train(SMALL, tmp_path / "run", progress=False)
-        code = ("import sys; from kagt_jax.checkpoint import RunDir, RunLocked\n"
+        code = ("import sys; from kagt_jax.training.rundir import RunDir, RunLocked\n"
                 f"r = RunDir({str(tmp_path / 'run')!r})\n"
                 "try:\n    r.lock()\nexcept RunLocked as e:\n    print(e); sys.exit(7)\n")
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -127,7 +127,7 @@ def test_one_trainer_per_folder(tmp_path):
         run.unlock()
     # A holder that dies (even by kill -9) leaves no stale lock.
     p = subprocess.Popen([sys.executable, "-c",
-                          "import time; from kagt_jax.checkpoint import RunDir; "
+                          "import time; from kagt_jax.training.rundir import RunDir; "
                           f"r = RunDir({str(tmp_path / 'run2')!r}); r.lock(); print('locked', "
                           "flush=True); time.sleep(60)"], stdout=subprocess.PIPE, text=True,
                          cwd=REPO)

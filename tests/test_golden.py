@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from kagt_jax.config import Config
-from kagt_jax.train import train
+from kagt_jax.training.loop import train
 
 GOLDEN = Path(__file__).resolve().parent / "golden" / "training_losses.json"
 KEYS = ("train_loss", "train_nll", "train_mmd", "val_loss")

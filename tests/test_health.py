@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from kagt_jax.checkpoint import load_run_variables
 from kagt_jax.data import load_split
-from kagt_jax.evaluate import evaluate_split, scene_key
-from kagt_jax.health import GAIN_WARN, bn_health, scale_split, stress_test
+from kagt_jax.evaluation.evaluate import evaluate_split, scene_key
+from kagt_jax.evaluation.health import GAIN_WARN, bn_health, scale_split, stress_test
+from kagt_jax.training.rundir import load_run_variables
 
 REPO = Path(__file__).resolve().parent.parent
 RUNS = REPO / "results" / "runs"

@@ -8,15 +8,8 @@ import pytest
 
 from kagt_jax.config import Config, ModelConfig
 from kagt_jax.data import iid_plan, load_split, make_batch, train_plan
-from kagt_jax.model import TrajectoryModel, init_variables
-from kagt_jax.train import (
-    Compiled,
-    RunDir,
-    init_state,
-    make_optimizer,
-    to_device,
-    train,
-)
+from kagt_jax.model.network import TrajectoryModel, init_variables
+from kagt_jax.training.loop import Compiled, RunDir, init_state, make_optimizer, to_device, train
 
 BUCKETS = (4, 8, 12, 16, 24, 32, 48, 64)
 
@@ -135,7 +128,7 @@ def test_bn_eval_recompute_validates_with_the_recomputed_stats(tmp_path):
     r = train(cfg, tmp_path / "r", progress=False)
     # The saved statistics are the average over the fixed windows, not a running average:
     # validating with them again gives the logged validation NLL.
-    from kagt_jax.train import bn_eval_plan, load_data, validate
+    from kagt_jax.training.loop import bn_eval_plan, load_data, validate
 
     tr, va = load_data(cfg)
     comp = Compiled(cfg, make_optimizer(cfg, 10))
@@ -152,7 +145,7 @@ def test_bn_eval_recompute_validates_with_the_recomputed_stats(tmp_path):
 def test_data_parallel_iid_step_equals_one_device(hotel):
     """Micro-batches dealt to two CPU devices (conftest exposes two) give the one-device
     update up to float32 rounding, BatchNorm statistics included."""
-    from kagt_jax.train import replicate
+    from kagt_jax.training.loop import replicate
 
     devs = jax.local_devices()
     if len(devs) < 2:

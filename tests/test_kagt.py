@@ -5,11 +5,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from kagt_jax.attention import attention_adjacency
 from kagt_jax.config import ModelConfig
 from kagt_jax.data import load_split, make_batch
-from kagt_jax.losses import gaussian_nll, mmd2, mmd_loss, multiscale_kernel, nll_loss
-from kagt_jax.model import MaskedBatchNorm, TrajectoryModel, init_variables
+from kagt_jax.model.attention import attention_adjacency
+from kagt_jax.model.losses import gaussian_nll, mmd2, mmd_loss, multiscale_kernel, nll_loss
+from kagt_jax.model.network import MaskedBatchNorm, TrajectoryModel, init_variables
 
 VARIANTS = ["base", "s_graph", "t_graph", "st_graph"]
 
@@ -200,7 +200,7 @@ def test_window_batchnorm_running_stats_equal_sequential_updates():
 def test_fast_aggregation_equals_explicit_adjacency(M):
     """Both routes of ``attention_aggregate`` (small groups, M <= 8; batched) against the
     explicit adjacency, and their gradients against each other."""
-    from kagt_jax.attention import _aggregate_batched, _aggregate_small, attention_aggregate
+    from kagt_jax.model.attention import _aggregate_batched, _aggregate_small, attention_aggregate
 
     rng = np.random.default_rng(5)
     G, H, d, C = 4, 3, 5, 6

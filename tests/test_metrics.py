@@ -1,8 +1,8 @@
 import jax.numpy as jnp
 import numpy as np
 
-from kagt_jax.baselines import constant_velocity, linear
-from kagt_jax.metrics import cross_scene_variance, pedestrian_errors, summarize, var_all
+from kagt_jax.evaluation.baselines import constant_velocity, linear
+from kagt_jax.evaluation.metrics import cross_scene_variance, pedestrian_errors, summarize, var_all
 
 
 def _hand_case():
@@ -79,8 +79,8 @@ def test_evaluation_does_not_depend_on_batching():
 
     from kagt_jax.config import DataConfig, ModelConfig
     from kagt_jax.data import load_split
-    from kagt_jax.evaluate import evaluate_split, scene_summary
-    from kagt_jax.weights import load_social_stgcnn
+    from kagt_jax.evaluation.evaluate import evaluate_split, scene_summary
+    from kagt_jax.model.weights import load_social_stgcnn
 
     split = load_split("zara1", "test")
     split = split.subset(np.arange(0, split.num_windows, 3))

@@ -3,7 +3,6 @@
 import importlib
 import json
 import shutil
-import sys
 from pathlib import Path
 
 import jax
@@ -18,18 +17,17 @@ from kagt_jax.data import (
     resolve_scenes,
     scene_names,
 )
-from kagt_jax.data_report import format_report, report_files, summary_line
-from kagt_jax.evaluate import evaluate_split
-from kagt_jax.predict import Predictor, scene_moment
-from kagt_jax.readers import parse_trajectory_text
-from kagt_jax.windows import window_file
+from kagt_jax.data.readers import parse_trajectory_text
+from kagt_jax.data.report import format_report, report_files, summary_line
+from kagt_jax.data.windows import window_file
+from kagt_jax.evaluation.evaluate import evaluate_split
+from kagt_jax.evaluation.predict import Predictor, scene_moment
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO / "bin"))
 
 
 def _cli(name):
-    return importlib.import_module(name)  # bin/<name>.py
+    return importlib.import_module(f"kagt_jax.commands.{name}")  # bin/<name>.py's command
 
 
 @pytest.fixture(scope="module")

@@ -22,10 +22,10 @@ import numpy as np
 import pytest
 
 from kagt_jax.config import Config
-from kagt_jax.losses import nll_per_window
-from kagt_jax.model import TrajectoryModel
-from kagt_jax.train import DeviceSplit, make_optimizer, make_step
-from kagt_jax.weights import default_weights_dir, import_social_stgcnn
+from kagt_jax.model.losses import nll_per_window
+from kagt_jax.model.network import TrajectoryModel
+from kagt_jax.model.weights import default_weights_dir, import_social_stgcnn
+from kagt_jax.training.loop import DeviceSplit, make_optimizer, make_step
 
 FIXTURE = default_weights_dir() / "reference_train_steps.npz"
 SOFT = "['tcn_bn1']['bias']"

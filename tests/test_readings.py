@@ -7,12 +7,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from kagt_jax.attention import attention_scores, distance_bias
-from kagt_jax.augment import augment
 from kagt_jax.config import Config, ModelConfig, config_from_dict
 from kagt_jax.data import load_split, make_batch
-from kagt_jax.losses import mmd_loss
-from kagt_jax.model import TrajectoryModel
+from kagt_jax.model.attention import attention_scores, distance_bias
+from kagt_jax.model.losses import mmd_loss
+from kagt_jax.model.network import TrajectoryModel
+from kagt_jax.training.augment import augment
 
 READINGS = {
     "block": ModelConfig(attn_act="block"),
@@ -86,6 +86,14 @@ def test_readings_change_the_model_and_name_their_parameters(windows):
     assert "prelu" not in p_block["spatial_attn"] and "prelu" not in p_block["temporal_attn"]
     p_ln = _init(READINGS["layer"])[1]
     assert "spatial_ln" in p_ln["params"] and "tcn_bn1" not in p_ln["batch_stats"]
+
+
+def test_model_checks_its_input_shapes():
+    model, v = _init(ModelConfig())
+    with pytest.raises(AssertionError):
+        model.apply(v, jnp.zeros((1, 8, 4, 3)), jnp.ones((1, 4)))
+    with pytest.raises(AssertionError):
+        model.apply(v, jnp.zeros((1, 8, 4, 2)), jnp.ones((1, 5)))
 
 
 def test_distance_model_needs_positions():

@@ -1,16 +1,14 @@
 """docs/RESULTS.md: the rendering of a small fixture of results, and the committed file."""
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
 from kagt_jax.config import SCENES
-from kagt_jax.report import claims, load, render
+from kagt_jax.study.report import claims, load, render
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO / "bin"))
 
 
 def _run(root, scene, variant, alpha, seed, ade, fde):
@@ -71,7 +69,7 @@ def test_cells_are_mean_sd_over_seeds_and_the_claims_follow(fixture):
 
 
 def test_bin_report_writes_and_checks(fixture, tmp_path):
-    import report as report_cli  # bin/report.py
+    from kagt_jax.commands import report as report_cli  # bin/report.py
 
     out = tmp_path / "R.md"
     args = ["--results", str(fixture), "--out", str(out), "--no-figures"]

@@ -7,13 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kagt_jax.checkpoint import load_run_variables
 from kagt_jax.config import Config
-from kagt_jax.results import export_run, flatten_variables, load_variables_npz
-from kagt_jax.train import train
+from kagt_jax.study.results import export_run
+from kagt_jax.training.loop import train
+from kagt_jax.training.rundir import load_run_variables
+from kagt_jax.training.variables import flatten_variables, load_variables_npz
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO / "bin"))
 
 SMALL = Config(scene="eth").replace(
     model={"variant": "base"},
@@ -54,7 +54,7 @@ def test_folder_loads_the_same_variables(exported):
 
 
 def test_eval_of_folder_reproduces_result_json(exported, tmp_path):
-    import eval as eval_cli  # bin/eval.py
+    from kagt_jax.commands import eval as eval_cli  # bin/eval.py
 
     _, dest = exported
     out = tmp_path / "e.json"
@@ -91,8 +91,8 @@ def test_mismatched_npz_is_a_clear_error(exported, tmp_path):
 
 
 def test_parity_report_renders_a_row_per_scene_and_a_png(tmp_path):
-    from kagt_jax.parity import parity_report
-    from kagt_jax.study import RunSpec
+    from kagt_jax.study.parity import parity_report
+    from kagt_jax.training.queue import RunSpec
 
     rng = np.random.default_rng(0)
     specs, minima = [], []
@@ -127,18 +127,44 @@ def test_export_of_an_also_recompute_run_has_both_results(tmp_path):
     assert r["recompute"]["best"]["epoch"] == 0  # one epoch: the only candidate
 
 
-def test_provenance_names_the_commit_this_process_loaded(monkeypatch):
-    """``provenance()`` reports the checkout as it was when the package was imported: an
-    export hours later (the checkout moved on, or git is gone) still names the code that ran."""
+def test_provenance_names_the_commit_of_its_first_call(monkeypatch):
+    """The commit is asked of git once (a queue asks when it starts): an export hours later
+    (the checkout moved on, or git is gone) still names the code that ran."""
     import subprocess
 
-    from kagt_jax import results
+    from kagt_jax import provenance as prov
+
+    first = prov.loaded_commit()
 
     def no_git(*a, **k):
-        raise AssertionError("provenance() must not ask git at call time")
+        raise AssertionError("provenance() must not ask git after the first call")
 
     monkeypatch.setattr(subprocess, "run", no_git)
-    monkeypatch.setattr(results.subprocess, "run", no_git)
-    assert results.provenance()["commit"] == (results.LOADED_COMMIT or "unknown")
-    monkeypatch.setattr(results, "LOADED_COMMIT", "abc1234")
-    assert results.provenance()["commit"] == "abc1234"
+    monkeypatch.setattr(prov.subprocess, "run", no_git)
+    assert prov.provenance()["commit"] == (first or "unknown")
+    monkeypatch.setattr(prov, "_COMMIT", "abc1234")
+    assert prov.provenance()["commit"] == "abc1234"
+
+
+def test_no_git_at_import_and_unknown_outside_a_checkout(tmp_path):
+    """Importing the package runs no subprocess; outside a git checkout the commit is
+    "unknown" and nothing of git's reaches the terminal."""
+    import shutil
+    import subprocess
+
+    shutil.copytree(REPO / "kagt_jax", tmp_path / "kagt_jax",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    code = ("import subprocess\n"
+            "def boom(*a, **k): raise SystemExit('subprocess at import')\n"
+            "subprocess.run = boom\n"
+            "import kagt_jax.study.results, kagt_jax.study.report, kagt_jax.training\n"
+            "import importlib, kagt_jax.provenance as p\n"
+            "importlib.reload(subprocess)\n"
+            "p.subprocess = subprocess\n"
+            "print(p.provenance()['commit'])\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                       text=True, env={**__import__("os").environ, "PYTHONPATH": str(tmp_path),
+                                       "GIT_CEILING_DIRECTORIES": str(tmp_path.parent)})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "unknown"
+    assert "usage" not in r.stderr.lower() and "git" not in r.stderr.lower()

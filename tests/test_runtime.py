@@ -10,7 +10,7 @@ import pytest
 
 from kagt_jax import runtime
 from kagt_jax.config import Config
-from kagt_jax.study import RunSpec, run_queue, status, status_table
+from kagt_jax.training.queue import RunSpec, run_queue, status, status_table
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -123,7 +123,7 @@ def test_queue_files_stay_out_of_the_run_glob(tmp_path):
 
 
 def test_study_order_and_config_filter():
-    from kagt_jax.paper import study_specs
+    from kagt_jax.study.paper import study_specs
 
     names = [s.name for s in study_specs((1, 3, 4), (0, 1), ("eth", "hotel"))]
     assert len(names) == len(set(names)) == 7 * 2 * 2
@@ -139,11 +139,8 @@ def test_study_order_and_config_filter():
 
 
 def test_study_cli_lists_a_filtered_part(capsys):
-    import importlib.util
+    from kagt_jax.commands import study as cli
 
-    spec = importlib.util.spec_from_file_location("study_cli", REPO / "bin" / "study.py")
-    cli = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(cli)
     assert cli.main(["--tables", "3", "--configs", "st_graph-a0", "--scenes", "eth",
                      "--seeds", "1,2", "--list"]) == 0
     assert capsys.readouterr().out.split() == ["1", "eth-st_graph-a0-s1", "2",

@@ -7,11 +7,11 @@ import pytest
 
 from kagt_jax.config import ModelConfig
 from kagt_jax.data import load_split, make_batch
-from kagt_jax.evaluate import evaluate_split
-from kagt_jax.losses import nll_per_window
-from kagt_jax.model import TrajectoryModel
-from kagt_jax.sampling import ar1_matrix, pedestrian_noise, sampler_noise, sobol_base
-from kagt_jax.weights import load_social_stgcnn
+from kagt_jax.evaluation.evaluate import evaluate_split
+from kagt_jax.model.losses import nll_per_window
+from kagt_jax.model.network import TrajectoryModel
+from kagt_jax.model.sampling import ar1_matrix, pedestrian_noise, sampler_noise, sobol_base
+from kagt_jax.model.weights import load_social_stgcnn
 
 KEY = jax.random.PRNGKey(5)
 IDS = jnp.arange(64, dtype=jnp.int32)
@@ -77,7 +77,7 @@ def test_test_nll_equals_the_training_loss_on_the_same_windows(hotel):
 
 
 def test_sampled_cv_with_no_spread_is_cv_and_is_batching_invariant(hotel):
-    from kagt_jax.evaluate import SampledCV
+    from kagt_jax.evaluation.evaluate import SampledCV
 
     split = hotel[2]
     zero = evaluate_split(SampledCV((0.0, 0.0)), split, 5, KEY)
@@ -90,7 +90,7 @@ def test_sampled_cv_with_no_spread_is_cv_and_is_batching_invariant(hotel):
 
 
 def test_sampled_cv_spreads_are_chosen_on_the_split_given(hotel):
-    from kagt_jax.evaluate import tune_sampled_cv
+    from kagt_jax.evaluation.evaluate import tune_sampled_cv
 
     val = load_split("hotel", "val")
     t = tune_sampled_cv(val, samples=5, headings=(0.0, 0.3), speeds=(0.0, 0.3))

@@ -5,14 +5,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import chex
 import jax
 import numpy as np
 import pytest
 
-from kagt_jax.checkpoint import RunDir, load_run_variables
 from kagt_jax.config import Config, load_config
-from kagt_jax.sweep import train_sweep, write_runs
-from kagt_jax.train import TrainingDiverged, train
+from kagt_jax.training.loop import TrainingDiverged, train
+from kagt_jax.training.rundir import RunDir, load_run_variables
+from kagt_jax.training.sweep import train_sweep, write_runs
 
 REPO = Path(__file__).resolve().parent.parent
 # Few windows and two buckets keep compilation (the main cost here) small.
@@ -32,8 +33,7 @@ def test_resume_equals_uninterrupted(tmp_path):
     with pytest.raises(FileExistsError, match="--resume"):
         train(SMALL, tmp_path / "b", progress=False)
     b = train(SMALL, tmp_path / "b", resume=True, progress=False)
-    for x, y in zip(_leaves(a["state"]), _leaves(b["state"]), strict=True):
-        np.testing.assert_array_equal(x, y)
+    chex.assert_trees_all_equal(a["state"], b["state"])
     ha = [{k: v for k, v in h.items() if k not in ("windows_per_s", "epoch_s")}
           for h in a["history"]]
     hb = [{k: v for k, v in h.items() if k not in ("windows_per_s", "epoch_s")}
@@ -62,7 +62,7 @@ def test_sweep_member_equals_solo_run(tmp_path):
 def test_process_sweep_members_equal_solo_runs_and_resume(tmp_path):
     """bin/sweep.py's machinery: members run as pinned worker processes; an interrupted
     member continues from its checkpoint and ends as if never stopped."""
-    from kagt_jax.sweep import member_config, sweep_specs
+    from kagt_jax.training.sweep import member_config, sweep_specs
 
     cfg = SMALL
     solo = train(member_config(cfg, 0.3, 1), tmp_path / "solo", progress=False)
@@ -79,12 +79,20 @@ def test_process_sweep_members_equal_solo_runs_and_resume(tmp_path):
                     strict=True):
         np.testing.assert_allclose(x, y, atol=1e-6)
     # Everything is done: a second call trains nothing and returns the same members.
-    again = train_sweep(cfg, alphas=[0.3], seeds=[0, 1], mode="processes", root=root)
+    # With a data root given, the workers get it; the caller's environment stays untouched.
+    import os
+
+    from kagt_jax.data import resolve_data_root
+
+    before = dict(os.environ)
+    again = train_sweep(cfg, alphas=[0.3], seeds=[0, 1], mode="processes", root=root,
+                        data_root=resolve_data_root())
+    assert dict(os.environ) == before
     assert [m["best_val"] for m in again["members"]] == [m["best_val"] for m in res["members"]]
 
 
 def test_nan_guard_keeps_last_good_checkpoint(tmp_path, monkeypatch):
-    import kagt_jax.train as tr
+    import kagt_jax.training.loop as tr
 
     train(SMALL, tmp_path / "r", progress=False, stop_after=1)
     best_before = RunDir(tmp_path / "r").read_best()
@@ -145,7 +153,7 @@ def test_configs_load(name):
 
 
 def test_run_rows_group_by_scene_and_keep_duplicates_apart(tmp_path):
-    from kagt_jax.checkpoint import run_sources
+    from kagt_jax.evaluation.sources import run_sources
 
     for name, scene in (("a", "eth"), ("b", "hotel"), ("c", "eth")):
         RunDir(tmp_path / name).write_config(SMALL.replace(scene=scene))

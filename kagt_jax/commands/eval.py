@@ -1,0 +1,298 @@
+"""Evaluate released weights, trained runs and baselines on test splits (ETH/UCY or yours).
+
+    python bin/eval.py --weights social-stgcnn --samples 20 --scene all
+    python bin/eval.py --run runs/hotel-st_graph-a0.3-s0 --scene hotel --json out.json
+    python bin/eval.py --data-root DIR --scene pets,mall --weights social-stgcnn:zara1
+    python bin/eval.py --files my_tracks/ --weights social-stgcnn:zara1 --plot-dir plots
+    python bin/eval.py --run results/runs/eth-st_graph-a0.3-s2 --health --stress
+
+A scene is any folder under the data root with a test/ folder of trajectory files; --files
+takes loose files or folders as one test set. Plain --weights social-stgcnn pairs each
+ETH/UCY scene with the released model that held it out; social-stgcnn:SCENE picks one
+model for any data.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from kagt_jax.evaluation.baselines import BASELINES
+from kagt_jax.model.sampling import SAMPLERS
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--weights", default=None, metavar="SPEC",
+                   help="released weights: social-stgcnn (each ETH/UCY scene with its held-out "
+                        "model), social-stgcnn:SCENE (that one model, for any data); a model "
+                        "trained here and committed under results/runs/: kagt, t_graph, "
+                        "s_graph, base (each scene with the run that held it out, its seed "
+                        "chosen by val NLL; NAME:SCENE for any data); or none (default: "
+                        "social-stgcnn unless --run)")
+    p.add_argument("--weights-dir", default=None,
+                   help="folder of social_stgcnn_<scene>.npz (default ../shared/reference/...)")
+    p.add_argument("--run", nargs="+", default=[], metavar="DIR",
+                   help="trained run folder(s): evaluates each one's best checkpoint")
+    p.add_argument("--scene", default="all",
+                   help="'all' (every scene under the data root) or a comma list of names")
+    p.add_argument("--files", nargs="+", default=None, metavar="PATH",
+                   help="evaluate these trajectory files (or folders of them) as one test set")
+    p.add_argument("--name", default=None,
+                   help="the column name of the --files test set (default: after the path)")
+    p.add_argument("--plot-dir", default=None, metavar="DIR",
+                   help="save pictures of test windows of each model here (needs matplotlib)")
+    p.add_argument("--plot-windows", type=int, default=4, metavar="K",
+                   help="with --plot-dir: this many windows per scene, evenly spread (default 4)")
+    p.add_argument("--samples", type=int, default=20, help="K for best-of-K (default 20)")
+    p.add_argument("--protocol", choices=["per-agent", "joint", "both"], default="per-agent")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sampler", choices=list(SAMPLERS), default="mc",
+                   help="how the K samples are drawn: mc (independent per step, the "
+                        "reference's), qmc (randomised Sobol over the 24-d future), coherent "
+                        "(noise correlated across the 12 steps)")
+    p.add_argument("--coherence", type=float, default=1.0,
+                   help="with --sampler coherent: the step-to-step noise correlation (0..1)")
+    p.add_argument("--repeats", type=int, default=1,
+                   help="average over this many sampling seeds (seed, seed+1, ...)")
+    p.add_argument("--no-baselines", action="store_true", help="omit the baseline rows")
+    p.add_argument("--baselines", default="linear,cv",
+                   help="baseline rows, a comma list of linear, cv and scv (sampled constant "
+                        "velocity, its heading and speed spreads chosen on each scene's val "
+                        "split); default linear,cv")
+    p.add_argument("--scv-spreads", default=None, metavar="H,S",
+                   help="fix the scv spreads (heading sd in radians, relative speed sd) "
+                        "instead of choosing them on the val splits")
+    p.add_argument("--data-root", default=None)
+    p.add_argument("--json", default=None, metavar="PATH", help="also write the results here")
+    p.add_argument("--health", action="store_true",
+                   help="with --run: each run's BatchNorm running variances and test-time "
+                        "gains, with a warning on a collapsed layer (no test split is read)")
+    p.add_argument("--stress", action="store_true",
+                   help="with --run: the stress test on each run's val split (walkers 1.5, 2 "
+                        "and 3 times faster; best-of---samples ADE/FDE, NLL, constant velocity)")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   help="do not use the persistent compilation cache (kagt_jax.runtime)")
+    return p.parse_args(argv)
+
+
+# Bytes of memory per sample and pedestrian slot in one evaluation batch: an estimate, six
+# float32 arrays of 12 x 2 values each (noise, displacements, positions, errors, temporaries).
+BYTES_PER_SAMPLE_SLOT = 12 * 2 * 4 * 6
+
+
+def check_args(args) -> str | None:
+    """The flags' ranges, checked before anything runs; a message or None."""
+    import os
+
+    if args.samples < 1:
+        return f"--samples must be >= 1 (got {args.samples})"
+    if args.repeats < 1:
+        return f"--repeats must be >= 1 (got {args.repeats})"
+    if args.seed < 0:
+        return f"--seed must be >= 0 (got {args.seed})"
+    if args.weights == "none" and not args.run and args.no_baselines:
+        return "nothing to evaluate: --weights none, no --run and --no-baselines"
+    if not 0.0 <= args.coherence <= 1.0:
+        return f"--coherence must be in [0, 1] (got {args.coherence})"
+    bad = [b for b in args.baselines.split(",") if b.strip() and b.strip() not in BASELINES]
+    if bad:
+        return f"--baselines: unknown {', '.join(bad)} (expected {', '.join(BASELINES)})"
+    if args.scv_spreads is not None:
+        try:
+            h, sp = (float(x) for x in args.scv_spreads.split(","))
+            assert h >= 0 and sp >= 0
+        except (ValueError, AssertionError):
+            return f"--scv-spreads must be two numbers >= 0, H,S (got {args.scv_spreads!r})"
+    if args.plot_windows < 1:
+        return f"--plot-windows must be >= 1 (got {args.plot_windows})"
+    if args.files and args.scene != "all":
+        return "--files and --scene both choose the test data; give one of them"
+    if (args.health or args.stress) and not args.run:
+        return "--health and --stress look at trained runs: give --run DIR"
+    if args.json and Path(args.json).is_dir():
+        return f"--json {args.json} is a folder; give a file path"
+    from kagt_jax.evaluation.evaluate import EVAL_NODES_PER_BATCH as slots
+    need = args.samples * slots * BYTES_PER_SAMPLE_SLOT
+    try:
+        avail = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        avail = None
+    if avail and need > avail // 2:
+        return (f"--samples {args.samples} needs about {need / 2**30:.1f} GiB per batch "
+                f"({slots} pedestrian slots x {BYTES_PER_SAMPLE_SLOT} bytes per sample), more "
+                f"than half of the {avail / 2**30:.1f} GiB free; use fewer samples")
+    return None
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    problem = check_args(args)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
+    from kagt_jax.runtime import configure
+
+    configure(cache=not args.no_compile_cache)
+    from kagt_jax.config import DataConfig
+    from kagt_jax.data import (
+        DataError,
+        collect_files,
+        load_files,
+        load_split,
+        resolve_data_root,
+        resolve_scenes,
+    )
+    from kagt_jax.data.report import summary_line
+    from kagt_jax.evaluation.evaluate import evaluate, format_tables
+    from kagt_jax.evaluation.sources import weights_source
+    from kagt_jax.model.weights import WeightsError
+
+    data_cfg = DataConfig()
+    t0 = time.perf_counter()
+    if args.health or args.stress:
+        return health_main(args)
+    try:
+        if args.files:
+            files = collect_files(args.files)
+            name = args.name or files_name(args.files)
+            splits = {name: load_files(files, name, data_cfg)}
+        else:
+            root = resolve_data_root(args.data_root)
+            scenes = resolve_scenes(root, args.scene, "test")
+            splits = {s: load_split(s, "test", data_cfg, root) for s in scenes}
+        for sp in splits.values():
+            print(summary_line(sp.report), file=sys.stderr)
+            for w in sp.report["warnings"]:
+                print(f"warning: {w}", file=sys.stderr)
+        sources: dict = {}
+        weights = args.weights or ("none" if args.run else "social-stgcnn")
+        if weights != "none":
+            row, source = weights_source(weights, args.weights_dir)
+            for s in splits:  # fail before any evaluation when a scene has no model
+                source(s)
+            sources[row] = source
+        if args.run:
+            from kagt_jax.evaluation.sources import run_sources
+
+            sources.update(run_sources(args.run, scenes=list(splits)))
+        if not args.no_baselines:
+            for b in [x.strip() for x in args.baselines.split(",") if x.strip()]:
+                if BASELINES[b].sampled:
+                    sources["scv"] = scv_source(args, splits, data_cfg,
+                                                None if args.files else root)
+                else:
+                    sources[b] = b
+        res = evaluate(sources, samples=args.samples, seed=args.seed, data_cfg=data_cfg,
+                       repeats=args.repeats, splits=splits, sampler=args.sampler,
+                       coherence=args.coherence)
+    except (DataError, WeightsError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.plot_dir:
+        written = plot_models(sources, splits, args, data_cfg)
+        print(f"{len(written)} picture(s) in {args.plot_dir}", file=sys.stderr)
+    res["wall_s"] = time.perf_counter() - t0
+    protocols = ["per-agent", "joint"] if args.protocol == "both" else [args.protocol]
+    print(format_tables(res, protocols))
+    print(f"({res['wall_s']:.1f} s, samples={args.samples}, seed={args.seed}, "
+          f"repeats={args.repeats})")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(res, indent=2))
+    return 0
+
+
+def health_main(args) -> int:
+    """``--health`` / ``--stress``: per run, its BatchNorm health and its val stress test."""
+    from kagt_jax.data import DataError, load_split
+    from kagt_jax.evaluation.health import bn_health, format_health, format_stress, stress_test
+    from kagt_jax.training.rundir import load_run_variables
+
+    out = {}
+    try:
+        for path in args.run:
+            cfg, variables = load_run_variables(path)
+            name = Path(path).resolve().name
+            out[name] = {}
+            if args.health:
+                out[name]["health"] = h = bn_health(variables, cfg.model.bn_eps, cfg.model)
+                print(format_health(name, h))
+            if args.stress:
+                val = load_split(cfg.scene, "val", data_root=args.data_root)
+                out[name]["stress"] = st = stress_test(cfg, variables, val, samples=args.samples,
+                                                       seed=args.seed)
+                print(format_stress(name, st))
+    except (DataError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(out, indent=2))
+    return 0
+
+
+def scv_source(args, splits, data_cfg, root):
+    """The sampled-CV row: fixed ``--scv-spreads``, or per scene the best on its val split."""
+    from kagt_jax.evaluation.sources import sampled_cv_source
+
+    spreads = None
+    if args.scv_spreads is not None:
+        spreads = tuple(float(x) for x in args.scv_spreads.split(","))
+    return sampled_cv_source(splits, args.samples, args.seed, data_cfg, root, spreads,
+                             log=lambda m: print(m, file=sys.stderr))
+
+
+def files_name(paths) -> str:
+    """The column name of a --files test set: the folder's or file's name, else 'files'."""
+    from kagt_jax.data import SPLITS
+
+    if len(paths) == 1:
+        p = Path(paths[0]).resolve()
+        if p.is_dir():  # a split folder is named after its scene
+            return p.parent.name if p.name in SPLITS else p.name
+        return p.stem
+    return "files"
+
+
+def plot_models(sources, splits, args, data_cfg) -> list:
+    """``--plot-dir``: ``--plot-windows`` evenly spread test windows per scene and model."""
+    import numpy as np
+
+    from kagt_jax.evaluation.evaluate import scene_key
+    from kagt_jax.evaluation.plots import plot_windows
+    from kagt_jax.evaluation.predict import Predictor
+
+    written = []
+    for name, source in sources.items():
+        if not callable(source):  # the baselines are not models
+            continue
+        for scene, split in splits.items():
+            got = source(scene)
+            if got is None:
+                continue
+            model_cfg, variables = got
+            pred = Predictor(model_cfg, variables, name=name, obs_len=data_cfg.obs_len,
+                             pred_len=data_cfg.pred_len)
+            k = min(args.plot_windows, split.num_windows)
+            windows = np.unique(np.linspace(0, split.num_windows - 1, k).round().astype(int))
+            key = scene_key(args.seed, scene)
+            safe = name.replace(":", "-").replace("/", "-")
+            written += plot_windows(pred, split, windows, args.plot_dir, args.samples, key,
+                                    prefix=f"{safe}-")
+    return written
+
+
+
+def cli() -> int:
+    """The ``kagt-eval`` entry point (and ``bin/eval.py``)."""
+    from kagt_jax.cli import run_cli
+
+    return run_cli(main)
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

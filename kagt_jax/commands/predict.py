@@ -1,0 +1,110 @@
+"""Predict the futures of the pedestrians of one file at one frame.
+
+    python bin/predict.py --weights social-stgcnn:zara1 --file tracks.txt --frame 8400 \\
+        --samples 20 --out pred.json --plot pred.png
+    python bin/predict.py --run results/runs/hotel-base-a0-s1 --file tracks.txt --frame 8400
+
+The pedestrians present in all 8 frame ids ending at --frame are predicted 12 frame ids
+ahead (0.4 s apart for the shipped models). pred.json holds the frames, pedestrian ids,
+observed positions, the samples [K][N][12][2], the mean trajectory, the per-step Gaussians of
+the displacements (mu, sigma, rho) and the ground truth where the file has it (else null).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--run", metavar="DIR", help="a training run or results/runs/<name> folder")
+    g.add_argument("--weights", metavar="SPEC", help="social-stgcnn:SCENE (released weights)")
+    p.add_argument("--weights-dir", default=None)
+    p.add_argument("--file", required=True, help="a trajectory file (frame ped_id x y)")
+    p.add_argument("--frame", type=float, required=True,
+                   help="the last observed frame id (a frame id of the file)")
+    p.add_argument("--samples", type=int, default=20)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, metavar="PATH", help="write the prediction as JSON")
+    p.add_argument("--plot", default=None, metavar="PNG", help="draw it (needs matplotlib)")
+    p.add_argument("--no-compile-cache", action="store_true")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    a = parse_args(argv)
+    if a.samples < 1 or a.seed < 0:
+        print(f"error: --samples must be >= 1 and --seed >= 0 (got {a.samples}, {a.seed})",
+              file=sys.stderr)
+        return 2
+    from kagt_jax.runtime import configure
+
+    configure(cache=not a.no_compile_cache)
+    import jax
+    import numpy as np
+
+    from kagt_jax.data import DataError, read_trajectory_file
+    from kagt_jax.evaluation.predict import Predictor, scene_moment
+    from kagt_jax.model.weights import WeightsError
+
+    try:
+        pred = Predictor.from_spec(a.weights or a.run, a.weights_dir)
+        rows = read_trajectory_file(a.file)
+        m = scene_moment(rows, a.frame, pred.obs_len, pred.pred_len, name=a.file)
+    except (DataError, WeightsError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    steps = np.unique(np.diff(m.obs_frames))
+    if len(steps) > 1:
+        print(f"warning: the observed frame ids {m.obs_frames[0]:g}..{m.obs_frames[-1]:g} are "
+              f"not evenly spaced (steps {', '.join(f'{s:g}' for s in steps)})", file=sys.stderr)
+    out = pred.predict(m.observed, a.samples, jax.random.PRNGKey(a.seed))
+    known = np.isfinite(m.ground_truth).all(axis=(1, 2))
+    ade = None
+    if known.any():
+        err = np.linalg.norm(out.samples[:, known] - m.ground_truth[None, known], axis=-1)
+        ade = {"ade": float(err.mean(-1).min(0).mean()), "fde": float(err[..., -1].min(0).mean()),
+               "pedestrians": int(known.sum())}
+    print(f"{pred.name}: {len(m.ids)} pedestrian(s) at frame {a.frame:g} of {a.file}, "
+          f"{a.samples} samples" + (f"; best-of-{a.samples} ADE/FDE {ade['ade']:.3f}/"
+                                    f"{ade['fde']:.3f} m over the {ade['pedestrians']} with "
+                                    "ground truth" if ade else "; no ground truth in the file"))
+    if a.out:
+        r = lambda x: np.round(np.asarray(x, np.float64), 4).tolist()
+        doc = {"model": pred.name, "file": str(a.file), "frame": a.frame,
+               "observed_frames": r(m.obs_frames), "future_frames": r(m.future_frames),
+               "pedestrians": r(m.ids), "observed": r(m.observed), "samples_k": a.samples,
+               "seed": a.seed, **out.to_dict(),
+               "ground_truth": [r(g) if k else None for g, k in zip(m.ground_truth, known,
+                                                                    strict=True)],
+               "best_of_k": ade}
+        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.out).write_text(json.dumps(doc))
+        print(f"wrote {a.out}")
+    if a.plot:
+        from kagt_jax.evaluation.plots import plot_moment
+
+        try:
+            plot_moment(a.plot, m.observed, out.samples, m.ground_truth,
+                        f"{pred.name}: {Path(a.file).name}, frame {a.frame:g}")
+        except ImportError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        print(f"wrote {a.plot}")
+    return 0
+
+
+
+def cli() -> int:
+    """The ``kagt-predict`` entry point (and ``bin/predict.py``)."""
+    from kagt_jax.cli import run_cli
+
+    return run_cli(main)
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

@@ -1,0 +1,65 @@
+"""Screen the KAGT readings (issue 18): train the candidates, show their status.
+
+    python bin/screen.py --train [--workers 2] [--tags ra,rb]   # resumable, exports each run
+    python bin/screen.py --status
+    python bin/screen.py --report                               # docs/screening.md
+
+Each candidate (kagt_jax.screening.CANDIDATES) is ST-Graph at alpha 0.3 on eth, hotel and
+zara1 with seeds 0, 1, 2; finished runs land in results/runs/<name>-<tag>/ (commit them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--tags", default=None, help="candidates (default: all)")
+    p.add_argument("--scenes", default="eth,hotel,zara1")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--runs-root", default="runs/screen")
+    p.add_argument("--results", default="results/runs")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--train", action="store_true")
+    g.add_argument("--status", action="store_true")
+    g.add_argument("--report", action="store_true",
+                   help="render docs/screening.md from the committed runs (and print it)")
+    a = p.parse_args(argv)
+    from kagt_jax.runtime import configure
+
+    configure()
+    from kagt_jax.study.results import run_study
+    from kagt_jax.study.screening import CANDIDATES, screen_specs
+
+    tags = a.tags.split(",") if a.tags else list(CANDIDATES)
+    unknown = [t for t in tags if t not in CANDIDATES]
+    if unknown:
+        print(f"error: unknown candidate(s) {unknown}; known: {list(CANDIDATES)}",
+              file=sys.stderr)
+        return 2
+    if a.report:
+        return report(["study", *tags], a.results)
+    specs = screen_specs(tags, a.scenes.split(","))
+    done = run_study(specs, a.runs_root, a.results, a.workers, status_only=a.status,
+                     log=lambda m: print(m, flush=True))
+    return 0 if a.status or done else 1
+
+
+def report(tags, results_root) -> int:
+    from kagt_jax.study.screening import render_report
+
+    print(render_report(tags, results_root))
+    return 0
+
+
+def cli() -> int:
+    """The ``kagt-screen`` entry point (and ``bin/screen.py``)."""
+    from kagt_jax.cli import run_cli
+
+    return run_cli(main)
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

@@ -1,0 +1,88 @@
+"""The reproduction study (issue 8): train what is missing for the paper's tables.
+
+    python bin/study.py --tables 1,3,4 [--seeds 0,1,2] [--workers N]   # train, resumable
+    python bin/study.py --tables 3 --configs st_graph-a0 --scenes eth  # a part of it
+    python bin/study.py --status                                       # done / running / ...
+    python bin/study.py --list                                         # the runs, in order
+    python bin/study.py --baselines                                    # results/baselines/
+
+Seven configurations (kagt_jax.study.paper.STUDY) x 5 scenes x the seeds, 250 epochs each, run
+``--workers`` at a time (default: one per core), each pinned to a core. The order puts the
+most important numbers first: Table 1 with every seed, then Tables 3 and 4 with the first
+seed, then their other seeds. A run whose ``results/runs/<name>/result.json`` is committed is
+skipped; an interrupted one resumes from its checkpoint in ``--runs-root``; each finished run
+is exported to ``results/runs/<name>/`` at once (commit it). ``--baselines`` evaluates the
+released Social-STGCNN weights and the linear, cv and sampled-cv baselines on the test splits
+with every sampler (the scv spreads chosen on the val splits) into
+``results/baselines/<sampler>.json``. Then ``python bin/report.py`` writes docs/RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--tables", default="1,3,4")
+    p.add_argument("--seeds", default="0,1,2")
+    p.add_argument("--scenes", default="all")
+    p.add_argument("--configs", default=None,
+                   help="only these configurations of the tables, e.g. st_graph-a0,base "
+                        "(kagt_jax.study.paper.STUDY; default: all)")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--runs-root", default="runs/study")
+    p.add_argument("--results", default="results/runs")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--status", action="store_true", help="print the status table and stop")
+    g.add_argument("--list", action="store_true", help="print the runs in their order and stop")
+    g.add_argument("--baselines", action="store_true",
+                   help="evaluate the released weights and baselines into results/baselines/")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    a = parse_args(argv)
+    from kagt_jax.runtime import configure
+
+    configure()
+    from kagt_jax.config import SCENES
+    from kagt_jax.study.paper import study_specs
+    from kagt_jax.study.results import run_study
+
+    if a.baselines:
+        from kagt_jax.study.results import write_baselines
+
+        for path in write_baselines(Path(a.results).parent / "baselines"):
+            print(f"wrote {path}")
+        return 0
+    try:
+        tables = [int(t) for t in a.tables.split(",")]
+        seeds = [int(s) for s in a.seeds.split(",")]
+        scenes = list(SCENES) if a.scenes == "all" else a.scenes.split(",")
+        configs = a.configs.split(",") if a.configs else None
+        specs = study_specs(tables, seeds, scenes, configs)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if a.list:
+        for i, s in enumerate(specs, 1):
+            print(f"{i:>4}  {s.name}")
+        return 0
+    done = run_study(specs, a.runs_root, a.results, a.workers, status_only=a.status,
+                     log=lambda m: print(m, flush=True))
+    return 0 if a.status or done else 1
+
+
+
+def cli() -> int:
+    """The ``kagt-study`` entry point (and ``bin/study.py``)."""
+    from kagt_jax.cli import run_cli
+
+    return run_cli(main)
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

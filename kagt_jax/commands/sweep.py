@@ -1,0 +1,102 @@
+"""Train an alpha x seed sweep on every core: one run folder per member, resumable.
+
+    python bin/sweep.py --scene hotel --alphas 0.1,0.3,0.5 --seeds 0,1,2
+    python bin/sweep.py --scene eth --model s_graph --alphas 0,0.3 --seeds 0 --workers 2
+    python bin/sweep.py --scene hotel --alphas 0.1,0.3,0.5 --seeds 0,1,2 --status
+
+Each member is the config (``--config``, default the paper's) with ``train.alpha`` and
+``train.seed`` replaced, trained as ``bin/train.py`` in ``<root>/<scene>-<model>-a<alpha>-s<seed>``
+(default root ``runs/sweep-<scene>``), ``--workers`` at a time (default: the cores this
+process may use), each pinned to its own core. Run it again after an interruption: finished
+members are skipped and interrupted ones continue from their latest checkpoint. Evaluate
+with ``python bin/eval.py --run <root>/*``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from kagt_jax.variants import VARIANTS
+
+
+def _floats(s: str) -> list[float]:
+    return [float(x) for x in s.split(",") if x.strip()]
+
+
+def _ints(s: str) -> list[int]:
+    return [int(x) for x in s.split(",") if x.strip()]
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--config", default=None, help="a configs/*.toml file (default: the paper's)")
+    p.add_argument("--scene", default=None)
+    p.add_argument("--model", default=None, choices=list(VARIANTS))
+    p.add_argument("--alphas", required=True, type=_floats, help="comma list, e.g. 0.1,0.3,0.5")
+    p.add_argument("--seeds", default=[0], type=_ints, help="comma list (default 0)")
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--max-train-windows", type=int, default=None)
+    p.add_argument("--workers", type=int, default=None, help="default: available cores")
+    p.add_argument("--root", default=None, help="default runs/sweep-<scene>")
+    p.add_argument("--status", action="store_true", help="only print the members' status")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    try:
+        a = parse_args(argv)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    from kagt_jax.config import load_config, validate
+    from kagt_jax.training.queue import best_vals, run_queue, status, status_table
+    from kagt_jax.training.sweep import sweep_specs
+
+    try:
+        cfg = load_config(a.config)
+        over = {"train": {}, "model": {}}
+        if a.epochs is not None:
+            over["train"]["epochs"] = a.epochs
+        if a.max_train_windows is not None:
+            over["train"]["max_train_windows"] = a.max_train_windows
+        if a.model:
+            over["model"]["variant"] = a.model
+        cfg = cfg.replace(**over, **({"scene": a.scene} if a.scene else {}))
+        validate(cfg)
+        if any(x < 0 for x in a.alphas):
+            raise ValueError(f"alphas must be >= 0 (got {a.alphas})")
+        if a.workers is not None and a.workers < 1:
+            raise ValueError(f"--workers must be >= 1 (got {a.workers})")
+        specs = sweep_specs(cfg, a.alphas, a.seeds)
+        for spec in specs:  # every member's config, before any worker starts
+            validate(spec.cfg())
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    root = Path(a.root or f"runs/sweep-{cfg.scene}")
+    if a.status:
+        print(status_table(status(specs, root), best_vals(specs, root)))
+        return 0
+    print(f"sweep of {len(specs)} members ({cfg.model.variant}, {cfg.scene}) -> {root}",
+          flush=True)
+    st = run_queue(specs, root, None, a.workers, log=lambda m: print(m, flush=True),
+                   table_every_s=60.0)
+    print(status_table(st, best_vals(specs, root)))
+    if all(v == "done" for v in st.values()):
+        print(f"evaluate with: python bin/eval.py --run {root}/*")
+        return 0
+    return 1
+
+
+
+def cli() -> int:
+    """The ``kagt-sweep`` entry point (and ``bin/sweep.py``)."""
+    from kagt_jax.cli import run_cli
+
+    return run_cli(main)
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

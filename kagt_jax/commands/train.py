@@ -1,0 +1,110 @@
+"""Train a model of the family (default: KAGT, st_graph) on one leave-one-out scene.
+
+    python bin/train.py --scene hotel
+    python bin/train.py --scene eth --model s_graph --alpha 0.1 --epochs 50 --seed 1
+    python bin/train.py --config configs/ablation_t_graph.toml --scene zara1
+    python bin/train.py --scene hotel --resume          # continue an interrupted run
+    python bin/train.py --config runs/x/config.json     # a run's own config.json
+    python bin/train.py --data-root DIR --scene mine     # your data: DIR/mine/{train,val}/
+
+Writes ``--workdir`` (default ``runs/<scene>-<model>-a<alpha>-s<seed>``): config.json,
+metrics.jsonl (one line per epoch), best.json and orbax checkpoints (latest and best by
+validation NLL). Evaluate with ``python bin/eval.py --run <workdir>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from kagt_jax.variants import VARIANTS
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--config", default=None, help="a configs/*.toml file (default: the paper's)")
+    p.add_argument("--scene", default=None,
+                   help="eth, hotel, univ, zara1, zara2, or any scene folder under --data-root "
+                        "(one with train/ and val/ inside)")
+    p.add_argument("--model", default=None, choices=list(VARIANTS))
+    p.add_argument("--alpha", type=float, default=None, help="MMD weight (paper: 0.3)")
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--data-seed", type=int, default=None, help="the shuffle's seed")
+    p.add_argument("--max-train-windows", type=int, default=None,
+                   help="train on a random subset of this many windows (smoke runs)")
+    p.add_argument("--workdir", default=None)
+    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint")
+    p.add_argument("--resume-from", choices=["latest", "best"], default="latest",
+                   help="with --resume: the checkpoint to continue from (best: when the latest "
+                        "one is damaged)")
+    p.add_argument("--data-root", default=None)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--devices", type=int, default=None,
+                   help="split each update's micro-batches over this many CPU devices (cores); "
+                        "default 1 (docs/decisions.md, Throughput)")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   help="do not use the persistent compilation cache (kagt_jax.runtime)")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    a = parse_args(argv)
+    from kagt_jax.runtime import configure
+
+    if a.devices is not None and a.devices < 1:
+        print(f"error: --devices must be >= 1 (got {a.devices})", file=sys.stderr)
+        return 2
+    configure(devices=a.devices if a.devices and a.devices > 1 else None,
+              cache=not a.no_compile_cache)
+    from kagt_jax.config import load_config
+    from kagt_jax.data import DataError
+    from kagt_jax.training.loop import TrainingDiverged, default_workdir, train
+
+    try:
+        cfg = load_config(a.config)
+        over: dict = {"train": {}, "model": {}}
+        for arg, sec, key in (("alpha", "train", "alpha"), ("epochs", "train", "epochs"),
+                              ("seed", "train", "seed"), ("data_seed", "train", "data_seed"),
+                              ("max_train_windows", "train", "max_train_windows"),
+                              ("model", "model", "variant")):
+            if getattr(a, arg) is not None:
+                over[sec][key] = getattr(a, arg)
+        if a.data_root:  # recorded in config.json: a run on own data says where it was
+            over["data"] = {"data_root": str(Path(a.data_root).resolve())}
+        cfg = cfg.replace(**over, **({"scene": a.scene} if a.scene else {}))
+        from kagt_jax.config import validate
+
+        validate(cfg)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    workdir = a.workdir or default_workdir(cfg)
+    print(f"training {cfg.model.variant} on {cfg.scene} (alpha {cfg.train.alpha:g}, seed "
+          f"{cfg.train.seed}, {cfg.train.epochs} epochs) -> {workdir}", file=sys.stderr)
+    try:
+        r = train(cfg, workdir, resume=a.resume, data_root=a.data_root, progress=not a.quiet,
+                  devices=a.devices, resume_from=a.resume_from,
+                  report=lambda line: print(line, file=sys.stderr))
+    except (DataError, FileExistsError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except TrainingDiverged as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 3
+    print(f"done in {r['wall_s']:.1f} s; best validation NLL {r['best_val']:.4f} at epoch "
+          f"{r['best_epoch']}; evaluate with: python bin/eval.py --run {workdir}")
+    return 0
+
+
+
+def cli() -> int:
+    """The ``kagt-train`` entry point (and ``bin/train.py``)."""
+    from kagt_jax.cli import run_cli
+
+    return run_cli(main)
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

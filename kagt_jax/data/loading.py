@@ -1,0 +1,182 @@
+"""Loading splits: read and window the files, through a cache keyed by their content.
+
+``load_split(scene, split)`` for a scene under a data root, ``load_files(files, name)`` for
+loose files; both return a ``kagt_jax.data.split.Split`` with its data report.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from kagt_jax.config import DataConfig
+from kagt_jax.data.layout import resolve_data_root, split_files
+from kagt_jax.data.readers import DataError, DataWarning, read_trajectory_file
+from kagt_jax.data.report import format_report, split_report
+from kagt_jax.data.split import Split
+from kagt_jax.data.windows import STATS_KEYS, window_file
+
+CACHE_VERSION = 3  # 2: entries carry the files' DataWarnings ("notes"); 3: the data report
+
+
+def _dense(flat: np.ndarray, counts: np.ndarray, n_max: int) -> np.ndarray:
+    """``[P, T, 2]`` pedestrian-windows -> ``[W, T, n_max, 2]`` left-aligned, zero padded."""
+    W = len(counts)
+    out = np.zeros((W, flat.shape[1], n_max, 2), dtype=np.float32)
+    w = np.repeat(np.arange(W), counts)
+    j = np.arange(len(w)) - np.repeat(np.cumsum(counts) - counts, counts)
+    out[w, :, j] = flat
+    return out
+
+
+def _cache_dir(cfg: DataConfig) -> Path:
+    if cfg.cache_dir:
+        return Path(cfg.cache_dir)
+    if os.environ.get("KAGT_CACHE_DIR"):
+        return Path(os.environ["KAGT_CACHE_DIR"])
+    return Path.home() / ".cache" / "kagt-jax"
+
+
+def _process(files: list[Path], seq_len: int, min_peds: int):
+    """Read and window ``files``: the five arrays of a cache entry and each file's stats."""
+    pos_l, cnt_l, fi_l, st_l, stats = [], [], [], [], []
+    for k, f in enumerate(files):
+        pos, counts, starts, st = window_file(read_trajectory_file(f), seq_len, min_peds)
+        pos_l.append(pos)
+        cnt_l.append(counts)
+        fi_l.append(np.full(len(counts), k, dtype=np.int32))
+        st_l.append(starts.astype(np.int32))
+        stats.append(st)
+    pos = np.concatenate(pos_l)  # float64, rounded
+    rel = np.zeros_like(pos)
+    rel[:, 1:] = pos[:, 1:] - pos[:, :-1]
+    arrays = (
+        pos.astype(np.float32),
+        rel.astype(np.float32),
+        np.concatenate(cnt_l).astype(np.int32),
+        np.concatenate(fi_l),
+        np.concatenate(st_l),
+    )
+    return arrays, stats
+
+
+def _consistent(arrays, seq_len: int) -> bool:
+    """A cache entry whose arrays fit together (else it is rebuilt)."""
+    pos, rel, counts, file_index, starts = arrays
+    return bool(pos.ndim == 3 and pos.shape[1:] == (seq_len, 2) and rel.shape == pos.shape
+                and counts.ndim == 1 and len(file_index) == len(counts) == len(starts)
+                and int(counts.sum()) == len(pos) and (counts >= 1).all()
+                and np.isfinite(pos).all() and np.isfinite(rel).all())
+
+
+def _stats_ok(stats, n_files: int) -> bool:
+    return (isinstance(stats, list) and len(stats) == n_files
+            and all(isinstance(s, dict) and set(s) == set(STATS_KEYS) for s in stats))
+
+
+def load_split(
+    scene: str,
+    split: str,
+    cfg: DataConfig | None = None,
+    data_root: str | os.PathLike | None = None,
+    use_cache: bool = True,
+) -> Split:
+    """Windows of ``<root>/<scene>/<split>/`` (files in name order), named ``scene/split``."""
+    cfg = cfg or DataConfig()
+    root = resolve_data_root(data_root if data_root is not None else cfg.data_root)
+    return load_files(split_files(root, scene, split), f"{scene}/{split}", cfg, use_cache)
+
+
+def load_files(files: Sequence[str | os.PathLike], name: str, cfg: DataConfig | None = None,
+               use_cache: bool = True) -> Split:
+    """Windows of ``files`` (in the order given) as one split called ``name``.
+
+    Processed windows are cached under ``cfg.cache_dir`` (else ``$KAGT_CACHE_DIR``, else
+    ``~/.cache/kagt-jax``), keyed by the files' names and content and the windowing
+    parameters; the entry keeps the files' ``DataWarning``s (shown again on every load) and
+    the data report (``Split.report``).
+    """
+    cfg = cfg or DataConfig()
+    files = [Path(f) for f in files]
+    seq_len = cfg.obs_len + cfg.pred_len
+    h = hashlib.sha256()
+    h.update(json.dumps([CACHE_VERSION, seq_len, cfg.min_peds]).encode())
+    for f in files:
+        h.update(f.name.encode())
+        try:
+            h.update(f.read_bytes())
+        except OSError as e:
+            raise DataError(f"{f}: cannot read ({e.strerror})") from None
+    key = h.hexdigest()[:24]
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip("-") or "files"
+    cache = _cache_dir(cfg) / f"{safe}-{key}.npz"
+    arrays = stats = None
+    notes: list[str] = []  # the files' DataWarnings, kept with the cache entry, shown each time
+    if use_cache and cache.is_file():
+        try:
+            with np.load(cache) as z:
+                arrays = tuple(z[k] for k in ("pos", "rel", "counts", "file_index", "starts"))
+                notes = [str(x) for x in z["notes"]] if "notes" in z.files else []
+                stats = json.loads(str(z["stats"])) if "stats" in z.files else None
+            if not _consistent(arrays, seq_len) or not _stats_ok(stats, len(files)):
+                arrays = None
+        except Exception:  # a corrupt cache entry is rebuilt, never trusted
+            arrays = None
+    if arrays is None:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", DataWarning)
+            arrays, stats = _process(files, seq_len, cfg.min_peds)
+        notes = []
+        for w in caught:
+            if not issubclass(w.category, DataWarning):
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+                continue
+            msg = str(w.message)
+            k = next((i for i, f in enumerate(files) if msg.startswith(str(f) + ":")), None)
+            notes.append(f"{k}|{msg[len(str(files[k])):]}" if k is not None else f"-|{msg}")
+        if use_cache:
+            try:
+                cache.parent.mkdir(parents=True, exist_ok=True)
+                tmp = cache.with_suffix(f".tmp{os.getpid()}.npz")
+                np.savez(tmp, **dict(zip(("pos", "rel", "counts", "file_index", "starts"),
+                                         arrays, strict=True)), notes=np.array(notes, dtype=str),
+                         stats=np.array(json.dumps(stats)))
+                os.replace(tmp, cache)
+            except OSError:
+                pass  # a read-only cache location only costs speed
+    for note in notes:
+        k, rest = note.split("|", 1)
+        warnings.warn(f"{files[int(k)]}{rest}" if k != "-" else rest, DataWarning, stacklevel=2)
+    pos, rel, counts, file_index, starts = arrays
+    report = split_report(name, [str(f) for f in files], stats, cfg)
+    if len(counts) == 0:
+        raise DataError(
+            f"split {name} has no usable window: no {seq_len}-frame window with at "
+            f"least {cfg.min_peds} pedestrians present in every frame (files: "
+            + ", ".join(f.name for f in files) + ")\n" + report_text(report)
+        )
+    n_max = int(counts.max())
+    mask = np.zeros((len(counts), n_max), dtype=np.float32)
+    mask[np.arange(n_max)[None, :] < counts[:, None]] = 1.0
+    return Split(
+        name=name,
+        pos=_dense(pos, counts, n_max),
+        rel=_dense(rel, counts, n_max),
+        mask=mask,
+        n=counts,
+        file_index=file_index,
+        start_frame=starts,
+        files=tuple(f.name for f in files),
+        report=report,
+    )
+
+
+def report_text(report: dict) -> str:
+    return format_report(report)

@@ -1,0 +1,182 @@
+"""The data report: what was read from each file, which tracks were kept, and why not.
+
+``split_report(name, files, stats)`` aggregates the per-file ``stats`` of
+``kagt_jax.data.windows.window_file`` into ``{"name", "files": [...], "total": {...},
+"warnings": [...]}``; ``summary_line`` is its one line (printed by ``bin/eval.py`` and
+``bin/train.py`` for every split they load), ``format_report`` the full table
+(``python bin/data.py report PATH...``). ``report_paths`` builds reports for files, split
+folders, scene folders or data roots without the cache and without requiring a window.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+from kagt_jax.config import DataConfig
+from kagt_jax.data.layout import SPLITS, _splits_in, collect_files, scene_names, split_files
+from kagt_jax.data.readers import DataWarning, read_trajectory_file
+from kagt_jax.data.windows import DROP_REASONS, window_file
+
+# Warn when more than this fraction of the tracks with at least a window's frames is dropped.
+DROP_WARN_FRACTION = 0.25
+SECONDS_PER_STEP = 0.4  # what the models assume between consecutive frames (ETH/UCY)
+
+
+def _pct(a: int, b: int) -> str:
+    return f"{100.0 * a / b:.0f}%" if b else "-"
+
+
+def _steps_text(steps: dict) -> str:
+    """``{step: count}`` -> ``"10"`` or ``"10 (1141x), 60 (3x), 420 (1x), ..."``."""
+    items = sorted(steps.items(), key=lambda kv: -kv[1])
+    if len(items) == 1:
+        return items[0][0]
+    return ", ".join(f"{k} ({v}x)" for k, v in items[:3]) + (
+        ", ..." if len(items) > 3 else "")
+
+
+def _file_warnings(fname: str, st: dict, majority: float | None) -> list[str]:
+    out = []
+    steps, step = st["frame_steps"], st["step"]
+    odd = {k: v for k, v in steps.items()
+           if step and (float(k) < step or abs(float(k) / step - round(float(k) / step)) > 1e-6)}
+    if odd:  # larger multiples of the step are empty stretches: normal (ETH/UCY has them)
+        out.append(f"{fname}: mixed frame steps: {_steps_text(steps)}; {sum(odd.values())} of "
+                   f"{sum(steps.values())} steps between consecutive frame ids are not a "
+                   f"multiple of {step:g}, and a window spans 20 frame ids whatever their "
+                   "spacing")
+    wide = {k: v for k, v in st["track_steps"].items() if step and float(k) > step + 1e-9}
+    if wide:
+        n = sum(wide.values())
+        out.append(f"{fname}: {n} of {st['pedestrians']} tracks step by "
+                   f"{', '.join(sorted(wide, key=float))} between their own frame ids, more than "
+                   f"the file's frame step {step:g} (interleaved frame ids?): a track is cut at "
+                   f"every frame id it misses ({st['dropped']['gaps']} tracks dropped for gaps)")
+    if majority is not None and step is not None and step != majority:
+        out.append(f"{fname}: frame step {step:g} differs from the other files' {majority:g}")
+    return out
+
+
+def split_report(name: str, files: Sequence[str], stats: Sequence[dict],
+                 cfg: DataConfig | None = None) -> dict:
+    """The report of one split (see the module docstring); ``files[i]`` has ``stats[i]``."""
+    cfg = cfg or DataConfig()
+    keys = ("rows", "pedestrians", "kept", "windows", "ped_windows")
+    total = {k: int(sum(s[k] for s in stats)) for k in keys}
+    total["dropped"] = {r: int(sum(s["dropped"][r] for s in stats)) for r in DROP_REASONS}
+    by_step: dict[float, int] = {}
+    for s in stats:
+        if s["step"] is not None:
+            by_step[s["step"]] = by_step.get(s["step"], 0) + s["frames"]
+    majority = max(by_step, key=by_step.get) if by_step else None
+    total["step"] = majority
+    total["steps"] = sorted(by_step)
+    warn = []
+    for f, s in zip(files, stats, strict=True):
+        warn += _file_warnings(Path(f).name, s, majority if len(stats) > 1 else None)
+    # Tracks shorter than a window can never be in one (ETH/UCY drops 27-90% of its tracks
+    # so); the warning is for tracks long enough that were lost to gaps or to being alone.
+    long = total["pedestrians"] - total["dropped"]["short"]
+    lost = total["dropped"]["gaps"] + total["dropped"]["alone"]
+    if long and lost > DROP_WARN_FRACTION * long:
+        why = ", ".join(f"{total['dropped'][r]} {DROP_REASONS[r]}" for r in ("gaps", "alone")
+                        if total["dropped"][r])
+        warn.append(f"{name}: {lost} of the {long} tracks long enough for a window "
+                    f"({_pct(lost, long)}) dropped: {why}")
+    return {"name": name, "files": [dict(s, file=str(f)) for f, s in zip(files, stats,
+                                                                        strict=True)],
+            "total": total, "warnings": warn, "seq_len": cfg.obs_len + cfg.pred_len,
+            "min_peds": cfg.min_peds}
+
+
+def summary_line(rep: dict) -> str:
+    """One line: files, rows, tracks kept and dropped (by reason), windows, the frame step."""
+    t = rep["total"]
+    d = t["dropped"]
+    nd = sum(d.values())
+    why = ", ".join(f"{k} {v}" for k, v in d.items() if v)
+    step = "-" if t["step"] is None else f"{t['step']:g}"
+    if len(t["steps"]) > 1:
+        step += " (files differ: " + ", ".join(f"{s:g}" for s in t["steps"]) + ")"
+    nf = len(rep["files"])
+    return (f"data {rep['name']}: {nf} file{'s' if nf != 1 else ''}, {t['rows']} rows, "
+            f"{t['pedestrians']} tracks: {t['kept']} kept, {nd} dropped"
+            + (f" ({why})" if nd else "")
+            + f"; {t['windows']} windows, {t['ped_windows']} pedestrian-windows; frame step "
+            f"{step}")
+
+
+def format_report(rep: dict) -> str:
+    """The full report: a row per file, the total, the reasons and the warnings."""
+    cols = ("rows", "tracks", "frames", "step(s)", "kept", "short", "gaps", "alone",
+            "windows", "ped-windows")
+    rows = []
+    for f in rep["files"]:
+        d = f["dropped"]
+        rows.append((Path(f["file"]).name, f["rows"], f["pedestrians"], f["frames"],
+                     _steps_text(f["frame_steps"]) or "-", f["kept"], d["short"], d["gaps"],
+                     d["alone"], f["windows"], f["ped_windows"]))
+    t = rep["total"]
+    d = t["dropped"]
+    rows.append(("total", t["rows"], t["pedestrians"], sum(f["frames"] for f in rep["files"]),
+                 ", ".join(f"{s:g}" for s in t["steps"]) or "-", t["kept"], d["short"],
+                 d["gaps"], d["alone"], t["windows"], t["ped_windows"]))
+    w0 = max(4, *(len(str(r[0])) for r in rows))
+    widths = [max(len(c), *(len(str(r[i + 1])) for r in rows)) for i, c in enumerate(cols)]
+    line = lambda r: f"{str(r[0]):<{w0}}" + "".join(
+        f"  {str(v):>{w}}" for v, w in zip(r[1:], widths, strict=True))
+    head = line(("file",) + cols)
+    out = [f"data report: {rep['name']} ({len(rep['files'])} file(s); windows of "
+           f"{rep['seq_len']} frame ids with >= {rep['min_peds']} pedestrians present in all)",
+           head, "-" * len(head)]
+    out += [line(r) for r in rows[:-1]] + ["-" * len(head), line(rows[-1])]
+    out.append("dropped tracks: short = " + DROP_REASONS["short"] + f" ({rep['seq_len']}); "
+               "gaps = " + DROP_REASONS["gaps"] + "; alone = " + DROP_REASONS["alone"] + ".")
+    out.append(f"the models assume {SECONDS_PER_STEP:g} s between consecutive frame ids "
+               "(ETH/UCY: frame step 10 at 25 fps); resample other rates before use.")
+    if rep["warnings"]:
+        out.append("warnings:")
+        out += [f"  {w}" for w in rep["warnings"]]
+    return "\n".join(out)
+
+
+def report_files(files: Sequence[str | os.PathLike], name: str,
+                 cfg: DataConfig | None = None) -> dict:
+    """The report of ``files`` read afresh (no cache; a split without windows is fine)."""
+
+    cfg = cfg or DataConfig()
+    stats = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DataWarning)
+        for f in files:
+            stats.append(window_file(read_trajectory_file(f), cfg.obs_len + cfg.pred_len,
+                                     cfg.min_peds)[3])
+    rep = split_report(name, [str(f) for f in files], stats, cfg)
+    rep["warnings"] = [str(w.message) for w in caught if issubclass(w.category, DataWarning)] \
+        + rep["warnings"]
+    return rep
+
+
+def report_paths(paths: Sequence[str | os.PathLike], cfg: DataConfig | None = None) -> list:
+    """Reports for each path: a data root (a report per scene and split), a scene folder (per
+    split), or a file or folder of files (one report)."""
+
+    out = []
+    for p in map(Path, paths):
+        if p.is_dir() and scene_names(p):
+            for sc in scene_names(p):
+                for sp in _splits_in(p / sc):
+                    out.append(report_files(split_files(p, sc, sp), f"{sc}/{sp}", cfg))
+        elif p.is_dir() and _splits_in(p):
+            for sp in SPLITS:
+                if (p / sp).is_dir():
+                    out.append(report_files(split_files(p.parent, p.name, sp),
+                                            f"{p.name}/{sp}", cfg))
+        else:
+            name = p.stem if p.is_file() else (
+                f"{p.resolve().parent.name}/{p.name}" if p.name in SPLITS else p.name)
+            out.append(report_files(collect_files([p]), name, cfg))
+    return out

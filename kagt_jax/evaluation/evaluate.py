@@ -1,0 +1,298 @@
+"""Evaluation over test splits: best-of-K (per-agent and joint), K = 1 mean, variances, tables.
+
+A *source* is a baseline name (``"linear"``, ``"cv"``), a ``SampledCV`` (the sampled
+constant-velocity baseline) or a callable ``scene -> (ModelConfig, variables)`` (the released
+weights, a trained run). Results:
+``{"models": {NAME: {"scenes": {SCENE: {...}}, "avg": {...}, "var": {...}, "var_all": {...}}}}``.
+"""
+
+from __future__ import annotations
+
+import functools
+import zlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from kagt_jax.config import SCENES, DataConfig, ModelConfig
+from kagt_jax.data import Split, eval_plan, load_split, make_batch
+from kagt_jax.evaluation.baselines import (
+    BASELINES,
+    SCV_HEADING_GRID,
+    SCV_SPEED_GRID,
+    constant_velocity,
+    sampled_constant_velocity,
+)
+from kagt_jax.evaluation.metrics import (
+    METRICS,
+    cross_scene_variance,
+    gather_real,
+    pedestrian_errors,
+    summarize,
+    var_all,
+)
+from kagt_jax.model.losses import gaussian_nll
+from kagt_jax.model.network import TrajectoryModel
+from kagt_jax.model.sampling import SAMPLERS, mean_trajectory, sample_trajectories, sobol_base
+
+EVAL_NODES_PER_BATCH = 1024  # pedestrian slots per evaluation batch (bin/eval.py's memory check)
+
+
+def scene_index(scene: str) -> int:
+    """The integer folded into a scene's sampling key: the ETH/UCY scenes keep their index
+    (the published numbers' draws), any other name a stable hash of it."""
+    if scene in SCENES:
+        return SCENES.index(scene)
+    return 1000 + zlib.crc32(scene.encode()) % (1 << 20)
+
+
+def scene_key(seed: int, scene: str):
+    """The evaluation's sampling key of ``scene`` for sampling seed ``seed``."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), scene_index(scene))
+
+
+@functools.lru_cache(maxsize=32)
+def _model_step(model_cfg: ModelConfig, samples: int, obs_len: int, sampler: str = "mc",
+                coherence: float = 1.0):
+    model = TrajectoryModel(model_cfg)
+
+    @jax.jit
+    def step(variables, pos, rel, mask, key, ids, base):
+        out = model.apply(variables, rel[:, :obs_len], mask, train=False,
+                          obs_pos=pos[:, :obs_len])
+        last = pos[:, obs_len - 1]
+        gt = pos[:, obs_len:]
+        smp = sample_trajectories(key, out, last, samples, ids, sampler, base, coherence)
+        errs = pedestrian_errors(smp, gt, mask)
+        e1 = pedestrian_errors(mean_trajectory(out, last)[None], gt, mask)
+        errs["mean_ade"], errs["mean_fde"] = e1["ade"], e1["fde"]
+        # The test NLL of the true future displacements under the predicted Gaussians (mean
+        # over the steps): a likelihood, which best-of-K cannot game.
+        errs["nll"] = jnp.mean(gaussian_nll(out, rel[:, obs_len:]), axis=1) * mask
+        return errs
+
+    return step
+
+
+@dataclass(frozen=True)
+class SampledCV:
+    """The sampled constant-velocity baseline as an evaluation source
+    (``baselines.sampled_constant_velocity``): ``spreads`` is one ``(heading_sd, speed_sd)``
+    for every scene or ``{scene: (heading_sd, speed_sd)}`` (``tune_sampled_cv``)."""
+
+    spreads: object
+
+    def for_scene(self, scene):
+        sp = self.spreads
+        return tuple(sp[scene]) if isinstance(sp, dict) else tuple(sp)
+
+
+@functools.lru_cache(maxsize=8)
+def _scv_step(samples: int, obs_len: int, pred_len: int):
+    @jax.jit
+    def step(pos, mask, key, ids, heading_sd, speed_sd):
+        gt = pos[:, obs_len:]
+        pred = sampled_constant_velocity(key, pos[:, :obs_len], ids, samples, pred_len,
+                                         heading_sd, speed_sd)
+        errs = pedestrian_errors(pred, gt, mask)
+        e1 = pedestrian_errors(constant_velocity(pos[:, :obs_len], pred_len)[None], gt, mask)
+        errs["mean_ade"], errs["mean_fde"] = e1["ade"], e1["fde"]
+        return errs
+
+    return step
+
+
+def tune_sampled_cv(split: Split, samples: int = 20, seed: int = 0, data_cfg=None,
+                    headings=SCV_HEADING_GRID, speeds=SCV_SPEED_GRID) -> dict:
+    """Choose the sampled-CV spreads on ``split`` (a validation split, never a test split):
+    the grid point with the lowest per-agent best-of-``samples`` ADE. Returns ``{"heading_sd",
+    "speed_sd", "ade", "fde", "grid": [[h, s, ade, fde], ...]}``."""
+    key = jax.random.PRNGKey(seed)
+    grid = []
+    for h in headings:
+        for sp in speeds:
+            a = evaluate_split(SampledCV((h, sp)), split, samples, key, data_cfg)
+            grid.append([h, sp, float(a["ade"].mean()), float(a["fde"].mean())])
+    best = min(grid, key=lambda r: r[2])
+    return {"heading_sd": best[0], "speed_sd": best[1], "ade": best[2], "fde": best[3],
+            "grid": grid}
+
+
+@functools.lru_cache(maxsize=8)
+def _baseline_step(name: str, obs_len: int):
+    fn = BASELINES[name].fn
+
+    @jax.jit
+    def step(pos, mask):
+        gt = pos[:, obs_len:]
+        pred = fn(pos[:, :obs_len], gt.shape[1])
+        errs = pedestrian_errors(pred[None], gt, mask)
+        errs["mean_ade"], errs["mean_fde"] = errs["ade"], errs["fde"]
+        return errs
+
+    return step
+
+
+def evaluate_split(source, split: Split, samples: int = 20, key=None, data_cfg=None,
+                   nodes_per_batch: int = EVAL_NODES_PER_BATCH, scene: str | None = None,
+                   sampler: str = "mc", sampler_seed: int = 0, coherence: float = 1.0) -> dict:
+    """Per-pedestrian arrays (``ade, fde, sq, fde_sq, mean_ade, mean_fde``; models also
+    ``nll``) and per-window ``joint_ade, joint_fde`` for one split, as concatenated numpy
+    arrays. ``sampler``: ``kagt_jax.model.sampling.SAMPLERS`` (``qmc`` draws its Sobol points
+    from ``sampler_seed``; ``coherent`` uses ``coherence``).
+
+    Batches use ``data_cfg.eval_buckets`` (few shapes: little compilation) at a fixed batch
+    size per bucket; the samples are drawn per pedestrian (``sampling.pedestrian_noise``),
+    so the numbers do not depend on the batching."""
+    data_cfg = data_cfg or DataConfig()
+    obs_len = data_cfg.obs_len
+    acc: dict = {}
+    if isinstance(source, str):
+        step = _baseline_step(source, obs_len)
+        call = lambda b, k: step(b.pos, b.mask)
+    elif isinstance(source, SampledCV):
+        h, sp = source.for_scene(scene)
+        step = _scv_step(samples, obs_len, data_cfg.pred_len)
+        call = lambda b, ids: step(b.pos, b.mask, key, ids, jnp.float32(h), jnp.float32(sp))
+    else:
+        model_cfg, variables = source(scene) if callable(source) else source
+        step = _model_step(model_cfg, samples, obs_len, sampler, float(coherence))
+        dims = 2 * data_cfg.pred_len
+        base = sobol_base(samples, dims, sampler_seed) if SAMPLERS[sampler].needs_base \
+            else np.zeros((samples, dims), np.float32)
+        call = lambda b, ids: step(variables, b.pos, b.rel, b.mask, key, ids, base)
+    key = jax.random.PRNGKey(0) if key is None else key
+    outs = []
+    plan = eval_plan(split, data_cfg.eval_buckets, nodes_per_batch, cap=False)
+    for idx, n_pad in plan:
+        b = make_batch(split, idx, n_pad)
+        outs.append((call(b, np.maximum(idx, 0).astype(np.int32)), b.mask))
+    for o, m in outs:  # fetch after dispatching everything
+        gather_real(jax.device_get(o), m, acc)
+    return {k: np.concatenate(v).astype(np.float64) for k, v in acc.items()}
+
+
+def scene_summary(per_ped: dict) -> dict:
+    s = summarize(per_ped)
+    s["mean_ade"] = float(per_ped["mean_ade"].mean())
+    s["mean_fde"] = float(per_ped["mean_fde"].mean())
+    s["nll"] = float(per_ped["nll"].mean()) if "nll" in per_ped else float("nan")
+    return s
+
+
+def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples: int = 20,
+             seed: int = 0, data_cfg: DataConfig | None = None, data_root=None,
+             split: str = "test", repeats: int = 1,
+             progress: Callable[[str], None] | None = None,
+             splits: dict[str, Split] | None = None, sampler: str = "mc",
+             coherence: float = 1.0) -> dict:
+    """Evaluate every source on every scene's ``split``; returns the results dict.
+
+    ``splits``: ``{name: Split}`` already loaded (any data, e.g. ``load_files``); then
+    ``scenes`` is ignored and the table's columns are these names. A source that returns
+    ``None`` for a scene leaves its cell empty. ``repeats > 1`` draws the samples with seeds
+    ``seed .. seed + repeats - 1`` and reports the mean of each number over the repeats
+    (``ade_sd``/``fde_sd`` give their spread). ``sampler``/``coherence``: how the models'
+    samples are drawn (``evaluate_split``).
+    """
+    data_cfg = data_cfg or DataConfig()
+    if splits is None:
+        splits = {s: load_split(s, split, data_cfg, data_root) for s in scenes}
+    scenes = list(splits)
+    res = {"samples": samples, "seed": seed, "repeats": repeats, "split": split,
+           "sampler": sampler, "scenes": list(scenes), "models": {}}
+    if sampler == "coherent":
+        res["coherence"] = coherence
+    for name, source in sources.items():
+        if callable(source):
+            loaded = {s: source(s) for s in scenes}
+            source = loaded.__getitem__
+            covered = [s for s in scenes if loaded[s] is not None]
+        else:
+            covered = list(scenes)
+        per_scene, raws = {}, []
+        n_rep = 1 if isinstance(source, str) else repeats  # baselines are deterministic
+        for r in range(n_rep):
+            raw = []
+            for scene in covered:
+                key = scene_key(seed + r, scene)
+                arrs = evaluate_split(source, splits[scene], samples, key, data_cfg, scene=scene,
+                                      sampler=sampler, sampler_seed=seed + r,
+                                      coherence=coherence)
+                per_scene.setdefault(scene, []).append(scene_summary(arrs))
+                raw.append(arrs)
+            if raw:
+                raws.append(var_all(raw))
+        summ = {}
+        for scene, lst in per_scene.items():
+            summ[scene] = {k: float(np.mean([d[k] for d in lst])) for k in lst[0]}
+            summ[scene]["ade_sd"] = float(np.std([d["ade"] for d in lst]))
+            summ[scene]["fde_sd"] = float(np.std([d["fde"] for d in lst]))
+            if progress:
+                progress(f"{name} {scene}: ADE {summ[scene]['ade']:.4f} "
+                         f"FDE {summ[scene]['fde']:.4f}")
+        keys = ("ade", "fde", "var_ade", "var_fde", "joint_ade", "joint_fde", "mean_ade",
+                "mean_fde", "nll", *METRICS)
+        full = len(covered) == len(scenes)
+        nan = float("nan")
+        avg = {k: float(np.mean([summ[s][k] for s in scenes])) if full else nan for k in keys}
+        var = {k: cross_scene_variance([summ[s][k] for s in scenes]) if full else nan
+               for k in ("ade", "fde", "joint_ade", "joint_fde", "mean_ade", "mean_fde")}
+        va = {k: float(np.mean([v[k] for v in raws])) if covered else nan
+              for k in ("ade", "fde")}
+        res["models"][name] = {"scenes": summ, "avg": avg, "var": var, "var_all": va}
+    return res
+
+
+def format_tables(res: dict, protocols: Sequence[str] = ("per-agent",)) -> str:
+    """Plain-text tables in the paper's layout (Table 1: ADE/FDE; Table 2: variances)."""
+    scenes = res["scenes"]
+    k = res["samples"]
+    smp = res.get("sampler", "mc")
+    if smp != "mc":
+        k = f"{k}, {smp} sampler" + (f" (coherence {res['coherence']:g})" if smp == "coherent"
+                                      else "")
+    lines = []
+    w = max(14, max(len(n) for n in res["models"]) + 2)
+
+    def table(title, keys, last, lastfmt, cell):
+        head = f"{'Method':<{w}}" + "".join(f"{s.upper():>16}" for s in scenes)
+        head += f"{'AVG':>16}{last:>18}"
+        lines.extend([title, head, "-" * len(head)])
+        for name, m in res["models"].items():
+            row = f"{name:<{w}}"
+            row += "".join(f"{cell(m['scenes'].get(s), keys):>16}" for s in scenes)
+            row += f"{cell(m['avg'], keys):>16}{lastfmt(m, keys):>18}"
+            lines.append(row)
+        lines.append("")
+
+    def pair(a, b):
+        return "-" if (a != a or b != b) else f"{a:.4f}/{b:.4f}"  # NaN: scene(s) missing
+
+    two = lambda d, ks: pair(d[ks[0]], d[ks[1]]) if d else "-"
+    t1 = lambda m, ks: pair(m["var"][ks[0]], m["var"][ks[1]])
+    for p in protocols:
+        if p == "per-agent":
+            table(f"Table 1: ADE/FDE (m), per-agent best of {k}", ("ade", "fde"), "Var", t1, two)
+        elif p == "joint":
+            table(f"Table 1 (joint protocol): ADE/FDE (m), per-window best of {k}",
+                  ("joint_ade", "joint_fde"), "Var", t1, two)
+    table("ADE/FDE (m), K = 1 mean trajectory", ("mean_ade", "mean_fde"), "Var", t1, two)
+    if any(m["avg"].get("nll", float("nan")) == m["avg"].get("nll") for m in
+           res["models"].values()):
+        one = lambda d, ks: "-" if not d or d.get(ks[0], float("nan")) != d.get(ks[0]) \
+            else f"{d[ks[0]]:.4f}"
+        table("Test NLL (nats, mean over the 12 steps of each pedestrian-window)", ("nll",),
+              "", lambda m, ks: "", one)
+    for name, e in METRICS.items():
+        if all(name in m["avg"] for m in res["models"].values()):
+            table(f"{e.label}, best of {k}", (name,), "", lambda m, ks: "",
+                  lambda d, ks: "-" if not d or d.get(ks[0]) != d.get(ks[0])
+                  else f"{d[ks[0]]:.4f}")
+    va = lambda m, ks: pair(m["var_all"]["ade"], m["var_all"]["fde"])
+    table(f"Table 2: Var(ADE)/Var(FDE) (m), per-agent best of {k}", ("var_ade", "var_fde"),
+          "VarAll", va, two)
+    return "\n".join(lines)

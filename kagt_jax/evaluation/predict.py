@@ -1,0 +1,217 @@
+"""Predictions for the pedestrians of one scene moment: the Python API behind bin/predict.py.
+
+    from kagt_jax.evaluation.predict import Predictor
+    p = Predictor.from_released("zara1")            # or Predictor.from_run("results/runs/x")
+    out = p.predict(observed, samples=20, key=jax.random.PRNGKey(0))
+    out.samples   # [K, N, 12, 2] sampled future positions (metres)
+
+``observed`` is ``[N, 8, 2]``: the last 8 positions of N pedestrians (0.4 s apart, oldest
+first). ``predict_batch`` takes ``[B, N, 8, 2]`` with a mask ``[B, N]``. Inputs are padded
+to a bucket of pedestrians (``buckets``) and a power-of-two batch, so a new N reuses a
+compiled shape; padded slots never change the real pedestrians' outputs. Sampling is the
+evaluation's (``kagt_jax.model.sampling.pedestrian_noise``): pedestrian ``j`` of batch entry ``b``
+draws from ``fold_in(fold_in(key, b), j)``, so ``predict`` on a test window gives the samples
+``bin/eval.py`` scores for it when given the same key and window index (``window_ids``).
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from kagt_jax.config import ModelConfig
+from kagt_jax.data.batching import bucket_size
+from kagt_jax.evaluation.sources import parse_pretrained, pretrained_run
+from kagt_jax.model.network import TrajectoryModel, gaussian_params
+from kagt_jax.model.sampling import mean_trajectory, sample_trajectories
+from kagt_jax.model.weights import RELEASED, WeightsError, parse_weights_spec, released_source
+from kagt_jax.training.rundir import load_run_variables
+
+PREDICT_BUCKETS = (4, 8, 16, 32, 64)
+
+
+@dataclass
+class Prediction:
+    """The outputs for N pedestrians (``B`` leading with ``predict_batch``).
+
+    ``samples [K, N, 12, 2]`` positions; ``mean [N, 12, 2]`` the mean-displacement
+    trajectory (the K = 1 protocol); per future step the bivariate Gaussian of the
+    *displacement* from the previous position: ``mu [N, 12, 2]``, ``sigma [N, 12, 2]``,
+    ``rho [N, 12]``.
+    """
+
+    samples: np.ndarray
+    mean: np.ndarray
+    mu: np.ndarray
+    sigma: np.ndarray
+    rho: np.ndarray
+
+    def to_dict(self, decimals: int = 4) -> dict:
+        r = lambda a: np.round(np.asarray(a, np.float64), decimals).tolist()
+        return {"samples": r(self.samples), "mean": r(self.mean), "mu": r(self.mu),
+                "sigma": r(self.sigma), "rho": r(self.rho)}
+
+
+@functools.lru_cache(maxsize=16)
+def _predict_fn(model_cfg: ModelConfig, samples: int, obs_len: int, pred_len: int):
+    model = TrajectoryModel(model_cfg, pred_len)
+
+    @jax.jit
+    def fn(variables, pos, mask, key, ids):
+        # pos [B, obs_len, N, 2] -> displacements with rel[0] = 0, as the windows have.
+        rel = jnp.concatenate([jnp.zeros_like(pos[:, :1]), pos[:, 1:] - pos[:, :-1]], axis=1)
+        rel = rel * mask[:, None, :, None]
+        out = model.apply(variables, rel, mask, train=False, obs_pos=pos)  # [B, T, N, 5]
+        last = pos[:, -1]
+        smp = sample_trajectories(key, out, last, samples, ids)  # [K, B, T, N, 2]
+        mu, sigma, rho = gaussian_params(out)
+        return (smp.transpose(1, 0, 3, 2, 4), mean_trajectory(out, last).transpose(0, 2, 1, 3),
+                mu.transpose(0, 2, 1, 3), sigma.transpose(0, 2, 1, 3), rho.transpose(0, 2, 1))
+
+    return fn
+
+
+class Predictor:
+    """A trained model (a run folder or the released weights) that predicts futures."""
+
+    def __init__(self, model_cfg: ModelConfig, variables: dict, name: str = "model",
+                 obs_len: int = 8, pred_len: int = 12,
+                 buckets: tuple[int, ...] = PREDICT_BUCKETS):
+        self.model_cfg, self.variables, self.name = model_cfg, variables, name
+        self.obs_len, self.pred_len, self.buckets = obs_len, pred_len, tuple(buckets)
+
+    @classmethod
+    def from_run(cls, path: str | os.PathLike, **kw) -> Predictor:
+        """The best checkpoint of a training run or a committed ``results/runs/<name>``."""
+        from pathlib import Path
+
+        cfg, variables = load_run_variables(path)
+        return cls(cfg.model, variables, name=Path(path).resolve().name,
+                   obs_len=cfg.data.obs_len, pred_len=cfg.data.pred_len, **kw)
+
+    @classmethod
+    def from_released(cls, scene: str, weights_dir=None, **kw) -> Predictor:
+        """The released Social-STGCNN model trained without ``scene`` (one of ETH/UCY)."""
+        name, source = released_source(f"{RELEASED}:{scene}", weights_dir)
+        model_cfg, variables = source(scene)
+        return cls(model_cfg, variables, name=name, **kw)
+
+    @classmethod
+    def from_spec(cls, spec: str, weights_dir=None, **kw) -> Predictor:
+        """``social-stgcnn:SCENE``, a pretrained model with its scene (``kagt:SCENE``, ...:
+        the committed run that held SCENE out) or a run folder path."""
+        named = parse_pretrained(spec)
+        if named is not None:
+            name, scene = named
+            if scene is None:
+                raise WeightsError(f"predicting needs one model: --weights {name}:SCENE "
+                                   f"(e.g. {name}:zara1, the run trained without zara1)")
+            p = cls.from_run(pretrained_run(name, scene), **kw)
+            p.name = spec
+            return p
+        if spec.startswith("social-stgcnn"):
+            scene = parse_weights_spec(spec)
+            if scene is None:
+                raise WeightsError("predicting needs one model: --weights social-stgcnn:SCENE "
+                                   "(e.g. social-stgcnn:zara1)")
+            return cls.from_released(scene, weights_dir, **kw)
+        return cls.from_run(spec, **kw)
+
+    def predict(self, observed, samples: int = 20, key=None, window_id: int = 0) -> Prediction:
+        """``observed [N, obs_len, 2]`` -> ``Prediction`` with ``samples [K, N, 12, 2]``."""
+        obs = np.asarray(observed, np.float32)
+        if obs.ndim != 3 or obs.shape[1:] != (self.obs_len, 2):
+            raise ValueError(f"observed must be [N, {self.obs_len}, 2] (got {obs.shape})")
+        p = self.predict_batch(obs[None], np.ones(obs.shape[:1], np.float32)[None], samples,
+                               key, window_ids=[window_id])
+        return Prediction(*(a[0] for a in (p.samples, p.mean, p.mu, p.sigma, p.rho)))
+
+    def predict_batch(self, observed, mask=None, samples: int = 20, key=None,
+                      window_ids=None) -> Prediction:
+        """``observed [B, N, obs_len, 2]``, ``mask [B, N]`` (1 = real; default all) ->
+        ``Prediction`` with a leading ``B`` (``samples [B, K, N, 12, 2]``); the outputs of
+        masked slots are zeros. ``window_ids [B]``: the sampling streams (default 0..B-1)."""
+        obs = np.asarray(observed, np.float32)
+        if obs.ndim != 4 or obs.shape[2:] != (self.obs_len, 2):
+            raise ValueError(f"observed must be [B, N, {self.obs_len}, 2] (got {obs.shape})")
+        if samples < 1:
+            raise ValueError(f"samples must be >= 1 (got {samples})")
+        if not np.isfinite(obs).all():
+            raise ValueError("observed holds NaN or infinite values")
+        B, N = obs.shape[:2]
+        mask = np.ones((B, N), np.float32) if mask is None else np.asarray(mask, np.float32)
+        if mask.shape != (B, N):
+            raise ValueError(f"mask must be [B, N] = {(B, N)} (got {mask.shape})")
+        n_pad = bucket_size(N, self.buckets)
+        b_pad = 1 << (B - 1).bit_length()
+        pos = np.zeros((b_pad, self.obs_len, n_pad, 2), np.float32)
+        pos[:B, :, :N] = obs.transpose(0, 2, 1, 3) * mask[:, None, :, None]
+        m = np.zeros((b_pad, n_pad), np.float32)
+        m[:B, :N] = mask
+        ids = np.arange(b_pad, dtype=np.int32)
+        if window_ids is not None:
+            ids[:B] = np.asarray(window_ids, np.int32)
+        key = jax.random.PRNGKey(0) if key is None else key
+        fn = _predict_fn(self.model_cfg, int(samples), self.obs_len, self.pred_len)
+        outs = jax.device_get(fn(self.variables, pos, m, key, ids))
+        keep = mask[:, :, None, None]
+        smp, mean, mu, sigma, rho = (np.asarray(a)[:B] for a in outs)
+        return Prediction(smp[:, :, :N] * keep[:, None], mean[:, :N] * keep, mu[:, :N] * keep,
+                          sigma[:, :N] * keep, rho[:, :N] * mask[:, :, None])
+
+
+# ----------------------------------------------------------------------------- from a file
+
+
+@dataclass
+class SceneMoment:
+    """The pedestrians of one file present in the ``obs_len`` frame ids ending at ``frame``.
+
+    ``ids [N]`` pedestrian ids, ``observed [N, obs_len, 2]``, ``obs_frames [obs_len]``,
+    ``future_frames`` (up to ``pred_len`` frame ids after ``frame``), ``ground_truth``:
+    ``[N, pred_len, 2]`` with NaN rows for pedestrians not present in every future frame
+    (all NaN when the file ends before ``pred_len`` more frames).
+    """
+
+    ids: np.ndarray
+    observed: np.ndarray
+    obs_frames: np.ndarray
+    future_frames: np.ndarray
+    ground_truth: np.ndarray
+
+
+def scene_moment(rows: np.ndarray, frame: float, obs_len: int = 8, pred_len: int = 12,
+                 name: str = "<rows>") -> SceneMoment:
+    """Cut ``rows [R, 4]`` (frame, ped, x, y) at ``frame`` (a ``ValueError`` says why not)."""
+    frames = np.unique(rows[:, 0])
+    i = int(np.searchsorted(frames, frame))
+    if i >= len(frames) or frames[i] != frame:
+        near = frames[max(0, i - 2): i + 2]
+        raise ValueError(f"{name}: frame {frame:g} is not a frame id of the file (they run "
+                         f"from {frames[0]:g} to {frames[-1]:g}; nearest: "
+                         f"{', '.join(f'{f:g}' for f in near)})")
+    if i < obs_len - 1:
+        raise ValueError(f"{name}: frame {frame:g} is the file's frame number {i + 1}; "
+                         f"predicting needs {obs_len} observed frames (the first possible "
+                         f"frame is {frames[obs_len - 1]:g})")
+    obs_f = frames[i - obs_len + 1: i + 1]
+    fut_f = frames[i + 1: i + 1 + pred_len]
+    sel = rows[np.isin(rows[:, 0], obs_f)]
+    ids, cnt = np.unique(sel[:, 1], return_counts=True)
+    ids = ids[cnt == obs_len]
+    if len(ids) == 0:
+        raise ValueError(f"{name}: no pedestrian is present in all {obs_len} frames "
+                         f"{obs_f[0]:g}..{obs_f[-1]:g}")
+    observed = np.zeros((len(ids), obs_len, 2))
+    gt = np.full((len(ids), pred_len, 2), np.nan)
+    lookup = {(f, p): (x, y) for f, p, x, y in rows}
+    for j, p in enumerate(ids):
+        observed[j] = [lookup[(f, p)] for f in obs_f]
+        if len(fut_f) == pred_len and all((f, p) in lookup for f in fut_f):
+            gt[j] = [lookup[(f, p)] for f in fut_f]
+    return SceneMoment(ids, observed, obs_f, fut_f, gt)

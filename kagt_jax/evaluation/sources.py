@@ -1,0 +1,151 @@
+"""Evaluation sources: what ``evaluate`` scores, assembled from run folders and flags.
+
+A source is a baseline name, a ``SampledCV`` or a callable ``scene -> (ModelConfig,
+variables) | None`` (``kagt_jax.evaluation.evaluate``). ``run_sources`` groups run folders
+into table rows.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from kagt_jax.config import REPO_ROOT, SCENES, Config
+from kagt_jax.data import DataError, load_split
+from kagt_jax.evaluation.evaluate import SampledCV, tune_sampled_cv
+from kagt_jax.model.weights import RELEASED, WeightsError, released_source
+from kagt_jax.names import RunName
+from kagt_jax.registry import Registry
+from kagt_jax.training.rundir import RunDir, load_run_variables
+
+
+def run_name(cfg: Config) -> str:
+    """The row name of a run in the tables: ``<variant>-a<alpha>-s<seed>`` (scene-free)."""
+    return RunName.of(cfg).row
+
+
+
+def run_sources(paths, scenes=None) -> dict:
+    """Group run folders into table rows: ``{name: scene -> (ModelConfig, variables) | None}``.
+
+    Runs of the same variant, alpha and seed on different scenes share one row; a second run
+    of a row on a scene it already has gets its own row, named after its folder. An ETH/UCY
+    scene is covered only by a run of that scene (leave-one-out: the others trained on it);
+    any other scene (own data, ``--files``) by every run. When ``scenes`` includes such a
+    scene, each run folder is its own row, named after the folder.
+    """
+    own_data = any(s not in SCENES for s in (scenes or ()))
+    rows: dict[str, dict] = {}
+    for p in paths:
+        cfg = RunDir(p).read_config()
+        name = Path(p).resolve().name if own_data else run_name(cfg)
+        if cfg.scene in rows.get(name, {}):  # two runs of one row on one scene: use folders
+            name = Path(p).resolve().name
+        rows.setdefault(name, {})[cfg.scene] = Path(p)
+
+    def source(by_scene):
+        cache = {}
+
+        def get(scene):
+            path = by_scene.get(scene)
+            if path is None and scene not in SCENES and len(by_scene) == 1:
+                path = next(iter(by_scene.values()))
+            if path is None:
+                return None
+            if path not in cache:
+                cfg, variables = load_run_variables(path)
+                cache[path] = (cfg.model, variables)
+            return cache[path]
+
+        return get
+
+    return {name: source(by_scene) for name, by_scene in rows.items()}
+
+
+def sampled_cv_source(splits, samples: int, seed: int, data_cfg, root, spreads=None,
+                      log=None) -> SampledCV:
+    """The sampled-CV source for ``splits``: ``spreads`` (heading sd, speed sd) for every
+    scene, or per scene the grid point best on that scene's val split under ``root`` (a
+    ``DataError`` when there is no root, e.g. loose ``--files``)."""
+    if spreads is not None:
+        return SampledCV(tuple(spreads))
+    if root is None:
+        raise DataError("--baselines scv chooses its spreads on a val split, and --files has "
+                        "none: give --scv-spreads H,S")
+    chosen = {}
+    for scene in splits:
+        t = tune_sampled_cv(load_split(scene, "val", data_cfg, root), samples, seed, data_cfg)
+        chosen[scene] = (t["heading_sd"], t["speed_sd"])
+        if log:
+            log(f"scv {scene}: heading sd {t['heading_sd']:g} rad, speed sd "
+                f"{t['speed_sd']:g} (val best-of-{samples} ADE {t['ade']:.4f})")
+    return SampledCV(chosen)
+
+
+# Named pretrained models: the committed runs of results/runs/, picked per scene as the
+# released Social-STGCNN weights are (leave-one-out: a scene's model never trained on it),
+# the seed chosen by best validation NLL (best.json), never by a test number.
+RESULTS_RUNS = REPO_ROOT / "results" / "runs"
+STUDY_SEEDS = (0, 1, 2)  # the study's seeds (other seeds of some scenes are parity runs)
+PRETRAINED = Registry("pretrained model")
+PRETRAINED.register("base", label="Base (Social-STGCNN), trained here", variant="base",
+                    alpha=0.0, tag=None)
+PRETRAINED.register("s_graph", label="S-Graph, alpha 0.3", variant="s_graph", alpha=0.3,
+                    tag=None)
+PRETRAINED.register("t_graph", label="T-Graph, alpha 0.3", variant="t_graph", alpha=0.3,
+                    tag=None)
+PRETRAINED.register("kagt", label="KAGT (ST-Graph, alpha 0.3), the committed study's reading",
+                    variant="st_graph", alpha=0.3, tag=None)
+
+
+def parse_pretrained(spec: str) -> tuple[str, str | None] | None:
+    """``"kagt"`` -> ``("kagt", None)``, ``"kagt:zara1"`` -> ``("kagt", "zara1")``; None when
+    ``spec`` names no pretrained model."""
+    name, _, scene = spec.partition(":")
+    return (name, scene or None) if name in PRETRAINED else None
+
+
+def pretrained_run(name: str, scene: str, root=RESULTS_RUNS) -> Path:
+    """The committed run of pretrained model ``name`` that held out ``scene``: among its
+    study seeds (``STUDY_SEEDS``), the one with the lowest best validation NLL."""
+    e = PRETRAINED[name]
+    found = []
+    for f in sorted(Path(root).glob(f"{scene}-{e.variant}-a{e.alpha:g}-s*")):
+        rn = RunName.parse(f.name)
+        if rn is None or rn.tag != e.tag or rn.seed not in STUDY_SEEDS \
+                or not (f / "best.json").is_file():
+            continue
+        found.append((json.loads((f / "best.json").read_text())["val_loss"], rn.seed, f))
+    if not found:
+        raise WeightsError(f"no committed run of {name!r} held out scene {scene!r} under "
+                           f"{root} (pretrained models exist for {', '.join(SCENES)}); name "
+                           f"one for any data: --weights {name}:SCENE")
+    return min(found)[2]
+
+
+def pretrained_source(spec: str, root=RESULTS_RUNS):
+    """``(row name, source)`` for ``--weights kagt`` (each ETH/UCY scene with the run that
+    held it out) or ``--weights kagt:SCENE`` (that one run for any data)."""
+    name, fixed = parse_pretrained(spec)
+    cache: dict = {}
+
+    def source(scene):
+        which = fixed or scene
+        if which not in cache:
+            cfg, variables = load_run_variables(pretrained_run(name, which, root))
+            cache[which] = (cfg.model, variables)
+        return cache[which]
+
+    return spec, source
+
+
+def weights_source(spec: str, weights_dir=None):
+    """``--weights SPEC``: a pretrained model name (``PRETRAINED``) or the released
+    Social-STGCNN weights (``social-stgcnn[:SCENE]``)."""
+    if parse_pretrained(spec) is not None:
+        return pretrained_source(spec)
+    if spec.partition(":")[0] != RELEASED:
+        raise WeightsError(f"--weights {spec!r}: expected {RELEASED}[:SCENE] (the released "
+                           f"weights) or a model trained here: {', '.join(PRETRAINED)} "
+                           "(NAME[:SCENE])")
+    return released_source(spec, weights_dir)

@@ -1,0 +1,211 @@
+"""Masked multi-head self-attention that produces graphs (READING section 3).
+
+Head ``i``: ``S_i = softmax(Q_i K_i^T / sqrt(d_k) + B_i)`` over the real keys, symmetrised
+``(S_i + S_i^T) / 2``, ``A_i = D^-1/2 (S_i + I) D^-1/2``; ``head_i = A_i X W_i^V``;
+``out = PReLU(concat_i(head_i) W^O)`` (``activation=False``: without the PReLU, the paper's
+one activation per graph layer then being the block's). ``B_i`` is an optional logit bias
+``[G, H, M, M]``: the spatial graph's distance term ``-w_i ||p_m - p_n||``
+(``distance_bias``), zero otherwise. Groups ``G`` are frames (spatial graph, nodes =
+pedestrians) or pedestrians (temporal graph, nodes = frames).
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from kagt_jax.model.graph import normalized_adjacency, pair_mask
+
+NEG = -1e9
+# PyTorch nn.Linear default (kaiming_uniform, a = sqrt(5)), as for the model's convs.
+INIT = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
+
+
+def attention_scores(q, k, mask, bias=None):
+    """Masked softmax ``S [G, H, M, M]`` (rows: queries); padded rows and columns are zero.
+
+    ``bias [G, H, M, M]`` (optional) is added to the logits before the softmax."""
+    d = q.shape[-1]
+    logits = jnp.einsum("gmhd,gnhd->ghmn", q, k) / jnp.sqrt(jnp.asarray(d, q.dtype))
+    if bias is not None:
+        logits = logits + bias
+    logits = jnp.where(mask[:, None, None, :] > 0, logits, NEG)
+    return jax.nn.softmax(logits, axis=-1) * pair_mask(mask)[:, None]
+
+
+def attention_adjacency(q, k, mask, bias=None):
+    """Symmetric, degree-normalised attention graphs, explicitly.
+
+    ``q, k [G, M, H, d]``, ``mask [G, M]`` -> ``[G, H, M, M]``. Padded keys get zero weight,
+    padded queries zero rows, and padded nodes zero rows and columns in the result.
+    """
+    s = attention_scores(q, k, mask, bias)
+    s = 0.5 * (s + jnp.swapaxes(s, -1, -2))
+    return normalized_adjacency(s, mask[:, None, :])
+
+
+# Groups of at most this many nodes take the block-diagonal route (``_aggregate_small``).
+SMALL_GROUP = 8
+
+
+def attention_aggregate(q, k, v, mask, bias=None):
+    """``attention_adjacency(q, k, mask) @ v`` without building the normalised matrix.
+
+    ``v [G, M, H, C]`` -> ``[G, M, H, C]``. Uses ``deg = 1 + (rowsum(S) + colsum(S)) / 2``
+    with ``rowsum(S) = 1`` on real rows, and ``(S + S^T) u = S u + S^T u``: two batched
+    matmuls with ``S`` instead of several elementwise passes over ``[G, H, M, M]``.
+    Groups of ``M <= SMALL_GROUP`` nodes (the temporal graph, small spatial buckets) use
+    ``_aggregate_small``: the same numbers, faster on the CPU (docs/decisions.md). A logit
+    ``bias`` always takes the batched route (autodiff; ``_aggregate_small``'s hand-written
+    backward pass has no bias term).
+    """
+    if bias is None and q.shape[1] <= SMALL_GROUP:
+        return _aggregate_small(q, k, v, mask)
+    return _aggregate_batched(q, k, v, mask, bias)
+
+
+def distance_bias(pos, mask, weight):
+    """The spatial graph's distance term: ``-weight[h] * ||pos_m - pos_n||`` ``[G, H, M, M]``.
+
+    ``pos [G, M, 2]`` positions (metres) of the nodes of each group, ``weight [H] >= 0``:
+    nearer pairs get larger logits ("pairs with close distance will obtain larger
+    coefficients", the paper's spatial graph). Padded nodes get 0 (they are masked anyway).
+    The distance's gradient at ``m == n`` (zero distance) is defined as 0.
+    """
+    d = pos[:, :, None, :] - pos[:, None, :, :]
+    d2 = jnp.sum(d * d, axis=-1)
+    pos_d = d2 > 0
+    dist = jnp.where(pos_d, jnp.sqrt(jnp.where(pos_d, d2, 1.0)), 0.0)
+    dist = dist * mask[:, :, None] * mask[:, None, :]
+    return -weight[None, :, None, None] * dist[:, None]
+
+
+def _aggregate_batched(q, k, v, mask, bias=None):
+    """``attention_aggregate`` as batched matmuls over ``(G, H)``: the route for larger groups."""
+    s = attention_scores(q, k, mask, bias)
+    m = mask[:, None, :]  # [G, 1, M]
+    deg = 1.0 + 0.5 * (m + jnp.sum(s, axis=-2))  # [G, H, M]
+    dinv = jnp.where(m > 0, 1.0 / jnp.sqrt(deg), 0.0)
+    u = jnp.swapaxes(v, 1, 2) * dinv[..., None]  # [G, H, M, C]
+    su = jnp.einsum("ghmn,ghnc->ghmc", s, u) + jnp.einsum("ghnm,ghnc->ghmc", s, u)
+    out = dinv[..., None] * (0.5 * su + u)
+    return jnp.swapaxes(out, 1, 2)
+
+
+def _block_heads(x):
+    """``x [G, M, H, F]`` -> block-diagonal ``[G, M * H, H * F]``: row ``(m, h)`` holds
+    ``x[g, m, h]`` in column block ``h`` and zeros elsewhere."""
+    G, M, H, F = x.shape
+    eye = jnp.eye(H, dtype=x.dtype)
+    return (x[:, :, :, None, :] * eye[None, None, :, :, None]).reshape(G, M * H, H * F)
+
+
+def _small_forward(q, k, v, mask):
+    """The forward pass of ``_aggregate_small`` and what its backward pass needs.
+
+    Layout ``[G, M(query), N(key), H]`` for the attention; ``S + S^T`` is applied in one
+    matmul (``(S + S^T) u = S u + S^T u``).
+    """
+    G, M, H, d = q.shape
+    C = v.shape[-1]
+    kbd = jnp.swapaxes(_block_heads(k), 1, 2)  # [G, H * d, M * H]: columns (n, h)
+    logits = jnp.matmul(q.reshape(G, M, H * d), kbd).reshape(G, M, M, H) / np.sqrt(d)
+    keys = mask[:, None, :, None]
+    pm = mask[:, :, None, None] * keys  # [G, M, N, 1]: both nodes real
+    p = jax.nn.softmax(jnp.where(keys > 0, logits, NEG), axis=2)
+    s = p * pm
+    m = mask[:, :, None]  # [G, M, 1]
+    r = jnp.where(m > 0, jax.lax.rsqrt(1.0 + 0.5 * (m + jnp.sum(s, axis=1))), 0.0)  # [G, M, H]
+    u = v * r[..., None]
+    ssym = (s + jnp.swapaxes(s, 1, 2)).reshape(G, M, M * H)  # rows m, columns (n, h)
+    z = 0.5 * jnp.matmul(ssym, _block_heads(u)).reshape(G, M, H, C) + u
+    return r[..., None] * z, (q, k, v, mask, p, pm, ssym, r, u, z)
+
+
+@jax.custom_vjp
+def _aggregate_small(q, k, v, mask):
+    """``attention_aggregate`` for small groups (``M <= SMALL_GROUP``), same numbers.
+
+    XLA's CPU backend runs a batched matmul as one small matmul per batch element, so the
+    ``G * H`` per-head products of size ``M x M`` cost far more than their arithmetic. Here
+    the heads go into one matmul per group through block-diagonal operands
+    (``_block_heads``): ``H`` times the (tiny) arithmetic, ``H`` times fewer calls. The
+    backward pass is written out (``_small_backward``: four such matmuls) because autodiff
+    of this forward pass costs about 40% more on the CPU; the tests check it against
+    autodiff of ``_aggregate_batched``. The mask gets a zero cotangent.
+    """
+    return _small_forward(q, k, v, mask)[0]
+
+
+def _small_backward(res, g):
+    """With ``a = r g``: ``du = (S + S^T) a / 2 + a``, ``dv = r du``; ``dS = (a u^T + u a^T) / 2``
+    plus the degree's share ``dc = -r^3 (g . z + du . v) / 4`` on every entry of column
+    ``n``; then the softmax backward and ``dq = dL k``, ``dk = dL^T q`` (scaled by
+    ``1 / sqrt(d)``)."""
+    q, k, v, mask, p, pm, ssym, r, u, z = res
+    G, M, H, d = q.shape
+    C = v.shape[-1]
+    a = r[..., None] * g
+    du = 0.5 * jnp.matmul(ssym, _block_heads(a)).reshape(G, M, H, C) + a
+    dc = -0.25 * r * r * r * jnp.sum(g * z + du * v, axis=-1)  # [G, N, H]
+    x = jnp.matmul(a.reshape(G, M, H * C), jnp.swapaxes(_block_heads(u), 1, 2))
+    x = x.reshape(G, M, M, H)  # x[m, n, h] = a[m, h] . u[n, h]
+    ds = (0.5 * (x + jnp.swapaxes(x, 1, 2)) + dc[:, None]) * pm
+    dl = p * (ds - jnp.sum(ds * p, axis=2, keepdims=True)) / np.sqrt(d)
+    dq = jnp.matmul(dl.reshape(G, M, M * H), _block_heads(k)).reshape(G, M, H, d)
+    dk = jnp.matmul(jnp.swapaxes(dl, 1, 2).reshape(G, M, M * H), _block_heads(q))
+    return dq, dk.reshape(G, M, H, d), r[..., None] * du, jnp.zeros_like(mask)
+
+
+_aggregate_small.defvjp(_small_forward, _small_backward)
+
+
+class PReLU(nn.Module):
+    """PReLU with one shared slope (PyTorch's default ``nn.PReLU()``, init 0.25)."""
+
+    @nn.compact
+    def __call__(self, x):
+        a = self.param("alpha", lambda _k: jnp.full((1,), 0.25, jnp.float32))
+        return jnp.where(x >= 0, x, a[0] * x)
+
+
+# softplus(DIST_INIT) = 1: the distance term starts at one logit per metre.
+DIST_INIT = 0.5413248546129181
+
+
+class AttentionGraphConv(nn.Module):
+    """``x [G, M, C]``, ``mask [G, M]`` -> ``(out [G, M, C], adjacency [G, H, M, M] or None)``.
+
+    The adjacency is built explicitly only when ``return_graph`` (for inspection and tests);
+    the forward pass uses ``attention_aggregate``. ``activation``: the PReLU on the output
+    (``model.attn_act = "inner"``); without it the layer is linear in its values.
+    ``pos [G, M, 2]`` (with ``distance``): node positions for the distance term, whose
+    per-head weight ``softplus(dist_w)`` is learned (init 1 per metre).
+    """
+
+    heads: int = 4
+    d_k: int = 8
+    activation: bool = True
+    distance: bool = False
+
+    @nn.compact
+    def __call__(self, x, mask, return_graph: bool = False, pos=None):
+        G, M, C = x.shape
+        H, d = self.heads, self.d_k
+        q = nn.Dense(H * d, use_bias=False, kernel_init=INIT, name="query")(x).reshape(G, M, H, d)
+        k = nn.Dense(H * d, use_bias=False, kernel_init=INIT, name="key")(x).reshape(G, M, H, d)
+        v = nn.Dense(H * C, use_bias=False, kernel_init=INIT, name="value")(x).reshape(G, M, H, C)
+        bias = None
+        if self.distance:
+            if pos is None:
+                raise ValueError("a distance-aware attention needs the nodes' positions (pos)")
+            w = jax.nn.softplus(self.param("dist_w", nn.initializers.constant(DIST_INIT), (H,)))
+            bias = distance_bias(pos, mask, w)
+        heads = attention_aggregate(q, k, v, mask, bias).reshape(G, M, H * C)
+        out = nn.Dense(C, use_bias=False, kernel_init=INIT, name="out")(heads)
+        if self.activation:
+            out = PReLU(name="prelu")(out)
+        adj = attention_adjacency(q, k, mask, bias) if return_graph else None
+        return out * mask[..., None], adj

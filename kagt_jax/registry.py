@@ -1,0 +1,75 @@
+"""Registries: what users extend (model variants, samplers, metrics, baselines), declared once.
+
+``REG = Registry("sampler")``; ``REG.register("name", fn, label="...", key=value, ...)`` (or
+as a decorator, ``@REG.register("name", label="...")``). Everything else reads the registry:
+CLI choices (``list(REG)``), ``result.json`` keys, tables, the report. An unknown name is a
+``ValueError`` that lists the known ones.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One declaration: ``name``, ``fn`` (may be None for pure data), ``label`` (tables,
+    help texts) and ``params`` (whatever the kind needs: defaults, flags)."""
+
+    name: str
+    fn: Callable | None
+    label: str
+    params: dict = field(default_factory=dict)
+
+    def __getattr__(self, key: str) -> Any:
+        try:
+            return self.params[key]
+        except KeyError:
+            raise AttributeError(key) from None
+
+
+class Registry(Mapping):
+    """An ordered name -> ``Entry`` map; iteration yields the names in declaration order."""
+
+    def __init__(self, kind: str):
+        self.kind = kind
+        self._entries: dict[str, Entry] = {}
+
+    def register(self, name: str, fn: Callable | None = None, *, label: str = "",
+                 **params):
+        if name in self._entries:
+            raise ValueError(f"{self.kind} {name!r} is declared twice")
+
+        def add(f):
+            self._entries[name] = Entry(name, f, label or name, dict(params))
+            return f
+
+        if fn is None and params.pop("_decorator", False):
+            return add
+        add(fn)
+        return fn
+
+    def decorator(self, name: str, *, label: str = "", **params):
+        """``@REG.decorator("name", label=...)``: register the decorated function."""
+        return self.register(name, None, label=label, _decorator=True, **params)
+
+    def __getitem__(self, name: str) -> Entry:
+        try:
+            return self._entries[name]
+        except KeyError:
+            raise ValueError(f"unknown {self.kind} {name!r}; expected one of "
+                             f"{', '.join(self._entries)}") from None
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._entries
+
+    def __repr__(self) -> str:
+        return f"Registry({self.kind!r}: {', '.join(self._entries)})"

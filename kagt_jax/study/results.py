@@ -1,0 +1,150 @@
+"""Committed results: a finished run as a small folder that outlives the machine.
+
+``results/runs/<scene>-<variant>-a<alpha>-s<seed>[-<tag>]/`` holds
+
+* ``config.json``, ``metrics.jsonl``, ``best.json``: copied from the run folder;
+* ``best.npz``: the best checkpoint's variables, one array per leaf, keyed
+  ``params/<module path>`` and ``batch_stats/<module path>`` (a few tens of kB);
+* ``result.json``: the test numbers of that checkpoint on the run's scene: per-agent and
+  joint best-of-K ADE/FDE, the K = 1 mean trajectory, Var(ADE)/Var(FDE), the sampling seed
+  and K, and the machine and commit that made them; for a run with
+  ``train.also_recompute``, under ``"recompute"`` the same for the checkpoint selected by
+  validation NLL under recomputed BatchNorm statistics (``best_recompute.npz``).
+
+``bin/eval.py --run <folder>`` evaluates such a folder (no orbax checkpoint needed) and, with
+the same K and seed, reproduces its ``result.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+from kagt_jax.config import SCENES, Config, DataConfig
+from kagt_jax.data import load_split
+from kagt_jax.evaluation.evaluate import SampledCV, evaluate, tune_sampled_cv
+from kagt_jax.evaluation.health import run_health
+from kagt_jax.evaluation.metrics import METRICS
+from kagt_jax.model.sampling import SAMPLERS
+from kagt_jax.model.weights import released_source
+from kagt_jax.names import RunName
+from kagt_jax.provenance import loaded_commit, provenance  # noqa: F401 (re-exported)
+from kagt_jax.training.queue import best_vals, run_queue, status, status_table
+from kagt_jax.training.rundir import RunDir, load_run_variables
+from kagt_jax.training.variables import load_variables_npz, save_variables_npz
+
+RESULT_KEYS = ("ade", "fde", "joint_ade", "joint_fde", "mean_ade", "mean_fde", "var_ade",
+               "var_fde", "nll", *METRICS)
+# The other samplers of every result.json (the mc numbers are the top-level keys), with the
+# coherence chosen on the validation splits (docs/decisions.md, "Samplers and baselines").
+OTHER_SAMPLERS = {name: dict(e.result_kwargs) for name, e in SAMPLERS.items()
+                  if e.result_kwargs is not None}
+SAMPLER_KEYS = ("ade", "fde", "joint_ade", "joint_fde", "var_ade", "var_fde")
+
+
+def run_folder_name(cfg: Config, tag: str | None = None) -> str:
+    return str(RunName.of(cfg, tag))
+
+
+def test_result(cfg: Config, variables: dict, samples: int = 20, seed: int = 0,
+                data_root=None) -> dict:
+    """The run's test numbers on its own scene (see the module docstring)."""
+    # Evaluation as bin/eval.py does it (the default data config), so that the same K and
+    # seed give the same numbers there.
+    data_cfg = dataclasses.replace(DataConfig(), obs_len=cfg.data.obs_len,
+                                   pred_len=cfg.data.pred_len, min_peds=cfg.data.min_peds)
+    src = {"run": lambda scene: (cfg.model, variables) if scene == cfg.scene else None}
+    splits = {cfg.scene: load_split(cfg.scene, "test", data_cfg, data_root)}
+    res = evaluate(src, samples=samples, seed=seed, data_cfg=data_cfg, splits=splits)
+    s = res["models"]["run"]["scenes"][cfg.scene]
+    out = {k: float(s[k]) for k in RESULT_KEYS}
+    out.update({"scene": cfg.scene, "samples": samples, "seed": seed, "split": "test",
+                "n_peds": int(s["n_peds"]), "sampler": "mc", "samplers": {}})
+    for name, kw in OTHER_SAMPLERS.items():
+        r = evaluate(src, samples=samples, seed=seed, data_cfg=data_cfg, splits=splits,
+                     sampler=name, **kw)
+        o = r["models"]["run"]["scenes"][cfg.scene]
+        out["samplers"][name] = {**{k: float(o[k]) for k in SAMPLER_KEYS}, **kw}
+    return out
+
+
+def reevaluate(folder, samples: int = 20, seed: int = 0, data_root=None) -> Path:
+    """Rewrite a results folder's ``result.json`` from its own ``best.npz`` (after a change
+    to evaluation); the tag (a name suffix) is kept."""
+    folder = Path(folder).resolve()
+    cfg = RunDir(folder).read_config()
+    base = run_folder_name(cfg)
+    tag = folder.name[len(base) + 1:] if folder.name.startswith(base + "-") else None
+    return export_run(folder, folder.parent, tag, samples, seed, data_root)
+
+
+def export_run(run_dir, out_root="results/runs", tag: str | None = None, samples: int = 20,
+               seed: int = 0, data_root=None, extra: dict | None = None) -> Path:
+    """Copy a finished run's small files, its best variables and its test result to
+    ``out_root/<name>``; returns that folder. ``extra`` is merged into ``result.json``."""
+    run = RunDir(run_dir)
+    cfg, variables = load_run_variables(run.path)
+    dest = Path(out_root) / run_folder_name(cfg, tag)
+    dest.mkdir(parents=True, exist_ok=True)
+    if dest.resolve() != run.path:  # else: re-evaluating a results folder in place
+        for f in ("config.json", "metrics.jsonl", "best.json"):
+            shutil.copyfile(run.path / f, dest / f)
+        save_variables_npz(dest / "best.npz", variables)
+    result = test_result(cfg, variables, samples, seed, data_root)
+    result.update(run_health(cfg, variables, data_root, samples, seed))
+    result.update(provenance())
+    result["best"] = run.read_best()
+    re = run.path / "best_recompute.npz"
+    if re.is_file():  # train.also_recompute: the checkpoint that criterion selects
+        if dest.resolve() != run.path:
+            shutil.copyfile(re, dest / "best_recompute.npz")
+        v_re = load_variables_npz(re, variables)
+        hist = [json.loads(x) for x in (run.path / "metrics.jsonl").read_text().splitlines()
+                if x.strip()]
+        b = min(hist, key=lambda h: h.get("val_loss_recompute", float("inf")))
+        result["recompute"] = test_result(cfg, v_re, samples, seed, data_root)
+        result["recompute"]["best"] = {"epoch": b["epoch"],
+                                       "val_loss": b.get("val_loss_recompute")}
+    if extra:
+        result.update(extra)
+    (dest / "result.json").write_text(json.dumps(result, indent=2) + "\n")
+    return dest
+
+
+def write_baselines(out_dir, samples: int = 20, seed: int = 0) -> list[Path]:
+    """``results/baselines/<sampler>.json``: the released weights and the baselines."""
+    tuned = {s: tune_sampled_cv(load_split(s, "val"), samples, seed) for s in SCENES}
+    splits = {s: load_split(s, "test") for s in SCENES}
+    name, released = released_source("social-stgcnn")
+    sources = {name: released, "linear": "linear", "cv": "cv",
+               "scv": SampledCV({s: (t["heading_sd"], t["speed_sd"]) for s, t in tuned.items()})}
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for sampler, kw in {"mc": {}, **OTHER_SAMPLERS}.items():
+        res = evaluate(sources, samples=samples, seed=seed, splits=splits, sampler=sampler,
+                       **kw)
+        res["scv_spreads"] = {s: {k: t[k] for k in ("heading_sd", "speed_sd", "ade", "fde")}
+                              for s, t in tuned.items()}
+        res["provenance"] = provenance()
+        path = out_dir / f"{sampler}.json"
+        path.write_text(json.dumps(res, indent=1, sort_keys=True) + "\n")
+        written.append(path)
+    return written
+
+
+def run_study(specs, runs_root, results_root, workers=None, status_only: bool = False,
+              log=print) -> bool:
+    """Train (``run_queue``, exporting each finished run to ``results_root``) or, with
+    ``status_only``, just print the status table; returns whether every run is done."""
+    best = lambda: {**best_vals(specs, results_root), **best_vals(specs, runs_root)}
+    if status_only:
+        st = status(specs, runs_root, results_root)
+        log(status_table(st, best()))
+        log(f"{sum(v == 'done' for v in st.values())} of {len(st)} done")
+    else:
+        st = run_queue(specs, runs_root, results_root, workers, log=log, export=export_run)
+        log(status_table(st, best()))
+    return all(v == "done" for v in st.values())

@@ -1,0 +1,400 @@
+"""The training loop: one epoch loop for solo runs, resume, validation, the run's history.
+
+The state is a pytree ``{"params", "batch_stats", "opt_state", "step"}`` (``steps.init_state``).
+Batches are drawn from the split held on the device (``DeviceSplit``: ``pos, rel
+[W, 20, N_max, 2]``, ``mask [W, N_max]``) by index (``idx [B]``, ``-1`` = filler), so a step
+moves only ``B`` integers to the device. Everything random derives from ``(seed, step)`` and
+the shuffle from ``(data_seed, epoch)``, so a resumed run continues exactly as if it had never
+stopped.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from kagt_jax.config import Config
+from kagt_jax.config import validate as validate_config
+from kagt_jax.data import Split, eval_plan, load_split, summary_line
+from kagt_jax.names import RunName
+from kagt_jax.training.rundir import CheckpointError, RunDir
+from kagt_jax.training.steps import (  # noqa: F401  (re-exported: the trainer's API)
+    Compiled,
+    DeviceSplit,
+    epoch_plan,
+    init_state,
+    lr_at_epoch,
+    make_micro,
+    make_optimizer,
+    make_population_stats,
+    make_step,
+    make_val,
+    replicate,
+    seed_keys,
+    steps_per_epoch,
+    to_device,
+    train_devices,
+)
+from kagt_jax.training.variables import save_variables_npz
+
+
+class TrainingDiverged(RuntimeError):
+    """A non-finite loss; the message names the epoch and step."""
+
+
+class Setup(NamedTuple):
+    """What a training run (or a vmapped sweep) needs besides its state: the splits, the
+    optimizer, the compiled steps, the splits on the device(s), the statistics plan."""
+
+    cfg: Config
+    train: Split
+    val: Split
+    steps: int  # updates per epoch
+    tx: optax.GradientTransformation
+    comp: Compiled
+    dtrain: DeviceSplit  # on the first device
+    dtrain_all: object  # DeviceSplit, or a tuple of them (data parallel)
+    dval: DeviceSplit
+    stats_plan: list | None  # bn_eval_plan, when recomputed statistics are needed
+    devices: list
+
+
+def setup(cfg: Config, data_root=None, devices=None, members: bool = False) -> Setup:
+    """Load and upload the data and compile the steps of ``cfg`` (``members``: vmapped over
+    sweep members): the one set-up the trainer, the sweep and the benchmarks share."""
+    train_s, val_s = load_data(cfg, data_root)
+    spe = steps_per_epoch(train_s, cfg)
+    tx = make_optimizer(cfg, spe)
+    comp = Compiled(cfg, tx, members=members)
+    devs = train_devices(cfg, devices)
+    if len(devs) > 1:
+        dtrain_all = replicate(train_s, cfg.data.buckets, devs)
+        dtrain = dtrain_all[0]
+    else:
+        dtrain = dtrain_all = to_device(train_s, cfg.data.buckets)
+    dval = to_device(val_s, cfg.data.buckets)
+    recompute = cfg.train.bn_eval == "recompute" or (cfg.train.also_recompute and not members)
+    stats_plan = bn_eval_plan(train_s, cfg) if recompute else None
+    return Setup(cfg, train_s, val_s, spe, tx, comp, dtrain, dtrain_all, dval, stats_plan, devs)
+
+
+def train_epoch(s: Setup, state, epoch: int, alpha, loss_root, check):
+    """One epoch of the one loop: the updates, ``check(losses)`` (raises on a non-finite
+    loss), the evaluation statistics (``train.bn_eval``) and the validation NLL.
+
+    Returns ``(state, losses [steps, (members,) 3], val ((members,)), train_s)`` with the
+    seconds the updates took."""
+    t0 = time.perf_counter()
+    state, losses = run_epoch(s.comp, state, s.train, s.dtrain_all, s.cfg, epoch, alpha,
+                              loss_root)
+    losses = np.asarray(losses)
+    train_s = time.perf_counter() - t0
+    check(losses)
+    # "recompute": the running averages are replaced by the average statistics of a
+    # fixed set of training windows (training itself never reads them).
+    state["batch_stats"] = eval_batch_stats(s.comp, state, s.dtrain, s.stats_plan, s.cfg)
+    variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
+    val = validate(s.comp, variables, s.val, s.dval, s.cfg)
+    return state, losses, val, train_s
+
+
+def load_data(cfg: Config, data_root=None):
+    train = load_split(cfg.scene, "train", cfg.data, data_root)
+    if cfg.train.max_train_windows and cfg.train.max_train_windows < train.num_windows:
+        rng = np.random.default_rng(cfg.train.data_seed)
+        keep = np.sort(rng.choice(train.num_windows, cfg.train.max_train_windows, replace=False))
+        train = train.subset(keep)
+    val = load_split(cfg.scene, "val", cfg.data, data_root)
+    if cfg.train.max_train_windows:  # smoke runs: a matching slice of validation
+        k = max(1, min(val.num_windows, cfg.train.max_train_windows // 4))
+        val = val.subset(np.arange(k))
+    return train, val
+
+
+def run_epoch(comp: Compiled, state, train: Split, dtrain: DeviceSplit, cfg: Config, epoch,
+              alpha, loss_root):
+    """One epoch of updates; returns ``(state, losses [steps, (members,) 3])`` (on device)."""
+    losses = []
+    for item in epoch_plan(train, cfg, epoch):
+        if cfg.train.batching == "iid":
+            state, m = comp.iid_step(state, dtrain, item, alpha, loss_root)
+        else:
+            idx, n_pad = item
+            state, m = comp.step(state, dtrain, jnp.asarray(idx, jnp.int32), alpha, loss_root,
+                                 n_pad)
+        losses.append(m)
+    return state, jnp.stack(losses)
+
+
+def bn_eval_plan(train: Split, cfg: Config):
+    """The fixed training windows whose average statistics ``train.bn_eval = "recompute"``
+    uses: ``train.bn_eval_windows`` of them, drawn once from ``train.data_seed``."""
+    k = min(cfg.train.bn_eval_windows, train.num_windows)
+    rng = np.random.default_rng([cfg.train.data_seed, 7919])
+    idx = np.sort(rng.choice(train.num_windows, k, replace=False))
+    sub = train.subset(idx)
+    return [(np.where(i >= 0, idx[np.maximum(i, 0)], -1), n)
+            for i, n in eval_plan(sub, cfg.data.buckets, nodes_per_batch=4096)]
+
+
+def eval_batch_stats(comp: Compiled, state, dtrain: DeviceSplit, plan, cfg: Config):
+    """The statistics validation and the saved checkpoints use (``train.bn_eval``)."""
+    if cfg.train.bn_eval == "running":
+        return state["batch_stats"]
+    variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
+    return comp.population_stats(variables, dtrain, plan)
+
+
+def validate(comp: Compiled, variables, val: Split, dval: DeviceSplit, cfg: Config):
+    tot = 0.0
+    for idx, n_pad in eval_plan(val, cfg.data.buckets, nodes_per_batch=4096):
+        tot = tot + comp.val(variables, dval, jnp.asarray(idx, jnp.int32), n_pad)
+    return tot / val.num_windows
+
+
+def check_finite(losses: np.ndarray, epoch: int, steps: int, what: str = "",
+                 kept: str = "the checkpoints of the last good epoch are kept") -> None:
+    bad = ~np.isfinite(losses)
+    if bad.any():
+        j = int(np.argwhere(bad)[0][0])
+        raise TrainingDiverged(
+            f"{what}non-finite loss ({losses[j].ravel()[0]}) at epoch {epoch}, step {j} "
+            f"(global step {epoch * steps + j}); training stopped, {kept}"
+        )
+
+
+def _kept(run: RunDir) -> str:
+    e = run.latest_epoch("latest")
+    if e is None:
+        return "no checkpoint had been written yet"
+    return f"the checkpoints of the last good epoch ({e}) are kept in {run.path}/ckpt"
+
+
+def _finite_or_none(x: np.ndarray):
+    m = float(np.mean(x))
+    return m if math.isfinite(m) else None  # null: not computed (alpha = 0)
+
+
+def history_row(cfg: Config, epoch: int, losses: np.ndarray, val_loss: float, windows: int,
+                train_s: float, epoch_s: float, best: bool) -> dict:
+    """One ``metrics.jsonl`` line; ``losses [steps, 3]`` holds (loss, nll, mmd) per step."""
+    return {"epoch": epoch, "train_loss": float(losses[:, 0].mean()),
+            "train_nll": float(losses[:, 1].mean()), "train_mmd": _finite_or_none(losses[:, 2]),
+            "val_loss": val_loss, "lr": lr_at_epoch(cfg, epoch),
+            "windows_per_s": windows / train_s, "epoch_s": epoch_s, "best": best}
+
+
+class Progress:
+    """A one-line progress bar on a terminal, one line per ``every`` epochs otherwise."""
+
+    def __init__(self, total: int, enabled: bool = True, every: int = 10):
+        self.total, self.enabled, self.every = total, enabled, every
+        self.tty = sys.stderr.isatty()
+
+    def update(self, row: dict) -> None:
+        if not self.enabled:
+            return
+        e = row["epoch"] + 1
+        done = int(30 * e / self.total)
+        msg = (f"[{'#' * done}{'.' * (30 - done)}] epoch {e}/{self.total} "
+               f"loss {row['train_loss']:.4f} val {row['val_loss']:.4f} lr {row['lr']:g} "
+               f"{row['windows_per_s']:.0f} win/s")
+        if self.tty:
+            print("\r" + msg, end="\n" if e == self.total else "", file=sys.stderr, flush=True)
+        elif e % self.every == 0 or e == self.total or e == 1:
+            print(msg, file=sys.stderr, flush=True)
+
+
+def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: bool = True,
+          stop_after: int | None = None, devices=None, resume_from: str = "latest",
+          _fault=None, report=None) -> dict:
+    """Train ``cfg`` into ``workdir``; returns ``{"history", "best_epoch", "best_val", ...}``.
+
+    ``resume``: continue from the latest checkpoint. Without it, a folder that already holds
+    checkpoints is refused. ``stop_after``: stop (as if interrupted) after that many epochs
+    of this call. ``devices``: see ``train_devices`` (default one; several give the same
+    result up to float32 rounding). ``resume_from``: ``"latest"`` or ``"best"`` (when the
+    latest checkpoint is damaged). The folder is locked for the duration (``RunDir.lock``).
+    ``report(line)``: called with the one-line data summary of the train and validation
+    splits and each data warning (``kagt_jax.data.report``).
+    """
+    validate_config(cfg)  # before anything is written
+    run = RunDir(workdir)
+    run.lock()
+    try:
+        return _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_from,
+                      _fault, report)
+    finally:
+        run.close()
+
+
+def resume_run(run: RunDir, like, resume_from: str = "latest"):
+    """Bring an interrupted run folder to a consistent state and restore it.
+
+    Derives everything from ``metrics.jsonl`` (an epoch is committed by its row) instead of
+    trusting the order of writes: checkpoints of uncommitted epochs are deleted, the state is
+    restored from the newest ``ckpt/<resume_from>`` checkpoint (verified), the history is cut
+    to that epoch, and the best epoch is recomputed from it, with ``ckpt/best`` and
+    ``best.json`` made to agree. Returns ``(epoch, state, history, best)``.
+    """
+    rows = run.read_history()
+    committed = rows[-1]["epoch"] if rows else -1
+    for which in ("latest", "best"):
+        for e in run.epochs(which):
+            if e > committed:
+                run.delete(which, e)  # killed after the save, before the metrics row
+    have = run.epochs(resume_from)
+    if not have:
+        raise CheckpointError(
+            f"cannot resume {run.path}: ckpt/{resume_from} holds no checkpoint (metrics.jsonl "
+            f"has {len(rows)} epoch(s)); start again with a new --workdir (or delete this one)")
+    last = have[-1]
+    try:
+        _, state = run.restore(resume_from, like, last)
+    except CheckpointError as e:
+        other = "best" if resume_from == "latest" else "latest"
+        hint = ""
+        for alt in reversed(run.epochs(other)):
+            try:
+                run.verify(other, alt)
+            except CheckpointError:
+                continue
+            hint = (f"; ckpt/{other}/{alt} is intact: continue from epoch {alt} with "
+                    f"--resume --resume-from {other}")
+            break
+        raise CheckpointError(f"{e}{hint}") from None
+    history = [h for h in rows if h["epoch"] <= last]
+    best = {"epoch": -1, "val_loss": math.inf}
+    for h in history:  # the training loop's rule: strictly better
+        if h["val_loss"] < best["val_loss"]:
+            best = {"epoch": h["epoch"], "val_loss": h["val_loss"]}
+    if best["epoch"] >= 0 and best["epoch"] not in run.epochs("best"):
+        if best["epoch"] != last:
+            raise CheckpointError(
+                f"cannot resume {run.path}: ckpt/best/{best['epoch']} (the best epoch in "
+                "metrics.jsonl) is missing; start again with a new --workdir")
+        run.save("best", last, state)  # the restored state is the best one
+        run.wait()
+    run.prune("best", [best["epoch"]])
+    for e in run.epochs("latest"):
+        if e > last:
+            run.delete("latest", e)
+    run.write_history(history)
+    if best["epoch"] >= 0:
+        run.write_best(best)
+    elif (run.path / "best.json").is_file():
+        (run.path / "best.json").unlink()
+    return last, state, history, best
+
+
+class _Fault(Exception):
+    """Raised by the ``_fault`` hook of ``train`` (tests simulate a kill at a given point)."""
+
+
+def _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_from, _fault,
+           report=None):
+    fault = _fault or (lambda point, epoch: None)
+    su = setup(cfg, data_root, devices)
+    train_s, val_s, spe = su.train, su.val, su.steps
+    if report is not None:
+        for s in (train_s, val_s):
+            if s.report:
+                report(summary_line(s.report))
+                for w in s.report["warnings"]:
+                    report(f"warning: {w}")
+    state = init_state(cfg, spe)
+    start, history, best = 0, [], {"epoch": -1, "val_loss": math.inf}
+    started = (run.path / "config.json").is_file() and (
+        run.read_history() or run.epochs("latest") or run.epochs("best"))
+    if started or (resume and (run.path / "config.json").is_file()):
+        if not resume:
+            raise FileExistsError(f"{run.path} already holds a run; pass --resume to continue "
+                                  "it or choose another --workdir")
+        saved = run.read_config()
+        if saved.to_dict() != cfg.to_dict():
+            diff = [f"{sec}.{k}" for sec in ("data", "model", "train")
+                    for k, v in saved.to_dict()[sec].items() if cfg.to_dict()[sec][k] != v]
+            if saved.scene != cfg.scene:
+                diff.insert(0, "scene")
+            raise ValueError(f"{run.path}: --resume with a config that differs from the run's "
+                             f"config.json ({', '.join(diff)})")
+        if not run.read_history() and not run.epochs(resume_from):
+            pass  # nothing was committed: start from the beginning in the same folder
+        else:
+            last, state, history, best = resume_run(run, state, resume_from)
+            start = last + 1
+    elif resume:
+        raise CheckpointError(f"cannot resume {run.path}: it holds no run (no config.json); "
+                              "drop --resume to start one")
+    else:
+        run.write_config(cfg)
+        run.write_history([])
+    comp, dtrain, dval, stats_plan, devs = su.comp, su.dtrain, su.dval, su.stats_plan, su.devices
+    loss_root = seed_keys(cfg.train.seed)[1]
+    alpha = jnp.asarray(cfg.train.alpha, jnp.float32)
+    also = cfg.train.also_recompute and cfg.train.bn_eval == "running"
+    best_re = min((h["val_loss_recompute"] for h in history if "val_loss_recompute" in h),
+                  default=math.inf)
+    bar = Progress(cfg.train.epochs, progress)
+    t_run = time.perf_counter()
+    end = cfg.train.epochs if stop_after is None else min(cfg.train.epochs, start + stop_after)
+    for epoch in range(start, end):
+        t0 = time.perf_counter()
+        state, losses, val, took = train_epoch(
+            su, state, epoch, alpha, loss_root,
+            lambda ls, e=epoch: check_finite(ls[:, 0], e, spe, kept=_kept(run)))
+        variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
+        val_loss = float(val)
+        if not math.isfinite(val_loss):
+            raise TrainingDiverged(f"non-finite validation loss at epoch {epoch}; training "
+                                   f"stopped, {_kept(run)}")
+        improved = val_loss < best["val_loss"]
+        if also:
+            v_re = {"params": state["params"],
+                    "batch_stats": comp.population_stats(variables, dtrain, stats_plan)}
+            val_re = float(validate(comp, v_re, val_s, dval, cfg))
+            if val_re < best_re:
+                best_re = val_re
+                save_variables_npz(run.path / "best_recompute.npz", v_re)
+        row = history_row(cfg, epoch, losses, val_loss, train_s.num_windows, took,
+                          time.perf_counter() - t0, improved)
+        if also:
+            row["val_loss_recompute"] = val_re
+        # The epoch's writes, in an order whose every prefix resume_run can repair:
+        # checkpoints (the latest one also whenever the best improves, so the best epoch
+        # is never newer than the latest checkpoint), checksums, best.json, then the
+        # metrics row that commits the epoch, then pruning of older checkpoints.
+        if improved:
+            best = {"epoch": epoch, "val_loss": val_loss}
+            run.save("best", epoch, state)
+        fault("saved_best", epoch)
+        due = (epoch + 1) % cfg.train.checkpoint_every == 0 or epoch + 1 == end
+        if due or improved:
+            run.save("latest", epoch, state)
+        fault("saved_latest", epoch)
+        run.wait()  # best.json must never point at an unfinished checkpoint
+        fault("checksums", epoch)
+        if improved:
+            run.write_best(best)
+        fault("best_json", epoch)
+        run.append_history(row)
+        fault("metrics_row", epoch)
+        run.prune("best", [best["epoch"]])
+        if due or improved:
+            run.prune("latest", [epoch])
+        history.append(row)
+        bar.update(row)
+    return {"history": history, "best_epoch": best["epoch"], "best_val": best["val_loss"],
+            "workdir": str(run.path), "wall_s": time.perf_counter() - t_run,
+            "devices": len(devs),
+            "state": state}
+
+
+def default_workdir(cfg: Config) -> str:
+    return f"runs/{RunName.of(cfg)}"

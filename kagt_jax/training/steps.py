@@ -1,0 +1,330 @@
+"""Training steps: the train state, pure step factories over device-resident data, ``Compiled``.
+
+The state is a pytree ``{"params", "batch_stats", "opt_state", "step"}``. Batches are drawn
+from the split held on the device (``DeviceSplit``: ``pos, rel [W, 20, N_max, 2]``,
+``mask [W, N_max]``) by index (``idx [B]``, ``-1`` = filler), so a step moves only ``B``
+integers to the device. Everything random derives from ``(seed, step)`` and the shuffle from
+``(data_seed, epoch)``, so a resumed run continues exactly as if it had never stopped.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from kagt_jax.config import Config
+from kagt_jax.data import Split, bucket_size, iid_plan, train_plan
+from kagt_jax.model.losses import mmd_loss, nll_loss, nll_per_window, total_loss
+from kagt_jax.model.network import TrajectoryModel, init_variables
+from kagt_jax.training.augment import augment
+
+
+class DeviceSplit(NamedTuple):
+    pos: jax.Array
+    rel: jax.Array
+    mask: jax.Array
+
+
+def to_device(split: Split, buckets, device=None) -> DeviceSplit:
+    """Upload a split padded to the bucket of its largest window (to ``device``, if given)."""
+    n = bucket_size(split.max_n, buckets)
+    pad = n - split.max_n
+    p4 = ((0, 0), (0, 0), (0, pad), (0, 0))
+    arrs = (np.pad(split.pos, p4), np.pad(split.rel, p4), np.pad(split.mask, ((0, 0), (0, pad))))
+    if device is None:
+        return DeviceSplit(*(jnp.asarray(a) for a in arrs))
+    return DeviceSplit(*(jax.device_put(a, device) for a in arrs))
+
+
+def replicate(split: Split, buckets, devices) -> tuple[DeviceSplit, ...]:
+    """The split on every one of ``devices`` (data-parallel ``iid`` training)."""
+    return tuple(to_device(split, buckets, d) for d in devices)
+
+
+def train_devices(cfg: Config, devices=None) -> list:
+    """The devices one run trains on: the first local device, or ``devices`` (an int: the
+    first that many local devices; a list: those), between which an ``iid`` run deals its
+    micro-batches. With ``XLA_FLAGS=--xla_force_host_platform_device_count=2``
+    (``kagt_jax.runtime.set_cpu_devices``) the two cores of this machine are two CPU devices.
+    One device is the default: on this CPU the split saves little per epoch and compiles
+    every shape once per device (docs/decisions.md, "Throughput")."""
+    local = list(jax.local_devices())
+    if devices is None:
+        devs = local[:1]
+    elif isinstance(devices, int):
+        if not 1 <= devices <= len(local):
+            raise ValueError(f"devices={devices}, but this process has {len(local)} device(s) "
+                             "(set XLA_FLAGS=--xla_force_host_platform_device_count=N first)")
+        devs = local[:devices]
+    else:
+        devs = list(devices)
+    if len(devs) > 1 and cfg.train.batching != "iid":
+        raise ValueError("training on several devices needs train.batching = 'iid' "
+                         f"(got {cfg.train.batching!r})")
+    return devs
+
+
+def gather(data: DeviceSplit, idx, n_pad: int):
+    """``(pos, rel [B, 20, n_pad, 2], mask [B, n_pad])`` for windows ``idx`` (``-1``: empty)."""
+    valid = idx >= 0
+    safe = jnp.where(valid, idx, 0)
+    pos = data.pos[safe, :, :n_pad]
+    rel = data.rel[safe, :, :n_pad]
+    mask = data.mask[safe, :n_pad] * valid[:, None].astype(data.mask.dtype)
+    return pos, rel, mask
+
+
+def epoch_plan(split: Split, cfg: Config, epoch: int):
+    """The epoch's updates: ``[(idx, n_pad)]`` or, for ``batching = "iid"``, ``[IIDStep]``."""
+    t = cfg.train
+    if t.batching == "iid":
+        return iid_plan(split, t.batch_size, cfg.data.buckets, t.data_seed, epoch,
+                        t.micro_nodes, cfg.model.bn_momentum)
+    return train_plan(split, t.batch_size, cfg.data.buckets, t.data_seed, epoch, t.batching)
+
+
+def steps_per_epoch(split: Split, cfg: Config) -> int:
+    return len(epoch_plan(split, cfg, 0))
+
+
+def make_optimizer(cfg: Config, steps: int) -> optax.GradientTransformation:
+    """Plain SGD (no momentum), ``lr`` then ``lr * lr_decay`` from epoch ``lr_decay_epoch``."""
+    t = cfg.train
+    sched = optax.piecewise_constant_schedule(t.lr, {t.lr_decay_epoch * steps: t.lr_decay})
+    return optax.sgd(sched)
+
+
+def lr_at_epoch(cfg: Config, epoch: int) -> float:
+    t = cfg.train
+    return t.lr * (t.lr_decay if epoch >= t.lr_decay_epoch else 1.0)
+
+
+def seed_keys(seed: int):
+    """``(init_key, loss_root)`` for a seed."""
+    k = jax.random.split(jax.random.PRNGKey(seed))
+    return k[0], k[1]
+
+
+def init_state(cfg: Config, steps_per_epoch: int, seed: int | None = None) -> dict:
+    seed = cfg.train.seed if seed is None else seed
+    model = TrajectoryModel(cfg.model, cfg.data.pred_len)
+    v = init_variables(model, seed_keys(seed)[0], obs_len=cfg.data.obs_len)
+    tx = make_optimizer(cfg, steps_per_epoch)
+    return {"params": v["params"], "batch_stats": v["batch_stats"],
+            "opt_state": tx.init(v["params"]), "step": jnp.zeros((), jnp.int32)}
+
+
+def make_step(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
+    """Pure ``step(state, data, idx, alpha, loss_root, n_pad) -> (state, (loss, nll, mmd))``.
+
+    ``mmd=False`` (a solo run with ``alpha = 0``) leaves the MMD term out of the program: the
+    same loss and gradient, without its cost; its metric is then NaN (logged as null).
+    """
+    model = TrajectoryModel(cfg.model, cfg.data.pred_len)
+    obs_len = cfg.data.obs_len
+
+    def step(state, data, idx, alpha, loss_root, n_pad):
+        pos, rel, mask = gather(data, idx, n_pad)
+        key = jax.random.fold_in(loss_root, state["step"])
+        pos, rel = augment(key, pos, rel, cfg.train.augment_rotate, cfg.train.augment_speed)
+
+        def loss_fn(params):
+            out, upd = model.apply({"params": params, "batch_stats": state["batch_stats"]},
+                                   rel[:, :obs_len], mask, train=True, mutable=["batch_stats"],
+                                   obs_pos=pos[:, :obs_len])
+            if not mmd:
+                nll = nll_loss(out, rel[:, obs_len:], mask)
+                return nll, (upd["batch_stats"], nll, jnp.float32(jnp.nan))
+            loss, (nll, mm) = total_loss(key, out, rel[:, obs_len:], mask, alpha,
+                                         cfg.train.mmd_max, cfg.train.mmd_form)
+            return loss, (upd["batch_stats"], nll, mm)
+
+        (loss, (bs, nll, mm)), g = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
+        updates, opt = tx.update(g, state["opt_state"], state["params"])
+        new = {"params": optax.apply_updates(state["params"], updates), "batch_stats": bs,
+               "opt_state": opt, "step": state["step"] + 1}
+        return new, jnp.stack([loss, nll, mm])
+
+    return step
+
+
+def make_micro(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
+    """The two pure halves of an ``iid`` update.
+
+    ``chunk(acc, state, data, idx, ema_w, alpha, loss_root, ci, n_pad) -> acc``: adds one
+    micro-batch's gradient of ``sum_w NLL_w + alpha * n_real * MMD`` (sums, not means), its
+    metrics and its running-statistics contributions to ``acc``.
+    ``update(state, acc, keep, n_real) -> (state, (loss, nll, mmd))``: the SGD step with the
+    batch-mean gradient ``acc / n_real`` and ``running = keep * running + contributions``.
+    The sum over micro-batches of the window sums is the padded batch's gradient (up to
+    rounding); the MMD term is estimated per micro-batch and weighted by its windows
+    (``mmd=False``: left out, as in ``make_step``).
+    """
+    model = TrajectoryModel(cfg.model, cfg.data.pred_len)
+    obs_len = cfg.data.obs_len
+
+    def chunk(acc, state, data, idx, ema_w, alpha, loss_root, ci, n_pad):
+        pos, rel, mask = gather(data, idx, n_pad)
+        key = jax.random.fold_in(jax.random.fold_in(loss_root, state["step"]), ci)
+        pos, rel = augment(key, pos, rel, cfg.train.augment_rotate, cfg.train.augment_speed)
+        real = jnp.sum((jnp.sum(mask, axis=-1) > 0).astype(jnp.float32))
+
+        def loss_fn(params):
+            out, upd = model.apply({"params": params, "batch_stats": state["batch_stats"]},
+                                   rel[:, :obs_len], mask, train=True, mutable=["batch_stats"],
+                                   bn_weights=ema_w, obs_pos=pos[:, :obs_len])
+            nll = jnp.sum(nll_per_window(out, rel[:, obs_len:], mask))
+            if not mmd:
+                return nll, (upd["batch_stats"], nll, jnp.float32(jnp.nan))
+            mm = mmd_loss(key, out, rel[:, obs_len:], mask, cfg.train.mmd_max,
+                          cfg.train.mmd_form) * real
+            return nll + alpha * mm, (upd["batch_stats"], nll, mm)
+
+        (loss, (bs, nll, mm)), g = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
+        new = {"g": g, "bs": bs, "m": jnp.stack([loss, nll, mm])}
+        return jax.tree_util.tree_map(jnp.add, acc, new)
+
+    def update(state, acc, keep, n_real):
+        g = jax.tree_util.tree_map(lambda x: x / n_real, acc["g"])
+        updates, opt = tx.update(g, state["opt_state"], state["params"])
+        bs = jax.tree_util.tree_map(lambda old, c: keep * old + c, state["batch_stats"],
+                                    acc["bs"])
+        new = {"params": optax.apply_updates(state["params"], updates), "batch_stats": bs,
+               "opt_state": opt, "step": state["step"] + 1}
+        return new, acc["m"] / n_real
+
+    def zeros(state):
+        z = lambda t: jax.tree_util.tree_map(jnp.zeros_like, t)
+        return {"g": z(state["params"]), "bs": z(state["batch_stats"]),
+                "m": jnp.zeros(jnp.shape(state["step"]) + (3,), jnp.float32)}
+
+    return chunk, update, zeros
+
+
+def make_population_stats(cfg: Config):
+    """Pure ``stats(variables, data, idx, weights, n_pad) -> batch_stats contributions``:
+    ``sum_i weights[i] * (per-window mean, unbiased variance)`` of every BatchNorm layer,
+    in training mode. With ``weights = 1/K`` over K windows: their average statistics."""
+    model = TrajectoryModel(cfg.model, cfg.data.pred_len)
+    obs_len = cfg.data.obs_len
+
+    def stats(variables, data, idx, weights, n_pad):
+        pos, rel, mask = gather(data, idx, n_pad)
+        _, upd = model.apply(variables, rel[:, :obs_len], mask, train=True,
+                             mutable=["batch_stats"], bn_weights=weights,
+                             obs_pos=pos[:, :obs_len])
+        return upd["batch_stats"]
+
+    return stats
+
+
+def make_val(cfg: Config):
+    """Pure ``val(variables, data, idx, n_pad) -> sum over real windows of the window NLL``."""
+    model = TrajectoryModel(cfg.model, cfg.data.pred_len)
+    obs_len = cfg.data.obs_len
+
+    def val(variables, data, idx, n_pad):
+        pos, rel, mask = gather(data, idx, n_pad)
+        out = model.apply(variables, rel[:, :obs_len], mask, train=False,
+                          obs_pos=pos[:, :obs_len])
+        return jnp.sum(nll_per_window(out, rel[:, obs_len:], mask))
+
+    return val
+
+
+class Compiled:
+    """jit (optionally vmapped over members) versions of step and val, one per ``n_pad``.
+
+    ``iid_step`` with ``data`` a tuple of per-device splits (``replicate``) is data parallel:
+    the step's micro-batches are dealt to the devices (balanced by padded slots), each device
+    sums its share's gradient and statistics contributions, and device 0 adds them and
+    updates. The sum is the same as on one device up to float32 rounding (tested); the
+    devices run concurrently because dispatch is asynchronous.
+    """
+
+    def __init__(self, cfg: Config, tx, members: bool = False):
+        mmd = members or cfg.train.alpha != 0  # a sweep's alpha is traced: always computed
+        step, val = make_step(cfg, tx, mmd), make_val(cfg)
+        chunk, update, zeros = make_micro(cfg, tx, mmd)
+        stats = make_population_stats(cfg)
+        if members:
+            step = jax.vmap(step, in_axes=(0, None, None, 0, 0, None))
+            val = jax.vmap(val, in_axes=(0, None, None, None))
+            chunk = jax.vmap(chunk, in_axes=(0, 0, None, None, None, 0, 0, None, None))
+            update = jax.vmap(update, in_axes=(0, 0, None, None))
+            zeros = jax.vmap(zeros)
+            stats = jax.vmap(stats, in_axes=(0, None, None, None, None))
+        self._step = jax.jit(step, static_argnums=5, donate_argnums=0)
+        self._val = jax.jit(val, static_argnums=3)
+        self._chunk = jax.jit(chunk, static_argnums=8, donate_argnums=0)
+        self._update = jax.jit(update, donate_argnums=0)
+        self._zeros = jax.jit(zeros)
+        self._stats = jax.jit(stats, static_argnums=4)
+        self._add = jax.jit(lambda a, b: jax.tree_util.tree_map(jnp.add, a, b),
+                            donate_argnums=0)
+        self._consts: dict = {}
+
+    def step(self, state, data, idx, alpha, loss_root, n_pad):
+        return self._step(state, data, idx, alpha, loss_root, n_pad)
+
+    def val(self, variables, data, idx, n_pad):
+        return self._val(variables, data, idx, n_pad)
+
+    def _on(self, devices, alpha, loss_root):
+        """``alpha`` and ``loss_root`` placed on each device (cached: they rarely change)."""
+        key = tuple(d.id for d in devices)
+        hit = self._consts.get(key)
+        if hit is None or hit[0] is not alpha or hit[1] is not loss_root:
+            hit = (alpha, loss_root, [(jax.device_put(alpha, d), jax.device_put(loss_root, d))
+                                      for d in devices])
+            self._consts[key] = hit
+        return hit[2]
+
+    def _iid_step_parallel(self, state, data, plan_step, alpha, loss_root):
+        devs = [next(iter(d.pos.devices())) for d in data]
+        consts = self._on(devs, alpha, loss_root)
+        rep = {k: state[k] for k in ("params", "batch_stats", "step")}
+        reps = [state] + [jax.device_put(rep, d) for d in devs[1:]]
+        accs = [self._zeros(r) for r in reps]
+        load = [0] * len(devs)
+        for ci, (idx, n_pad, w) in enumerate(plan_step.chunks):
+            k = load.index(min(load))
+            load[k] += len(idx) * n_pad
+            d = devs[k]
+            accs[k] = self._chunk(accs[k], reps[k], data[k],
+                                  jax.device_put(np.asarray(idx, np.int32), d),
+                                  jax.device_put(np.asarray(w, np.float32), d), consts[k][0],
+                                  consts[k][1], jax.device_put(np.int32(ci), d), n_pad)
+        acc = accs[0]
+        for k in range(1, len(devs)):
+            acc = self._add(acc, jax.device_put(accs[k], devs[0]))
+        return self._update(state, acc, jnp.float32(plan_step.keep),
+                            jnp.float32(plan_step.n_real))
+
+    def iid_step(self, state, data, plan_step, alpha, loss_root):
+        if isinstance(data, tuple) and not isinstance(data, DeviceSplit):
+            if len(data) > 1:
+                return self._iid_step_parallel(state, data, plan_step, alpha, loss_root)
+            data = data[0]
+        acc = self._zeros(state)
+        for ci, (idx, n_pad, w) in enumerate(plan_step.chunks):
+            # numpy operands, not jnp ones: jnp.asarray/jnp.float32 of host values run eager
+            # conversions that wait for the queued steps (a third of an epoch in cProfile).
+            acc = self._chunk(acc, state, data, np.asarray(idx, np.int32),
+                              np.asarray(w, np.float32), alpha, loss_root, np.int32(ci), n_pad)
+        return self._update(state, acc, np.float32(plan_step.keep), np.float32(plan_step.n_real))
+
+    def population_stats(self, variables, data, plan):
+        """Average per-window statistics over the windows of ``plan`` (``[(idx, n_pad)]``)."""
+        total = None
+        k = sum(int((np.asarray(idx) >= 0).sum()) for idx, _ in plan)
+        for idx, n_pad in plan:
+            idx = np.asarray(idx)
+            w = jnp.asarray((idx >= 0) / k, jnp.float32)
+            c = self._stats(variables, data, jnp.asarray(idx, jnp.int32), w, n_pad)
+            total = c if total is None else jax.tree_util.tree_map(jnp.add, total, c)
+        return total

@@ -1,0 +1,130 @@
+"""The package's layout: layers import only the layers below, no hidden circles, thin CLIs,
+registries that everything reads, and one run-name type."""
+
+import ast
+import math
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from kagt_jax.evaluation.metrics import METRICS, miss_rate, pedestrian_errors, summarize
+from kagt_jax.model.sampling import SAMPLERS
+from kagt_jax.names import RunName
+from kagt_jax.registry import Registry
+from kagt_jax.variants import VARIANTS
+
+REPO = Path(__file__).resolve().parent.parent
+PKG = REPO / "kagt_jax"
+# Bottom to top; a module may import its own layer and those below it.
+LAYERS = {"config": 0, "runtime": 0, "registry": 0, "variants": 0, "names": 0,
+          "provenance": 0, "data": 1, "model": 2, "training": 3, "evaluation": 4, "study": 5,
+          "commands": 6, "cli": 6, "__init__": 7}
+
+
+def _layer(module: str) -> int:
+    parts = module.split(".")
+    return LAYERS[parts[1] if len(parts) > 1 else "__init__"]
+
+
+def _imports(path: Path):
+    """``(module, top_level)`` for every ``kagt_jax`` import of a file, outside strings and
+    ``if TYPE_CHECKING:`` blocks."""
+    tree = ast.parse(path.read_text())
+    guarded = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            guarded.update(id(n) for n in ast.walk(node))
+    top = {id(n) for n in tree.body}
+    for node in ast.walk(tree):
+        if id(node) in guarded:
+            continue
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [node.module]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        else:
+            continue
+        for n in names:
+            if n.split(".")[0] == "kagt_jax":
+                yield n, id(node) in top
+
+
+def _modules():
+    for p in sorted(PKG.rglob("*.py")):
+        yield p, ".".join(p.relative_to(REPO).with_suffix("").parts)
+
+
+def test_every_module_imports_only_its_layer_and_below():
+    bad = [f"{m} imports {n}" for p, m in _modules() for n, _ in _imports(p)
+           if n != "kagt_jax" and _layer(n) > _layer(m)]
+    assert bad == []
+
+
+def test_no_function_local_imports_of_the_package():
+    # Function-local imports hid the two import circles. Only the commands (the top layer,
+    # which nothing imports, so they cannot hide a circle) defer theirs, so that --help and a
+    # bad flag answer before jax loads.
+    local = [f"{m} imports {n} inside a function" for p, m in _modules()
+             for n, top in _imports(p) if not top and _layer(m) < LAYERS["commands"]]
+    assert local == []
+
+
+def test_subpackages_name_their_api():
+    for sub in ("data", "model", "training", "evaluation", "study", "commands"):
+        init = PKG / sub / "__init__.py"
+        assert init.is_file() and ast.get_docstring(ast.parse(init.read_text())), sub
+
+
+def test_bin_scripts_are_thin_wrappers():
+    for p in sorted((REPO / "bin").glob("*.py")):
+        text = p.read_text()
+        assert "sys.path" not in text, p.name
+        mods = {n for n, _ in _imports(p)}
+        assert mods == {f"kagt_jax.commands.{p.stem}"}, p.name
+        assert len(text.splitlines()) <= 12, p.name
+    for d in ("scripts", "bench"):
+        for p in sorted((REPO / d).glob("*.py")):
+            assert "sys.path.insert" not in p.read_text(), p
+
+
+def test_run_names_format_and_parse():
+    for rn in (RunName("eth", "st_graph", 0.3, 2), RunName("zara1", "base", 0.0, 0),
+               RunName("hotel", "s_graph", 0.1, 1, "ra"), RunName("my-scene", "t_graph", 0.5, 3)):
+        assert RunName.parse(str(rn)) == rn
+    assert str(RunName("eth", "base", 0.0, 0)) == "eth-base-a0-s0"
+    assert RunName("eth", "st_graph", 0.3, 2, "rb").row == "st_graph-a0.3-s2"
+    assert RunName.parse("eth-nonsense-a0.3-s2") is None
+    assert RunName.parse("not a run") is None
+    committed = [p.name for p in (REPO / "results" / "runs").iterdir() if p.is_dir()]
+    assert committed and all(str(RunName.parse(n)) == n for n in committed)
+
+
+def test_registries_declare_once_and_name_the_known():
+    r = Registry("thing")
+    r.register("a", len, label="the a", size=3)
+    assert list(r) == ["a"] and r["a"].size == 3 and r["a"].label == "the a"
+    with pytest.raises(ValueError, match="declared twice"):
+        r.register("a", len)
+    with pytest.raises(ValueError, match="unknown thing 'b'; expected one of a"):
+        r["b"]
+    assert list(VARIANTS) == ["base", "s_graph", "t_graph", "st_graph"]
+    assert list(SAMPLERS) == ["mc", "qmc", "coherent"]
+
+
+def test_miss_rate_hand_computed():
+    # Two pedestrians, K = 2: one ends 0.5 m off with its best sample (a hit), the other 1.5 m
+    # (a miss); a padded slot counts for nothing.
+    gt = jnp.zeros((1, 12, 3, 2))
+    pred = jnp.zeros((2, 1, 12, 3, 2))
+    pred = pred.at[0, 0, -1, 0, 0].set(0.5).at[1, 0, -1, 0, 0].set(3.0)
+    pred = pred.at[0, 0, -1, 1, 1].set(1.5).at[1, 0, -1, 1, 1].set(2.0)
+    mask = jnp.asarray([[1.0, 1.0, 0.0]])
+    np.testing.assert_array_equal(np.asarray(miss_rate(pred, gt, mask)), [[0.0, 1.0, 0.0]])
+    errs = pedestrian_errors(pred, gt, mask)
+    assert "miss_rate" in errs and "miss_rate" in METRICS
+    m = np.asarray(mask) > 0
+    s = summarize({k: np.asarray(v)[m] if np.ndim(v) == 2 else np.asarray(v)
+                   for k, v in errs.items()})
+    assert math.isclose(s["miss_rate"], 0.5)

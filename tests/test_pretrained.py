@@ -1,0 +1,56 @@
+"""Named pretrained models (``--weights kagt``, ``t_graph``, ...): committed runs, the seed
+chosen by validation NLL, leave-one-out per scene."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kagt_jax.evaluation.predict import Predictor
+from kagt_jax.evaluation.sources import PRETRAINED, pretrained_run, pretrained_source
+from kagt_jax.model.weights import WeightsError
+
+REPO = Path(__file__).resolve().parent.parent
+RUNS = REPO / "results" / "runs"
+
+
+@pytest.mark.parametrize("name", list(PRETRAINED))
+def test_each_scene_gets_its_held_out_run_with_the_best_val_nll(name):
+    e = PRETRAINED[name]
+    for scene in ("eth", "zara2"):
+        got = pretrained_run(name, scene)
+        cands = sorted(RUNS.glob(f"{scene}-{e.variant}-a{e.alpha:g}-s[012]"))
+        assert len(cands) == 3
+        vals = {c: json.loads((c / "best.json").read_text())["val_loss"] for c in cands}
+        assert got == min(vals, key=vals.get)
+        assert json.loads((got / "config.json").read_text())["scene"] == scene
+
+
+def test_unknown_scene_is_a_clear_error_and_fixed_scene_serves_any_data(tmp_path):
+    with pytest.raises(WeightsError, match="kagt:SCENE"):
+        pretrained_run("kagt", "pets")
+    _, src = pretrained_source("kagt:zara1")
+    cfg_model, variables = src("pets")
+    assert cfg_model.variant == "st_graph" and "params" in variables
+    p = Predictor.from_spec("base:hotel")
+    out = p.predict(np.cumsum(np.full((2, 8, 2), 0.4, np.float32), axis=1), samples=3)
+    assert out.samples.shape == (3, 2, 12, 2)
+    with pytest.raises(WeightsError, match="base:SCENE"):
+        Predictor.from_spec("base")
+
+
+def test_eval_cli_weights_name_matches_the_run_folder(tmp_path):
+    run = pretrained_run("t_graph", "hotel")
+    outs = {}
+    for key, args in (("named", ["--weights", "t_graph"]), ("run", ["--run", str(run)])):
+        r = subprocess.run([sys.executable, str(REPO / "bin" / "eval.py"), *args, "--scene",
+                            "hotel", "--no-baselines", "--samples", "5", "--json",
+                            str(tmp_path / f"{key}.json")], capture_output=True, text=True,
+                           cwd=REPO)
+        assert r.returncode == 0, r.stderr
+        res = json.loads((tmp_path / f"{key}.json").read_text())
+        outs[key] = next(iter(res["models"].values()))["scenes"]["hotel"]
+    assert outs["named"]["ade"] == outs["run"]["ade"] and outs["named"]["nll"] == outs["run"]["nll"]

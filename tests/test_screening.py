@@ -1,0 +1,52 @@
+"""The screening's selection rule (docs/decisions.md, "The selection rule") on made-up rows,
+and its rendering from the committed runs."""
+
+import json
+from pathlib import Path
+
+from kagt_jax.study.screening import HEALTH_CACHE, choose, screening_markdown, screening_rows
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _rows(tag, val, passes, r3=1.0, n=9):
+    return [{"tag": tag, "val_nll": val, "passes": p, "r2": 1.0, "r3": r3, "test_ade": 9.9,
+             "base_test_ade": 0.5} for p in ([passes] * n if isinstance(passes, bool)
+                                              else passes)]
+
+
+def test_eligible_candidate_with_lowest_val_nll_wins_and_test_numbers_do_not_count():
+    rows = _rows("a", -2.0, True) + _rows("b", -2.1, True) + _rows("c", -3.0, False)
+    d = choose(rows)
+    assert d["choice"] == "b" and d["eligible"] == ["a", "b"]
+    for r in rows:  # test numbers never enter the rule
+        r["test_ade"] = 0.1 if r["tag"] == "a" else 5.0
+    assert choose(rows)["choice"] == "b"
+
+
+def test_near_tie_goes_to_the_lower_x3_ratio():
+    rows = _rows("a", -2.000, True, r3=0.9) + _rows("b", -2.005, True, r3=1.1)
+    assert choose(rows)["choice"] == "a"
+
+
+def test_none_eligible_fewest_failures_then_val_nll():
+    rows = (_rows("a", -2.5, [False] * 3 + [True] * 6) + _rows("b", -2.0, [False] + [True] * 8)
+            + _rows("c", -1.0, [False] + [True] * 8))
+    assert choose(rows)["choice"] == "b"
+
+
+def test_no_choice_while_a_candidate_is_incomplete():
+    d = choose(_rows("a", -2.0, True) + _rows("b", -2.5, True, n=4))
+    assert d["choice"] is None and d["complete"] == ["a"]
+    assert "No choice yet: b" in screening_markdown([], d)
+
+
+def test_rows_from_the_committed_runs_pair_each_run_with_its_seeds_base():
+    cache = json.loads(HEALTH_CACHE.read_text())  # older runs' stress, committed
+    before = dict(cache)
+    rows = screening_rows(REPO / "results" / "runs", ["ra"], cache, scenes=("eth",),
+                          seeds=(0,))
+    assert len(rows) == 1 and cache == before  # new runs carry their own stress and health
+    r = rows[0]
+    assert r["base_x2"] > 0 and abs(r["r2"] - r["x2"] / r["base_x2"]) < 1e-12
+    assert r["gain"] < 100  # the reading's tcn_bn1 is healthy
