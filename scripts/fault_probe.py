@@ -175,6 +175,30 @@ def cases(tmp: Path) -> list[Case]:
         add(f"eval: {name}", EVAL + ["--scene", "eth", "--data-root", str(root), "--samples",
                                      "5", "--no-baselines"], code, pat,
             setup=(lambda t, root=root, edit=edit: _data_root(root.parent, root.name, edit)))
+    # -- issue 20: overflowing coordinates, edited configs, unverified checkpoints, dtypes
+    root = tmp / "data_far"
+    add("eval: 1e30 m in a data file", EVAL + ["--scene", "eth", "--data-root", str(root),
+                                             "--samples", "5"], 2,
+        r"\.txt:3: position beyond 100000 m",
+        setup=lambda t: _data_root(t, "data_far", _replace_line(3, b"9760 180.0 1e30 -6.7")))
+    edited = tmp / "edited"
+    add("eval --run: config.json edited (reshape)", EVAL + ["--run", str(edited), "--scene",
+                                                           "eth"], 2,
+        r"edited after the run was trained: model\.reshape",
+        setup=lambda t: (shutil.copytree(run, edited), (edited / "config.json").write_text(
+            (run / "config.json").read_text().replace('"reference"', '"transpose"'))))
+    nosums = tmp / "nosums"
+    add("eval --run: checksums/ deleted, ckpt/best flipped", EVAL + ["--run", str(nosums),
+                                                                    "--scene", "eth"], 2,
+        r"has no checksum file",
+        setup=lambda t: (shutil.copytree(run, nosums), shutil.rmtree(nosums / "checksums"),
+                         _flip_bit(nosums / "ckpt" / "best")))
+    wdir3 = tmp / "weights3"
+    add("eval --weights-dir: strings in an array", EVAL + ["--scene", "eth", "--weights-dir",
+                                                          str(wdir3)], 2,
+        r"'tpcnns\.2\.bias' holds <U\d+ values", setup=lambda t: _string_weights(wdir3))
+    add("train --resume: missing folder", TRAIN + SMALL + ["--workdir", str(tmp / "nowhere"),
+                                                           "--resume"], 2, "holds no run")
     # (warnings: one line each, "warning: <file>:<line>: ...")
     # -- the lock (a trainer holding the folder: a child process that keeps the lock)
     return c
@@ -187,6 +211,18 @@ def _weights(d: Path, truncate: bool) -> None:
     src = default_weights_dir() / "social_stgcnn_eth.npz"
     raw = src.read_bytes()
     (d / "social_stgcnn_eth.npz").write_bytes(raw[: len(raw) // 2] if truncate else b"hello")
+
+
+def _string_weights(d: Path) -> None:
+    import numpy as np
+
+    from kagt_jax.model.weights import default_weights_dir
+
+    d.mkdir(parents=True, exist_ok=True)
+    with np.load(default_weights_dir() / "social_stgcnn_eth.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["tpcnns.2.bias"] = np.array([str(i) for i in range(12)])
+    np.savez(d / "social_stgcnn_eth.npz", **arrays)
 
 
 def lock_case(tmp: Path) -> tuple[str, int, str, str]:

@@ -104,10 +104,12 @@ def test_resume_refuses_a_folder_without_what_it_needs(tmp_path):
     import shutil
 
     shutil.rmtree(wd / "ckpt" / "latest")
-    with pytest.raises(CheckpointError, match="ckpt/latest holds no checkpoint"):
+    with pytest.raises(CheckpointError, match="ckpt/latest holds no checkpoint") as ei:
         train(one, wd, resume=True, progress=False)
+    assert "--resume --resume-from best" in str(ei.value)  # ckpt/best is intact
     with pytest.raises(CheckpointError, match="no config.json"):
         train(SMALL, tmp_path / "empty", resume=True, progress=False)
+    assert not (tmp_path / "empty").exists()  # a refused resume leaves no folder behind
     assert len(RunDir(wd).read_history()) == 1  # nothing was rewritten
 
 
@@ -224,3 +226,118 @@ def test_data_warnings_survive_the_cache(tmp_path, monkeypatch):
         with pytest.warns(DataWarning, match=rf"{where}/eth/test/x.txt:81: frame 155"):
             load_split("eth", "test", data_root=tmp_path / where)
     assert len(list((tmp_path / "cache").glob("*.npz"))) == 1
+
+
+# ----------------------------------------------------------------------------- issue 20
+
+
+def test_positions_beyond_the_bound_name_file_and_line(tmp_path):
+    from kagt_jax.data import DataError, read_trajectory_file
+
+    f = tmp_path / "far.txt"
+    f.write_text("9750\t180.0\t1.0\t-6.7\n9760\t180.0\t1e30\t-6.7\n")
+    with pytest.raises(DataError, match=r"far.txt:2: position beyond 100000 m.*subtract an "
+                                        r"origin"):
+        read_trajectory_file(f)
+    f.write_text("9750\t180.0\t532000.5\t5.2e6\n")  # UTM-like world coordinates
+    with pytest.raises(DataError, match=r"far.txt:1: position beyond"):
+        read_trajectory_file(f)
+
+
+def test_a_non_finite_metric_names_scene_file_and_window():
+    from kagt_jax.data import load_split
+    from kagt_jax.evaluation.evaluate import NonFiniteMetric, _check_finite
+
+    s = load_split("hotel", "test")
+    mask = np.zeros((2, 4), np.float32)
+    mask[:, :2] = 1
+    out = {"ade": np.ones((2, 4)), "fde": np.ones((2, 4))}
+    _check_finite(out, mask, np.array([5, 6]), s, "hotel")  # finite: no error
+    out["fde"][1, 1] = np.inf
+    out["ade"][1, 3] = np.nan  # a padded slot: ignored
+    with pytest.raises(NonFiniteMetric, match=r"hotel: non-finite fde \(inf\) for pedestrian "
+                                              r"slot 1 of window 6 \(file .*\.txt"):
+        _check_finite(out, mask, np.array([5, 6]), s, "hotel")
+
+
+def test_an_edited_config_json_is_refused_naming_what_changed(tmp_path):
+    from kagt_jax.training.rundir import load_run_variables
+
+    wd = tmp_path / "run"
+    train(SMALL.replace(train={"epochs": 1}), wd, progress=False)
+    load_run_variables(wd)  # as written: loads
+    cfg = json.loads((wd / "config.json").read_text())
+    cfg["model"]["reshape"] = "transpose"
+    cfg["scene"] = "hotel"
+    (wd / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match=r"edited after the run was trained: "
+                                              r"model\.reshape: 'transpose' \(trained with "
+                                              r"'reference'\); scene: 'hotel' \(trained with "
+                                              r"'eth'\)"):
+        load_run_variables(wd)
+
+
+def test_a_checkpoint_without_its_checksum_is_not_loaded(tmp_path):
+    import shutil
+
+    from kagt_jax.training.rundir import load_run_variables
+
+    wd = tmp_path / "run"
+    train(SMALL.replace(train={"epochs": 1}), wd, progress=False)
+    shutil.rmtree(wd / "checksums")
+    with pytest.raises(CheckpointError, match=r"has no checksum file.*not loaded"):
+        load_run_variables(wd)
+    # A folder of the older format (no format.json) still loads as before.
+    (wd / "format.json").unlink()
+    load_run_variables(wd)
+
+
+@pytest.mark.parametrize("point", ["checksums"])  # epoch 0's checkpoints complete, no row
+def test_a_kill_before_epoch_0_is_committed_resumes_from_epoch_0(tmp_path, reference, point):
+    wd = tmp_path / "run"
+    with pytest.raises(_Fault):
+        train(SMALL, wd, progress=False, _fault=_kill_at(point, 0))
+    said = []
+    r = train(SMALL, wd, resume=True, progress=False, report=said.append)
+    assert any("starting from epoch 0 in this folder" in m for m in said)
+    chex_equal = [np.array_equal(x, y) for x, y in zip(_leaves(reference["state"]),
+                                                        _leaves(r["state"]), strict=True)]
+    assert all(chex_equal)
+    assert _strip(RunDir(wd).read_history()) == _strip(reference["history"])
+
+
+def test_a_poisoned_cache_entry_is_rebuilt_with_a_warning(tmp_path):
+    from kagt_jax.config import DataConfig
+    from kagt_jax.data import load_split
+
+    cfg = DataConfig(cache_dir=str(tmp_path / "cache"))
+    clean = load_split("hotel", "test", cfg)
+    (entry,) = (tmp_path / "cache").glob("*.npz")
+    with np.load(entry) as z:
+        d = {k: z[k] for k in z.files}
+    orig = dict(d)
+    d["pos"] = d["pos"] * 1.5  # shapes and counts still consistent, content not
+    d["rel"] = d["rel"] * 1.5
+    np.savez(entry, **d)
+    with pytest.warns(RuntimeWarning, match="does not match its digest"):
+        again = load_split("hotel", "test", cfg)
+    np.testing.assert_array_equal(again.pos, clean.pos)
+    with np.load(entry) as z:  # rewritten: the next load is clean and quiet
+        np.testing.assert_array_equal(z["pos"], orig["pos"])
+
+
+def test_eval_tables_keep_columns_apart_for_large_values():
+    from kagt_jax.evaluation.evaluate import format_tables
+
+    def model(v):
+        d = {"ade": v, "fde": 2 * v, "mean_ade": v, "mean_fde": v, "var_ade": v, "var_fde": v,
+             "nll": 1.0}
+        return {"scenes": {"eth": d, "hotel": d}, "avg": d,
+                "var": {k: 0.0 for k in ("ade", "fde", "mean_ade", "mean_fde")},
+                "var_all": {"ade": v, "fde": v}}
+
+    res = {"scenes": ["eth", "hotel"], "samples": 20,
+           "models": {"big": model(12345.6789), "small": model(0.5)}}
+    row = next(r for r in format_tables(res).splitlines() if r.startswith("big"))
+    cells = row.split()
+    assert cells[1:4] == ["12345.6789/24691.3578"] * 3  # ETH, HOTEL, AVG: separate columns

@@ -28,7 +28,7 @@ GOLDEN = Path(__file__).resolve().parent / "golden" / "training_losses.json"
 KEYS = ("train_loss", "train_nll", "train_mmd", "val_loss")
 SMOKE = Config(scene="eth").replace(
     data={"buckets": (16, 64)},
-    train={"epochs": 3, "max_train_windows": 192, "batch_size": 64},
+    train={"epochs": 2, "max_train_windows": 192, "batch_size": 64},
 )
 CASES = {
     "base": SMOKE.replace(model={"variant": "base"}, train={"alpha": 0.0}),

@@ -23,7 +23,7 @@ from kagt_jax.data.report import format_report, split_report
 from kagt_jax.data.split import Split
 from kagt_jax.data.windows import STATS_KEYS, window_file
 
-CACHE_VERSION = 3  # 2: entries carry the files' DataWarnings ("notes"); 3: the data report
+CACHE_VERSION = 4  # 2: the files' DataWarnings ("notes"); 3: the data report; 4: a digest
 
 
 def _dense(flat: np.ndarray, counts: np.ndarray, n_max: int) -> np.ndarray:
@@ -76,6 +76,20 @@ def _consistent(arrays, seq_len: int) -> bool:
                 and np.isfinite(pos).all() and np.isfinite(rel).all())
 
 
+ENTRY_KEYS = ("pos", "rel", "counts", "file_index", "starts")
+
+
+def _entry_digest(arrays, notes, stats) -> str:
+    """sha256 over a cache entry's arrays (dtype, shape, bytes), notes and stats."""
+    h = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    h.update(json.dumps([list(notes), stats]).encode())
+    return h.hexdigest()
+
+
 def _stats_ok(stats, n_files: int) -> bool:
     return (isinstance(stats, list) and len(stats) == n_files
             and all(isinstance(s, dict) and set(s) == set(STATS_KEYS) for s in stats))
@@ -122,10 +136,16 @@ def load_files(files: Sequence[str | os.PathLike], name: str, cfg: DataConfig | 
     if use_cache and cache.is_file():
         try:
             with np.load(cache) as z:
-                arrays = tuple(z[k] for k in ("pos", "rel", "counts", "file_index", "starts"))
+                arrays = tuple(z[k] for k in ENTRY_KEYS)
                 notes = [str(x) for x in z["notes"]] if "notes" in z.files else []
                 stats = json.loads(str(z["stats"])) if "stats" in z.files else None
+                digest = str(z["digest"]) if "digest" in z.files else None
             if not _consistent(arrays, seq_len) or not _stats_ok(stats, len(files)):
+                arrays = None
+            elif digest != _entry_digest(arrays, notes, stats):
+                warnings.warn(f"data cache entry {cache} does not match its digest (changed "
+                              "after it was written); rebuilding it from the files",
+                              RuntimeWarning, stacklevel=2)
                 arrays = None
         except Exception:  # a corrupt cache entry is rebuilt, never trusted
             arrays = None
@@ -145,9 +165,9 @@ def load_files(files: Sequence[str | os.PathLike], name: str, cfg: DataConfig | 
             try:
                 cache.parent.mkdir(parents=True, exist_ok=True)
                 tmp = cache.with_suffix(f".tmp{os.getpid()}.npz")
-                np.savez(tmp, **dict(zip(("pos", "rel", "counts", "file_index", "starts"),
-                                         arrays, strict=True)), notes=np.array(notes, dtype=str),
-                         stats=np.array(json.dumps(stats)))
+                np.savez(tmp, **dict(zip(ENTRY_KEYS, arrays, strict=True)),
+                         notes=np.array(notes, dtype=str), stats=np.array(json.dumps(stats)),
+                         digest=np.array(_entry_digest(arrays, notes, stats)))
                 os.replace(tmp, cache)
             except OSError:
                 pass  # a read-only cache location only costs speed

@@ -169,10 +169,33 @@ def evaluate_split(source, split: Split, samples: int = 20, key=None, data_cfg=N
     plan = eval_plan(split, data_cfg.eval_buckets, nodes_per_batch, cap=False)
     for idx, n_pad in plan:
         b = make_batch(split, idx, n_pad)
-        outs.append((call(b, np.maximum(idx, 0).astype(np.int32)), b.mask))
-    for o, m in outs:  # fetch after dispatching everything
-        gather_real(jax.device_get(o), m, acc)
+        outs.append((call(b, np.maximum(idx, 0).astype(np.int32)), b.mask, idx))
+    for o, m, idx in outs:  # fetch after dispatching everything
+        o = jax.device_get(o)
+        _check_finite(o, m, idx, split, scene)
+        gather_real(o, m, acc)
     return {k: np.concatenate(v).astype(np.float64) for k, v in acc.items()}
+
+
+class NonFiniteMetric(ValueError):
+    """A metric came out inf or NaN; the message names the scene, file and window."""
+
+
+def _check_finite(out: dict, mask, idx, split: Split, scene) -> None:
+    """Raise ``NonFiniteMetric`` when a real pedestrian's ADE, FDE or NLL is not finite."""
+    real = np.asarray(mask) > 0
+    for key in ("ade", "fde", "nll"):
+        if key not in out:
+            continue
+        bad = ~np.isfinite(np.asarray(out[key])) & real
+        if bad.any():
+            b, j = (int(x) for x in np.argwhere(bad)[0])
+            w = int(idx[b])
+            raise NonFiniteMetric(
+                f"{scene or split.name}: non-finite {key} ({np.asarray(out[key])[b, j]}) for "
+                f"pedestrian slot {j} of window {w} (file {split.files[split.file_index[w]]}, "
+                f"first frame index {int(split.start_frame[w])}); the model or the data "
+                "gives values that are not numbers, so no table is printed")
 
 
 def scene_summary(per_ped: dict) -> dict:
@@ -259,14 +282,18 @@ def format_tables(res: dict, protocols: Sequence[str] = ("per-agent",)) -> str:
     w = max(14, max(len(n) for n in res["models"]) + 2)
 
     def table(title, keys, last, lastfmt, cell):
-        head = f"{'Method':<{w}}" + "".join(f"{s.upper():>16}" for s in scenes)
-        head += f"{'AVG':>16}{last:>18}"
+        rows = [(name, [cell(m["scenes"].get(s), keys) for s in scenes] + [cell(m["avg"], keys)],
+                 lastfmt(m, keys)) for name, m in res["models"].items()]
+        # 16 columns a cell (18 the last), wider when a value needs it (1000 m and more), so
+        # that columns never run together.
+        cw = max([16] + [len(c) + 2 for _, cells, _ in rows for c in cells])
+        lw = max([18] + [len(x) + 2 for _, _, x in rows])
+        head = f"{'Method':<{w}}" + "".join(f"{s.upper():>{cw}}" for s in scenes)
+        head += f"{'AVG':>{cw}}{last:>{lw}}"
         lines.extend([title, head, "-" * len(head)])
-        for name, m in res["models"].items():
-            row = f"{name:<{w}}"
-            row += "".join(f"{cell(m['scenes'].get(s), keys):>16}" for s in scenes)
-            row += f"{cell(m['avg'], keys):>16}{lastfmt(m, keys):>18}"
-            lines.append(row)
+        for name, cells, lastcell in rows:
+            lines.append(f"{name:<{w}}" + "".join(f"{c:>{cw}}" for c in cells)
+                         + f"{lastcell:>{lw}}")
         lines.append("")
 
     def pair(a, b):

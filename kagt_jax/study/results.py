@@ -91,6 +91,8 @@ def export_run(run_dir, out_root="results/runs", tag: str | None = None, samples
     if dest.resolve() != run.path:  # else: re-evaluating a results folder in place
         for f in ("config.json", "metrics.jsonl", "best.json"):
             shutil.copyfile(run.path / f, dest / f)
+        if (run.path / "format.json").is_file():  # the trained config, checked on load
+            shutil.copyfile(run.path / "format.json", dest / "format.json")
         save_variables_npz(dest / "best.npz", variables)
     result = test_result(cfg, variables, samples, seed, data_root)
     result.update(run_health(cfg, variables, data_root, samples, seed))

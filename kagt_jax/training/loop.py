@@ -226,6 +226,9 @@ def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: 
     """
     validate_config(cfg)  # before anything is written
     run = RunDir(workdir)
+    if resume and not (run.path / "config.json").is_file():  # before the lock makes a folder
+        raise CheckpointError(f"cannot resume {run.path}: it holds no run (no config.json); "
+                              "drop --resume to start one")
     run.lock()
     try:
         return _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_from,
@@ -251,9 +254,13 @@ def resume_run(run: RunDir, like, resume_from: str = "latest"):
                 run.delete(which, e)  # killed after the save, before the metrics row
     have = run.epochs(resume_from)
     if not have:
+        other = "best" if resume_from == "latest" else "latest"
+        hint = (f"continue from ckpt/{other}/{run.epochs(other)[-1]} with --resume "
+                f"--resume-from {other}" if run.epochs(other) else
+                "start again with a new --workdir (or delete this one)")
         raise CheckpointError(
             f"cannot resume {run.path}: ckpt/{resume_from} holds no checkpoint (metrics.jsonl "
-            f"has {len(rows)} epoch(s)); start again with a new --workdir (or delete this one)")
+            f"has {len(rows)} epoch(s)); {hint}")
     last = have[-1]
     try:
         _, state = run.restore(resume_from, like, last)
@@ -324,8 +331,16 @@ def _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_fr
                 diff.insert(0, "scene")
             raise ValueError(f"{run.path}: --resume with a config that differs from the run's "
                              f"config.json ({', '.join(diff)})")
-        if not run.read_history() and not run.epochs(resume_from):
-            pass  # nothing was committed: start from the beginning in the same folder
+        if not run.read_history():
+            # Nothing was committed (killed before epoch 0's metrics row): whatever
+            # checkpoints exist are uncommitted; start from epoch 0 in the same folder.
+            for which in ("latest", "best"):
+                for e in run.epochs(which):
+                    run.delete(which, e)
+            (run.path / "best.json").unlink(missing_ok=True)
+            if report is not None:
+                report(f"{run.path}: no epoch was committed yet; starting from epoch 0 in "
+                       "this folder")
         else:
             last, state, history, best = resume_run(run, state, resume_from)
             start = last + 1

@@ -37,6 +37,23 @@ class RunLocked(FileExistsError):
     """Another live process holds the run folder's lock."""
 
 
+# format.json: 2 = every checkpoint has a checksum file and the trained config is recorded.
+FORMAT_FILE = "format.json"
+FORMAT_VERSION = 2
+
+
+def _config_diff(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """``["model.reshape: 'transpose' (trained with 'reference')", ...]``."""
+    out = []
+    for k in sorted(set(old) | set(new)):
+        a, b = old.get(k), new.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _config_diff(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(f"{prefix}{k}: {b!r} (trained with {a!r})")
+    return out
+
+
 def _digest(folder: Path) -> dict[str, str]:
     out = {}
     for f in sorted(folder.rglob("*")):
@@ -93,14 +110,41 @@ class RunDir:
 
     # -- config and logs
     def write_config(self, cfg: Config) -> None:
+        """``config.json`` and ``format.json``: the folder's format version and the config
+        its checkpoints are trained with, against which ``read_config`` checks config.json."""
         self.path.mkdir(parents=True, exist_ok=True)
         (self.path / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+        (self.path / FORMAT_FILE).write_text(json.dumps(
+            {"format": FORMAT_VERSION, "config": cfg.to_dict()}, indent=1))
+
+    def format_version(self) -> int:
+        """1 for a folder written before ``format.json`` existed (no checksum guarantee)."""
+        p = self.path / FORMAT_FILE
+        if not p.is_file():
+            return 1
+        try:
+            return int(json.loads(p.read_text())["format"])
+        except (ValueError, KeyError, TypeError):
+            raise CheckpointError(f"{p}: damaged (not the run folder's format record)") from None
 
     def read_config(self) -> Config:
+        """The run's config; a ``CheckpointError`` naming the changed keys when config.json
+        differs from the config the run was trained with (``format.json``)."""
         p = self.path / "config.json"
         if not p.is_file():
             raise FileNotFoundError(f"{self.path} is not a run folder (no config.json)")
-        return load_json_config(p)
+        cfg = load_json_config(p)
+        f = self.path / FORMAT_FILE
+        if f.is_file() and self.format_version() >= 2:
+            trained = json.loads(f.read_text()).get("config")
+            now = json.loads(json.dumps(cfg.to_dict()))  # tuples as JSON lists
+            if trained != now:
+                diff = _config_diff(trained or {}, now)
+                raise CheckpointError(
+                    f"{p} was edited after the run was trained: {'; '.join(diff)}. The "
+                    f"checkpoints belong to the config in {f}; restore config.json from it "
+                    "(or train a new run with the new config)")
+        return cfg
 
     def read_history(self) -> list[dict]:
         p = self.path / "metrics.jsonl"
@@ -170,6 +214,12 @@ class RunDir:
         sums = self.path / "checksums" / f"{which}-{epoch}.json"
         name = f"{self.path}/ckpt/{which}/{epoch}"
         if not sums.is_file():
+            if self.format_version() >= 2:
+                raise CheckpointError(
+                    f"checkpoint {name} has no checksum file ({sums}), though this run "
+                    "folder's version writes one with every checkpoint: it cannot be "
+                    "verified, so it is not loaded (retrain, or resume from the other "
+                    "checkpoint with --resume-from)")
             return
         try:
             want = json.loads(sums.read_text())

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from kagt_jax.config import Config
+from kagt_jax.names import RunName
 from kagt_jax.training.loop import (
     TrainingDiverged,
     check_finite,
@@ -156,7 +157,7 @@ def write_runs(result: dict, root) -> list[Path]:
     paths = []
     for mem in result["members"]:
         cfg = mem["config"]
-        p = Path(root) / f"{cfg.scene}-{cfg.model.variant}-a{mem['alpha']:g}-s{mem['seed']}"
+        p = Path(root) / str(RunName.of(cfg))
         run = RunDir(p)
         run.write_config(cfg)
         run.write_history(mem["history"])
