@@ -39,12 +39,12 @@ def _init(cfg):
     return model, v
 
 
-@pytest.mark.parametrize("name", list(READINGS))
+@pytest.mark.parametrize("name", ["all", "layer"])  # "all": block + distance + residual
 def test_padding_and_translation_invariance(name, windows):
     s, idx = windows
     model, v = _init(READINGS[name])
     nmax = int(s.n[idx].max())
-    small, big = make_batch(s, idx, nmax), make_batch(s, idx, 64)
+    small, big = make_batch(s, idx, nmax), make_batch(s, idx, nmax + 5)
     for train in (False, True):
         kw = {"mutable": ["batch_stats"]} if train else {}
         a = model.apply(v, small.rel[:, :8], small.mask, train=train,

@@ -90,6 +90,9 @@ def run_health(cfg: Config, variables: dict, data_root=None, samples: int = 20,
     data_cfg = dataclasses.replace(DataConfig(), obs_len=cfg.data.obs_len,
                                    pred_len=cfg.data.pred_len, min_peds=cfg.data.min_peds)
     val = load_split(cfg.scene, "val", data_cfg, data_root)
+    if cfg.train.max_train_windows:  # a smoke run: the slice of validation it trained with
+        val = val.subset(np.arange(max(1, min(val.num_windows,
+                                              cfg.train.max_train_windows // 4))))
     return {"health": bn_health(variables, cfg.model.bn_eps, cfg.model),
             "stress": stress_test(cfg, variables, val, samples=samples, seed=seed)}
 
