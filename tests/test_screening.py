@@ -50,3 +50,17 @@ def test_rows_from_the_committed_runs_pair_each_run_with_its_seeds_base():
     r = rows[0]
     assert r["base_x2"] > 0 and abs(r["r2"] - r["x2"] / r["base_x2"]) < 1e-12
     assert r["gain"] < 100  # the reading's tcn_bn1 is healthy
+
+
+def test_kagt_study_toml_is_the_config_of_the_committed_study_runs():
+    from kagt_jax.config import load_config, load_json_config
+
+    base = load_config(REPO / "configs" / "kagt_study.toml")
+    for name in ("eth-st_graph-a0.3-s2", "zara2-st_graph-a0.3-s0"):
+        run = load_json_config(REPO / "results" / "runs" / name / "config.json")
+        assert base.replace(scene=run.scene, train={"seed": run.train.seed}) == run, name
+    for tag in ("ra", "rb"):  # and each screening config is its runs' config
+        cand = load_config(REPO / "configs" / f"screen_{tag}.toml")
+        run = load_json_config(REPO / "results" / "runs" / f"eth-st_graph-a0.3-s1-{tag}" /
+                               "config.json")
+        assert cand.replace(scene="eth", train={"seed": 1}) == run, tag
