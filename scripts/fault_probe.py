@@ -14,6 +14,7 @@ one). Prints a table case -> exit code -> message -> verdict; exits 1 unless eve
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import shutil
 import subprocess
@@ -36,6 +37,7 @@ class Case:
     code: int  # expected exit code
     pattern: str  # expected in stdout+stderr (regex)
     setup: object = None  # fn(tmp) -> None, run before
+    env: dict | None = None  # added to the environment of the command
 
 
 def _data_root(tmp: Path, name: str, edit) -> Path:
@@ -197,6 +199,15 @@ def cases(tmp: Path) -> list[Case]:
     add("eval --weights-dir: strings in an array", EVAL + ["--scene", "eth", "--weights-dir",
                                                           str(wdir3)], 2,
         r"'tpcnns\.2\.bias' holds <U\d+ values", setup=lambda t: _string_weights(wdir3))
+    pcache = {"KAGT_CACHE_DIR": str(tmp / "pcache")}
+    peval = EVAL + ["--scene", "eth", "--samples", "5", "--no-baselines"]
+    add("eval: a poisoned data-cache entry", peval, 0, r"does not match its digest",
+        setup=lambda t: _poison_cache(peval, pcache), env=pcache)
+    uncommitted = tmp / "uncommitted"
+    add("train --resume: killed before epoch 0 was committed", TRAIN + SMALL +
+        ["--workdir", str(uncommitted), "--resume"], 0,
+        r"no epoch was committed yet; starting from epoch 0",
+        setup=lambda t: _uncommit(run, uncommitted))
     add("train --resume: missing folder", TRAIN + SMALL + ["--workdir", str(tmp / "nowhere"),
                                                            "--resume"], 2, "holds no run")
     # (warnings: one line each, "warning: <file>:<line>: ...")
@@ -211,6 +222,26 @@ def _weights(d: Path, truncate: bool) -> None:
     src = default_weights_dir() / "social_stgcnn_eth.npz"
     raw = src.read_bytes()
     (d / "social_stgcnn_eth.npz").write_bytes(raw[: len(raw) // 2] if truncate else b"hello")
+
+
+def _poison_cache(cmd: list, env: dict) -> None:
+    """Fill the cache with one evaluation, then scale every entry's positions by 1.5."""
+    import numpy as np
+
+    subprocess.run(cmd, capture_output=True, cwd=REPO, env={**os.environ, **env}, timeout=900)
+    for f in Path(env["KAGT_CACHE_DIR"]).glob("*.npz"):
+        with np.load(f) as z:
+            d = {k: z[k] for k in z.files}
+        d["pos"], d["rel"] = d["pos"] * 1.5, d["rel"] * 1.5
+        np.savez(f, **d)
+
+
+def _uncommit(run: Path, dest: Path) -> None:
+    """A copy of ``run`` as a kill after epoch 0's checkpoints, before its metrics row."""
+    shutil.copytree(run, dest)
+    (dest / "metrics.jsonl").write_text("")
+    (dest / "best.json").unlink()
+    (dest / ".lock").unlink(missing_ok=True)
 
 
 def _string_weights(d: Path) -> None:
@@ -275,7 +306,9 @@ def main(argv=None) -> int:
                 continue
             if case.setup:
                 case.setup(tmp)
-            p = subprocess.run(case.cmd, capture_output=True, text=True, cwd=REPO, timeout=900)
+            env = {**os.environ, **case.env} if case.env else None
+            p = subprocess.run(case.cmd, capture_output=True, text=True, cwd=REPO, timeout=900,
+                               env=env)
             out = p.stdout + p.stderr
             rows.append((case.name, p.returncode, message(out),
                          verdict(p.returncode, out, case.code, case.pattern)))
