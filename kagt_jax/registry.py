@@ -1,7 +1,7 @@
 """Registries: what users extend (model variants, samplers, metrics, baselines), declared once.
 
-``REG = Registry("sampler")``; ``REG.register("name", fn, label="...", key=value, ...)`` (or
-as a decorator, ``@REG.register("name", label="...")``). Everything else reads the registry:
+``REG = Registry("sampler")``; ``REG.register("name", fn, label="...", key=value, ...)``.
+Everything else reads the registry:
 CLI choices (``list(REG)``), ``result.json`` keys, tables, the report. An unknown name is a
 ``ValueError`` that lists the known ones.
 """
@@ -39,21 +39,11 @@ class Registry(Mapping):
 
     def register(self, name: str, fn: Callable | None = None, *, label: str = "",
                  **params):
+        """Declare ``name``; returns ``fn``."""
         if name in self._entries:
             raise ValueError(f"{self.kind} {name!r} is declared twice")
-
-        def add(f):
-            self._entries[name] = Entry(name, f, label or name, dict(params))
-            return f
-
-        if fn is None and params.pop("_decorator", False):
-            return add
-        add(fn)
+        self._entries[name] = Entry(name, fn, label or name, dict(params))
         return fn
-
-    def decorator(self, name: str, *, label: str = "", **params):
-        """``@REG.decorator("name", label=...)``: register the decorated function."""
-        return self.register(name, None, label=label, _decorator=True, **params)
 
     def __getitem__(self, name: str) -> Entry:
         try:

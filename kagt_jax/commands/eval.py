@@ -208,8 +208,14 @@ def main(argv=None) -> int:
 
 def health_main(args) -> int:
     """``--health`` / ``--stress``: per run, its BatchNorm health and its val stress test."""
-    from kagt_jax.data import DataError, load_split
-    from kagt_jax.evaluation.health import bn_health, format_health, format_stress, stress_test
+    from kagt_jax.data import DataError
+    from kagt_jax.evaluation.health import (
+        bn_health,
+        format_health,
+        format_stress,
+        stress_split,
+        stress_test,
+    )
     from kagt_jax.training.rundir import load_run_variables
 
     out = {}
@@ -222,9 +228,9 @@ def health_main(args) -> int:
                 out[name]["health"] = h = bn_health(variables, cfg.model.bn_eps, cfg.model)
                 print(format_health(name, h))
             if args.stress:
-                val = load_split(cfg.scene, "val", data_root=args.data_root)
-                out[name]["stress"] = st = stress_test(cfg, variables, val, samples=args.samples,
-                                                       seed=args.seed)
+                out[name]["stress"] = st = stress_test(cfg, variables,
+                                                       stress_split(cfg, args.data_root),
+                                                       samples=args.samples, seed=args.seed)
                 print(format_stress(name, st))
     except (DataError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)

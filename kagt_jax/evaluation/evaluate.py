@@ -8,6 +8,7 @@ weights, a trained run). Results:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import zlib
 from collections.abc import Callable, Sequence
@@ -17,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kagt_jax.config import SCENES, DataConfig, ModelConfig
+from kagt_jax.config import SCENES, Config, DataConfig, ModelConfig
 from kagt_jax.data import Split, eval_plan, load_split, make_batch
 from kagt_jax.evaluation.baselines import (
     BASELINES,
@@ -39,6 +40,13 @@ from kagt_jax.model.network import TrajectoryModel
 from kagt_jax.model.sampling import SAMPLERS, mean_trajectory, sample_trajectories, sobol_base
 
 EVAL_NODES_PER_BATCH = 1024  # pedestrian slots per evaluation batch (bin/eval.py's memory check)
+
+
+def run_data_config(cfg: Config) -> DataConfig:
+    """The data config a trained run is evaluated with: the defaults (as ``bin/eval.py``
+    uses them) with the run's window lengths and ``min_peds``."""
+    return dataclasses.replace(DataConfig(), obs_len=cfg.data.obs_len,
+                               pred_len=cfg.data.pred_len, min_peds=cfg.data.min_peds)
 
 
 def scene_index(scene: str) -> int:

@@ -21,9 +21,10 @@ import dataclasses
 
 import numpy as np
 
-from kagt_jax.config import Config, DataConfig
+from kagt_jax.config import Config
 from kagt_jax.data import Split, load_split
-from kagt_jax.evaluation.evaluate import evaluate_split, scene_key
+from kagt_jax.evaluation.evaluate import evaluate_split, run_data_config, scene_key
+from kagt_jax.training.loop import smoke_val
 from kagt_jax.variants import VARIANTS
 
 STRESS_SCALES = (1.0, 1.5, 2.0, 3.0)
@@ -55,9 +56,8 @@ def bn_health(variables: dict, eps: float, model_cfg=None) -> dict:
     return {"eps": eps, "layers": layers, "warnings": warnings}
 
 
-def scale_split(split: Split, s: float, obs_len: int = 8) -> Split:
+def scale_split(split: Split, s: float) -> Split:
     """``split`` with every walker ``s`` times faster about its first observed point."""
-    del obs_len  # every frame of the window scales about frame 0
     p0 = split.pos[:, :1]
     pos = (p0 + s * (split.pos - p0)).astype(np.float32)
     rel = (s * split.rel).astype(np.float32)
@@ -69,8 +69,7 @@ def stress_test(cfg: Config, variables: dict, split: Split, scales=STRESS_SCALES
                 samples: int = 20, seed: int = 0) -> dict:
     """``{"split", "samples", "seed", "scales": {"2": {"ade", "fde", "nll", "cv_ade",
     "cv_fde"}, ...}}`` for one model on one (validation) split."""
-    data_cfg = dataclasses.replace(DataConfig(), obs_len=cfg.data.obs_len,
-                                   pred_len=cfg.data.pred_len)
+    data_cfg = run_data_config(cfg)
     key = scene_key(seed, cfg.scene)
     out = {"split": split.name, "samples": samples, "seed": seed, "scales": {}}
     for s in scales:
@@ -84,17 +83,17 @@ def stress_test(cfg: Config, variables: dict, split: Split, scales=STRESS_SCALES
     return out
 
 
+def stress_split(cfg: Config, data_root=None) -> Split:
+    """The validation windows a run's stress test uses: those it validated on."""
+    return smoke_val(cfg, load_split(cfg.scene, "val", run_data_config(cfg), data_root))
+
+
 def run_health(cfg: Config, variables: dict, data_root=None, samples: int = 20,
                seed: int = 0) -> dict:
     """``{"health": bn_health(...), "stress": stress_test(...) on the run's val split}``."""
-    data_cfg = dataclasses.replace(DataConfig(), obs_len=cfg.data.obs_len,
-                                   pred_len=cfg.data.pred_len, min_peds=cfg.data.min_peds)
-    val = load_split(cfg.scene, "val", data_cfg, data_root)
-    if cfg.train.max_train_windows:  # a smoke run: the slice of validation it trained with
-        val = val.subset(np.arange(max(1, min(val.num_windows,
-                                              cfg.train.max_train_windows // 4))))
     return {"health": bn_health(variables, cfg.model.bn_eps, cfg.model),
-            "stress": stress_test(cfg, variables, val, samples=samples, seed=seed)}
+            "stress": stress_test(cfg, variables, stress_split(cfg, data_root),
+                                  samples=samples, seed=seed)}
 
 
 def format_health(name: str, h: dict) -> str:

@@ -17,14 +17,13 @@ the same K and seed, reproduces its ``result.json``.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import shutil
 from pathlib import Path
 
-from kagt_jax.config import SCENES, Config, DataConfig
+from kagt_jax.config import SCENES, Config
 from kagt_jax.data import load_split
-from kagt_jax.evaluation.evaluate import SampledCV, evaluate, tune_sampled_cv
+from kagt_jax.evaluation.evaluate import SampledCV, evaluate, run_data_config, tune_sampled_cv
 from kagt_jax.evaluation.health import run_health
 from kagt_jax.evaluation.metrics import METRICS
 from kagt_jax.model.sampling import SAMPLERS
@@ -53,8 +52,7 @@ def test_result(cfg: Config, variables: dict, samples: int = 20, seed: int = 0,
     """The run's test numbers on its own scene (see the module docstring)."""
     # Evaluation as bin/eval.py does it (the default data config), so that the same K and
     # seed give the same numbers there.
-    data_cfg = dataclasses.replace(DataConfig(), obs_len=cfg.data.obs_len,
-                                   pred_len=cfg.data.pred_len, min_peds=cfg.data.min_peds)
+    data_cfg = run_data_config(cfg)
     src = {"run": lambda scene: (cfg.model, variables) if scene == cfg.scene else None}
     splits = {cfg.scene: load_split(cfg.scene, "test", data_cfg, data_root)}
     res = evaluate(src, samples=samples, seed=seed, data_cfg=data_cfg, splits=splits)

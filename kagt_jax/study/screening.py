@@ -10,6 +10,11 @@ the val stress test against the same seed's Base, and model health as a report.
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
+import numpy as np
+
 from kagt_jax.config import REPO_ROOT
 from kagt_jax.evaluation.health import run_health
 from kagt_jax.names import RunName
@@ -43,24 +48,18 @@ def base_name(scene: str, seed: int) -> str:
     return str(RunName(scene, "base", 0.0, seed))
 
 
-def _read(folder):
-    import json
-    from pathlib import Path
-
-    f = Path(folder)
-    res = json.loads((f / "result.json").read_text())
-    best = json.loads((f / "best.json").read_text())
-    return res, best
+def _read(folder: Path):
+    """``(result.json, best.json)`` of a committed run."""
+    return (json.loads((folder / "result.json").read_text()),
+            json.loads((folder / "best.json").read_text()))
 
 
-def run_stress(folder, cache: dict, samples: int = 20, seed: int = 0) -> dict:
-    """A committed run's ``{"health", "stress"}``: from its ``result.json`` when it has them
-    (runs exported since issue 18), else from ``cache`` (``results/screening/health.json``),
-    else computed from its ``best.npz`` and added to ``cache``."""
-    from pathlib import Path
-
+def run_stress(folder, res: dict, cache: dict, samples: int = 20, seed: int = 0) -> dict:
+    """A committed run's ``{"health", "stress"}``: from its ``result.json`` (``res``) when it
+    has them (runs exported since issue 18), else from ``cache``
+    (``results/screening/health.json``), else computed from its ``best.npz`` and added to
+    ``cache``."""
     folder = Path(folder)
-    res, _ = _read(folder)
     if "health" in res and "stress" in res:
         return {"health": res["health"], "stress": res["stress"]}
     if folder.name not in cache:
@@ -73,8 +72,6 @@ def screening_rows(results_root, tags, cache: dict, scenes=SCREEN_SCENES,
                    seeds=SCREEN_SEEDS) -> list[dict]:
     """One row per candidate run that exists: val NLL, stress ratios to the Base, the gate,
     ``tcn_bn1``'s gain, and the test numbers (reported, never used)."""
-    from pathlib import Path
-
     root = Path(results_root)
     rows = []
     for tag in tags:
@@ -85,8 +82,9 @@ def screening_rows(results_root, tags, cache: dict, scenes=SCREEN_SCENES,
                 if not (f / "result.json").is_file() or not (b / "result.json").is_file():
                     continue
                 res, best = _read(f)
-                h = run_stress(f, cache)
-                hb = run_stress(b, cache)
+                res_b, _ = _read(b)
+                h = run_stress(f, res, cache)
+                hb = run_stress(b, res_b, cache)
                 st, sb = h["stress"]["scales"], hb["stress"]["scales"]
                 ratio = {s: st[s]["ade"] / sb[s]["ade"] for s in GATE}
                 rows.append({
@@ -97,7 +95,7 @@ def screening_rows(results_root, tags, cache: dict, scenes=SCREEN_SCENES,
                     "gain": h["health"]["layers"].get("tcn_bn1", {}).get("max_gain"),
                     "base_gain": hb["health"]["layers"]["tcn_bn1"]["max_gain"],
                     "test_ade": res["ade"], "test_fde": res["fde"],
-                    "base_test_ade": _read(b)[0]["ade"],
+                    "base_test_ade": res_b["ade"],
                 })
     return rows
 
@@ -105,8 +103,6 @@ def screening_rows(results_root, tags, cache: dict, scenes=SCREEN_SCENES,
 def choose(rows: list[dict], n_runs: int = len(SCREEN_SCENES) * len(SCREEN_SEEDS)) -> dict:
     """The selection rule (docs/decisions.md) over complete candidates: ``{"summary":
     {tag: {...}}, "choice": tag | None, "complete": [tags]}``."""
-    import numpy as np
-
     summary = {}
     for tag in dict.fromkeys(r["tag"] for r in rows):
         rs = [r for r in rows if r["tag"] == tag]
@@ -187,8 +183,6 @@ SCREENING_MD = REPO_ROOT / "docs" / "screening.md"
 def render_report(tags, results_root, cache_file=HEALTH_CACHE, out=SCREENING_MD) -> str:
     """Render ``docs/screening.md`` from the committed runs (computing and caching the stress
     test of runs exported before it existed); returns the markdown."""
-    import json
-
     cache = json.loads(cache_file.read_text()) if cache_file.is_file() else {}
     n = len(cache)
     rows = screening_rows(results_root, tags, cache)

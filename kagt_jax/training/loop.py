@@ -88,20 +88,20 @@ def train_epoch(s: Setup, state, epoch: int, alpha, loss_root, check):
     """One epoch of the one loop: the updates, ``check(losses)`` (raises on a non-finite
     loss), the evaluation statistics (``train.bn_eval``) and the validation NLL.
 
-    Returns ``(state, losses [steps, (members,) 3], val ((members,)), train_s)`` with the
+    Returns ``(state, losses [steps, (members,) 3], val ((members,)), took)``, ``took`` the
     seconds the updates took."""
     t0 = time.perf_counter()
     state, losses = run_epoch(s.comp, state, s.train, s.dtrain_all, s.cfg, epoch, alpha,
                               loss_root)
     losses = np.asarray(losses)
-    train_s = time.perf_counter() - t0
+    took = time.perf_counter() - t0
     check(losses)
     # "recompute": the running averages are replaced by the average statistics of a
     # fixed set of training windows (training itself never reads them).
     state["batch_stats"] = eval_batch_stats(s.comp, state, s.dtrain, s.stats_plan, s.cfg)
     variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
     val = validate(s.comp, variables, s.val, s.dval, s.cfg)
-    return state, losses, val, train_s
+    return state, losses, val, took
 
 
 def load_data(cfg: Config, data_root=None):
@@ -110,11 +110,16 @@ def load_data(cfg: Config, data_root=None):
         rng = np.random.default_rng(cfg.train.data_seed)
         keep = np.sort(rng.choice(train.num_windows, cfg.train.max_train_windows, replace=False))
         train = train.subset(keep)
-    val = load_split(cfg.scene, "val", cfg.data, data_root)
-    if cfg.train.max_train_windows:  # smoke runs: a matching slice of validation
-        k = max(1, min(val.num_windows, cfg.train.max_train_windows // 4))
-        val = val.subset(np.arange(k))
-    return train, val
+    return train, smoke_val(cfg, load_split(cfg.scene, "val", cfg.data, data_root))
+
+
+def smoke_val(cfg: Config, val: Split) -> Split:
+    """The validation windows a run uses: all, or for a smoke run (``max_train_windows``)
+    a matching slice of them."""
+    if not cfg.train.max_train_windows:
+        return val
+    k = max(1, min(val.num_windows, cfg.train.max_train_windows // 4))
+    return val.subset(np.arange(k))
 
 
 def run_epoch(comp: Compiled, state, train: Split, dtrain: DeviceSplit, cfg: Config, epoch,
@@ -344,10 +349,7 @@ def _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_fr
         else:
             last, state, history, best = resume_run(run, state, resume_from)
             start = last + 1
-    elif resume:
-        raise CheckpointError(f"cannot resume {run.path}: it holds no run (no config.json); "
-                              "drop --resume to start one")
-    else:
+    else:  # (a --resume without config.json was refused by train, before the lock)
         run.write_config(cfg)
         run.write_history([])
     comp, dtrain, dval, stats_plan, devs = su.comp, su.dtrain, su.dval, su.stats_plan, su.devices
