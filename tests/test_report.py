@@ -6,7 +6,8 @@ from pathlib import Path
 import pytest
 
 from kagt_jax.config import SCENES
-from kagt_jax.study.report import claims, load, render
+from kagt_jax.study.aggregate import load
+from kagt_jax.study.report import claims, render
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -22,7 +22,9 @@ def main(argv=None) -> int:
     p.add_argument("--check", action="store_true",
                    help="compare --out with a fresh render instead of writing it")
     a = p.parse_args(argv)
-    from kagt_jax.study.report import figures, load, render
+    from kagt_jax.study.aggregate import load
+    from kagt_jax.study.figures import figures
+    from kagt_jax.study.report import render
 
     data = load(a.results)
     text = render(data)
