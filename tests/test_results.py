@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from kagt_jax.config import Config
-from kagt_jax.study.results import export_run
+from kagt_jax.evaluation.categories import CATEGORIES
+from kagt_jax.evaluation.metrics import METRICS
+from kagt_jax.study.results import FIELD_KEYS, add_field_metrics, export_run
 from kagt_jax.training.loop import train
 from kagt_jax.training.rundir import load_run_variables
 from kagt_jax.training.variables import flatten_variables, load_variables_npz
@@ -41,6 +43,31 @@ def test_export_writes_the_small_files(exported):
     for k in ("ade", "fde", "joint_ade", "joint_fde", "mean_ade", "mean_fde", "var_ade"):
         assert np.isfinite(r[k]) and r[k] > 0
     assert (dest / "best.npz").stat().st_size < 200_000
+    # The field metrics (issue 21): every one, KDE-NLL's draw and the categories.
+    for k in FIELD_KEYS:
+        assert k in r, k
+    assert r["kde_samples"] >= 2 and set(r["categories"]) <= set(CATEGORIES)
+    assert sum(c["n_peds"] for c in r["categories"].values()) == r["n_peds"]
+
+
+def test_field_metrics_are_added_to_an_older_result(exported, tmp_path):
+    import shutil
+
+    _, dest = exported
+    old = tmp_path / dest.name
+    shutil.copytree(dest, old)
+    r = json.loads((old / "result.json").read_text())
+    full = dict(r)
+    for k in (*FIELD_KEYS, "kde_samples", "categories"):
+        del r[k]
+    (old / "result.json").write_text(json.dumps(r))
+    add_field_metrics(old)
+    again = json.loads((old / "result.json").read_text())
+    assert again == full  # the same numbers as the export computed, nothing else touched
+    r["ade"] += 0.01  # a result.json that no longer matches its weights is refused
+    (old / "result.json").write_text(json.dumps(r))
+    with pytest.raises(ValueError, match="re-evaluates to"):
+        add_field_metrics(old)
 
 
 def test_folder_loads_the_same_variables(exported):
@@ -64,7 +91,7 @@ def test_eval_of_folder_reproduces_result_json(exported, tmp_path):
     got = json.loads(out.read_text())["models"]["base-a0-s0"]["scenes"]["eth"]
     want = json.loads((dest / "result.json").read_text())
     for k in ("ade", "fde", "joint_ade", "joint_fde", "mean_ade", "mean_fde", "var_ade",
-              "var_fde", "nll"):
+              "var_fde", "nll", *METRICS):
         assert got[k] == pytest.approx(want[k], abs=1e-6), k
     # The other samplers' numbers too.
     for sampler, extra in (("qmc", []), ("coherent", ["--coherence", "1"])):

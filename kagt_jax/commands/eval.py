@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from kagt_jax.evaluation.baselines import BASELINES
+from kagt_jax.evaluation.metrics import METRICS
 from kagt_jax.model.sampling import SAMPLERS
 
 
@@ -66,6 +67,16 @@ def parse_args(argv=None):
     p.add_argument("--scv-spreads", default=None, metavar="H,S",
                    help="fix the scv spreads (heading sd in radians, relative speed sd) "
                         "instead of choosing them on the val splits")
+    p.add_argument("--metrics", default="default", metavar="LIST",
+                   help="the metric tables beyond ADE/FDE, K = 1, NLL and Var: a comma list of "
+                        f"{', '.join(METRICS)}, kde_nll; 'default' (all but kde_nll), 'all' "
+                        "or 'none'")
+    p.add_argument("--kde-samples", type=int, default=None, metavar="N",
+                   help="samples drawn for kde_nll (default 1000: two sampling seeds agree to "
+                        "0.011 nats on hotel, scripts/kde_samples.py); implies kde_nll")
+    p.add_argument("--by-category", action="store_true",
+                   help="also every metric per TrajNet++ category (static, linear, "
+                        "interacting, non-linear; from the ground truth), pooled over scenes")
     p.add_argument("--data-root", default=None)
     p.add_argument("--json", default=None, metavar="PATH", help="also write the results here")
     p.add_argument("--health", action="store_true",
@@ -107,6 +118,12 @@ def check_args(args) -> str | None:
             assert h >= 0 and sp >= 0
         except (ValueError, AssertionError):
             return f"--scv-spreads must be two numbers >= 0, H,S (got {args.scv_spreads!r})"
+    try:
+        metric_names(args)
+    except ValueError as e:
+        return str(e)
+    if args.kde_samples is not None and args.kde_samples < 2:
+        return f"--kde-samples must be >= 2 (got {args.kde_samples})"
     if args.plot_windows < 1:
         return f"--plot-windows must be >= 1 (got {args.plot_windows})"
     if args.files and args.scene != "all":
@@ -147,7 +164,12 @@ def main(argv=None) -> int:
         resolve_scenes,
     )
     from kagt_jax.data.report import summary_line
-    from kagt_jax.evaluation.evaluate import evaluate, format_tables
+    from kagt_jax.evaluation.evaluate import (
+        DEFAULT_KDE_SAMPLES,
+        evaluate,
+        format_category_tables,
+        format_tables,
+    )
     from kagt_jax.evaluation.sources import weights_source
     from kagt_jax.model.weights import WeightsError
 
@@ -186,9 +208,12 @@ def main(argv=None) -> int:
                                                 None if args.files else root)
                 else:
                     sources[b] = b
+        metrics, kde = metric_names(args)
         res = evaluate(sources, samples=args.samples, seed=args.seed, data_cfg=data_cfg,
                        repeats=args.repeats, splits=splits, sampler=args.sampler,
-                       coherence=args.coherence)
+                       coherence=args.coherence, metrics=metrics,
+                       kde_samples=(args.kde_samples or DEFAULT_KDE_SAMPLES) if kde else 0,
+                       by_category=args.by_category)
     except (DataError, WeightsError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -198,12 +223,33 @@ def main(argv=None) -> int:
     res["wall_s"] = time.perf_counter() - t0
     protocols = ["per-agent", "joint"] if args.protocol == "both" else [args.protocol]
     print(format_tables(res, protocols))
+    if args.by_category:
+        print(format_category_tables(res))
     print(f"({res['wall_s']:.1f} s, samples={args.samples}, seed={args.seed}, "
           f"repeats={args.repeats})")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(res, indent=2))
     return 0
+
+
+def metric_names(args) -> tuple[list[str], bool]:
+    """``(names of METRICS, whether kde_nll)`` from ``--metrics`` and ``--kde-samples``."""
+    want = [m.strip() for m in args.metrics.split(",") if m.strip()]
+    names, kde = [], args.kde_samples is not None
+    for m in want:
+        if m == "default":
+            names += list(METRICS)
+        elif m == "all":
+            names, kde = names + list(METRICS), True
+        elif m == "kde_nll":
+            kde = True
+        elif m in METRICS:
+            names.append(m)
+        elif m != "none":
+            raise ValueError(f"--metrics: unknown {m!r} (expected {', '.join(METRICS)}, "
+                             "kde_nll, default, all or none)")
+    return list(dict.fromkeys(names)), kde
 
 
 def health_main(args) -> int:

@@ -5,6 +5,7 @@
     python bin/study.py --status                                       # done / running / ...
     python bin/study.py --list                                         # the runs, in order
     python bin/study.py --baselines                                    # results/baselines/
+    python bin/study.py --field-metrics                                # add issue 21's metrics
 
 Seven configurations (kagt_jax.study.paper.STUDY) x 5 scenes x the seeds, 250 epochs each, run
 ``--workers`` at a time (default: one per core), each pinned to a core. The order puts the
@@ -14,7 +15,10 @@ skipped; an interrupted one resumes from its checkpoint in ``--runs-root``; each
 is exported to ``results/runs/<name>/`` at once (commit it). ``--baselines`` evaluates the
 released Social-STGCNN weights and the linear, cv and sampled-cv baselines on the test splits
 with every sampler (the scv spreads chosen on the val splits) into
-``results/baselines/<sampler>.json``. Then ``python bin/report.py`` writes docs/RESULTS.md.
+``results/baselines/<sampler>.json``. ``--field-metrics`` adds the field metrics (collisions,
+TCC, KDE-NLL, TrajNet++ categories) to every committed ``result.json`` that lacks them, from
+its own ``best.npz`` (no retraining; the best-of-K numbers are checked to stay the same).
+Then ``python bin/report.py`` writes docs/RESULTS.md.
 """
 
 from __future__ import annotations
@@ -40,6 +44,8 @@ def parse_args(argv=None):
     g.add_argument("--list", action="store_true", help="print the runs in their order and stop")
     g.add_argument("--baselines", action="store_true",
                    help="evaluate the released weights and baselines into results/baselines/")
+    g.add_argument("--field-metrics", action="store_true",
+                   help="add the field metrics to every committed result.json lacking them")
     return p.parse_args(argv)
 
 
@@ -52,6 +58,21 @@ def main(argv=None) -> int:
     from kagt_jax.study.paper import study_specs
     from kagt_jax.study.results import run_study
 
+    if a.field_metrics:
+        import json
+
+        from kagt_jax.study.results import add_field_metrics
+
+        folders = sorted(f for f in Path(a.results).iterdir() if (f / "result.json").is_file())
+        todo = [f for f in folders
+                if "categories" not in json.loads((f / "result.json").read_text())]
+        print(f"{len(folders) - len(todo)} of {len(folders)} runs have the field metrics; "
+              f"adding them to {len(todo)}", flush=True)
+        for i, f in enumerate(todo, 1):
+            got = add_field_metrics(f)
+            print(f"[{i}/{len(todo)}] {f.name}: col1 {got['col1']:.4f} kde_nll "
+                  f"{got['kde_nll']:.3f}", flush=True)
+        return 0
     if a.baselines:
         from kagt_jax.study.results import write_baselines
 

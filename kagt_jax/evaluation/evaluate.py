@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -27,10 +28,13 @@ from kagt_jax.evaluation.baselines import (
     constant_velocity,
     sampled_constant_velocity,
 )
+from kagt_jax.evaluation.categories import CATEGORIES, categorize
 from kagt_jax.evaluation.metrics import (
+    KDE_LABEL,
     METRICS,
     cross_scene_variance,
     gather_real,
+    kde_nll_per_ped,
     pedestrian_errors,
     summarize,
     var_all,
@@ -40,6 +44,8 @@ from kagt_jax.model.network import TrajectoryModel
 from kagt_jax.model.sampling import SAMPLERS, mean_trajectory, sample_trajectories, sobol_base
 
 EVAL_NODES_PER_BATCH = 1024  # pedestrian slots per evaluation batch (bin/eval.py's memory check)
+KDE_FOLD = 0x4B4445  # folded into the scene key for KDE-NLL's own draw ("KDE")
+DEFAULT_KDE_SAMPLES = 1000  # docs/decisions.md, "Field metrics" (two seeds agree on hotel)
 
 
 def run_data_config(cfg: Config) -> DataConfig:
@@ -62,9 +68,20 @@ def scene_key(seed: int, scene: str):
     return jax.random.fold_in(jax.random.PRNGKey(seed), scene_index(scene))
 
 
+def _errors(pred, mean, pos, mask, obs_len: int, metrics):
+    """Best-of-K errors and ``metrics`` of ``pred``, the K = 1 errors of ``mean`` and the
+    ground-truth category of each pedestrian (``[B, N]`` arrays)."""
+    gt = pos[:, obs_len:]
+    errs = pedestrian_errors(pred, gt, mask, mean, metrics)
+    e1 = pedestrian_errors(mean[None], gt, mask, metrics=())
+    errs["mean_ade"], errs["mean_fde"] = e1["ade"], e1["fde"]
+    errs["category"] = categorize(pos, mask, obs_len)
+    return errs
+
+
 @functools.lru_cache(maxsize=32)
 def _model_step(model_cfg: ModelConfig, samples: int, obs_len: int, sampler: str = "mc",
-                coherence: float = 1.0):
+                coherence: float = 1.0, metrics: tuple = tuple(METRICS)):
     model = TrajectoryModel(model_cfg)
 
     @jax.jit
@@ -72,11 +89,8 @@ def _model_step(model_cfg: ModelConfig, samples: int, obs_len: int, sampler: str
         out = model.apply(variables, rel[:, :obs_len], mask, train=False,
                           obs_pos=pos[:, :obs_len])
         last = pos[:, obs_len - 1]
-        gt = pos[:, obs_len:]
         smp = sample_trajectories(key, out, last, samples, ids, sampler, base, coherence)
-        errs = pedestrian_errors(smp, gt, mask)
-        e1 = pedestrian_errors(mean_trajectory(out, last)[None], gt, mask)
-        errs["mean_ade"], errs["mean_fde"] = e1["ade"], e1["fde"]
+        errs = _errors(smp, mean_trajectory(out, last), pos, mask, obs_len, metrics)
         # The test NLL of the true future displacements under the predicted Gaussians (mean
         # over the steps): a likelihood, which best-of-K cannot game.
         errs["nll"] = jnp.mean(gaussian_nll(out, rel[:, obs_len:]), axis=1) * mask
@@ -99,16 +113,40 @@ class SampledCV:
 
 
 @functools.lru_cache(maxsize=8)
-def _scv_step(samples: int, obs_len: int, pred_len: int):
+def _scv_step(samples: int, obs_len: int, pred_len: int, metrics: tuple = tuple(METRICS)):
     @jax.jit
     def step(pos, mask, key, ids, heading_sd, speed_sd):
-        gt = pos[:, obs_len:]
         pred = sampled_constant_velocity(key, pos[:, :obs_len], ids, samples, pred_len,
                                          heading_sd, speed_sd)
-        errs = pedestrian_errors(pred, gt, mask)
-        e1 = pedestrian_errors(constant_velocity(pos[:, :obs_len], pred_len)[None], gt, mask)
-        errs["mean_ade"], errs["mean_fde"] = e1["ade"], e1["fde"]
-        return errs
+        return _errors(pred, constant_velocity(pos[:, :obs_len], pred_len), pos, mask,
+                       obs_len, metrics)
+
+    return step
+
+
+@functools.lru_cache(maxsize=8)
+def _kde_model_step(model_cfg: ModelConfig, kde_samples: int, obs_len: int, sampler: str,
+                    coherence: float):
+    model = TrajectoryModel(model_cfg)
+
+    @jax.jit
+    def step(variables, pos, rel, mask, key, ids, base):
+        out = model.apply(variables, rel[:, :obs_len], mask, train=False,
+                          obs_pos=pos[:, :obs_len])
+        smp = sample_trajectories(key, out, pos[:, obs_len - 1], kde_samples, ids, sampler,
+                                  base, coherence)
+        return {"kde_nll": kde_nll_per_ped(smp, pos[:, obs_len:], mask)}
+
+    return step
+
+
+@functools.lru_cache(maxsize=8)
+def _kde_scv_step(kde_samples: int, obs_len: int, pred_len: int):
+    @jax.jit
+    def step(pos, mask, key, ids, heading_sd, speed_sd):
+        smp = sampled_constant_velocity(key, pos[:, :obs_len], ids, kde_samples, pred_len,
+                                        heading_sd, speed_sd)
+        return {"kde_nll": kde_nll_per_ped(smp, pos[:, obs_len:], mask)}
 
     return step
 
@@ -130,59 +168,81 @@ def tune_sampled_cv(split: Split, samples: int = 20, seed: int = 0, data_cfg=Non
 
 
 @functools.lru_cache(maxsize=8)
-def _baseline_step(name: str, obs_len: int):
+def _baseline_step(name: str, obs_len: int, metrics: tuple = tuple(METRICS)):
     fn = BASELINES[name].fn
 
     @jax.jit
     def step(pos, mask):
-        gt = pos[:, obs_len:]
-        pred = fn(pos[:, :obs_len], gt.shape[1])
-        errs = pedestrian_errors(pred[None], gt, mask)
-        errs["mean_ade"], errs["mean_fde"] = errs["ade"], errs["fde"]
-        return errs
+        pred = fn(pos[:, :obs_len], pos.shape[1] - obs_len)
+        return _errors(pred[None], pred, pos, mask, obs_len, metrics)
 
     return step
 
 
 def evaluate_split(source, split: Split, samples: int = 20, key=None, data_cfg=None,
                    nodes_per_batch: int = EVAL_NODES_PER_BATCH, scene: str | None = None,
-                   sampler: str = "mc", sampler_seed: int = 0, coherence: float = 1.0) -> dict:
-    """Per-pedestrian arrays (``ade, fde, sq, fde_sq, mean_ade, mean_fde``; models also
-    ``nll``) and per-window ``joint_ade, joint_fde`` for one split, as concatenated numpy
-    arrays. ``sampler``: ``kagt_jax.model.sampling.SAMPLERS`` (``qmc`` draws its Sobol points
-    from ``sampler_seed``; ``coherent`` uses ``coherence``).
+                   sampler: str = "mc", sampler_seed: int = 0, coherence: float = 1.0,
+                   metrics=None, kde_samples: int = 0) -> dict:
+    """Per-pedestrian arrays (``ade, fde, sq, fde_sq, mean_ade, mean_fde``, ``category``
+    (``categories.categorize``), each of ``metrics`` (names of ``METRICS``, default all);
+    models also ``nll``; ``kde_nll`` from ``kde_samples`` draws of their own when > 0, NaN
+    for a deterministic baseline) and per-window ``joint_ade, joint_fde`` for one split, as
+    concatenated numpy arrays. ``sampler``: ``kagt_jax.model.sampling.SAMPLERS`` (``qmc``
+    draws its Sobol points from ``sampler_seed``; ``coherent`` uses ``coherence``).
 
     Batches use ``data_cfg.eval_buckets`` (few shapes: little compilation) at a fixed batch
     size per bucket; the samples are drawn per pedestrian (``sampling.pedestrian_noise``),
     so the numbers do not depend on the batching."""
     data_cfg = data_cfg or DataConfig()
-    obs_len = data_cfg.obs_len
-    acc: dict = {}
+    obs_len, pred_len = data_cfg.obs_len, data_cfg.pred_len
+    metrics = tuple(METRICS) if metrics is None else tuple(metrics)
+    key = jax.random.PRNGKey(0) if key is None else key
+    kkey = jax.random.fold_in(key, KDE_FOLD)
+    kde = None
     if isinstance(source, str):
-        step = _baseline_step(source, obs_len)
+        step = _baseline_step(source, obs_len, metrics)
         call = lambda b, k: step(b.pos, b.mask)
+        if kde_samples:  # one deterministic future: no density to speak of
+            kde = lambda b, k: {"kde_nll": np.full(b.mask.shape, np.nan, np.float32)}
     elif isinstance(source, SampledCV):
-        h, sp = source.for_scene(scene)
-        step = _scv_step(samples, obs_len, data_cfg.pred_len)
-        call = lambda b, ids: step(b.pos, b.mask, key, ids, jnp.float32(h), jnp.float32(sp))
+        h, sp = (jnp.float32(v) for v in source.for_scene(scene))
+        step = _scv_step(samples, obs_len, pred_len, metrics)
+        call = lambda b, ids: step(b.pos, b.mask, key, ids, h, sp)
+        if kde_samples:
+            kstep = _kde_scv_step(kde_samples, obs_len, pred_len)
+            kde = lambda b, ids: kstep(b.pos, b.mask, kkey, ids, h, sp)
     else:
         model_cfg, variables = source(scene) if callable(source) else source
-        step = _model_step(model_cfg, samples, obs_len, sampler, float(coherence))
-        dims = 2 * data_cfg.pred_len
-        base = sobol_base(samples, dims, sampler_seed) if SAMPLERS[sampler].needs_base \
-            else np.zeros((samples, dims), np.float32)
+        step = _model_step(model_cfg, samples, obs_len, sampler, float(coherence), metrics)
+        base = _base(sampler, samples, 2 * pred_len, sampler_seed)
         call = lambda b, ids: step(variables, b.pos, b.rel, b.mask, key, ids, base)
-    key = jax.random.PRNGKey(0) if key is None else key
+        if kde_samples:
+            kstep = _kde_model_step(model_cfg, kde_samples, obs_len, sampler, float(coherence))
+            kbase = _base(sampler, kde_samples, 2 * pred_len, sampler_seed)
+            kde = lambda b, ids: kstep(variables, b.pos, b.rel, b.mask, kkey, ids, kbase)
+    acc: dict = {}
     outs = []
     plan = eval_plan(split, data_cfg.eval_buckets, nodes_per_batch, cap=False)
     for idx, n_pad in plan:
         b = make_batch(split, idx, n_pad)
-        outs.append((call(b, np.maximum(idx, 0).astype(np.int32)), b.mask, idx))
+        ids = np.maximum(idx, 0).astype(np.int32)
+        o = call(b, ids)
+        if kde is not None:
+            o = {**o, **kde(b, ids)}
+        outs.append((o, b.mask, idx))
     for o, m, idx in outs:  # fetch after dispatching everything
         o = jax.device_get(o)
         _check_finite(o, m, idx, split, scene)
         gather_real(o, m, acc)
-    return {k: np.concatenate(v).astype(np.float64) for k, v in acc.items()}
+    return {k: np.concatenate(v).astype(np.int32 if k == "category" else np.float64)
+            for k, v in acc.items()}
+
+
+def _base(sampler: str, samples: int, dims: int, seed: int):
+    """The sampler's fixed base points ``[samples, dims]`` (zeros when it needs none)."""
+    if SAMPLERS[sampler].needs_base:
+        return sobol_base(samples, dims, seed)
+    return np.zeros((samples, dims), np.float32)
 
 
 class NonFiniteMetric(ValueError):
@@ -219,7 +279,8 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
              split: str = "test", repeats: int = 1,
              progress: Callable[[str], None] | None = None,
              splits: dict[str, Split] | None = None, sampler: str = "mc",
-             coherence: float = 1.0) -> dict:
+             coherence: float = 1.0, metrics=None, kde_samples: int = 0,
+             by_category: bool = False) -> dict:
     """Evaluate every source on every scene's ``split``; returns the results dict.
 
     ``splits``: ``{name: Split}`` already loaded (any data, e.g. ``load_files``); then
@@ -227,14 +288,20 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
     ``None`` for a scene leaves its cell empty. ``repeats > 1`` draws the samples with seeds
     ``seed .. seed + repeats - 1`` and reports the mean of each number over the repeats
     (``ade_sd``/``fde_sd`` give their spread). ``sampler``/``coherence``: how the models'
-    samples are drawn (``evaluate_split``).
+    samples are drawn (``evaluate_split``). ``metrics``: names of ``METRICS`` (default all);
+    ``kde_samples > 0`` adds ``kde_nll`` from that many draws. ``by_category``: each model
+    also gets ``"categories": {scene or "all": {category: summary}}`` (TrajNet++'s types,
+    ``categories.CATEGORIES``; "all" pools the scenes' pedestrians).
     """
+    metrics = tuple(METRICS) if metrics is None else tuple(metrics)
     data_cfg = data_cfg or DataConfig()
     if splits is None:
         splits = {s: load_split(s, split, data_cfg, data_root) for s in scenes}
     scenes = list(splits)
     res = {"samples": samples, "seed": seed, "repeats": repeats, "split": split,
-           "sampler": sampler, "scenes": list(scenes), "models": {}}
+           "sampler": sampler, "scenes": list(scenes), "metrics": list(metrics), "models": {}}
+    if kde_samples:
+        res["kde_samples"] = kde_samples
     if sampler == "coherent":
         res["coherence"] = coherence
     for name, source in sources.items():
@@ -244,7 +311,7 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
             covered = [s for s in scenes if loaded[s] is not None]
         else:
             covered = list(scenes)
-        per_scene, raws = {}, []
+        per_scene, raws, cats = {}, [], []
         n_rep = 1 if isinstance(source, str) else repeats  # baselines are deterministic
         for r in range(n_rep):
             raw = []
@@ -252,11 +319,14 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
                 key = scene_key(seed + r, scene)
                 arrs = evaluate_split(source, splits[scene], samples, key, data_cfg, scene=scene,
                                       sampler=sampler, sampler_seed=seed + r,
-                                      coherence=coherence)
+                                      coherence=coherence, metrics=metrics,
+                                      kde_samples=kde_samples)
                 per_scene.setdefault(scene, []).append(scene_summary(arrs))
                 raw.append(arrs)
             if raw:
                 raws.append(var_all(raw))
+                if by_category:
+                    cats.append(category_summaries(dict(zip(covered, raw, strict=True))))
         summ = {}
         for scene, lst in per_scene.items():
             summ[scene] = {k: float(np.mean([d[k] for d in lst])) for k in lst[0]}
@@ -266,7 +336,7 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
                 progress(f"{name} {scene}: ADE {summ[scene]['ade']:.4f} "
                          f"FDE {summ[scene]['fde']:.4f}")
         keys = ("ade", "fde", "var_ade", "var_fde", "joint_ade", "joint_fde", "mean_ade",
-                "mean_fde", "nll", *METRICS)
+                "mean_fde", "nll", *metrics, *(("kde_nll",) if kde_samples else ()))
         full = len(covered) == len(scenes)
         nan = float("nan")
         avg = {k: float(np.mean([summ[s][k] for s in scenes])) if full else nan for k in keys}
@@ -275,7 +345,37 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
         va = {k: float(np.mean([v[k] for v in raws])) if covered else nan
               for k in ("ade", "fde")}
         res["models"][name] = {"scenes": summ, "avg": avg, "var": var, "var_all": va}
+        if by_category:
+            res["models"][name]["categories"] = _mean_of(cats)
     return res
+
+
+def category_summaries(per_scene: dict[str, dict]) -> dict:
+    """``{scene, "all": {category: summary}}`` from ``evaluate_split`` arrays: every
+    per-pedestrian number over the pedestrians of each category (``n_peds`` of them; a
+    category with none is left out)."""
+    out = {}
+    groups = {**per_scene, "all": {k: np.concatenate([a[k] for a in per_scene.values()])
+                                   for k in next(iter(per_scene.values()))
+                                   if not k.startswith("joint_")}}
+    for where, arrs in groups.items():
+        out[where] = {}
+        for code, cat in enumerate(CATEGORIES, start=1):
+            sel = arrs["category"] == code
+            if sel.any():
+                out[where][cat] = scene_summary({k: v[sel] for k, v in arrs.items()
+                                                 if not k.startswith("joint_")})
+    return out
+
+
+def _mean_of(reps: list[dict]) -> dict:
+    """The mean over repeats of nested ``{where: {category: {key: float}}}`` summaries."""
+    out = {}
+    for where, by_cat in reps[0].items() if reps else ():
+        out[where] = {}
+        for cat, s in by_cat.items():
+            out[where][cat] = {k: float(np.mean([r[where][cat][k] for r in reps])) for k in s}
+    return out
 
 
 def format_tables(res: dict, protocols: Sequence[str] = ("per-agent",)) -> str:
@@ -322,12 +422,37 @@ def format_tables(res: dict, protocols: Sequence[str] = ("per-agent",)) -> str:
             else f"{d[ks[0]]:.4f}"
         table("Test NLL (nats, mean over the 12 steps of each pedestrian-window)", ("nll",),
               "", lambda m, ks: "", one)
-    for name, e in METRICS.items():
+    labels = {**{n: METRICS[n].label for n in METRICS}, "kde_nll": KDE_LABEL}
+    for name, label in labels.items():
         if all(name in m["avg"] for m in res["models"].values()):
-            table(f"{e.label}, best of {k}", (name,), "", lambda m, ks: "",
+            kk = f"{res['kde_samples']} samples" if name == "kde_nll" else f"best of {k}"
+            table(f"{label}, {kk}", (name,), "", lambda m, ks: "",
                   lambda d, ks: "-" if not d or d.get(ks[0]) != d.get(ks[0])
                   else f"{d[ks[0]]:.4f}")
     va = lambda m, ks: pair(m["var_all"]["ade"], m["var_all"]["fde"])
     table(f"Table 2: Var(ADE)/Var(FDE) (m), per-agent best of {k}", ("var_ade", "var_fde"),
           "VarAll", va, two)
     return "\n".join(lines)
+
+
+def format_category_tables(res: dict) -> str:
+    """``--by-category``: per model, one row per TrajNet++ category (pooled over the scenes)
+    with its pedestrian count, best-of-K ADE/FDE, K = 1 ADE/FDE and every metric evaluated."""
+    k = res["samples"]
+    cols = [("n_peds", "peds", "{:.0f}"), ("ade", "ADE", "{:.3f}"), ("fde", "FDE", "{:.3f}"),
+            ("mean_ade", "ADE K=1", "{:.3f}"), ("mean_fde", "FDE K=1", "{:.3f}"),
+            *[(m, m, "{:.3f}") for m in (*res.get("metrics", ()), "kde_nll")]]
+    lines = [f"By TrajNet++ category (pooled over {', '.join(res['scenes'])}; best of {k})"]
+    for name, m in res["models"].items():
+        cats = m.get("categories", {}).get("all", {})
+        have = [c for c in cols if any(c[0] in s for s in cats.values())]
+        head = f"{name:<14}" + "".join(f"{h:>10}" for _, h, _ in have)
+        lines += ["", head, "-" * len(head)]
+        for cat in CATEGORIES:
+            if cat in cats:
+                s = cats[cat]
+                cell = lambda key, fmt, s=s: "-" if not math.isfinite(s.get(key, math.nan)) \
+                    else fmt.format(s[key])
+                lines.append(f"{cat:<14}" + "".join(f"{cell(key, fmt):>10}"
+                                                    for key, _, fmt in have))
+    return "\n".join(lines) + "\n"

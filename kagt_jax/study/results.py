@@ -23,7 +23,13 @@ from pathlib import Path
 
 from kagt_jax.config import SCENES, Config
 from kagt_jax.data import load_split
-from kagt_jax.evaluation.evaluate import SampledCV, evaluate, run_data_config, tune_sampled_cv
+from kagt_jax.evaluation.evaluate import (
+    DEFAULT_KDE_SAMPLES,
+    SampledCV,
+    evaluate,
+    run_data_config,
+    tune_sampled_cv,
+)
 from kagt_jax.evaluation.health import run_health
 from kagt_jax.evaluation.metrics import METRICS
 from kagt_jax.model.sampling import SAMPLERS
@@ -36,6 +42,10 @@ from kagt_jax.training.variables import load_variables_npz, save_variables_npz
 
 RESULT_KEYS = ("ade", "fde", "joint_ade", "joint_fde", "mean_ade", "mean_fde", "var_ade",
                "var_fde", "nll", *METRICS)
+# The field metrics (issue 21) of result.json, also added to runs exported before them
+# (``add_field_metrics``): METRICS, KDE-NLL from its own draw, TrajNet++ categories.
+FIELD_KEYS = (*METRICS, "kde_nll")
+CATEGORY_KEYS = ("n_peds", "ade", "fde", "mean_ade", "mean_fde", "nll", *FIELD_KEYS)
 # The other samplers of every result.json (the mc numbers are the top-level keys), with the
 # coherence chosen on the validation splits (docs/decisions.md, "Samplers and baselines").
 OTHER_SAMPLERS = {name: dict(e.result_kwargs) for name, e in SAMPLERS.items()
@@ -55,9 +65,11 @@ def test_result(cfg: Config, variables: dict, samples: int = 20, seed: int = 0,
     data_cfg = run_data_config(cfg)
     src = {"run": lambda scene: (cfg.model, variables) if scene == cfg.scene else None}
     splits = {cfg.scene: load_split(cfg.scene, "test", data_cfg, data_root)}
-    res = evaluate(src, samples=samples, seed=seed, data_cfg=data_cfg, splits=splits)
+    res = evaluate(src, samples=samples, seed=seed, data_cfg=data_cfg, splits=splits,
+                   kde_samples=DEFAULT_KDE_SAMPLES, by_category=True)
     s = res["models"]["run"]["scenes"][cfg.scene]
     out = {k: float(s[k]) for k in RESULT_KEYS}
+    out.update(_field(res, cfg.scene))
     out.update({"scene": cfg.scene, "samples": samples, "seed": seed, "split": "test",
                 "n_peds": int(s["n_peds"]), "sampler": "mc", "samplers": {}})
     for name, kw in OTHER_SAMPLERS.items():
@@ -66,6 +78,41 @@ def test_result(cfg: Config, variables: dict, samples: int = 20, seed: int = 0,
         o = r["models"]["run"]["scenes"][cfg.scene]
         out["samplers"][name] = {**{k: float(o[k]) for k in SAMPLER_KEYS}, **kw}
     return out
+
+
+def _field(res: dict, scene: str, model: str = "run") -> dict:
+    """The field metrics of one model and scene of an ``evaluate`` result."""
+    m = res["models"][model]
+    out = {k: float(m["scenes"][scene][k]) for k in FIELD_KEYS}
+    out["kde_samples"] = res["kde_samples"]
+    out["categories"] = {c: {k: float(v[k]) for k in CATEGORY_KEYS}
+                         for c, v in m["categories"][scene].items()}
+    return out
+
+
+def add_field_metrics(folder, samples: int = 20, seed: int = 0, data_root=None) -> dict:
+    """Add the field metrics (``FIELD_KEYS``, ``kde_samples``, ``categories``) to a results
+    folder's ``result.json`` from its own ``best.npz``, with the sampling seed and K its
+    numbers were made with; every other key is left as it was (the best-of-K numbers are
+    checked to come out the same). Returns what was added."""
+    folder = Path(folder)
+    cfg, variables = load_run_variables(folder)
+    result = json.loads((folder / "result.json").read_text())
+    samples, seed = result.get("samples", samples), result.get("seed", seed)
+    data_cfg = run_data_config(cfg)
+    splits = {cfg.scene: load_split(cfg.scene, "test", data_cfg, data_root)}
+    res = evaluate({"run": lambda scene: (cfg.model, variables)}, samples=samples, seed=seed,
+                   data_cfg=data_cfg, splits=splits, kde_samples=DEFAULT_KDE_SAMPLES,
+                   by_category=True)
+    got = res["models"]["run"]["scenes"][cfg.scene]
+    for k in ("ade", "fde"):
+        if abs(got[k] - result[k]) > 1e-6:
+            raise ValueError(f"{folder}: {k} re-evaluates to {got[k]:.6f}, result.json says "
+                             f"{result[k]:.6f}; re-export the run (reevaluate) instead")
+    added = _field(res, cfg.scene)
+    result.update(added)
+    (folder / "result.json").write_text(json.dumps(result, indent=2) + "\n")
+    return added
 
 
 def reevaluate(folder, samples: int = 20, seed: int = 0, data_root=None) -> Path:
@@ -124,8 +171,10 @@ def write_baselines(out_dir, samples: int = 20, seed: int = 0) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for sampler, kw in {"mc": {}, **OTHER_SAMPLERS}.items():
+        field = {"kde_samples": DEFAULT_KDE_SAMPLES, "by_category": True} if sampler == "mc" \
+            else {}
         res = evaluate(sources, samples=samples, seed=seed, splits=splits, sampler=sampler,
-                       **kw)
+                       **kw, **field)
         res["scv_spreads"] = {s: {k: t[k] for k in ("heading_sd", "speed_sd", "ade", "fde")}
                               for s, t in tuned.items()}
         res["provenance"] = provenance()
