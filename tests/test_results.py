@@ -63,6 +63,7 @@ def test_field_metrics_are_added_to_an_older_result(exported, tmp_path):
     (old / "result.json").write_text(json.dumps(r))
     add_field_metrics(old)
     again = json.loads((old / "result.json").read_text())
+    assert again.pop("field_metrics_commit")  # which code added them
     assert again == full  # the same numbers as the export computed, nothing else touched
     r["ade"] += 0.01  # a result.json that no longer matches its weights is refused
     (old / "result.json").write_text(json.dumps(r))

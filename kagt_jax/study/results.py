@@ -106,10 +106,11 @@ def add_field_metrics(folder, samples: int = 20, seed: int = 0, data_root=None) 
                    by_category=True)
     got = res["models"]["run"]["scenes"][cfg.scene]
     for k in ("ade", "fde"):
-        if abs(got[k] - result[k]) > 1e-6:
+        if abs(got[k] - result[k]) > max(1e-6, 1e-5 * abs(result[k])):  # float32 rounding
             raise ValueError(f"{folder}: {k} re-evaluates to {got[k]:.6f}, result.json says "
                              f"{result[k]:.6f}; re-export the run (reevaluate) instead")
     added = _field(res, cfg.scene)
+    added["field_metrics_commit"] = loaded_commit()  # the code that added them
     result.update(added)
     (folder / "result.json").write_text(json.dumps(result, indent=2) + "\n")
     return added
