@@ -2,6 +2,7 @@
 
     python bin/data.py report PATH [PATH ...] [--json out.json]
     python bin/data.py scenes [--data-root DIR]
+    python bin/data.py to-ndjson FILE OUT.ndjson
 
 ``report``: per file, rows, tracks, frame ids and the steps between them, tracks kept and
 dropped with the reason (short: fewer frames than a window; gaps: no 20 consecutive frame ids;
@@ -9,6 +10,8 @@ alone: never with another pedestrian), windows and pedestrian-windows, and warni
 frame steps, interleaved frame ids, many tracks lost). PATH: a file, a folder of files, a
 scene folder (one report per split) or a data root (per scene and split).
 ``scenes``: the scenes of a data root and the splits each has.
+``to-ndjson``: a text file's 20-frame windows as a TrajNet++ file (one scene per window, its
+first pedestrian by id the primary); reading it back gives the same windows.
 """
 
 from __future__ import annotations
@@ -27,6 +30,10 @@ def parse_args(argv=None):
     r.add_argument("--json", default=None, metavar="PATH", help="also write the reports here")
     s = sub.add_parser("scenes", help="the scenes of a data root")
     s.add_argument("--data-root", default=None)
+    c = sub.add_parser("to-ndjson", help="a text file's windows as a TrajNet++ .ndjson file")
+    c.add_argument("src", metavar="FILE")
+    c.add_argument("out", metavar="OUT")
+    c.add_argument("--fps", type=float, default=2.5, help="the scenes' fps field (default 2.5)")
     return p.parse_args(argv)
 
 
@@ -42,6 +49,12 @@ def main(argv=None) -> int:
             print(f"data root {root}")
             for sc in scene_names(root):
                 print(f"  {sc:<16} " + " ".join(s for s in SPLITS if (root / sc / s).is_dir()))
+            return 0
+        if a.cmd == "to-ndjson":
+            from kagt_jax.data.trajnet import text_to_ndjson
+
+            n = text_to_ndjson(a.src, a.out, fps=a.fps)
+            print(f"wrote {a.out}: {n} scene(s)")
             return 0
         from kagt_jax.data.report import format_report, report_paths
 

@@ -3,11 +3,16 @@
     python bin/predict.py --weights social-stgcnn:zara1 --file tracks.txt --frame 8400 \\
         --samples 20 --out pred.json --plot pred.png
     python bin/predict.py --run results/runs/hotel-base-a0-s1 --file tracks.txt --frame 8400
+    python bin/predict.py --weights kagt:hotel --file scenes.ndjson --trajnet-out pred.ndjson
 
 The pedestrians present in all 8 frame ids ending at --frame are predicted 12 frame ids
 ahead (0.4 s apart for the shipped models). pred.json holds the frames, pedestrian ids,
 observed positions, the samples [K][N][12][2], the mean trajectory, the per-step Gaussians of
 the displacements (mu, sigma, rho) and the ground truth where the file has it (else null).
+
+A TrajNet++ file (.ndjson) with --trajnet-out: every scene is predicted (its last 8 observed
+frames; kagt_jax.data.trajnet) and written as TrajNet++ prediction records (the scene, then
+for each sample a track per pedestrian and future frame with prediction_number and scene_id).
 """
 
 from __future__ import annotations
@@ -25,8 +30,11 @@ def parse_args(argv=None):
     g.add_argument("--weights", metavar="SPEC", help="social-stgcnn:SCENE (released weights)")
     p.add_argument("--weights-dir", default=None)
     p.add_argument("--file", required=True, help="a trajectory file (frame ped_id x y)")
-    p.add_argument("--frame", type=float, required=True,
+    p.add_argument("--frame", type=float, default=None,
                    help="the last observed frame id (a frame id of the file)")
+    p.add_argument("--trajnet-out", default=None, metavar="PATH",
+                   help="with a TrajNet++ --file (.ndjson): predict every scene and write "
+                        "TrajNet++ prediction records here")
     p.add_argument("--samples", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None, metavar="PATH", help="write the prediction as JSON")
@@ -41,6 +49,13 @@ def main(argv=None) -> int:
         print(f"error: --samples must be >= 1 and --seed >= 0 (got {a.samples}, {a.seed})",
               file=sys.stderr)
         return 2
+    if a.trajnet_out and not a.file.lower().endswith(".ndjson"):
+        print("error: --trajnet-out needs a TrajNet++ --file (.ndjson)", file=sys.stderr)
+        return 2
+    if a.frame is None and not a.trajnet_out:
+        print("error: give --frame (the last observed frame id), or --trajnet-out with a "
+              "TrajNet++ .ndjson --file", file=sys.stderr)
+        return 2
     from kagt_jax.runtime import configure
 
     configure(cache=not a.no_compile_cache)
@@ -51,6 +66,23 @@ def main(argv=None) -> int:
     from kagt_jax.evaluation.predict import Predictor, scene_moment
     from kagt_jax.model.weights import WeightsError
 
+    if a.trajnet_out:
+        from kagt_jax.data.trajnet import prediction_records
+
+        try:
+            pred = Predictor.from_spec(a.weights or a.run, a.weights_dir)
+            key = jax.random.PRNGKey(a.seed)
+            lines = prediction_records(
+                a.file, lambda obs, k: pred.predict(obs, a.samples, key, window_id=k).samples,
+                pred.obs_len, pred.pred_len)
+        except (DataError, WeightsError, FileNotFoundError, ValueError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        Path(a.trajnet_out).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.trajnet_out).write_text("\n".join(lines) + "\n")
+        n = sum(1 for x in lines if x.startswith('{"scene"'))
+        print(f"{pred.name}: {n} scene(s) of {a.file}, {a.samples} samples -> {a.trajnet_out}")
+        return 0
     try:
         pred = Predictor.from_spec(a.weights or a.run, a.weights_dir)
         rows = read_trajectory_file(a.file)

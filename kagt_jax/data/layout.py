@@ -16,7 +16,7 @@ from kagt_jax.config import REPO_ROOT, SCENES
 from kagt_jax.data.readers import DataError
 
 SPLITS = ("train", "val", "test")
-TRAJECTORY_SUFFIXES = (".txt", ".csv", ".tsv")
+TRAJECTORY_SUFFIXES = (".txt", ".csv", ".tsv", ".ndjson")
 
 
 

@@ -21,6 +21,7 @@ from kagt_jax.data.layout import resolve_data_root, split_files
 from kagt_jax.data.readers import DataError, DataWarning, read_trajectory_file
 from kagt_jax.data.report import format_report, split_report
 from kagt_jax.data.split import Split
+from kagt_jax.data.trajnet import read_ndjson, scene_windows
 from kagt_jax.data.windows import STATS_KEYS, window_file
 
 CACHE_VERSION = 4  # 2: the files' DataWarnings ("notes"); 3: the data report; 4: a digest
@@ -48,7 +49,10 @@ def _process(files: list[Path], seq_len: int, min_peds: int):
     """Read and window ``files``: the five arrays of a cache entry and each file's stats."""
     pos_l, cnt_l, fi_l, st_l, stats = [], [], [], [], []
     for k, f in enumerate(files):
-        pos, counts, starts, st = window_file(read_trajectory_file(f), seq_len, min_peds)
+        if f.suffix.lower() == ".ndjson":  # TrajNet++: one window per scene
+            pos, counts, starts, st = scene_windows(*read_ndjson(f), seq_len)
+        else:
+            pos, counts, starts, st = window_file(read_trajectory_file(f), seq_len, min_peds)
         pos_l.append(pos)
         cnt_l.append(counts)
         fi_l.append(np.full(len(counts), k, dtype=np.int32))
@@ -92,7 +96,7 @@ def _entry_digest(arrays, notes, stats) -> str:
 
 def _stats_ok(stats, n_files: int) -> bool:
     return (isinstance(stats, list) and len(stats) == n_files
-            and all(isinstance(s, dict) and set(s) == set(STATS_KEYS) for s in stats))
+            and all(isinstance(s, dict) and set(STATS_KEYS) <= set(s) for s in stats))
 
 
 def load_split(
