@@ -56,11 +56,13 @@ class ModelConfig:
     # Social-STGCNN runs were trained with: their BatchNorm scales are spread over (0, 1)) or
     # "ones" (PyTorch >= 1.2). docs/decisions.md, "Training parity".
     bn_scale_init: str = "uniform"
-    # The KAGT readings (docs/decisions.md, "KAGT readings"); the defaults are the reading
-    # of the committed study (configs/kagt_study.toml).
-    attn_act: str = "inner"  # "inner" (PReLU inside each attention graph conv) or "block"
-    attn_distance: bool = False  # spatial attention logits get -w_h * distance (metres)
-    spatial_norm: str = "bn"  # after the spatial attention: "bn", "residual" or "layer"
+    # The KAGT readings (docs/decisions.md, "KAGT readings"; ``READINGS`` below); the defaults
+    # are the reading the screening chose, "rb" (docs/screening.md). The committed study's
+    # reading is "study" (configs/kagt_study.toml), and a run's config.json written before
+    # these fields existed is read as that reading.
+    attn_act: str = "block"  # "inner" (PReLU inside each attention graph conv) or "block"
+    attn_distance: bool = True  # spatial attention logits get -w_h * distance (metres)
+    spatial_norm: str = "residual"  # after the spatial attention: "bn", "residual" or "layer"
 
 
 @dataclass(frozen=True)
@@ -91,8 +93,8 @@ class TrainConfig:
     # (``val_loss_recompute``) and keep that criterion's best variables (best_recompute.npz).
     also_recompute: bool = False
     # The MMD term: "squared" (biased MMD^2, the committed study's reading) or "unsquared"
-    # (sqrt(MMD^2), the paper's definition of L_mmd as the discrepancy itself).
-    mmd_form: str = "squared"
+    # (sqrt(MMD^2), the paper's definition of L_mmd as the discrepancy itself; reading "rb").
+    mmd_form: str = "unsquared"
     # Training-time augmentation (beyond the paper; off by default): each window rotated by
     # a uniform random angle, and its speed scaled by a log-uniform factor in
     # [1 / augment_speed, augment_speed] (1.0: off).
@@ -100,6 +102,24 @@ class TrainConfig:
     augment_speed: float = 1.0
     max_train_windows: int | None = None  # subsample (for smoke tests)
     checkpoint_every: int = 1
+
+
+# The KAGT readings of issue 18 (docs/decisions.md, "KAGT readings"), by name: the fields
+# each one sets. "study": the committed study's (configs/kagt_study.toml); "ra"/"rb": the
+# screened candidates (configs/screen_ra.toml, screen_rb.toml); the defaults are
+# READINGS[DEFAULT_READING] (tested).
+READINGS = {
+    "study": {"model": {"attn_act": "inner", "attn_distance": False, "spatial_norm": "bn"},
+              "train": {"mmd_form": "squared"}},
+    "ra": {"model": {"attn_act": "block", "attn_distance": False, "spatial_norm": "residual"},
+           "train": {"mmd_form": "unsquared"}},
+    "rb": {"model": {"attn_act": "block", "attn_distance": True, "spatial_norm": "residual"},
+           "train": {"mmd_form": "unsquared"}},
+}
+DEFAULT_READING = "rb"
+# A config.json written before the readings were options lacks their fields: it was trained
+# with this reading.
+LEGACY_READING = "study"
 
 
 @dataclass(frozen=True)
@@ -184,6 +204,9 @@ def load_json_config(path: str | os.PathLike) -> Config:
         raise ValueError(f"{path}: not valid JSON ({e})") from None
     if not isinstance(table, dict):
         raise ValueError(f"{path}: a config must be a JSON object")
+    for sec, fields in READINGS[LEGACY_READING].items():  # written before the readings
+        if isinstance(table.get(sec), dict):
+            table[sec] = {**fields, **table[sec]}
     return config_from_dict(table, str(path))
 
 

@@ -21,7 +21,7 @@ import jax
 import numpy as np
 import pytest
 
-from kagt_jax.config import Config
+from kagt_jax.config import READINGS, Config
 from kagt_jax.training.loop import train
 
 GOLDEN = Path(__file__).resolve().parent / "golden" / "training_losses.json"
@@ -30,9 +30,17 @@ SMOKE = Config(scene="eth").replace(
     data={"buckets": (16, 64)},
     train={"epochs": 2, "max_train_windows": 192, "batch_size": 64},
 )
+STUDY = READINGS["study"]  # the committed study's reading: its runs stay reproducible
 CASES = {
-    "base": SMOKE.replace(model={"variant": "base"}, train={"alpha": 0.0}),
-    "st_graph": SMOKE.replace(model={"variant": "st_graph"}, train={"alpha": 0.3}),
+    "base": SMOKE.replace(model={"variant": "base", **STUDY["model"]},
+                          train={"alpha": 0.0, **STUDY["train"]}),
+    "st_graph": SMOKE.replace(model={"variant": "st_graph", **STUDY["model"]},
+                              train={"alpha": 0.3, **STUDY["train"]}),
+    # The default reading (issue 18's choice), recorded when it became the default.
+    "st_graph_rb": SMOKE.replace(model={"variant": "st_graph", **READINGS["rb"]["model"]},
+                                 train={"alpha": 0.3, **READINGS["rb"]["train"]}),
+    # The Base under the new defaults: the readings do not touch it (same numbers as "base").
+    "base_defaults": SMOKE.replace(model={"variant": "base"}, train={"alpha": 0.0}),
 }
 
 
@@ -69,7 +77,7 @@ def test_training_losses_match_golden(name, tmp_path):
         GOLDEN.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
         pytest.skip(f"golden losses of {name} rewritten")
     data = json.loads(GOLDEN.read_text())
-    want = data["cases"][name]
+    want = data["cases"]["base" if name == "base_defaults" else name]
     assert len(got) == len(want) == CASES[name].train.epochs
     if data["recorded_on"] == _machine():
         assert got == want, f"{name}: per-epoch losses differ from tests/golden (bit for bit)"

@@ -83,7 +83,8 @@ def test_population_stats_are_the_average_of_per_window_stats(hotel):
     per = []
     for i in idx[idx >= 0]:
         b = make_batch(hotel, [i], 64)
-        _, u = one.apply(v, b.rel[:, :8], b.mask, train=True, mutable=["batch_stats"])
+        _, u = one.apply(v, b.rel[:, :8], b.mask, train=True, mutable=["batch_stats"],
+                         obs_pos=b.pos[:, :8])
         per.append(u["batch_stats"])
     want = jax.tree_util.tree_map(lambda *x: np.mean(np.stack(x), 0), *per)
     for x, y in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want),

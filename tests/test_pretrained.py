@@ -18,11 +18,27 @@ RUNS = REPO / "results" / "runs"
 
 
 @pytest.mark.parametrize("name", list(PRETRAINED))
-def test_each_scene_gets_its_held_out_run_with_the_best_val_nll(name):
+def test_each_scene_gets_its_held_out_run_with_the_best_val_nll(name, tmp_path):
     e = PRETRAINED[name]
+    suffix = f"-{e.tag}" if e.tag else ""
+    root = RUNS
+    if e.tag and not list(RUNS.glob(f"eth-{e.variant}-a{e.alpha:g}-s[012]{suffix}")):
+        # The chosen reading's runs are not committed yet: stand-ins named like them (the
+        # study's runs' best.json and config.json), and a decoy without the tag.
+        root = tmp_path
+        for scene in ("eth", "zara2"):
+            for sd in range(3):
+                src = RUNS / f"{scene}-{e.variant}-a{e.alpha:g}-s{sd}"
+                for dst in (root / (src.name + suffix), root / (src.name + "-other")):
+                    dst.mkdir()
+                    for f in ("best.json", "config.json"):
+                        (dst / f).write_bytes((src / f).read_bytes())
+                if sd == 1:  # make the untagged decoy the best: it must not be picked
+                    (root / (src.name + "-other") / "best.json").write_text(
+                        json.dumps({"epoch": 1, "val_loss": -99.0}))
     for scene in ("eth", "zara2"):
-        got = pretrained_run(name, scene)
-        cands = sorted(RUNS.glob(f"{scene}-{e.variant}-a{e.alpha:g}-s[012]"))
+        got = pretrained_run(name, scene, root)
+        cands = sorted(root.glob(f"{scene}-{e.variant}-a{e.alpha:g}-s[012]{suffix}"))
         assert len(cands) == 3
         vals = {c: json.loads((c / "best.json").read_text())["val_loss"] for c in cands}
         assert got == min(vals, key=vals.get)

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from kagt_jax.config import READINGS as CONFIG_READINGS
 from kagt_jax.config import Config, ModelConfig, config_from_dict
 from kagt_jax.data import load_split, make_batch
 from kagt_jax.model.attention import attention_scores, distance_bias
@@ -14,11 +15,12 @@ from kagt_jax.model.losses import mmd_loss
 from kagt_jax.model.network import TrajectoryModel
 from kagt_jax.training.augment import augment
 
+STUDY = ModelConfig(**CONFIG_READINGS["study"]["model"])  # each reading changed from it
 READINGS = {
-    "block": ModelConfig(attn_act="block"),
-    "distance": ModelConfig(attn_distance=True),
-    "residual": ModelConfig(spatial_norm="residual"),
-    "layer": ModelConfig(spatial_norm="layer", variant="s_graph"),
+    "block": dataclasses.replace(STUDY, attn_act="block"),
+    "distance": dataclasses.replace(STUDY, attn_distance=True),
+    "residual": dataclasses.replace(STUDY, spatial_norm="residual"),
+    "layer": dataclasses.replace(STUDY, spatial_norm="layer", variant="s_graph"),
     "all": ModelConfig(attn_act="block", attn_distance=True, spatial_norm="residual"),
 }
 
@@ -68,15 +70,15 @@ def test_readings_change_the_model_and_name_their_parameters(windows):
     for name, cfg in READINGS.items():
         model, v = _init(cfg)
         outs[name] = np.asarray(model.apply(v, b.rel[:, :8], b.mask, obs_pos=b.pos[:, :8]))
-    _, v0 = _init(ModelConfig())
-    o0 = np.asarray(TrajectoryModel(ModelConfig()).apply(v0, b.rel[:, :8], b.mask))
+    _, v0 = _init(STUDY)
+    o0 = np.asarray(TrajectoryModel(STUDY).apply(v0, b.rel[:, :8], b.mask))
     for name, o in outs.items():
         if name not in ("layer", "distance"):  # layer: another variant, not comparable
             assert not np.allclose(o, o0, atol=1e-4), name
     # At initialisation the distance term changes the spatial graphs a lot (and the output
     # only a little): compare the graphs.
     kw = {"return_graphs": True, "obs_pos": b.pos[:, :8]}
-    g0 = TrajectoryModel(ModelConfig()).apply(v0, b.rel[:, :8], b.mask, **kw)[1]["spatial"]
+    g0 = TrajectoryModel(STUDY).apply(v0, b.rel[:, :8], b.mask, **kw)[1]["spatial"]
     model, v = _init(READINGS["distance"])
     g1 = model.apply(v, b.rel[:, :8], b.mask, **kw)[1]["spatial"]
     assert np.abs(np.asarray(g1) - np.asarray(g0)).max() > 0.1
@@ -175,4 +177,36 @@ def test_readings_are_validated_and_load_from_toml_tables():
                           ("train", "mmd_form", "cubed"), ("train", "augment_speed", 0.5)):
         with pytest.raises(ValueError, match=key):
             config_from_dict({sec: {key: bad}})
-    assert dataclasses.asdict(Config())["model"]["attn_act"] == "inner"
+    assert dataclasses.asdict(Config())["model"]["attn_act"] == "block"  # the chosen "rb"
+
+
+def test_the_defaults_are_the_chosen_reading_and_old_configs_the_study_reading(tmp_path):
+    import dataclasses
+    import json
+
+    from kagt_jax.config import (
+        DEFAULT_READING,
+        LEGACY_READING,
+        READINGS,
+        Config,
+        load_json_config,
+    )
+
+    c = Config()
+    for sec, fields in READINGS[DEFAULT_READING].items():
+        for k, v in fields.items():
+            assert getattr(getattr(c, sec), k) == v, (sec, k)
+    # A config.json from before the readings existed (the committed study's) is read as the
+    # study reading, not as today's defaults.
+    d = c.to_dict()
+    for sec, fields in READINGS[LEGACY_READING].items():
+        for k in fields:
+            del d[sec][k]
+    (tmp_path / "config.json").write_text(json.dumps(d))
+    old = load_json_config(tmp_path / "config.json")
+    assert dataclasses.asdict(old.model)["attn_act"] == "inner"
+    assert old.model.spatial_norm == "bn" and not old.model.attn_distance
+    assert old.train.mmd_form == "squared"
+    # A complete config.json keeps what it says.
+    (tmp_path / "new.json").write_text(json.dumps(c.to_dict()))
+    assert load_json_config(tmp_path / "new.json") == c

@@ -69,7 +69,7 @@ def test_test_nll_equals_the_training_loss_on_the_same_windows(hotel):
     model = TrajectoryModel(mcfg)
     idx = np.arange(split.num_windows)
     b = make_batch(split, idx, split.max_n)
-    out = model.apply(v, b.rel[:, :8], b.mask, train=False)
+    out = model.apply(v, b.rel[:, :8], b.mask, train=False, obs_pos=b.pos[:, :8])
     want = np.asarray(nll_per_window(out, b.rel[:, 8:], b.mask))
     starts = np.concatenate([[0], np.cumsum(split.n)[:-1]])
     got = np.add.reduceat(per_ped, starts) / split.n

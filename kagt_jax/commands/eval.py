@@ -31,7 +31,9 @@ def parse_args(argv=None):
                    help="released weights: social-stgcnn (each ETH/UCY scene with its held-out "
                         "model), social-stgcnn:SCENE (that one model, for any data); a model "
                         "trained here and committed under results/runs/: kagt, t_graph, "
-                        "s_graph, base (each scene with the run that held it out, its seed "
+                        "s_graph (the committed study's reading), kagt_rb, t_graph_rb, "
+                        "s_graph_rb (the chosen reading, issue 18), base (each scene with "
+                        "the run that held it out, its seed "
                         "chosen by val NLL; NAME:SCENE for any data); or none (default: "
                         "social-stgcnn unless --run)")
     p.add_argument("--weights-dir", default=None,

@@ -6,6 +6,7 @@
     python bin/study.py --list                                         # the runs, in order
     python bin/study.py --baselines                                    # results/baselines/
     python bin/study.py --field-metrics                                # add issue 21's metrics
+    python bin/study.py --chosen [--seeds 0,1,2] [--workers N]         # Tables 1, 4 again
 
 Seven configurations (kagt_jax.study.paper.STUDY) x 5 scenes x the seeds, 250 epochs each, run
 ``--workers`` at a time (default: one per core), each pinned to a core. The order puts the
@@ -18,6 +19,9 @@ with every sampler (the scv spreads chosen on the val splits) into
 ``results/baselines/<sampler>.json``. ``--field-metrics`` adds the field metrics (collisions,
 TCC, KDE-NLL, TrajNet++ categories) to every committed ``result.json`` that lacks them, from
 its own ``best.npz`` (no retraining; the best-of-K numbers are checked to stay the same).
+``--chosen`` trains Tables 1 and 4 again for the KAGT reading the screening chose (issue 18;
+``kagt_jax.study.paper.chosen_specs``: st_graph, s_graph, t_graph at alpha 0.3, named with the
+suffix ``-<reading>_tables``; the Base runs are kept).
 Then ``python bin/report.py`` writes docs/RESULTS.md.
 """
 
@@ -44,6 +48,8 @@ def parse_args(argv=None):
     g.add_argument("--list", action="store_true", help="print the runs in their order and stop")
     g.add_argument("--baselines", action="store_true",
                    help="evaluate the released weights and baselines into results/baselines/")
+    p.add_argument("--chosen", action="store_true",
+                   help="Tables 1 and 4 for the chosen KAGT reading instead of the study")
     g.add_argument("--field-metrics", action="store_true",
                    help="add the field metrics to every committed result.json lacking them")
     return p.parse_args(argv)
@@ -55,7 +61,7 @@ def main(argv=None) -> int:
 
     configure()
     from kagt_jax.config import SCENES
-    from kagt_jax.study.paper import study_specs
+    from kagt_jax.study.paper import chosen_specs, study_specs
     from kagt_jax.study.results import run_study
 
     if a.field_metrics:
@@ -84,7 +90,8 @@ def main(argv=None) -> int:
         seeds = [int(s) for s in a.seeds.split(",")]
         scenes = list(SCENES) if a.scenes == "all" else a.scenes.split(",")
         configs = a.configs.split(",") if a.configs else None
-        specs = study_specs(tables, seeds, scenes, configs)
+        specs = chosen_specs(seeds, scenes) if a.chosen else \
+            study_specs(tables, seeds, scenes, configs)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -10,11 +10,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from kagt_jax.config import REPO_ROOT, SCENES, Config
+from kagt_jax.config import DEFAULT_READING, REPO_ROOT, SCENES, Config
 from kagt_jax.data import DataError, load_split
 from kagt_jax.evaluation.evaluate import SampledCV, tune_sampled_cv
 from kagt_jax.model.weights import RELEASED, WeightsError, released_source
-from kagt_jax.names import RunName
+from kagt_jax.names import RunName, tables_tag
 from kagt_jax.registry import Registry
 from kagt_jax.training.rundir import RunDir, load_run_variables
 
@@ -96,6 +96,15 @@ PRETRAINED.register("t_graph", label="T-Graph, alpha 0.3", variant="t_graph", al
                     tag=None)
 PRETRAINED.register("kagt", label="KAGT (ST-Graph, alpha 0.3), the committed study's reading",
                     variant="st_graph", alpha=0.3, tag=None)
+# The reading the screening chose (issue 18), once its Tables 1 and 4 runs are committed
+# (bin/study.py --chosen); "kagt" and friends move to them when all of them are.
+_CHOSEN = tables_tag(DEFAULT_READING)
+PRETRAINED.register(f"kagt_{DEFAULT_READING}", label=f"KAGT, reading {DEFAULT_READING}",
+                    variant="st_graph", alpha=0.3, tag=_CHOSEN)
+PRETRAINED.register(f"s_graph_{DEFAULT_READING}", label=f"S-Graph, reading {DEFAULT_READING}",
+                    variant="s_graph", alpha=0.3, tag=_CHOSEN)
+PRETRAINED.register(f"t_graph_{DEFAULT_READING}", label=f"T-Graph, reading {DEFAULT_READING}",
+                    variant="t_graph", alpha=0.3, tag=_CHOSEN)
 
 
 def parse_pretrained(spec: str) -> tuple[str, str | None] | None:

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from kagt_jax.config import SCENES
-from kagt_jax.names import RunName
+from kagt_jax.config import DEFAULT_READING, SCENES
+from kagt_jax.names import RunName, tables_tag
 from kagt_jax.training.queue import RunSpec
 
 # Table I: (ADE, FDE) per scene and AVG; "Var" the paper's column (population variance).
@@ -94,11 +94,29 @@ LABELS = {"base": "Base (ours)", "st_graph-a0.3": "KAGT a=0.3 (ours)",
           "t_graph-a0.3": "T-Graph a=0.3 (ours)"}
 
 
+# The committed study was trained with the "study" reading (config.READINGS); its runs are
+# named without a tag. Tables 1 and 4 again for the reading the screening chose (issue 18):
+# these configurations, the Base runs kept, named with CHOSEN_TAG.
+STUDY_READING = "study"
+CHOSEN = DEFAULT_READING
+CHOSEN_TAG = tables_tag(CHOSEN)
+CHOSEN_CONFIGS = ("st_graph-a0.3", "s_graph-a0.3", "t_graph-a0.3")
+
+
+def chosen_specs(seeds: Sequence[int] = (0, 1, 2), scenes: Sequence[str] = SCENES) -> list:
+    """The runs of Tables 1 and 4 for the chosen reading: ``CHOSEN_CONFIGS`` x ``scenes`` x
+    ``seeds``, in the study's order (KAGT with every seed first, then S-/T-Graph seed 0,
+    then their other seeds)."""
+    return study_specs((1, 4), seeds, scenes, CHOSEN_CONFIGS, reading=CHOSEN, tag=CHOSEN_TAG)
+
+
 def study_specs(tables: Sequence[int] = (1, 3, 4), seeds: Sequence[int] = (0, 1, 2),
-                scenes: Sequence[str] = SCENES, configs: Sequence[str] | None = None) -> list:
+                scenes: Sequence[str] = SCENES, configs: Sequence[str] | None = None,
+                reading: str = STUDY_READING, tag: str | None = None) -> list:
     """The study's runs (``study.RunSpec``), most important first: Table 1 with every seed,
     then the other tables with the first seed, then the other tables' remaining seeds.
-    ``configs``: only these ``STUDY`` configurations of the chosen tables (None: all)."""
+    ``configs``: only these ``STUDY`` configurations of the chosen tables (None: all);
+    ``reading``: the KAGT reading they are trained with, ``tag`` their name suffix."""
     bad = [t for t in tables if t not in TABLES]
     if bad:
         raise ValueError(f"unknown table(s) {bad}; the study has tables {sorted(TABLES)}")
@@ -119,18 +137,19 @@ def study_specs(tables: Sequence[int] = (1, 3, 4), seeds: Sequence[int] = (0, 1,
     for c, s in order:
         path, alpha = STUDY[c]
         for sc in scenes:
-            spec = RunSpec(path, sc, s, None, alpha)
+            spec = RunSpec(path, sc, s, tag, alpha, reading)
             if spec.name not in seen:
                 seen.add(spec.name)
                 out.append(spec)
     return out
 
 
-def config_of(name: str) -> str | None:
+def config_of(name: str, tag: str | None = None) -> str | None:
     """The study configuration of a results folder name ``<scene>-<variant>-a<alpha>-s<seed>``
-    (None for a folder outside the study, e.g. a tagged diagnostic run)."""
+    with the name suffix ``tag`` (None: the committed study's untagged runs; a folder with
+    another tag, e.g. a diagnostic run, gives None)."""
     rn = RunName.parse(name)
-    if rn is None or rn.tag is not None:
+    if rn is None or rn.tag != tag:
         return None
     key = "base" if rn.variant == "base" else f"{rn.variant}-a{rn.alpha:g}"
     return key if key in STUDY else None

@@ -32,7 +32,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from kagt_jax.config import REPO_ROOT, Config, load_config
+from kagt_jax.config import READINGS, REPO_ROOT, Config, load_config
 from kagt_jax.names import RunName
 from kagt_jax.provenance import loaded_commit
 from kagt_jax.runtime import available_cores
@@ -45,9 +45,12 @@ class RunSpec:
     seed: int | None = None
     tag: str | None = None
     alpha: float | None = None
+    reading: str | None = None  # a name of config.READINGS, set over the config's fields
 
     def cfg(self) -> Config:
         c = self.config if isinstance(self.config, Config) else load_config(self.config)
+        if self.reading is not None:
+            c = c.replace(**READINGS[self.reading])
         train = {k: v for k, v in (("seed", self.seed), ("alpha", self.alpha)) if v is not None}
         return c.replace(**({"scene": self.scene} if self.scene else {}), train=train)
 
