@@ -41,6 +41,11 @@ def parse_args(argv=None):
                         "one is damaged)")
     p.add_argument("--data-root", default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    tb = p.add_mutually_exclusive_group()
+    tb.add_argument("--tensorboard", dest="tensorboard", action="store_true", default=None,
+                    help="write TensorBoard event files under WORKDIR/tb (default: when "
+                         "tensorboardX is installed, pip install -e \".[tensorboard]\")")
+    tb.add_argument("--no-tensorboard", dest="tensorboard", action="store_false")
     p.add_argument("--devices", type=int, default=None,
                    help="split each update's micro-batches over this many CPU devices (cores); "
                         "default 1 (docs/decisions.md, Throughput)")
@@ -86,7 +91,7 @@ def main(argv=None) -> int:
     try:
         r = train(cfg, workdir, resume=a.resume, data_root=a.data_root, progress=not a.quiet,
                   devices=a.devices, resume_from=a.resume_from,
-                  report=lambda line: print(line, file=sys.stderr))
+                  report=lambda line: print(line, file=sys.stderr), tensorboard=a.tensorboard)
     except (DataError, FileExistsError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -23,6 +23,7 @@ from kagt_jax.config import Config
 from kagt_jax.config import validate as validate_config
 from kagt_jax.data import Split, eval_plan, load_split, summary_line
 from kagt_jax.names import RunName
+from kagt_jax.training.events import EventLog
 from kagt_jax.training.rundir import CheckpointError, RunDir
 from kagt_jax.training.steps import (  # noqa: F401  (re-exported: the trainer's API)
     Compiled,
@@ -218,7 +219,7 @@ class Progress:
 
 def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: bool = True,
           stop_after: int | None = None, devices=None, resume_from: str = "latest",
-          _fault=None, report=None) -> dict:
+          _fault=None, report=None, tensorboard: bool | None = None) -> dict:
     """Train ``cfg`` into ``workdir``; returns ``{"history", "best_epoch", "best_val", ...}``.
 
     ``resume``: continue from the latest checkpoint. Without it, a folder that already holds
@@ -227,7 +228,9 @@ def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: 
     result up to float32 rounding). ``resume_from``: ``"latest"`` or ``"best"`` (when the
     latest checkpoint is damaged). The folder is locked for the duration (``RunDir.lock``).
     ``report(line)``: called with the one-line data summary of the train and validation
-    splits and each data warning (``kagt_jax.data.report``).
+    splits and each data warning (``kagt_jax.data.report``). ``tensorboard``: also write
+    TensorBoard event files under ``workdir/tb`` (``training.events``; None: when
+    tensorboardX is installed).
     """
     validate_config(cfg)  # before anything is written
     run = RunDir(workdir)
@@ -235,10 +238,12 @@ def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: 
         raise CheckpointError(f"cannot resume {run.path}: it holds no run (no config.json); "
                               "drop --resume to start one")
     run.lock()
+    events = EventLog(run.path / "tb", tensorboard)
     try:
         return _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_from,
-                      _fault, report)
+                      _fault, report, events)
     finally:
+        events.close()
         run.close()
 
 
@@ -310,7 +315,7 @@ class _Fault(Exception):
 
 
 def _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_from, _fault,
-           report=None):
+           report=None, events=None):
     fault = _fault or (lambda point, epoch: None)
     su = setup(cfg, data_root, devices)
     train_s, val_s, spe = su.train, su.val, su.steps
@@ -401,6 +406,8 @@ def _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_fr
             run.write_best(best)
         fault("best_json", epoch)
         run.append_history(row)
+        if events is not None:
+            events.write(row)  # committed epochs only
         fault("metrics_row", epoch)
         run.prune("best", [best["epoch"]])
         if due or improved:
