@@ -37,6 +37,12 @@ class DataConfig:
     # numbers do not depend on them (the samples are drawn per pedestrian).
     eval_buckets: tuple[int, ...] = (8, 16, 32, 64)
     cache_dir: str | None = None  # None: $KAGT_CACHE_DIR, else ~/.cache/kagt-jax
+    # Pixel data and other frame rates (kagt_jax.data.convert): an image-to-world 3x3
+    # homography file (the ETH H.txt convention) or metres per pixel, and every frame_step-th
+    # frame kept (25 fps video: 10, for the 0.4 s steps the models know).
+    homography: str | None = None
+    scale: float | None = None
+    frame_step: int = 1
 
 
 @dataclass(frozen=True)
@@ -269,6 +275,10 @@ def validate(cfg: Config) -> None:
     _range("model.bn_eps", m.bn_eps, 0, lo_open=True)
     for key, lo in (("obs_len", 2), ("pred_len", 1), ("min_peds", 1)):
         _range(f"data.{key}", getattr(d, key), lo)
+    _range("data.frame_step", d.frame_step, 1)
+    _range("data.scale", d.scale, 0, lo_open=True, none_ok=True)
+    if d.homography is not None and d.scale is not None:
+        raise ValueError("data.homography and data.scale both convert pixels: give one")
     if not SCENE_NAME.fullmatch(cfg.scene):
         raise ValueError(f"scene {cfg.scene!r} is not a folder name (letters, digits, '_', '-', "
                          f"'.'; the ETH/UCY scenes: {', '.join(SCENES)})")

@@ -21,6 +21,8 @@ import json
 import sys
 from pathlib import Path
 
+from kagt_jax.commands.options import add_conversion, conversion
+
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
@@ -28,6 +30,7 @@ def parse_args(argv=None):
     r = sub.add_parser("report", help="the data report of files, folders, scenes or roots")
     r.add_argument("paths", nargs="+", metavar="PATH")
     r.add_argument("--json", default=None, metavar="PATH", help="also write the reports here")
+    add_conversion(r)
     s = sub.add_parser("scenes", help="the scenes of a data root")
     s.add_argument("--data-root", default=None)
     c = sub.add_parser("to-ndjson", help="a text file's windows as a TrajNet++ .ndjson file")
@@ -56,9 +59,10 @@ def main(argv=None) -> int:
             n = text_to_ndjson(a.src, a.out, fps=a.fps)
             print(f"wrote {a.out}: {n} scene(s)")
             return 0
+        from kagt_jax.config import DataConfig
         from kagt_jax.data.report import format_report, report_paths
 
-        reports = report_paths(a.paths)
+        reports = report_paths(a.paths, DataConfig(**conversion(a)))
     except DataError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -20,6 +20,7 @@ import sys
 import time
 from pathlib import Path
 
+from kagt_jax.commands.options import add_conversion, conversion
 from kagt_jax.evaluation.baselines import BASELINES
 from kagt_jax.evaluation.metrics import METRICS
 from kagt_jax.model.sampling import SAMPLERS
@@ -80,6 +81,7 @@ def parse_args(argv=None):
                    help="also every metric per TrajNet++ category (static, linear, "
                         "interacting, non-linear; from the ground truth), pooled over scenes")
     p.add_argument("--data-root", default=None)
+    add_conversion(p)
     p.add_argument("--json", default=None, metavar="PATH", help="also write the results here")
     p.add_argument("--health", action="store_true",
                    help="with --run: each run's BatchNorm running variances and test-time "
@@ -175,7 +177,7 @@ def main(argv=None) -> int:
     from kagt_jax.evaluation.sources import weights_source
     from kagt_jax.model.weights import WeightsError
 
-    data_cfg = DataConfig()
+    data_cfg = DataConfig(**conversion(args))
     t0 = time.perf_counter()
     if args.health or args.stress:
         return health_main(args)

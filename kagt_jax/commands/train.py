@@ -18,6 +18,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from kagt_jax.commands.options import add_conversion, conversion
 from kagt_jax.variants import VARIANTS
 
 
@@ -41,6 +42,7 @@ def parse_args(argv=None):
                         "one is damaged)")
     p.add_argument("--data-root", default=None)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_conversion(p)
     tb = p.add_mutually_exclusive_group()
     tb.add_argument("--tensorboard", dest="tensorboard", action="store_true", default=None,
                     help="write TensorBoard event files under WORKDIR/tb (default: when "
@@ -76,8 +78,9 @@ def main(argv=None) -> int:
                               ("model", "model", "variant")):
             if getattr(a, arg) is not None:
                 over[sec][key] = getattr(a, arg)
+        over["data"] = conversion(a)  # pixels, frame rate (recorded in config.json)
         if a.data_root:  # recorded in config.json: a run on own data says where it was
-            over["data"] = {"data_root": str(Path(a.data_root).resolve())}
+            over["data"]["data_root"] = str(Path(a.data_root).resolve())
         cfg = cfg.replace(**over, **({"scene": a.scene} if a.scene else {}))
         from kagt_jax.config import validate
 

@@ -17,12 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from kagt_jax.config import DataConfig
+from kagt_jax.data.convert import conversion_key
+from kagt_jax.data.files import file_windows
 from kagt_jax.data.layout import resolve_data_root, split_files
-from kagt_jax.data.readers import DataError, DataWarning, read_trajectory_file
+from kagt_jax.data.readers import DataError, DataWarning
 from kagt_jax.data.report import format_report, split_report
 from kagt_jax.data.split import Split
-from kagt_jax.data.trajnet import read_ndjson, scene_windows
-from kagt_jax.data.windows import STATS_KEYS, window_file
+from kagt_jax.data.windows import STATS_KEYS
 
 CACHE_VERSION = 4  # 2: the files' DataWarnings ("notes"); 3: the data report; 4: a digest
 
@@ -45,14 +46,12 @@ def _cache_dir(cfg: DataConfig) -> Path:
     return Path.home() / ".cache" / "kagt-jax"
 
 
-def _process(files: list[Path], seq_len: int, min_peds: int):
-    """Read and window ``files``: the five arrays of a cache entry and each file's stats."""
+def _process(files: list[Path], cfg: DataConfig):
+    """Read, convert and window ``files`` (``files.file_windows``): the five arrays of a cache
+    entry and each file's stats."""
     pos_l, cnt_l, fi_l, st_l, stats = [], [], [], [], []
     for k, f in enumerate(files):
-        if f.suffix.lower() == ".ndjson":  # TrajNet++: one window per scene
-            pos, counts, starts, st = scene_windows(*read_ndjson(f), seq_len)
-        else:
-            pos, counts, starts, st = window_file(read_trajectory_file(f), seq_len, min_peds)
+        pos, counts, starts, st = file_windows(f, cfg)
         pos_l.append(pos)
         cnt_l.append(counts)
         fi_l.append(np.full(len(counts), k, dtype=np.int32))
@@ -126,6 +125,7 @@ def load_files(files: Sequence[str | os.PathLike], name: str, cfg: DataConfig | 
     seq_len = cfg.obs_len + cfg.pred_len
     h = hashlib.sha256()
     h.update(json.dumps([CACHE_VERSION, seq_len, cfg.min_peds]).encode())
+    h.update(conversion_key(cfg).encode())  # nothing for metric data at the file's rate
     for f in files:
         h.update(f.name.encode())
         try:
@@ -156,7 +156,7 @@ def load_files(files: Sequence[str | os.PathLike], name: str, cfg: DataConfig | 
     if arrays is None:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", DataWarning)
-            arrays, stats = _process(files, seq_len, cfg.min_peds)
+            arrays, stats = _process(files, cfg)
         notes = []
         for w in caught:
             if not issubclass(w.category, DataWarning):

@@ -16,9 +16,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from kagt_jax.config import DataConfig
+from kagt_jax.data.convert import describe
+from kagt_jax.data.files import file_windows
 from kagt_jax.data.layout import SPLITS, _splits_in, collect_files, scene_names, split_files
-from kagt_jax.data.readers import DataWarning, read_trajectory_file
-from kagt_jax.data.windows import DROP_REASONS, window_file
+from kagt_jax.data.readers import DataWarning
+from kagt_jax.data.windows import DROP_REASONS
 
 # Warn when more than this fraction of the tracks with at least a window's frames is dropped.
 DROP_WARN_FRACTION = 0.25
@@ -89,7 +91,7 @@ def split_report(name: str, files: Sequence[str], stats: Sequence[dict],
     return {"name": name, "files": [dict(s, file=str(f)) for f, s in zip(files, stats,
                                                                         strict=True)],
             "total": total, "warnings": warn, "seq_len": cfg.obs_len + cfg.pred_len,
-            "min_peds": cfg.min_peds}
+            "min_peds": cfg.min_peds, "conversion": describe(cfg)}
 
 
 def summary_line(rep: dict) -> str:
@@ -135,8 +137,10 @@ def format_report(rep: dict) -> str:
     out += [line(r) for r in rows[:-1]] + ["-" * len(head), line(rows[-1])]
     out.append("dropped tracks: short = " + DROP_REASONS["short"] + f" ({rep['seq_len']}); "
                "gaps = " + DROP_REASONS["gaps"] + "; alone = " + DROP_REASONS["alone"] + ".")
+    if rep.get("conversion"):
+        out.append(f"converted before windowing: {rep['conversion']}.")
     out.append(f"the models assume {SECONDS_PER_STEP:g} s between consecutive frame ids "
-               "(ETH/UCY: frame step 10 at 25 fps); resample other rates before use.")
+               "(ETH/UCY: frame step 10 at 25 fps); other rates: --frame-step K or --fps F.")
     if rep["warnings"]:
         out.append("warnings:")
         out += [f"  {w}" for w in rep["warnings"]]
@@ -152,8 +156,7 @@ def report_files(files: Sequence[str | os.PathLike], name: str,
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", DataWarning)
         for f in files:
-            stats.append(window_file(read_trajectory_file(f), cfg.obs_len + cfg.pred_len,
-                                     cfg.min_peds)[3])
+            stats.append(file_windows(f, cfg)[3])
     rep = split_report(name, [str(f) for f in files], stats, cfg)
     rep["warnings"] = [str(w.message) for w in caught if issubclass(w.category, DataWarning)] \
         + rep["warnings"]

@@ -50,9 +50,12 @@ DEFAULT_KDE_SAMPLES = 1000  # docs/decisions.md, "Field metrics" (two seeds agre
 
 def run_data_config(cfg: Config) -> DataConfig:
     """The data config a trained run is evaluated with: the defaults (as ``bin/eval.py``
-    uses them) with the run's window lengths and ``min_peds``."""
-    return dataclasses.replace(DataConfig(), obs_len=cfg.data.obs_len,
-                               pred_len=cfg.data.pred_len, min_peds=cfg.data.min_peds)
+    uses them) with the run's window lengths, ``min_peds`` and data conversion (pixels,
+    frame rate)."""
+    d = cfg.data
+    return dataclasses.replace(DataConfig(), obs_len=d.obs_len, pred_len=d.pred_len,
+                               min_peds=d.min_peds, homography=d.homography, scale=d.scale,
+                               frame_step=d.frame_step)
 
 
 def scene_index(scene: str) -> int:

@@ -1,0 +1,46 @@
+"""Flags that several commands share: pixel data and frame rates (``kagt_jax.data.convert``).
+
+``add_conversion(parser)`` adds ``--homography FILE``, ``--scale M_PER_PX``, ``--frame-step K``
+and ``--fps F``; ``conversion(args)`` turns them into ``DataConfig`` fields (a dict, empty
+when none is given; a ``ValueError`` for a bad combination).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_conversion(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("pixel data and frame rates")
+    px = g.add_mutually_exclusive_group()
+    px.add_argument("--homography", default=None, metavar="FILE",
+                    help="positions are pixels: a 3x3 image-to-world homography (ETH H.txt "
+                         "convention: [X, Y, W] = H [x, y, 1], metres X/W, Y/W)")
+    px.add_argument("--scale", type=float, default=None, metavar="M_PER_PX",
+                    help="positions are pixels: metres per pixel")
+    fr = g.add_mutually_exclusive_group()
+    fr.add_argument("--frame-step", type=int, default=None, metavar="K",
+                    help="keep every K-th frame of each file's frame grid (e.g. 10 for 25 fps)")
+    fr.add_argument("--fps", type=float, default=None,
+                    help="the files' frame rate: keep the frames 0.4 s apart (fps * 0.4 must "
+                         "be whole)")
+
+
+def conversion(a) -> dict:
+    from kagt_jax.data.convert import frame_step_for
+
+    out: dict = {}
+    if a.homography is not None:
+        out["homography"] = str(Path(a.homography).resolve())
+    if a.scale is not None:
+        if not a.scale > 0:
+            raise ValueError(f"--scale must be > 0 metres per pixel (got {a.scale})")
+        out["scale"] = float(a.scale)
+    if a.frame_step is not None:
+        if a.frame_step < 1:
+            raise ValueError(f"--frame-step must be >= 1 (got {a.frame_step})")
+        out["frame_step"] = int(a.frame_step)
+    if a.fps is not None:
+        out["frame_step"] = frame_step_for(a.fps)
+    return out
