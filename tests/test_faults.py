@@ -327,7 +327,7 @@ def test_a_poisoned_cache_entry_is_rebuilt_with_a_warning(tmp_path):
 
 
 def test_eval_tables_keep_columns_apart_for_large_values():
-    from kagt_jax.evaluation.evaluate import format_tables
+    from kagt_jax.evaluation.tables import format_tables
 
     def model(v):
         d = {"ade": v, "fde": 2 * v, "mean_ade": v, "mean_fde": v, "var_ade": v, "var_fde": v,

@@ -168,13 +168,9 @@ def main(argv=None) -> int:
         resolve_scenes,
     )
     from kagt_jax.data.report import summary_line
-    from kagt_jax.evaluation.evaluate import (
-        DEFAULT_KDE_SAMPLES,
-        evaluate,
-        format_category_tables,
-        format_tables,
-    )
+    from kagt_jax.evaluation.evaluate import DEFAULT_KDE_SAMPLES, evaluate
     from kagt_jax.evaluation.sources import weights_source
+    from kagt_jax.evaluation.tables import format_category_tables, format_tables
     from kagt_jax.model.weights import WeightsError
 
     data_cfg = DataConfig(**conversion(args))

@@ -17,7 +17,7 @@ import numpy as np
 
 from kagt_jax.config import SCENES
 from kagt_jax.model.sampling import SAMPLERS
-from kagt_jax.study.paper import config_of
+from kagt_jax.study.paper import CHOSEN, CHOSEN_TAG, config_of
 
 STUDY_SEEDS = (0, 1, 2)
 FULL_SEEDS = len(STUDY_SEEDS)
@@ -25,13 +25,21 @@ NO_ETH = tuple(sc for sc in SCENES if sc != "eth")  # the AVG without ETH's fast
 SAMPLER_NAMES = tuple(SAMPLERS)
 
 
+def chosen_key(config: str) -> str:
+    """The ``runs`` key of a study configuration re-run with the chosen reading."""
+    return f"{config}@{CHOSEN}"
+
+
 def load(root: str | Path = "results", seeds=STUDY_SEEDS) -> dict:
     """``{"runs": {config: {scene: {seed: run}}}, "baselines": {sampler: eval json}}``, the
-    runs of the study's ``seeds`` only (extra seeds of a diagnostic are left out)."""
+    runs of the study's ``seeds`` only (extra seeds of a diagnostic are left out). The
+    chosen reading's runs (``*-<reading>_tables``) are under ``chosen_key(config)``."""
     root = Path(root)
     runs: dict = {}
     for f in sorted((root / "runs").iterdir()) if (root / "runs").is_dir() else []:
         key = config_of(f.name)
+        if key is None and (chosen := config_of(f.name, CHOSEN_TAG)) is not None:
+            key = chosen_key(chosen)  # the chosen reading's re-run (issue 18)
         if key is None or not (f / "result.json").is_file():
             continue
         res = json.loads((f / "result.json").read_text())

@@ -23,6 +23,13 @@ from kagt_jax.study.aggregate import (
     seeds_of,
     var_all,
 )
+from kagt_jax.study.cells import head as _head
+from kagt_jax.study.cells import ms as _ms
+from kagt_jax.study.cells import pair as _pair
+from kagt_jax.study.cells import paper_pair as _paper_pair
+from kagt_jax.study.cells import row as _row
+from kagt_jax.study.chosen import section as chosen_section
+from kagt_jax.study.field import section as field_section
 from kagt_jax.study.paper import (
     CLAIMS,
     LABELS,
@@ -35,39 +42,6 @@ from kagt_jax.study.paper import (
 )
 
 FIG_DIR = "figures"  # relative to the markdown file
-
-
-# ----------------------------------------------------------------------------- formatting
-
-
-def _ms(vals, digits: int = 2) -> str:
-    v = [x for x in vals if x == x]
-    if not v:
-        return "-"
-    m = float(np.mean(v))
-    if len(v) == 1:
-        return f"{m:.{digits}f} [1]"
-    sd = float(np.std(v, ddof=1))
-    tail = "" if len(v) >= FULL_SEEDS else f" [{len(v)}]"
-    return f"{m:.{digits}f}±{sd:.{digits}f}{tail}"
-
-
-def _pair(a, b, digits: int = 2) -> str:
-    x, y = _ms(a, digits), _ms(b, digits)
-    return "-" if x == "-" else f"{x} / {y}"
-
-
-def _paper_pair(p, digits: int = 2) -> str:
-    return f"{p[0]:.{digits}f} / {p[1]:.{digits}f}"
-
-
-def _row(name: str, cells: list[str]) -> str:
-    return "| " + " | ".join([name, *cells]) + " |"
-
-
-def _head(last: str | None) -> list[str]:
-    cols = ["", *[s.upper() for s in SCENES], "AVG"] + ([last] if last else [])
-    return ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
 
 
 def _ours(data: dict, config: str, a: str, b: str, sampler: str = "mc", last: str = "var"):
@@ -304,7 +278,8 @@ def render(data: dict, figures: bool = True) -> str:
          "", "## What exists", "", *_coverage(data), "", "## Claims", ""]
     for c, v in claims(data):
         L.append(f"- **{c}**: {v}.")
-    L += ["", "## Table 1: ADE / FDE, per-agent best of 20", "", *_table1(data), "",
+    L += ["", *chosen_section(data)]
+    L += ["## Table 1: ADE / FDE, per-agent best of 20", "", *_table1(data), "",
           "## Table 1, joint protocol (per window best of 20)", "",
           *_table1(data, "joint_ade", "joint_fde", paper=False), "",
           "## K = 1, the mean trajectory", "",
@@ -343,5 +318,6 @@ def render(data: dict, figures: bool = True) -> str:
                 L += [f"Sampled futures on {sc} (Figure 3 style; seed 0 of each, fixed test "
                       "windows, the evaluation's samples; dashed: ground truth):", "",
                       f"![samples {sc}]({FIG_DIR}/results_samples_{sc}.png)", ""]
+    L += field_section(data)
     L += ["## Where these numbers come from", "", *_provenance(data), ""]
     return "\n".join(L)

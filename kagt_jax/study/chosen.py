@@ -1,0 +1,50 @@
+"""docs/RESULTS.md's section on the chosen KAGT reading (issue 18): Tables 1 and 4 again,
+beside the committed study's reading, from the ``*-<reading>_tables`` runs committed so far."""
+
+from __future__ import annotations
+
+from kagt_jax.config import SCENES
+from kagt_jax.study.aggregate import FULL_SEEDS, chosen_key, paired, per_seed
+from kagt_jax.study.cells import head, ms, pair, paper_pair, row
+from kagt_jax.study.paper import CHOSEN, CHOSEN_CONFIGS, CHOSEN_TAG, LABELS, TABLE4
+
+TOTAL = len(CHOSEN_CONFIGS) * len(SCENES) * FULL_SEEDS
+
+
+def _cells(data, cfg):
+    pa, pb = per_seed(data, cfg, "ade"), per_seed(data, cfg, "fde")
+    return [pair(pa[sc].values(), pb[sc].values()) for sc in SCENES] + [
+        pair(pa["avg"].values(), pb["avg"].values())]
+
+
+def section(data) -> list[str]:
+    """The markdown lines (empty when no run of the chosen reading is committed)."""
+    n = sum(len(v) for c in CHOSEN_CONFIGS for v in data["runs"].get(chosen_key(c), {}).values())
+    if not n:
+        return []
+    out = [f"## The chosen KAGT reading ({CHOSEN}): Tables 1 and 4 again (issue 18)", "",
+           f"{n} of the {TOTAL} runs committed (`results/runs/*-{CHOSEN_TAG}`, `python "
+           "bin/study.py --chosen`); a cell with `[n]` has n seeds, AVG only over seeds with "
+           "all five scenes. The reading was chosen on validation (docs/screening.md); the "
+           "Base runs are the study's.", "", *head(None)]
+    out.append(row("paper: KAGT", [paper_pair(TABLE4["st_graph-a0.3"][k])
+                                   for k in (*SCENES, "avg")]))
+    out.append(row(LABELS["base"], _cells(data, "base")))
+    for cfg in CHOSEN_CONFIGS:
+        out.append(row(f"{LABELS[cfg]}, study reading", _cells(data, cfg)))
+        out.append(row(f"{LABELS[cfg].replace(' (ours)', '')}, reading {CHOSEN} (ours)",
+                       _cells(data, chosen_key(cfg))))
+    out += ["", f"Reading {CHOSEN} minus the Base, paired by seed (ADE, m; negative: better); "
+            "the largest ratio to the same seed's Base over scenes and seeds (the goal: at "
+            "most 1.3):", ""]
+    h = head("AVG without ETH")
+    out += [h[0] + " max ratio |", h[1] + "---|"]
+    for cfg in CHOSEN_CONFIGS:
+        key = chosen_key(cfg)
+        d = paired(data, key, "base", "ade")
+        pa, pb = per_seed(data, key, "ade"), per_seed(data, "base", "ade")
+        ratios = [pa[sc][s] / pb[sc][s] for sc in SCENES for s in pa[sc] if s in pb[sc]]
+        out.append(row(f"{LABELS[cfg].replace(' (ours)', '')} {CHOSEN} - Base",
+                       [ms(d[k], 3) for k in (*SCENES, "avg", "avg_no_eth")]
+                       + [f"{max(ratios):.2f}" if ratios else "-"]))
+    return out + [""]
