@@ -21,28 +21,40 @@ RUNS = REPO / "results" / "runs"
 def test_each_scene_gets_its_held_out_run_with_the_best_val_nll(name, tmp_path):
     e = PRETRAINED[name]
     suffix = f"-{e.tag}" if e.tag else ""
-    root = RUNS
-    if e.tag and not list(RUNS.glob(f"eth-{e.variant}-a{e.alpha:g}-s[012]{suffix}")):
-        # The chosen reading's runs are not committed yet: stand-ins named like them (the
-        # study's runs' best.json and config.json), and a decoy without the tag.
-        root = tmp_path
+    roots = [RUNS]
+    if e.tag:
+        # The chosen reading's runs are committed as they finish: check the choice on
+        # stand-ins named like them (the study's runs' best.json and config.json), with a
+        # decoy of another tag that is better and must not be picked; and on whatever of
+        # the real ones exists.
+        roots = [tmp_path]
         for scene in ("eth", "zara2"):
             for sd in range(3):
                 src = RUNS / f"{scene}-{e.variant}-a{e.alpha:g}-s{sd}"
-                for dst in (root / (src.name + suffix), root / (src.name + "-other")):
+                for dst in (tmp_path / (src.name + suffix), tmp_path / (src.name + "-other")):
                     dst.mkdir()
                     for f in ("best.json", "config.json"):
                         (dst / f).write_bytes((src / f).read_bytes())
-                if sd == 1:  # make the untagged decoy the best: it must not be picked
-                    (root / (src.name + "-other") / "best.json").write_text(
+                if sd == 1:
+                    (tmp_path / (src.name + "-other") / "best.json").write_text(
                         json.dumps({"epoch": 1, "val_loss": -99.0}))
-    for scene in ("eth", "zara2"):
-        got = pretrained_run(name, scene, root)
-        cands = sorted(root.glob(f"{scene}-{e.variant}-a{e.alpha:g}-s[012]{suffix}"))
-        assert len(cands) == 3
-        vals = {c: json.loads((c / "best.json").read_text())["val_loss"] for c in cands}
-        assert got == min(vals, key=vals.get)
-        assert json.loads((got / "config.json").read_text())["scene"] == scene
+    for root in roots:
+        for scene in ("eth", "zara2"):
+            got = pretrained_run(name, scene, root)
+            cands = sorted(root.glob(f"{scene}-{e.variant}-a{e.alpha:g}-s[012]{suffix}"))
+            assert len(cands) == 3
+            vals = {c: json.loads((c / "best.json").read_text())["val_loss"] for c in cands}
+            assert got == min(vals, key=vals.get)
+            assert json.loads((got / "config.json").read_text())["scene"] == scene
+    if e.tag:
+        for scene in ("eth", "hotel", "univ", "zara1", "zara2"):
+            real = sorted(RUNS.glob(f"{scene}-{e.variant}-a{e.alpha:g}-s[012]{suffix}"))
+            if real:
+                vals = {c: json.loads((c / "best.json").read_text())["val_loss"] for c in real}
+                assert pretrained_run(name, scene) == min(vals, key=vals.get)
+            else:
+                with pytest.raises(WeightsError, match="no committed run"):
+                    pretrained_run(name, scene)
 
 
 def test_unknown_scene_is_a_clear_error_and_fixed_scene_serves_any_data(tmp_path):
