@@ -83,16 +83,17 @@ def read_ndjson(path: str | os.PathLike) -> tuple[np.ndarray, list[dict]]:
             if s["e"] < s["s"]:
                 raise DataError(f"{path}:{lineno}: scene {s['id']} ends (e={s['e']}) before "
                                 f"it starts (s={s['s']})")
-            scenes.append(dict(s, line=lineno))
+            scenes.append(s)
     if not rows:
         raise DataError(f"{path}: no track records")
     return np.asarray(rows, np.float64), scenes
 
 
-def scene_members(rows: np.ndarray, scene: dict, seq_len: int = 20):
+def scene_members(rows: np.ndarray, scene: dict, seq_len: int = 20, frames=None):
     """``(frames [seq_len], ped ids [N], pos [N, seq_len, 2])`` of one scene's window, the
-    primary first; or ``(None, reason, None)`` when the scene gives no window."""
-    frames = np.unique(rows[:, 0])
+    primary first; or ``(None, reason, None)`` when the scene gives no window. ``frames``:
+    the file's sorted unique frame ids (computed when not given)."""
+    frames = np.unique(rows[:, 0]) if frames is None else frames
     fr = frames[(frames >= scene["s"]) & (frames <= scene["e"])]
     if len(fr) < seq_len:
         return None, "short", None
@@ -117,8 +118,9 @@ def scene_windows(rows: np.ndarray, scenes: list[dict], seq_len: int = 20):
     _, _, _, stats = window_file(rows, seq_len, 1)  # the file's frame and track account
     pos_l, counts, starts, used = [], [], [], set()
     dropped_scenes = {"short": 0, "primary": 0}
+    frames = np.unique(rows[:, 0])
     for k, sc in enumerate(scenes):
-        fr, members, pos = scene_members(rows, sc, seq_len)
+        fr, members, pos = scene_members(rows, sc, seq_len, frames)
         if fr is None:
             dropped_scenes[members] += 1
             continue
@@ -179,11 +181,12 @@ def prediction_records(path: str | os.PathLike, predict, obs_len: int = 8,
     rows, scenes = read_ndjson(path)
     seq_len = obs_len + pred_len
     out = []
+    frames = np.unique(rows[:, 0])
     for k, sc in enumerate(scenes):
-        fr, members, pos = scene_members(rows, sc, seq_len)
+        fr, members, pos = scene_members(rows, sc, seq_len, frames)
         if fr is None:
             continue
-        out.append(json.dumps({"scene": {key: v for key, v in sc.items() if key != "line"}}))
+        out.append(json.dumps({"scene": sc}))
         samples = np.asarray(predict(pos[:, :obs_len], k))
         for j in range(samples.shape[0]):
             for i, pid in enumerate(members):

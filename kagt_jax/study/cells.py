@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from kagt_jax.config import SCENES
-from kagt_jax.study.aggregate import FULL_SEEDS
+from kagt_jax.study.aggregate import FULL_SEEDS, per_seed, var_all
 
 
 def ms(vals, digits: int = 2) -> str:
@@ -36,3 +36,17 @@ def row(name: str, cells: list[str]) -> str:
 def head(last: str | None) -> list[str]:
     cols = ["", *[s.upper() for s in SCENES], "AVG"] + ([last] if last else [])
     return ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+
+
+def ours(data: dict, config: str, a: str, b: str, sampler: str = "mc", last: str = "var"):
+    """A configuration's row cells: ``a / b`` per scene and AVG (mean±sd over seeds), then
+    ``last``: "var" (Table 1's Var), "var_all" (Table 2's VarAll) or "" (none)."""
+    pa, pb = per_seed(data, config, a, sampler), per_seed(data, config, b, sampler)
+    cells = [pair(pa[sc].values(), pb[sc].values()) for sc in SCENES]
+    cells.append(pair(pa["avg"].values(), pb["avg"].values()))
+    if last == "var":
+        cells.append(pair(pa["var"].values(), pb["var"].values(), 3))
+    elif last == "var_all":
+        cells.append(pair(var_all(data, config, "ade").values(),
+                           var_all(data, config, "fde").values()))
+    return cells

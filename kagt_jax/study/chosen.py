@@ -5,16 +5,10 @@ from __future__ import annotations
 
 from kagt_jax.config import SCENES
 from kagt_jax.study.aggregate import FULL_SEEDS, chosen_key, paired, per_seed
-from kagt_jax.study.cells import head, ms, pair, paper_pair, row
+from kagt_jax.study.cells import head, ms, ours, paper_pair, row
 from kagt_jax.study.paper import CHOSEN, CHOSEN_CONFIGS, CHOSEN_TAG, LABELS, TABLE4
 
 TOTAL = len(CHOSEN_CONFIGS) * len(SCENES) * FULL_SEEDS
-
-
-def _cells(data, cfg):
-    pa, pb = per_seed(data, cfg, "ade"), per_seed(data, cfg, "fde")
-    return [pair(pa[sc].values(), pb[sc].values()) for sc in SCENES] + [
-        pair(pa["avg"].values(), pb["avg"].values())]
 
 
 def section(data) -> list[str]:
@@ -29,11 +23,11 @@ def section(data) -> list[str]:
            "Base runs are the study's.", "", *head(None)]
     out.append(row("paper: KAGT", [paper_pair(TABLE4["st_graph-a0.3"][k])
                                    for k in (*SCENES, "avg")]))
-    out.append(row(LABELS["base"], _cells(data, "base")))
+    out.append(row(LABELS["base"], ours(data, "base", "ade", "fde", last="")))
     for cfg in CHOSEN_CONFIGS:
-        out.append(row(f"{LABELS[cfg]}, study reading", _cells(data, cfg)))
+        out.append(row(f"{LABELS[cfg]}, study reading", ours(data, cfg, "ade", "fde", last="")))
         out.append(row(f"{LABELS[cfg].replace(' (ours)', '')}, reading {CHOSEN} (ours)",
-                       _cells(data, chosen_key(cfg))))
+                       ours(data, chosen_key(cfg), "ade", "fde", last="")))
     out += ["", f"Reading {CHOSEN} minus the Base, paired by seed (ADE, m; negative: better); "
             "the largest ratio to the same seed's Base over scenes and seeds (the goal: at "
             "most 1.3):", ""]

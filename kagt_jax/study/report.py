@@ -21,10 +21,10 @@ from kagt_jax.study.aggregate import (
     paired,
     per_seed,
     seeds_of,
-    var_all,
 )
 from kagt_jax.study.cells import head as _head
 from kagt_jax.study.cells import ms as _ms
+from kagt_jax.study.cells import ours
 from kagt_jax.study.cells import pair as _pair
 from kagt_jax.study.cells import paper_pair as _paper_pair
 from kagt_jax.study.cells import row as _row
@@ -42,18 +42,6 @@ from kagt_jax.study.paper import (
 )
 
 FIG_DIR = "figures"  # relative to the markdown file
-
-
-def _ours(data: dict, config: str, a: str, b: str, sampler: str = "mc", last: str = "var"):
-    pa, pb = per_seed(data, config, a, sampler), per_seed(data, config, b, sampler)
-    cells = [_pair(pa[sc].values(), pb[sc].values()) for sc in SCENES]
-    cells.append(_pair(pa["avg"].values(), pb["avg"].values()))
-    if last == "var":
-        cells.append(_pair(pa["var"].values(), pb["var"].values(), 3))
-    elif last == "var_all":
-        cells.append(_pair(var_all(data, config, "ade").values(),
-                           var_all(data, config, "fde").values()))
-    return cells
 
 
 def _baseline_cells(ev: dict, model: str, a: str, b: str, last: str | None = "var"):
@@ -89,7 +77,7 @@ def _table1(data, a="ade", b="fde", sampler="mc", paper=True) -> list[str]:
         if c is not None:
             out.append(_row(label, c))
     for cfg in TABLES[1]:
-        out.append(_row(LABELS[cfg], _ours(data, cfg, a, b, sampler)))
+        out.append(_row(LABELS[cfg], ours(data, cfg, a, b, sampler)))
     return out
 
 
@@ -100,7 +88,7 @@ def _small_table(data, paper_rows: dict, configs) -> list[str]:
             p = paper_rows[cfg]
             out.append(_row(f"paper: {LABELS[cfg].replace(' (ours)', '')}",
                             [_paper_pair(p[sc]) for sc in SCENES] + [_paper_pair(p["avg"])]))
-        out.append(_row(LABELS[cfg], _ours(data, cfg, "ade", "fde", last="")))
+        out.append(_row(LABELS[cfg], ours(data, cfg, "ade", "fde", last="")))
     return out
 
 
@@ -114,7 +102,7 @@ def _table2(data) -> list[str]:
         out.append(_row("released Social-STGCNN weights",
                         _baseline_cells(ev, "social-stgcnn", "var_ade", "var_fde", "var_all")))
     for cfg in TABLES[1]:
-        out.append(_row(LABELS[cfg], _ours(data, cfg, "var_ade", "var_fde", last="var_all")))
+        out.append(_row(LABELS[cfg], ours(data, cfg, "var_ade", "var_fde", last="var_all")))
     return out
 
 
