@@ -210,10 +210,18 @@ def load_json_config(path: str | os.PathLike) -> Config:
         raise ValueError(f"{path}: not valid JSON ({e})") from None
     if not isinstance(table, dict):
         raise ValueError(f"{path}: a config must be a JSON object")
+    return config_from_json(table, str(path))
+
+
+def config_from_json(table: dict, where: str = "config") -> Config:
+    """A config as ``Config.to_dict`` wrote it, at any version: a table written before the
+    KAGT readings existed gets the study's reading (``LEGACY_READING``), and fields added
+    since (e.g. ``data.frame_step``) take their defaults."""
+    table = dict(table)
     for sec, fields in READINGS[LEGACY_READING].items():  # written before the readings
         if isinstance(table.get(sec), dict):
             table[sec] = {**fields, **table[sec]}
-    return config_from_dict(table, str(path))
+    return config_from_dict(table, where)
 
 
 def load_config(path: str | os.PathLike | None = None) -> Config:

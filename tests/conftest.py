@@ -16,9 +16,27 @@ def data_root():
 def _cache(tmp_path_factory):
     # Tests use their own cache folder so they never depend on a user's cache.
     os.environ["KAGT_CACHE_DIR"] = str(tmp_path_factory.mktemp("kagt-cache"))
-    # The persistent compilation cache, fresh per session: the many small training runs of
-    # the suite compile the same programs again and again (each train() call jits anew).
+    # The persistent compilation cache, fresh per test session: the many small training runs
+    # of the suite compile the same programs again and again (each train() call jits anew).
     from kagt_jax.runtime import enable_compile_cache
 
-    os.environ.pop("KAGT_COMPILE_CACHE", None)
-    enable_compile_cache(os.environ["KAGT_CACHE_DIR"] + "/xla")
+    # Under pytest-xdist (pyproject's addopts: two workers) the workers share one compile
+    # cache, as the study's two trainers share theirs, so a program compiled by one is not
+    # compiled again by the other; the CLI processes the tests start use it too.
+    base = tmp_path_factory.getbasetemp()
+    shared = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "xla-shared"
+    shared.mkdir(exist_ok=True)
+    os.environ["KAGT_COMPILE_CACHE"] = str(shared)
+    enable_compile_cache(str(shared))
+
+
+# pytest-xdist (pyproject: -n 2 --dist loadgroup): a file's tests stay in one worker, so its
+# module fixtures are built once, except in these files, whose tests are independent and
+# long enough to be worth spreading over both workers.
+SPREAD = {"test_train.py", "test_pretrained.py", "test_base.py"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.path.name not in SPREAD:
+            item.add_marker(pytest.mark.xdist_group(item.path.stem))

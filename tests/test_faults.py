@@ -277,6 +277,29 @@ def test_an_edited_config_json_is_refused_naming_what_changed(tmp_path):
         load_run_variables(wd)
 
 
+def test_a_format_record_older_than_todays_fields_still_loads(tmp_path):
+    """format.json written before a field existed (the rb table runs were trained before
+    data.frame_step): the missing field takes its default on both sides, and a real edit
+    is still refused."""
+    import shutil
+
+    from kagt_jax.training.rundir import load_run_variables
+
+    src = Path(__file__).resolve().parent.parent / "results" / "runs" / \
+        "eth-st_graph-a0.3-s0-rb_tables"
+    trained = json.loads((src / "format.json").read_text())["config"]
+    assert "frame_step" not in trained["data"]  # the case this test is about
+    wd = tmp_path / src.name
+    shutil.copytree(src, wd)
+    cfg, _ = load_run_variables(wd)
+    assert cfg.data.frame_step == 1 and cfg.model.variant == "st_graph"
+    edited = json.loads((wd / "config.json").read_text())
+    edited["model"]["spatial_norm"] = "bn"
+    (wd / "config.json").write_text(json.dumps(edited))
+    with pytest.raises(CheckpointError, match=r"model\.spatial_norm: 'bn'"):
+        load_run_variables(wd)
+
+
 def test_a_checkpoint_without_its_checksum_is_not_loaded(tmp_path):
     import shutil
 

@@ -73,12 +73,34 @@ def test_unknown_scene_is_a_clear_error_and_fixed_scene_serves_any_data(tmp_path
 def test_eval_cli_weights_name_matches_the_run_folder(tmp_path):
     run = pretrained_run("t_graph", "hotel")
     outs = {}
-    for key, args in (("named", ["--weights", "t_graph"]), ("run", ["--run", str(run)])):
+    for key, args in (("named", ["--weights", "t_graph,social-stgcnn", "--baselines", "scv"]),
+                      ("run", ["--run", str(run), "--no-baselines"])):
         r = subprocess.run([sys.executable, str(REPO / "bin" / "eval.py"), *args, "--scene",
-                            "hotel", "--no-baselines", "--samples", "5", "--json",
+                            "hotel", "--samples", "20", "--json",
                             str(tmp_path / f"{key}.json")], capture_output=True, text=True,
                            cwd=REPO)
         assert r.returncode == 0, r.stderr
         res = json.loads((tmp_path / f"{key}.json").read_text())
         outs[key] = next(iter(res["models"].values()))["scenes"]["hotel"]
+        if key == "named":  # a comma list gives one row each; scv beside them
+            assert len(res["models"]) == 3 and "scv" in res["models"]
+            # K = 20, seed 0: the spreads stored with the baselines, not chosen again
+            assert "stored in results/baselines/mc.json" in r.stderr
+            assert "scv hotel: heading sd" not in r.stderr
+            # ... so the row is the committed baseline evaluation's, to the digit
+            stored = json.loads((REPO / "results" / "baselines" / "mc.json").read_text())
+            assert res["models"]["scv"]["scenes"]["hotel"]["ade"] == pytest.approx(
+                stored["models"]["scv"]["scenes"]["hotel"]["ade"], abs=1e-6)
     assert outs["named"]["ade"] == outs["run"]["ade"] and outs["named"]["nll"] == outs["run"]["nll"]
+
+
+def test_stored_scv_spreads_need_the_same_k_seed_and_every_scene(tmp_path):
+    from kagt_jax.evaluation.sources import stored_scv_spreads
+
+    stored = stored_scv_spreads(["hotel", "eth"], 20, 0)
+    got = json.loads((REPO / "results" / "baselines" / "mc.json").read_text())["scv_spreads"]
+    assert stored == {s: (got[s]["heading_sd"], got[s]["speed_sd"]) for s in ("hotel", "eth")}
+    assert stored_scv_spreads(["hotel"], 5, 0) is None  # chosen with another K
+    assert stored_scv_spreads(["hotel"], 20, 1) is None  # ... or another seed
+    assert stored_scv_spreads(["hotel", "pets"], 20, 0) is None  # a scene it lacks
+    assert stored_scv_spreads(["hotel"], 20, 0, path=tmp_path / "none.json") is None

@@ -146,3 +146,18 @@ def test_study_cli_lists_a_filtered_part(capsys):
     assert capsys.readouterr().out.split() == ["1", "eth-st_graph-a0-s1", "2",
                                                "eth-st_graph-a0-s2"]
     assert cli.main(["--tables", "1", "--configs", "st_graph-a0", "--list"]) == 2
+
+
+def test_ray_backend_without_ray_is_a_clear_error(monkeypatch, tmp_path, capsys):
+    import kagt_jax.commands.sweep as sweep_cli
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
+    from kagt_jax.training.backends import BackendError
+
+    with pytest.raises(BackendError, match=r"pip install -e '\.\[cluster\]'"):
+        run_queue([RunSpec(Config(scene="eth"), seed=0)], tmp_path, None, log=lambda m: None,
+                  backend="ray")
+    assert sweep_cli.main(["--scene", "eth", "--alphas", "0", "--address", "auto",
+                           "--root", str(tmp_path)]) == 2
+    assert "--address needs --backend ray" in capsys.readouterr().err
+    assert not (tmp_path / "eth-kagt-a0-s0").exists()

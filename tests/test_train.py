@@ -113,25 +113,21 @@ def test_nan_guard_keeps_last_good_checkpoint(tmp_path, monkeypatch):
     assert all(np.all(np.isfinite(x)) for x in _leaves(v))
 
 
-def test_cli_train_then_eval(tmp_path):
-    work = tmp_path / "run"
-    cmd = [sys.executable, str(REPO / "bin" / "train.py"), "--config",
-           str(REPO / "configs" / "smoke.toml"), "--scene", "eth", "--epochs", "1",
-           "--workdir", str(work), "--quiet"]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-    lines = (work / "metrics.jsonl").read_text().splitlines()
-    assert len(lines) == 1 and json.loads(lines[0])["epoch"] == 0
+def test_cli_eval_of_a_run_folder(tmp_path):
+    """bin/eval.py --run on a committed run folder beside the released weights (the CLI
+    training of a small run and its evaluation are the fault probe's first two cases,
+    tests/test_fault_probe.py)."""
+    run = REPO / "results" / "runs" / "eth-base-a0-s0"
     out = tmp_path / "res.json"
-    cmd = [sys.executable, str(REPO / "bin" / "eval.py"), "--run", str(work), "--scene", "eth",
-           "--json", str(out), "--weights", "social-stgcnn"]
+    cmd = [sys.executable, str(REPO / "bin" / "eval.py"), "--run", str(run), "--scene", "eth",
+           "--json", str(out), "--weights", "social-stgcnn", "--samples", "5"]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     res = json.loads(out.read_text())
-    assert set(res["models"]) == {"st_graph-a0.3-s0", "social-stgcnn", "linear", "cv"}
-    eth = res["models"]["st_graph-a0.3-s0"]["scenes"]["eth"]
+    assert set(res["models"]) == {"base-a0-s0", "social-stgcnn", "linear", "cv"}
+    eth = res["models"]["base-a0-s0"]["scenes"]["eth"]
     assert np.isfinite(eth["ade"]) and eth["ade"] > 0 and "var_ade" in eth
-    assert "Table 1" in r.stdout and "st_graph-a0.3-s0" in r.stdout
+    assert "Table 1" in r.stdout and "base-a0-s0" in r.stdout
 
 
 def test_cli_errors_are_clear(tmp_path):

@@ -1,6 +1,7 @@
 """Evaluate released weights, trained runs and baselines on test splits (ETH/UCY or yours).
 
     python bin/eval.py --weights social-stgcnn --samples 20 --scene all
+    python bin/eval.py --weights social-stgcnn,kagt_rb,kagt,base --baselines linear,cv,scv
     python bin/eval.py --run runs/hotel-st_graph-a0.3-s0 --scene hotel --json out.json
     python bin/eval.py --data-root DIR --scene pets,mall --weights social-stgcnn:zara1
     python bin/eval.py --files my_tracks/ --weights social-stgcnn:zara1 --plot-dir plots
@@ -29,7 +30,8 @@ from kagt_jax.model.sampling import SAMPLERS
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--weights", default=None, metavar="SPEC",
-                   help="released weights: social-stgcnn (each ETH/UCY scene with its held-out "
+                   help="a comma list of rows, e.g. social-stgcnn,kagt_rb,base. Released "
+                        "weights: social-stgcnn (each ETH/UCY scene with its held-out "
                         "model), social-stgcnn:SCENE (that one model, for any data); a model "
                         "trained here and committed under results/runs/: kagt, t_graph, "
                         "s_graph (the committed study's reading), kagt_rb, t_graph_rb, "
@@ -67,9 +69,12 @@ def parse_args(argv=None):
                    help="baseline rows, a comma list of linear, cv and scv (sampled constant "
                         "velocity, its heading and speed spreads chosen on each scene's val "
                         "split); default linear,cv")
-    p.add_argument("--scv-spreads", default=None, metavar="H,S",
-                   help="fix the scv spreads (heading sd in radians, relative speed sd) "
-                        "instead of choosing them on the val splits")
+    p.add_argument("--scv-spreads", default=None, metavar="H,S|tune",
+                   help="fix the scv spreads (heading sd in radians, relative speed sd); "
+                        "'tune' chooses them again on the val splits. Default: on ETH/UCY the "
+                        "spreads chosen on the val splits and stored in "
+                        "results/baselines/mc.json (bin/study.py --baselines), where --samples "
+                        "and --seed match them; else tune")
     p.add_argument("--metrics", default="default", metavar="LIST",
                    help="the metric tables beyond ADE/FDE, K = 1, NLL and Var: a comma list of "
                         f"{', '.join(METRICS)}, kde_nll; 'default' (all but kde_nll), 'all' "
@@ -116,7 +121,7 @@ def check_args(args) -> str | None:
     bad = [b for b in args.baselines.split(",") if b.strip() and b.strip() not in BASELINES]
     if bad:
         return f"--baselines: unknown {', '.join(bad)} (expected {', '.join(BASELINES)})"
-    if args.scv_spreads is not None:
+    if args.scv_spreads not in (None, "tune"):
         try:
             h, sp = (float(x) for x in args.scv_spreads.split(","))
             assert h >= 0 and sp >= 0
@@ -192,8 +197,8 @@ def main(argv=None) -> int:
                 print(f"warning: {w}", file=sys.stderr)
         sources: dict = {}
         weights = args.weights or ("none" if args.run else "social-stgcnn")
-        if weights != "none":
-            row, source = weights_source(weights, args.weights_dir)
+        for spec in [] if weights == "none" else [w.strip() for w in weights.split(",")]:
+            row, source = weights_source(spec, args.weights_dir)
             for s in splits:  # fail before any evaluation when a scene has no model
                 source(s)
             sources[row] = source
@@ -289,13 +294,20 @@ def health_main(args) -> int:
 
 def scv_source(args, splits, data_cfg, root):
     """The sampled-CV row: fixed ``--scv-spreads``, or per scene the best on its val split."""
-    from kagt_jax.evaluation.sources import sampled_cv_source
+    from kagt_jax.data.layout import default_data_root
+    from kagt_jax.evaluation.sources import sampled_cv_source, stored_scv_spreads
 
+    log = lambda m: print(m, file=sys.stderr)
     spreads = None
-    if args.scv_spreads is not None:
+    if args.scv_spreads not in (None, "tune"):
         spreads = tuple(float(x) for x in args.scv_spreads.split(","))
-    return sampled_cv_source(splits, args.samples, args.seed, data_cfg, root, spreads,
-                             log=lambda m: print(m, file=sys.stderr))
+    elif args.scv_spreads is None and root is not None and \
+            Path(root).resolve() == default_data_root().resolve():  # the stored are ETH/UCY's
+        spreads = stored_scv_spreads(list(splits), args.samples, args.seed)
+        if spreads is not None:
+            log("scv: the spreads chosen on the val splits, as stored in "
+                "results/baselines/mc.json (--scv-spreads tune chooses them again)")
+    return sampled_cv_source(splits, args.samples, args.seed, data_cfg, root, spreads, log=log)
 
 
 def files_name(paths) -> str:

@@ -44,3 +44,24 @@ def conversion(a) -> dict:
     if a.fps is not None:
         out["frame_step"] = frame_step_for(a.fps)
     return out
+
+
+def add_backend(p: argparse.ArgumentParser) -> None:
+    """``--backend local|ray`` and ``--address`` (``kagt_jax.training.backends``)."""
+    from kagt_jax.training.backends import BACKENDS
+
+    g = p.add_argument_group("where the runs train")
+    g.add_argument("--backend", default="local", choices=list(BACKENDS),
+                   help="local: this machine's cores (default); ray: one Ray task per run "
+                        "(pip install -e '.[cluster]'; the runs root must be a folder every "
+                        "node shares)")
+    g.add_argument("--address", default=None,
+                   help="with --backend ray: 'auto' (the cluster this machine joined with "
+                        "'ray start'), HOST:PORT of a head, or none: a Ray instance on this "
+                        "machine with --workers CPUs")
+
+
+def backend_kw(a) -> dict:
+    if a.address is not None and a.backend != "ray":
+        raise ValueError("--address needs --backend ray")
+    return {"backend": a.backend, "address": a.address}

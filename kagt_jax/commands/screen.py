@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from kagt_jax.commands.options import add_backend, backend_kw
+
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
@@ -26,6 +28,7 @@ def main(argv=None) -> int:
     g.add_argument("--status", action="store_true")
     g.add_argument("--report", action="store_true",
                    help="render docs/screening.md from the committed runs (and print it)")
+    add_backend(p)
     a = p.parse_args(argv)
     from kagt_jax.runtime import configure
 
@@ -42,8 +45,13 @@ def main(argv=None) -> int:
     if a.report:
         return report(["study", *tags], a.results)
     specs = screen_specs(tags, a.scenes.split(","))
+    try:
+        kw = backend_kw(a)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     done = run_study(specs, a.runs_root, a.results, a.workers, status_only=a.status,
-                     log=lambda m: print(m, flush=True))
+                     log=lambda m: print(m, flush=True), **kw)
     return 0 if a.status or done else 1
 
 

@@ -6,7 +6,10 @@
     python bin/study.py --list                                         # the runs, in order
     python bin/study.py --baselines                                    # results/baselines/
     python bin/study.py --field-metrics                                # add issue 21's metrics
+    python bin/study.py --per-ped [--only GLOB]                        # per-pedestrian errors
     python bin/study.py --chosen [--seeds 0,1,2] [--workers N]         # Tables 1, 4 again
+    python bin/study.py --tables 1 --backend ray --address auto \
+        --runs-root /shared/kagt/runs                                  # on a Ray cluster
 
 Seven configurations (kagt_jax.study.paper.STUDY) x 5 scenes x the seeds, 250 epochs each, run
 ``--workers`` at a time (default: one per core), each pinned to a core. The order puts the
@@ -19,9 +22,13 @@ with every sampler (the scv spreads chosen on the val splits) into
 ``results/baselines/<sampler>.json``. ``--field-metrics`` adds the field metrics (collisions,
 TCC, KDE-NLL, TrajNet++ categories) to every committed ``result.json`` that lacks them, from
 its own ``best.npz`` (no retraining; the best-of-K numbers are checked to stay the same).
+``--per-ped`` writes each committed run's per-pedestrian test errors (``per_ped.npz``, for
+the paired tests of the claims) where missing, again from its own ``best.npz``.
 ``--chosen`` trains Tables 1 and 4 again for the KAGT reading the screening chose (issue 18;
 ``kagt_jax.study.paper.chosen_specs``: st_graph, s_graph, t_graph at alpha 0.3, named with the
 suffix ``-<reading>_tables``; the Base runs are kept).
+``--backend ray`` trains each run as a Ray task on the cluster at ``--address`` (README,
+"Studies on a cluster"); ``--runs-root`` must then be a folder every node shares.
 Then ``python bin/report.py`` writes docs/RESULTS.md.
 """
 
@@ -30,6 +37,8 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+
+from kagt_jax.commands.options import add_backend, backend_kw
 
 
 def parse_args(argv=None):
@@ -52,6 +61,10 @@ def parse_args(argv=None):
                    help="Tables 1 and 4 for the chosen KAGT reading instead of the study")
     g.add_argument("--field-metrics", action="store_true",
                    help="add the field metrics to every committed result.json lacking them")
+    g.add_argument("--per-ped", action="store_true",
+                   help="write per_ped.npz (per-pedestrian test errors) where missing")
+    p.add_argument("--only", default="*", help="with --per-ped: only runs matching this glob")
+    add_backend(p)
     return p.parse_args(argv)
 
 
@@ -79,6 +92,17 @@ def main(argv=None) -> int:
             print(f"[{i}/{len(todo)}] {f.name}: col1 {got['col1']:.4f} kde_nll "
                   f"{got['kde_nll']:.3f}", flush=True)
         return 0
+    if a.per_ped:
+        from kagt_jax.study.results import PER_PED, add_per_ped
+
+        todo = sorted(f for f in Path(a.results).glob(a.only)
+                      if (f / "result.json").is_file() and not (f / PER_PED).is_file())
+        print(f"writing {PER_PED} for {len(todo)} run(s)", flush=True)
+        for i, f in enumerate(todo, 1):
+            got = add_per_ped(f)
+            print(f"[{i}/{len(todo)}] {f.name}: {got['n']} pedestrians, ade {got['ade']:.4f}",
+                  flush=True)
+        return 0
     if a.baselines:
         from kagt_jax.study.results import write_baselines
 
@@ -92,6 +116,7 @@ def main(argv=None) -> int:
         configs = a.configs.split(",") if a.configs else None
         specs = chosen_specs(seeds, scenes) if a.chosen else \
             study_specs(tables, seeds, scenes, configs)
+        kw = backend_kw(a)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -100,7 +125,7 @@ def main(argv=None) -> int:
             print(f"{i:>4}  {s.name}")
         return 0
     done = run_study(specs, a.runs_root, a.results, a.workers, status_only=a.status,
-                     log=lambda m: print(m, flush=True))
+                     log=lambda m: print(m, flush=True), **kw)
     return 0 if a.status or done else 1
 
 

@@ -3,6 +3,8 @@
     python bin/sweep.py --scene hotel --alphas 0.1,0.3,0.5 --seeds 0,1,2
     python bin/sweep.py --scene eth --model s_graph --alphas 0,0.3 --seeds 0 --workers 2
     python bin/sweep.py --scene hotel --alphas 0.1,0.3,0.5 --seeds 0,1,2 --status
+    python bin/sweep.py --scene hotel --alphas 0.1,0.3,0.5 --seeds 0,1,2 --backend ray \
+        --address auto --root /shared/kagt/sweep-hotel          # each member a Ray task
 
 Each member is the config (``--config``, default the paper's) with ``train.alpha`` and
 ``train.seed`` replaced, trained as ``bin/train.py`` in ``<root>/<scene>-<model>-a<alpha>-s<seed>``
@@ -18,6 +20,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from kagt_jax.commands.options import add_backend, backend_kw
 from kagt_jax.variants import VARIANTS
 
 
@@ -41,6 +44,7 @@ def parse_args(argv=None):
     p.add_argument("--workers", type=int, default=None, help="default: available cores")
     p.add_argument("--root", default=None, help="default runs/sweep-<scene>")
     p.add_argument("--status", action="store_true", help="only print the members' status")
+    add_backend(p)
     return p.parse_args(argv)
 
 
@@ -69,6 +73,7 @@ def main(argv=None) -> int:
             raise ValueError(f"alphas must be >= 0 (got {a.alphas})")
         if a.workers is not None and a.workers < 1:
             raise ValueError(f"--workers must be >= 1 (got {a.workers})")
+        kw = backend_kw(a)
         specs = sweep_specs(cfg, a.alphas, a.seeds)
         for spec in specs:  # every member's config, before any worker starts
             validate(spec.cfg())
@@ -82,7 +87,7 @@ def main(argv=None) -> int:
     print(f"sweep of {len(specs)} members ({cfg.model.variant}, {cfg.scene}) -> {root}",
           flush=True)
     st = run_queue(specs, root, None, a.workers, log=lambda m: print(m, flush=True),
-                   table_every_s=60.0)
+                   table_every_s=60.0, **kw)
     print(status_table(st, best_vals(specs, root)))
     if all(v == "done" for v in st.values()):
         print(f"evaluate with: python bin/eval.py --run {root}/*")

@@ -62,11 +62,31 @@ def run_sources(paths, scenes=None) -> dict:
     return {name: source(by_scene) for name, by_scene in rows.items()}
 
 
+STORED_SCV = REPO_ROOT / "results" / "baselines" / "mc.json"
+
+
+def stored_scv_spreads(scenes, samples: int, seed: int, path=STORED_SCV) -> dict | None:
+    """``{scene: (heading sd, speed sd)}`` as chosen on the val splits and committed with the
+    baselines (``results/baselines/mc.json``, ``bin/study.py --baselines``), when it has
+    every scene and was chosen with the same ``samples`` and ``seed``; else None."""
+    try:
+        d = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    got = d.get("scv_spreads") or {}
+    if d.get("samples") != samples or d.get("seed") != seed or any(s not in got
+                                                                   for s in scenes):
+        return None
+    return {s: (float(got[s]["heading_sd"]), float(got[s]["speed_sd"])) for s in scenes}
+
+
 def sampled_cv_source(splits, samples: int, seed: int, data_cfg, root, spreads=None,
                       log=None) -> SampledCV:
     """The sampled-CV source for ``splits``: ``spreads`` (heading sd, speed sd) for every
-    scene, or per scene the grid point best on that scene's val split under ``root`` (a
-    ``DataError`` when there is no root, e.g. loose ``--files``)."""
+    scene, or ``{scene: spreads}``, or per scene the grid point best on that scene's val
+    split under ``root`` (a ``DataError`` when there is no root, e.g. loose ``--files``)."""
+    if isinstance(spreads, dict):
+        return SampledCV(dict(spreads))
     if spreads is not None:
         return SampledCV(tuple(spreads))
     if root is None:

@@ -11,6 +11,10 @@
   ``train.also_recompute``, under ``"recompute"`` the same for the checkpoint selected by
   validation NLL under recomputed BatchNorm statistics (``best_recompute.npz``).
 
+* ``per_ped.npz`` (``add_per_ped``): each test pedestrian's per-agent best-of-K ``ade`` and
+  ``fde`` (float32, in the evaluation's order, the same for every run of a scene), so claims
+  can be tested paired over pedestrians (``kagt_jax.study.claims``).
+
 ``bin/eval.py --run <folder>`` evaluates such a folder (no orbax checkpoint needed) and, with
 the same K and seed, reproduces its ``result.json``.
 """
@@ -21,13 +25,17 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 from kagt_jax.config import SCENES, Config
 from kagt_jax.data import load_split
 from kagt_jax.evaluation.evaluate import (
     DEFAULT_KDE_SAMPLES,
     SampledCV,
     evaluate,
+    evaluate_split,
     run_data_config,
+    scene_key,
     tune_sampled_cv,
 )
 from kagt_jax.evaluation.health import run_health
@@ -116,6 +124,41 @@ def add_field_metrics(folder, samples: int = 20, seed: int = 0, data_root=None) 
     return added
 
 
+PER_PED = "per_ped.npz"
+
+
+def add_per_ped(folder, data_root=None) -> dict:
+    """Write ``<folder>/per_ped.npz``: each test pedestrian's best-of-K ADE and FDE of the
+    folder's ``best.npz``, with the K and sampling seed of its ``result.json`` (whose ADE/FDE
+    they must average to, else a ``ValueError``). Returns ``{"n", "ade", "fde"}``."""
+    folder = Path(folder)
+    cfg, variables = load_run_variables(folder)
+    result = json.loads((folder / "result.json").read_text())
+    data_cfg = run_data_config(cfg)
+    split = load_split(cfg.scene, "test", data_cfg, data_root)
+    out = evaluate_split((cfg.model, variables), split, result.get("samples", 20),
+                         scene_key(result.get("seed", 0), cfg.scene), data_cfg,
+                         scene=cfg.scene, metrics=())
+    got = {k: out[k].astype(np.float32) for k in ("ade", "fde")}
+    for k in ("ade", "fde"):
+        m = float(out[k].mean())
+        if abs(m - result[k]) > max(1e-6, 1e-5 * abs(result[k])):
+            raise ValueError(f"{folder}: per-pedestrian {k} averages {m:.6f}, result.json "
+                             f"says {result[k]:.6f}; re-export the run (reevaluate) first")
+    with open(folder / PER_PED, "wb") as f:
+        np.savez_compressed(f, **got)
+    return {"n": len(got["ade"]), **{k: float(v.mean()) for k, v in got.items()}}
+
+
+def load_per_ped(folder) -> dict[str, np.ndarray] | None:
+    """``{"ade", "fde"}`` of a results folder's ``per_ped.npz`` (None when it has none)."""
+    p = Path(folder) / PER_PED
+    if not p.is_file():
+        return None
+    with np.load(p) as z:
+        return {k: z[k] for k in ("ade", "fde")}
+
+
 def reevaluate(folder, samples: int = 20, seed: int = 0, data_root=None) -> Path:
     """Rewrite a results folder's ``result.json`` from its own ``best.npz`` (after a change
     to evaluation); the tag (a name suffix) is kept."""
@@ -186,15 +229,17 @@ def write_baselines(out_dir, samples: int = 20, seed: int = 0) -> list[Path]:
 
 
 def run_study(specs, runs_root, results_root, workers=None, status_only: bool = False,
-              log=print) -> bool:
+              log=print, backend="local", address: str | None = None) -> bool:
     """Train (``run_queue``, exporting each finished run to ``results_root``) or, with
-    ``status_only``, just print the status table; returns whether every run is done."""
+    ``status_only``, just print the status table; returns whether every run is done.
+    ``backend``/``address``: where the runs train (``kagt_jax.training.backends``)."""
     best = lambda: {**best_vals(specs, results_root), **best_vals(specs, runs_root)}
     if status_only:
         st = status(specs, runs_root, results_root)
         log(status_table(st, best()))
         log(f"{sum(v == 'done' for v in st.values())} of {len(st)} done")
     else:
-        st = run_queue(specs, runs_root, results_root, workers, log=log, export=export_run)
+        st = run_queue(specs, runs_root, results_root, workers, log=log, export=export_run,
+                       backend=backend, address=address)
         log(status_table(st, best()))
     return all(v == "done" for v in st.values())

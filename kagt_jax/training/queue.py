@@ -1,4 +1,4 @@
-"""The run queue: many training runs, N at a time, each its own process pinned to a core.
+"""The run queue: many training runs, N at a time, each its own ``bin/train.py`` process.
 
 A run is a ``RunSpec``: a config (a ``configs/*.toml`` path or a ``Config``) with the scene,
 seed and, optionally, alpha replaced. ``run_queue(specs, runs_root, results_root, workers)``
@@ -19,23 +19,24 @@ run folders):
 (``status_table``): done, running (epoch k of n), partial (interrupted), failed (with the
 error), queued. On one CPU core a solo run is faster than a vmapped group of members
 (docs/decisions.md, "Throughput"), so each worker trains one run at a time.
+
+Where the processes run is the backend's business (``kagt_jax.training.backends``): this
+machine's cores (``backend="local"``, the default) or one Ray task per run on a cluster
+(``backend="ray"``, ``address=``; the optional ``cluster`` extra). The guarantees above are
+the queue's, so they hold on both.
 """
 
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import subprocess
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from kagt_jax.config import READINGS, REPO_ROOT, Config, load_config
+from kagt_jax.config import READINGS, Config, load_config
 from kagt_jax.names import RunName
 from kagt_jax.provenance import loaded_commit
-from kagt_jax.runtime import available_cores
+from kagt_jax.training.backends import make_backend, pid_file_alive
 
 
 @dataclass(frozen=True)
@@ -80,14 +81,6 @@ def _qfile(runs_root: Path, name: str, kind: str, create: bool = True) -> Path:
     return d / f"{name}.{kind}"
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except (OSError, ValueError):
-        return False
-    return True
-
-
 def status(specs, runs_root, results_root=None) -> dict[str, str]:
     """``{name: "done" | "running (epoch k/n)" | "partial (epoch k/n)" | "failed: ..." |
     "queued"}`` from what is on disk."""
@@ -103,7 +96,7 @@ def status(specs, runs_root, results_root=None) -> dict[str, str]:
         failf = _qfile(runs_root, name, "failed", create=False)
         if done:
             out[name] = "done"
-        elif pidf.is_file() and _alive(int(pidf.read_text().strip() or 0)):
+        elif pid_file_alive(pidf):
             out[name] = f"running (epoch {_epochs_done(wd)}/{n})"
         elif failf.is_file():
             out[name] = f"failed: {failf.read_text().strip()}"
@@ -141,18 +134,6 @@ def best_vals(specs, runs_root) -> dict[str, float]:
     return out
 
 
-def _command(spec: RunSpec, workdir: Path, spec_file: Path, core: int | None) -> list[str]:
-    cmd = [sys.executable, str(REPO_ROOT / "bin" / "train.py"), "--config", str(spec_file),
-           "--workdir", str(workdir), "--quiet"]
-    if (workdir / "ckpt" / "latest").is_dir():
-        cmd.append("--resume")
-    elif workdir.exists():
-        shutil.rmtree(workdir)  # started but never checkpointed: start over
-    if core is not None and shutil.which("taskset"):
-        cmd = ["taskset", "-c", str(core)] + cmd
-    return cmd
-
-
 def _last_error(log: Path) -> str:
     try:
         lines = [x for x in log.read_text(errors="replace").splitlines() if x.strip()]
@@ -165,12 +146,16 @@ def _last_error(log: Path) -> str:
 def run_queue(specs, runs_root="runs/study", results_root="results/runs", workers=None,
               log=print, samples: int = 20, seed: int = 0, poll_s: float = 2.0,
               table_every_s: float | None = 300.0, export=None,
-              env: dict | None = None) -> dict[str, str]:
+              env: dict | None = None, backend="local", address: str | None = None,
+              ) -> dict[str, str]:
     """Train (and, with ``results_root``, export) every spec not finished yet; returns the
     final ``status``. ``table_every_s``: log the status table that often (None: never).
     ``export(run_dir, results_root, tag, samples, seed) -> Path`` writes a finished run's
     committed folder (``kagt_jax.study.results.export_run``); needed with ``results_root``.
     ``env``: variables added to the workers' environment (this process's stays as it is).
+    ``backend``: a name of ``kagt_jax.training.backends.BACKENDS`` (``"local"``: ``workers``
+    processes on this machine; ``"ray"``: one Ray task per run on the cluster at ``address``,
+    with ``runs_root`` a folder every node shares) or a backend object.
 
     A run that another queue on the same ``runs_root`` is training (its pid file names a live
     process) is skipped, checked again just before each start, so two queues over
@@ -178,57 +163,63 @@ def run_queue(specs, runs_root="runs/study", results_root="results/runs", worker
     if results_root and export is None:
         raise ValueError("run_queue with a results_root needs export= (e.g. "
                          "kagt_jax.study.results.export_run)")
-    loaded_commit()  # fix the commit the exports will name: the code this queue runs now
-    workers = max(1, workers or available_cores())
-    runs_root = Path(runs_root)
-    runs_root.mkdir(parents=True, exist_ok=True)
-    before = status(specs, runs_root, results_root)
-    todo = [s for s in specs if before[s.name] != "done"]
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
         raise ValueError("two specs give the same run name; give them different tags")
-    log(f"{len(specs) - len(todo)} of {len(specs)} runs already done; {len(todo)} to run "
-        f"with {workers} worker(s)")
-    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-    free = list(range(workers))
-    running: dict = {}
+    loaded_commit()  # fix the commit the exports will name: the code this queue runs now
+    runs_root = Path(runs_root).absolute()  # a remote node must get the same, full path
+    runs_root.mkdir(parents=True, exist_ok=True)
+    before = status(specs, runs_root, results_root)
+    todo = [s for s in specs if before[s.name] != "done"]
+    own = isinstance(backend, str)
+    be = make_backend(backend, workers, address) if own else backend
+    try:
+        log(f"{len(specs) - len(todo)} of {len(specs)} runs already done; {len(todo)} to run "
+            f"with {be.capacity()} worker(s)" + ("" if be.name == "local" else f" ({be.name})"))
+        return _drain(todo, specs, runs_root, results_root, be, log, samples, seed, poll_s,
+                      table_every_s, export, env)
+    finally:
+        if own:
+            be.close()
+
+
+def _drain(todo, specs, runs_root, results_root, be, log, samples, seed, poll_s,
+           table_every_s, export, env) -> dict[str, str]:
+    running: dict = {}  # spec name -> (spec, handle, start time)
     last_table = time.time()
     while todo or running:
-        while todo and free:
+        while todo and len(running) < be.capacity():
             spec = todo.pop(0)
             now = status([spec], runs_root, results_root)[spec.name]
             if now == "done" or now.startswith("running"):
                 log(f"skip {spec.name}: {now} in another queue")
                 continue
-            slot = free.pop(0)
-            wd = runs_root / spec.name
-            spec_file = runs_root / ".queue" / f"{spec.name}.config.json"
-            spec_file.parent.mkdir(parents=True, exist_ok=True)
+            spec_file = _qfile(runs_root, spec.name, "config.json")
             spec_file.write_text(json.dumps(spec.cfg().to_dict(), indent=2))
             _qfile(runs_root, spec.name, "failed").unlink(missing_ok=True)
-            logf = open(_qfile(runs_root, spec.name, "log"), "a")
-            core = cores[slot % len(cores)] if workers > 1 and cores else None
-            p = subprocess.Popen(_command(spec, wd, spec_file, core), stdout=logf,
-                                 stderr=subprocess.STDOUT, cwd=REPO_ROOT,
-                                 env={**os.environ, **env} if env else None)
-            _qfile(runs_root, spec.name, "pid").write_text(str(p.pid))
-            running[p] = (spec, slot, logf, time.time())
-            log(f"start {spec.name}" + (f" on core {core}" if core is not None else ""))
+            h = be.start(spec.name, runs_root / spec.name, spec_file,
+                         _qfile(runs_root, spec.name, "log"),
+                         _qfile(runs_root, spec.name, "pid"), env)
+            running[spec.name] = (spec, h, time.time())
+            log(f"start {spec.name}{be.location(h)}")
         time.sleep(poll_s)
-        for p in [p for p in running if p.poll() is not None]:
-            spec, slot, logf, t0 = running.pop(p)
-            logf.close()
-            free.append(slot)
-            _qfile(runs_root, spec.name, "pid").unlink(missing_ok=True)
-            if p.returncode != 0:
-                logp = _qfile(runs_root, spec.name, "log")
-                err = f"exit {p.returncode}: {_last_error(logp)} (log: {logp})"
-                _qfile(runs_root, spec.name, "failed").write_text(err + "\n")
-                log(f"FAILED {spec.name}: {err}")
+        for name in list(running):
+            spec, h, t0 = running[name]
+            got = be.poll(h)
+            if got is None:
                 continue
-            msg = f"done {spec.name} in {time.time() - t0:.0f} s"
+            del running[name]
+            rc, err = got
+            _qfile(runs_root, name, "pid").unlink(missing_ok=True)
+            if rc != 0:
+                logp = _qfile(runs_root, name, "log")
+                err = f"exit {rc}: {err or _last_error(logp)} (log: {logp})"
+                _qfile(runs_root, name, "failed").write_text(err + "\n")
+                log(f"FAILED {name}: {err}")
+                continue
+            msg = f"done {name} in {time.time() - t0:.0f} s"
             if results_root:
-                dest = export(runs_root / spec.name, results_root, spec.tag, samples, seed)
+                dest = export(runs_root / name, results_root, spec.tag, samples, seed)
                 msg += f" -> {dest}"
             log(msg)
         if table_every_s is not None and time.time() - last_table >= table_every_s:

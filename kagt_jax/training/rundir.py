@@ -24,7 +24,7 @@ from pathlib import Path
 import jax
 import orbax.checkpoint as ocp
 
-from kagt_jax.config import Config, load_json_config
+from kagt_jax.config import Config, config_from_json, load_json_config
 from kagt_jax.training.steps import init_state
 from kagt_jax.training.variables import load_variables_npz
 
@@ -137,6 +137,8 @@ class RunDir:
         f = self.path / FORMAT_FILE
         if f.is_file() and self.format_version() >= 2:
             trained = json.loads(f.read_text()).get("config")
+            if isinstance(trained, dict):  # as today's code reads it: later fields' defaults
+                trained = json.loads(json.dumps(config_from_json(trained, str(f)).to_dict()))
             now = json.loads(json.dumps(cfg.to_dict()))  # tuples as JSON lists
             if trained != now:
                 diff = _config_diff(trained or {}, now)

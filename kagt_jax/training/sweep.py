@@ -73,19 +73,26 @@ def sweep_specs(cfg: Config, alphas, seeds):
 
 def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = False,
                 epochs: int | None = None, mode: str = "auto", workers: int | None = None,
-                root=None, log=None) -> dict:
+                root=None, log=None, backend="local", address: str | None = None) -> dict:
     """Train all ``len(alphas) * len(seeds)`` members.
 
     Returns ``{"members": [{"alpha", "seed", "config", "history", "best_epoch", "best_val",
     "best_state"}], "wall_s", "mode"}``; ``best_state`` is the member's train state (numpy)
     at its best validation epoch. ``mode="processes"`` writes the member run folders under
     ``root`` (default ``runs/sweep-<scene>``); ``data_root`` must then be the default one
-    (the worker processes read ``$KAGT_DATA_ROOT``).
+    (the worker processes read ``$KAGT_DATA_ROOT``). ``backend``/``address``: where the
+    ``processes`` members train (``kagt_jax.training.backends``: ``"ray"`` makes each member a
+    Ray task; ``root`` must then be a folder every node shares). The ``vmap`` mode trains on
+    this process's device and takes neither.
     """
     if epochs is not None:
         cfg = cfg.replace(train={"epochs": epochs})
     if sweep_mode(mode) == "processes":
-        return _sweep_processes(cfg, alphas, seeds, data_root, workers, root, log, progress)
+        return _sweep_processes(cfg, alphas, seeds, data_root, workers, root, log, progress,
+                                backend, address)
+    if backend != "local":
+        raise ValueError(f"backend {backend!r} needs mode='processes' (a vmapped sweep trains "
+                         "on this process's device)")
     members = list(itertools.product([float(a) for a in alphas], [int(s) for s in seeds]))
     su = setup(cfg, data_root, members=True)
     train_s, spe = su.train, su.steps
@@ -125,14 +132,16 @@ def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = Fal
     return {"members": out, "wall_s": time.perf_counter() - t_run, "mode": "vmap"}
 
 
-def _sweep_processes(cfg, alphas, seeds, data_root, workers, root, log, progress) -> dict:
+def _sweep_processes(cfg, alphas, seeds, data_root, workers, root, log, progress,
+                     backend="local", address=None) -> dict:
     env = {"KAGT_DATA_ROOT": str(data_root)} if data_root is not None else None
     root = Path(root or f"runs/sweep-{cfg.scene}")
     specs = sweep_specs(cfg, alphas, seeds)
     t_run = time.perf_counter()
     say = log or (print if progress else (lambda _m: None))
     st = run_queue(specs, root, None, workers, log=say,
-                   table_every_s=60.0 if (progress or log) else None, env=env)
+                   table_every_s=60.0 if (progress or log) else None, env=env,
+                   backend=backend, address=address)
     bad = {k: v for k, v in st.items() if v != "done"}
     if bad:
         raise RuntimeError("sweep members did not finish: "

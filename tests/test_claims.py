@@ -1,0 +1,86 @@
+"""The claims' paired bootstrap (kagt_jax.study.claims) and the per-pedestrian files it reads."""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kagt_jax.config import SCENES
+from kagt_jax.study.claims import paired_bootstrap, verdict
+from kagt_jax.study.results import PER_PED, add_per_ped, load_per_ped
+
+REPO = Path(__file__).resolve().parent.parent
+SIZES = {"eth": 30, "hotel": 50, "univ": 400, "zara1": 80, "zara2": 120}
+
+
+def _runs(fn, seeds=(0, 1, 2), rng=None):
+    rng = rng or np.random.default_rng(1)
+    return {s: {sc: fn(s, sc, rng.uniform(0.2, 1.5, SIZES[sc])) for sc in SCENES}
+            for s in seeds}
+
+
+def test_equal_runs_cannot_tell_and_a_constant_gap_is_exact():
+    b = _runs(lambda s, sc, x: x)
+    same = paired_bootstrap(b, b, reps=200)
+    assert same["diff"] == same["lo"] == same["hi"] == 0.0
+    assert verdict(same) == "cannot tell at this many seeds"
+    better = {s: {sc: v - 0.1 for sc, v in d.items()} for s, d in b.items()}
+    ci = paired_bootstrap(better, b, reps=200)
+    assert ci["diff"] == pytest.approx(-0.1) and ci["lo"] == pytest.approx(-0.1)
+    assert ci["hi"] == pytest.approx(-0.1) and verdict(ci) == "holds"
+    assert verdict(paired_bootstrap(b, better, reps=200)) == "does not hold"
+    assert verdict(None) == "not measurable yet"
+
+
+def test_point_estimate_is_the_avg_over_scenes_of_the_seed_mean_and_the_draw_is_fixed():
+    rng = np.random.default_rng(2)
+    b = _runs(lambda s, sc, x: x, rng=rng)
+    a = _runs(lambda s, sc, x: x, rng=rng)
+    by_hand = np.mean([np.mean([a[s][sc].mean() - b[s][sc].mean() for s in a])
+                       for sc in SCENES])
+    ci = paired_bootstrap(a, b, reps=300)
+    assert ci["diff"] == pytest.approx(by_hand, abs=1e-12)
+    assert ci["lo"] <= ci["diff"] <= ci["hi"]
+    assert paired_bootstrap(a, b, reps=300) == ci  # a fixed generator: a reproducible report
+    # Only the seeds both have count.
+    assert paired_bootstrap({0: a[0], 1: a[1]}, b, reps=50)["seeds"] == [0, 1]
+    assert paired_bootstrap({5: a[0]}, b) is None
+
+
+def test_pairing_removes_pedestrian_spread_but_seed_disagreement_stays():
+    rng = np.random.default_rng(3)
+    b = _runs(lambda s, sc, x: x, rng=rng)
+    # A small, steady gain on every pedestrian: far below the pedestrians' own spread, but
+    # paired it is clear.
+    a = {s: {sc: v - 0.02 + rng.normal(0, 0.005, v.shape) for sc, v in d.items()}
+         for s, d in b.items()}
+    assert verdict(paired_bootstrap(a, b, reps=500)) == "holds"
+    # Seeds that disagree (one much better, one much worse): the interval spans zero.
+    shift = {0: -0.3, 1: 0.3, 2: 0.01}
+    c = {s: {sc: v + shift[s] for sc, v in d.items()} for s, d in b.items()}
+    ci = paired_bootstrap(c, b, reps=500)
+    assert ci["lo"] < 0 < ci["hi"] and verdict(ci) == "cannot tell at this many seeds"
+
+
+def test_per_ped_file_averages_to_the_committed_result(tmp_path):
+    src = REPO / "results" / "runs" / "eth-base-a0-s0"
+    dst = tmp_path / src.name
+    dst.mkdir()
+    for f in ("best.npz", "config.json", "result.json", "best.json"):
+        shutil.copy(src / f, dst / f)
+    got = add_per_ped(dst)
+    res = json.loads((dst / "result.json").read_text())
+    pp = load_per_ped(dst)
+    assert got["n"] == res["n_peds"] == len(pp["ade"])
+    assert abs(pp["ade"].mean() - res["ade"]) < 1e-5 and abs(pp["fde"].mean() - res["fde"]) < 1e-5
+    if (src / PER_PED).is_file():  # the committed file is the same evaluation
+        np.testing.assert_array_equal(load_per_ped(src)["ade"], pp["ade"])
+    # A result.json that the weights do not reproduce is refused, and nothing is written.
+    (dst / PER_PED).unlink()
+    res["ade"] += 0.01
+    (dst / "result.json").write_text(json.dumps(res))
+    with pytest.raises(ValueError, match="re-export the run"):
+        add_per_ped(dst)
+    assert load_per_ped(dst) is None
