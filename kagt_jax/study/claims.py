@@ -107,6 +107,8 @@ def _combine(verdicts: list[str]) -> str:
     return "cannot tell at this many seeds"
 
 
+SHORT = {"kagt_beats_base": "KAGT beats the Base", "alpha_0.3_best": "alpha 0.3 is the best",
+         "st_beats_s_and_t": "ST-Graph beats S-Graph and T-Graph"}
 # claim -> the (A, B) comparisons "A beats B" it consists of (study configuration names)
 COMPARISONS = {
     "kagt_beats_base": [("st_graph-a0.3", "base")],
@@ -117,12 +119,12 @@ COMPARISONS = {
 
 def judge(data, reading: str | None = None) -> list[dict]:
     """Each claim's comparisons for the study's runs (``reading`` None) or for the runs of
-    the chosen reading (its KAGT variants; the Base and the alphas other than 0.3 are the
-    study's, as in the tables): ``[{"claim", "text", "rows": [{"a", "b", "ci": {"ade",
+    the chosen reading (every KAGT variant and alpha its own runs, never the study's; the
+    Base is the study's, as in the tables): ``[{"claim", "text", "rows": [{"a", "b", "ci": {"ade",
     "fde"} or None, "verdict"}], "verdict"}]``, the verdict from the ADE interval."""
-    name = (lambda c: c) if reading is None else \
-        (lambda c: chosen_key(c) if c in ("st_graph-a0.3", "s_graph-a0.3", "t_graph-a0.3")
-         else c)
+    def name(c):
+        return c if reading is None or c == "base" else chosen_key(c)
+
     cache: dict = {}
 
     def pp(c):
@@ -150,13 +152,13 @@ def section(data) -> list[str]:
            "drawing seeds and pedestrians; `kagt_jax/study/claims.py`, from each run's "
            "`per_ped.npz`, `python bin/study.py --per-ped`). Verdict from the ADE interval: "
            "holds (below 0), does not hold (above 0), cannot tell at this many seeds "
-           "(it contains 0). The chosen reading's rows use its own KAGT variants and the "
-           "study's Base and alphas.", "",
+           "(it contains 0). The chosen reading's rows use its own runs of every KAGT variant "
+           "and alpha (not measurable until they exist) and the study's Base.", "",
            "| reading | claim | A - B | seeds | ADE | FDE | verdict |",
            "|---|---|---|---|---|---|---|"]
     for reading, label in ((None, "study"), (CHOSEN, CHOSEN)):
         for c in judge(data, reading):
-            text = c["text"].split(" (")[0]
+            text = SHORT[c["claim"]]
             for r in c["rows"]:
                 ci = r["ci"] or {}
                 seeds = ", ".join(map(str, ci["ade"]["seeds"])) if ci else "-"

@@ -29,6 +29,7 @@ from kagt_jax.study.cells import pair as _pair
 from kagt_jax.study.cells import paper_pair as _paper_pair
 from kagt_jax.study.cells import row as _row
 from kagt_jax.study.chosen import section as chosen_section
+from kagt_jax.study.claims import section as claims_section
 from kagt_jax.study.field import section as field_section
 from kagt_jax.study.paper import (
     CLAIMS,
@@ -266,7 +267,7 @@ def render(data: dict, figures: bool = True) -> str:
          "", "## What exists", "", *_coverage(data), "", "## Claims", ""]
     for c, v in claims(data):
         L.append(f"- **{c}**: {v}.")
-    L += ["", *chosen_section(data)]
+    L += ["", *claims_section(data), *chosen_section(data)]
     L += ["## Table 1: ADE / FDE, per-agent best of 20", "", *_table1(data), "",
           "## Table 1, joint protocol (per window best of 20)", "",
           *_table1(data, "joint_ade", "joint_fde", paper=False), "",
