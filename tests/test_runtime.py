@@ -138,6 +138,23 @@ def test_study_order_and_config_filter():
         study_specs((3,), (0,), ("eth",), ["base"])
 
 
+def test_chosen_reading_tables_keep_the_base_and_add_table_3_on_request(capsys):
+    from kagt_jax.commands.study import main
+    from kagt_jax.study.paper import chosen_specs
+
+    t14 = [s.name for s in chosen_specs((0, 1), ("eth",))]
+    assert t14 == ["eth-st_graph-a0.3-s0-rb_tables", "eth-st_graph-a0.3-s1-rb_tables",
+                   "eth-s_graph-a0.3-s0-rb_tables", "eth-t_graph-a0.3-s0-rb_tables",
+                   "eth-s_graph-a0.3-s1-rb_tables", "eth-t_graph-a0.3-s1-rb_tables"]
+    t3 = [s.name for s in chosen_specs((0,), ("eth",), tables=(3,))]
+    assert t3 == ["eth-st_graph-a0.3-s0-rb_tables", "eth-st_graph-a0.1-s0-rb_tables",
+                  "eth-st_graph-a0.5-s0-rb_tables", "eth-st_graph-a0-s0-rb_tables"]
+    assert all(s.cfg().model.spatial_norm == "residual" for s in
+               chosen_specs((0,), ("eth",), tables=(1, 3, 4)))  # the chosen reading, all
+    assert main(["--chosen", "--tables", "3", "--list"]) == 0
+    assert len(capsys.readouterr().out.splitlines()) == 4 * 5 * 3
+
+
 def test_study_cli_lists_a_filtered_part(capsys):
     from kagt_jax.commands import study as cli
 

@@ -8,6 +8,7 @@
     python bin/study.py --field-metrics                                # add issue 21's metrics
     python bin/study.py --per-ped [--only GLOB]                        # per-pedestrian errors
     python bin/study.py --chosen [--seeds 0,1,2] [--workers N]         # Tables 1, 4 again
+    python bin/study.py --chosen --tables 3                            # ... and Table 3
     python bin/study.py --tables 1 --backend ray --address auto \
         --runs-root /shared/kagt/runs                                  # on a Ray cluster
 
@@ -43,7 +44,9 @@ from kagt_jax.commands.options import add_backend, backend_kw
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--tables", default="1,3,4")
+    p.add_argument("--tables", default=None,
+                   help="comma list of 1, 3, 4 (default: 1,3,4; with --chosen: 1,4, and "
+                        "3 adds Table 3's alphas in the chosen reading)")
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--scenes", default="all")
     p.add_argument("--configs", default=None,
@@ -110,11 +113,11 @@ def main(argv=None) -> int:
             print(f"wrote {path}")
         return 0
     try:
-        tables = [int(t) for t in a.tables.split(",")]
+        tables = [int(t) for t in (a.tables or ("1,4" if a.chosen else "1,3,4")).split(",")]
         seeds = [int(s) for s in a.seeds.split(",")]
         scenes = list(SCENES) if a.scenes == "all" else a.scenes.split(",")
         configs = a.configs.split(",") if a.configs else None
-        specs = chosen_specs(seeds, scenes) if a.chosen else \
+        specs = chosen_specs(seeds, scenes, tables) if a.chosen else \
             study_specs(tables, seeds, scenes, configs)
         kw = backend_kw(a)
     except ValueError as e:

@@ -103,11 +103,18 @@ CHOSEN_TAG = tables_tag(CHOSEN)
 CHOSEN_CONFIGS = ("st_graph-a0.3", "s_graph-a0.3", "t_graph-a0.3")
 
 
-def chosen_specs(seeds: Sequence[int] = (0, 1, 2), scenes: Sequence[str] = SCENES) -> list:
-    """The runs of Tables 1 and 4 for the chosen reading: ``CHOSEN_CONFIGS`` x ``scenes`` x
-    ``seeds``, in the study's order (KAGT with every seed first, then S-/T-Graph seed 0,
-    then their other seeds)."""
-    return study_specs((1, 4), seeds, scenes, CHOSEN_CONFIGS, reading=CHOSEN, tag=CHOSEN_TAG)
+def chosen_specs(seeds: Sequence[int] = (0, 1, 2), scenes: Sequence[str] = SCENES,
+                 tables: Sequence[int] = (1, 4)) -> list:
+    """The runs of Tables 1 and 4 (and, with 3 in ``tables``, Table 3's alphas) for the
+    chosen reading: its KAGT configurations x ``scenes`` x ``seeds``, never the Base (the
+    study's runs are kept), in the study's order (KAGT with every seed first, then the
+    other tables' seed 0, then their other seeds)."""
+    configs = [c for t in sorted(set(tables) | {1}) for c in TABLES.get(t, ())
+               if c != "base" and (t in tables or c in CHOSEN_CONFIGS)]
+    if 3 not in tables:
+        configs = [c for c in configs if c in CHOSEN_CONFIGS]
+    return study_specs(tuple(sorted(set(tables) | {1})), seeds, scenes, configs,
+                       reading=CHOSEN, tag=CHOSEN_TAG)
 
 
 def study_specs(tables: Sequence[int] = (1, 3, 4), seeds: Sequence[int] = (0, 1, 2),
