@@ -84,3 +84,22 @@ def test_committed_results_md_is_the_render_of_the_committed_results():
     md = REPO / "docs" / "RESULTS.md"
     assert md.read_text() == render(load(REPO / "results")), \
         "docs/RESULTS.md is stale: run python bin/report.py"
+
+
+def test_chosen_section_shows_table_3_runs_as_they_land(fixture):
+    from kagt_jax.study.chosen import section
+
+    def tagged(scene, variant, alpha, seed, ade):
+        _run(fixture / "new", scene, variant, alpha, seed, ade, 2 * ade)
+        src = fixture / "new" / "runs" / f"{scene}-{variant}-a{alpha:g}-s{seed}"
+        src.rename(fixture / "runs" / (src.name + "-rb_tables"))
+
+    tagged("eth", "st_graph", 0.3, 0, 0.41)
+    before = "\n".join(section(load(fixture)))
+    assert "Table 3 in reading rb" not in before and "1 of the 45 runs" in before
+    tagged("eth", "st_graph", 0.1, 0, 0.43)
+    text = "\n".join(section(load(fixture)))
+    assert "Table 3 in reading rb: 1 of the 45 runs committed." in text
+    line = next(x for x in text.splitlines() if x.startswith("| KAGT a=0.1, reading rb"))
+    assert "0.43 [1] / 0.86 [1]" in line
+    assert not any(x.startswith("| KAGT a=0.5, reading rb") for x in text.splitlines())

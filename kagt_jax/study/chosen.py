@@ -6,7 +6,7 @@ from __future__ import annotations
 from kagt_jax.config import SCENES
 from kagt_jax.study.aggregate import FULL_SEEDS, chosen_key, paired, per_seed
 from kagt_jax.study.cells import head, ms, ours, paper_pair, row
-from kagt_jax.study.paper import CHOSEN, CHOSEN_CONFIGS, CHOSEN_TAG, LABELS, TABLE4
+from kagt_jax.study.paper import CHOSEN, CHOSEN_CONFIGS, CHOSEN_TAG, LABELS, TABLE4, TABLES
 
 TOTAL = len(CHOSEN_CONFIGS) * len(SCENES) * FULL_SEEDS
 
@@ -28,6 +28,17 @@ def section(data) -> list[str]:
         out.append(row(f"{LABELS[cfg]}, study reading", ours(data, cfg, "ade", "fde", last="")))
         out.append(row(f"{LABELS[cfg].replace(' (ours)', '')}, reading {CHOSEN} (ours)",
                        ours(data, chosen_key(cfg), "ade", "fde", last="")))
+    t3 = [c for c in TABLES[3] if data["runs"].get(chosen_key(c))]
+    if t3:  # Table 3 in the chosen reading (bin/study.py --chosen --tables 3), as it lands
+        n3 = sum(len(v) for c in t3 for v in data["runs"][chosen_key(c)].values())
+        out += ["", f"Table 3 in reading {CHOSEN}: {n3} of the "
+                f"{len(TABLES[3]) * len(SCENES) * FULL_SEEDS} runs committed.", "",
+                *head(None)]
+        for c in ("st_graph-a0.3", *TABLES[3]):
+            out.append(row(f"{LABELS[c]}, study reading", ours(data, c, "ade", "fde", last="")))
+            if data["runs"].get(chosen_key(c)):
+                out.append(row(f"{LABELS[c].replace(' (ours)', '')}, reading {CHOSEN} (ours)",
+                               ours(data, chosen_key(c), "ade", "fde", last="")))
     out += ["", f"Reading {CHOSEN} minus the Base, paired by seed (ADE, m; negative: better); "
             "the largest ratio to the same seed's Base over scenes and seeds (the goal: at "
             "most 1.3):", ""]
