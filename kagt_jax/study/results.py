@@ -113,15 +113,20 @@ def add_field_metrics(folder, samples: int = 20, seed: int = 0, data_root=None) 
                    data_cfg=data_cfg, splits=splits, kde_samples=DEFAULT_KDE_SAMPLES,
                    by_category=True)
     got = res["models"]["run"]["scenes"][cfg.scene]
-    for k in ("ade", "fde"):
-        if abs(got[k] - result[k]) > max(1e-6, 1e-5 * abs(result[k])):  # float32 rounding
-            raise ValueError(f"{folder}: {k} re-evaluates to {got[k]:.6f}, result.json says "
-                             f"{result[k]:.6f}; re-export the run (reevaluate) instead")
+    _check_reproduces(folder, {k: got[k] for k in ("ade", "fde")}, result, "re-evaluates to")
     added = _field(res, cfg.scene)
     added["field_metrics_commit"] = loaded_commit()  # the code that added them
     result.update(added)
     (folder / "result.json").write_text(json.dumps(result, indent=2) + "\n")
     return added
+
+
+def _check_reproduces(folder, got: dict, result: dict, what: str) -> None:
+    """A ``ValueError`` unless each of ``got`` equals ``result.json``'s to float32 rounding."""
+    for k, v in got.items():
+        if abs(v - result[k]) > max(1e-6, 1e-5 * abs(result[k])):
+            raise ValueError(f"{folder}: {k} {what} {v:.6f}, result.json says "
+                             f"{result[k]:.6f}; re-export the run (reevaluate) first")
 
 
 PER_PED = "per_ped.npz"
@@ -140,11 +145,8 @@ def add_per_ped(folder, data_root=None) -> dict:
                          scene_key(result.get("seed", 0), cfg.scene), data_cfg,
                          scene=cfg.scene, metrics=())
     got = {k: out[k].astype(np.float32) for k in ("ade", "fde")}
-    for k in ("ade", "fde"):
-        m = float(out[k].mean())
-        if abs(m - result[k]) > max(1e-6, 1e-5 * abs(result[k])):
-            raise ValueError(f"{folder}: per-pedestrian {k} averages {m:.6f}, result.json "
-                             f"says {result[k]:.6f}; re-export the run (reevaluate) first")
+    _check_reproduces(folder, {k: float(out[k].mean()) for k in ("ade", "fde")}, result,
+                      "per pedestrian averages")
     with open(folder / PER_PED, "wb") as f:
         np.savez_compressed(f, **got)
     return {"n": len(got["ade"]), **{k: float(v.mean()) for k, v in got.items()}}

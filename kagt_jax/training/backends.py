@@ -124,10 +124,10 @@ class LocalBackend:
                              stderr=subprocess.STDOUT, cwd=REPO_ROOT,
                              env={**os.environ, **env} if env else None)
         Path(pid_path).write_text(pid_line(p.pid))
-        return (p, slot, logf)
+        return (p, slot, core, logf)
 
     def poll(self, handle):
-        p, slot, logf = handle
+        p, slot, _, logf = handle
         if p.poll() is None:
             return None
         logf.close()
@@ -135,8 +135,7 @@ class LocalBackend:
         return p.returncode, None
 
     def location(self, handle) -> str:
-        core = self._cores[handle[1] % len(self._cores)] if self._cores else None
-        return "" if core is None else f" on core {core}"
+        return "" if handle[2] is None else f" on core {handle[2]}"
 
     def close(self):
         pass
@@ -200,7 +199,7 @@ def ray_train_task(workdir: str, spec_file: str, log_path: str, pid_path: str,
         beat = 0.0
         while p.poll() is None:
             if time.time() - beat >= HEARTBEAT_S:
-                Path(pid_path).write_text(f"{host} {p.pid}")
+                Path(pid_path).write_text(pid_line(p.pid))
                 beat = time.time()
             time.sleep(0.5)
     return p.returncode
