@@ -104,3 +104,25 @@ def test_stored_scv_spreads_need_the_same_k_seed_and_every_scene(tmp_path):
     assert stored_scv_spreads(["hotel"], 20, 1) is None  # ... or another seed
     assert stored_scv_spreads(["hotel", "pets"], 20, 0) is None  # a scene it lacks
     assert stored_scv_spreads(["hotel"], 20, 0, path=tmp_path / "none.json") is None
+
+
+def test_a_plain_name_points_to_the_chosen_reading_only_when_all_its_runs_exist():
+    from kagt_jax.config import DEFAULT_READING, SCENES
+    from kagt_jax.names import tables_tag
+
+    chosen = tables_tag(DEFAULT_READING)
+    for name in ("kagt", "s_graph", "t_graph"):
+        e = PRETRAINED[name]
+        # the explicit names always exist and mean what they say
+        assert PRETRAINED[f"{name}_study"].tag is None
+        assert PRETRAINED[f"{name}_{DEFAULT_READING}"].tag == chosen
+        assert PRETRAINED[f"{name}_study"].variant == e.variant == \
+            PRETRAINED[f"{name}_{DEFAULT_READING}"].variant
+        if e.tag == chosen:  # moved: every scene and seed of the chosen reading is committed
+            for scene in SCENES:
+                got = sorted(RUNS.glob(f"{scene}-{e.variant}-a0.3-s[012]-{chosen}"))
+                assert len(got) == 3 and all((g / "result.json").is_file() for g in got), \
+                    (name, scene)
+        else:
+            assert e.tag is None
+    assert PRETRAINED["kagt"].tag == chosen  # its 15 runs are committed (issue 18)

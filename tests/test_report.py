@@ -103,3 +103,48 @@ def test_chosen_section_shows_table_3_runs_as_they_land(fixture):
     line = next(x for x in text.splitlines() if x.startswith("| KAGT a=0.1, reading rb"))
     assert "0.43 [1] / 0.86 [1]" in line
     assert not any(x.startswith("| KAGT a=0.5, reading rb") for x in text.splitlines())
+
+
+def _stress(x2, x3, gain):
+    return {"health": {"eps": 1e-5, "layers": {"tcn_bn1": {"min_var": 1e-3, "max_var": 1e-2,
+                                                            "max_gain": gain}}, "warnings": []},
+            "stress": {"split": "x/val", "samples": 20, "seed": 0,
+                       "scales": {s: {"ade": a, "fde": 2 * a, "nll": 0.0, "cv_ade": a,
+                                      "cv_fde": a} for s, a in
+                                  (("1", 0.3), ("2", x2), ("3", x3))}}}
+
+
+def test_stress_goal_is_judged_per_run_against_the_same_seeds_base(fixture):
+    from kagt_jax.study.chosen import stress_section
+
+    # Base runs predate the stress test: theirs come from results/screening/health.json
+    cache = {f"{sc}-base-a0-s{s}": _stress(1.0, 2.0, 15.0) for sc in SCENES for s in (0, 1)}
+    (fixture / "screening").mkdir()
+    (fixture / "screening" / "health.json").write_text(json.dumps(cache))
+    for sc in SCENES:
+        for s in (0, 1):
+            d = fixture / "runs" / f"{sc}-st_graph-a0.3-s{s}-rb_tables"
+            src = fixture / "runs" / f"{sc}-st_graph-a0.3-s{s}"
+            d.mkdir()
+            for f in ("config.json", "metrics.jsonl"):
+                (d / f).write_bytes((src / f).read_bytes())
+            res = json.loads((src / "result.json").read_text())
+            # hotel seed 1 is 1.2x the Base at 2x speed: over the 1.10 goal; eth seed 0 is
+            # 1.3x at 3x: over 1.25; the others are at 1.05 / 1.2
+            x2 = 1.2 if (sc, s) == ("hotel", 1) else 1.05
+            x3 = 2.6 if (sc, s) == ("eth", 0) else 2.4
+            res.update(_stress(x2, x3, 100.0 if s else 20.0))
+            (d / "result.json").write_text(json.dumps(res))
+    lines = stress_section(load(fixture))
+    kagt = next(x for x in lines if x.startswith("| KAGT a=0.3 rb / Base"))
+    cells = [c.strip() for c in kagt.strip("|").split("|")]
+    assert cells[1] == "1.05 / 1.30 [2]"  # eth: the worst seed's ratios, two seeds
+    assert cells[2] == "1.20 / 1.20 [2]"  # hotel
+    assert cells[3] == "1.05 / 1.20 [2]"
+    assert cells[6] == "8 of 10" and cells[7] == "20-100"
+    base = next(x for x in lines if x.startswith("| Base (ours)"))
+    assert base.rstrip(" |").endswith("15-15")
+    # without the Base's cached stress there is nothing to compare with
+    (fixture / "screening" / "health.json").write_text("{}")
+    kagt = next(x for x in stress_section(load(fixture)) if x.startswith("| KAGT a=0.3 rb"))
+    assert kagt.count("| - ") >= 6

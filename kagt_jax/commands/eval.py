@@ -1,7 +1,7 @@
 """Evaluate released weights, trained runs and baselines on test splits (ETH/UCY or yours).
 
     python bin/eval.py --weights social-stgcnn --samples 20 --scene all
-    python bin/eval.py --weights social-stgcnn,kagt_rb,kagt,base --baselines linear,cv,scv
+    python bin/eval.py --weights social-stgcnn,kagt,kagt_study,base --baselines linear,cv,scv
     python bin/eval.py --run runs/hotel-st_graph-a0.3-s0 --scene hotel --json out.json
     python bin/eval.py --data-root DIR --scene pets,mall --weights social-stgcnn:zara1
     python bin/eval.py --files my_tracks/ --weights social-stgcnn:zara1 --plot-dir plots
@@ -30,15 +30,16 @@ from kagt_jax.model.sampling import SAMPLERS
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--weights", default=None, metavar="SPEC",
-                   help="a comma list of rows, e.g. social-stgcnn,kagt_rb,base. Released "
+                   help="a comma list of rows, e.g. social-stgcnn,kagt,base. Released "
                         "weights: social-stgcnn (each ETH/UCY scene with its held-out "
                         "model), social-stgcnn:SCENE (that one model, for any data); a model "
-                        "trained here and committed under results/runs/: kagt, t_graph, "
-                        "s_graph (the committed study's reading), kagt_rb, t_graph_rb, "
-                        "s_graph_rb (the chosen reading, issue 18), base (each scene with "
-                        "the run that held it out, its seed "
-                        "chosen by val NLL; NAME:SCENE for any data); or none (default: "
-                        "social-stgcnn unless --run)")
+                        "trained here and committed under results/runs/ (each scene with "
+                        "the run that held it out, its seed chosen by val NLL; NAME:SCENE "
+                        "for any data): base; kagt (the chosen reading, issue 18), "
+                        "kagt_study (the committed study's reading), kagt_rb (= kagt); "
+                        "s_graph, t_graph (the study's reading until their chosen-reading "
+                        "runs are all committed), s_graph_study, t_graph_study, s_graph_rb, "
+                        "t_graph_rb; or none (default: social-stgcnn unless --run)")
     p.add_argument("--weights-dir", default=None,
                    help="folder of social_stgcnn_<scene>.npz (default ../shared/reference/...)")
     p.add_argument("--run", nargs="+", default=[], metavar="DIR",

@@ -7,6 +7,7 @@
     python bin/study.py --baselines                                    # results/baselines/
     python bin/study.py --field-metrics                                # add issue 21's metrics
     python bin/study.py --per-ped [--only GLOB]                        # per-pedestrian errors
+    python bin/study.py --health [--only GLOB]                         # Base stress / health
     python bin/study.py --chosen [--seeds 0,1,2] [--workers N]         # Tables 1, 4 again
     python bin/study.py --chosen --tables 3                            # ... and Table 3
     python bin/study.py --tables 1 --backend ray --address auto \
@@ -25,6 +26,9 @@ TCC, KDE-NLL, TrajNet++ categories) to every committed ``result.json`` that lack
 its own ``best.npz`` (no retraining; the best-of-K numbers are checked to stay the same).
 ``--per-ped`` writes each committed run's per-pedestrian test errors (``per_ped.npz``, for
 the paired tests of the claims) where missing, again from its own ``best.npz``.
+``--health`` adds the model health and the val stress test of committed runs exported
+before issue 18 (default: the Base runs, ``*-base-a0-s[012]``) to
+``results/screening/health.json``, where the report's stress goal reads them.
 ``--chosen`` trains Tables 1 and 4 again for the KAGT reading the screening chose (issue 18;
 ``kagt_jax.study.paper.chosen_specs``: st_graph, s_graph, t_graph at alpha 0.3, named with the
 suffix ``-<reading>_tables``; the Base runs are kept).
@@ -66,7 +70,12 @@ def parse_args(argv=None):
                    help="add the field metrics to every committed result.json lacking them")
     g.add_argument("--per-ped", action="store_true",
                    help="write per_ped.npz (per-pedestrian test errors) where missing")
-    p.add_argument("--only", default="*", help="with --per-ped: only runs matching this glob")
+    g.add_argument("--health", action="store_true",
+                   help="cache the health and val stress test of older runs (default: the "
+                        "Base runs) in results/screening/health.json")
+    p.add_argument("--only", default=None,
+                   help="with --per-ped (default *) or --health (default *-base-a0-s[012]): only "
+                        "runs matching this glob")
     add_backend(p)
     return p.parse_args(argv)
 
@@ -98,13 +107,33 @@ def main(argv=None) -> int:
     if a.per_ped:
         from kagt_jax.study.results import PER_PED, add_per_ped
 
-        todo = sorted(f for f in Path(a.results).glob(a.only)
+        todo = sorted(f for f in Path(a.results).glob(a.only or "*")
                       if (f / "result.json").is_file() and not (f / PER_PED).is_file())
         print(f"writing {PER_PED} for {len(todo)} run(s)", flush=True)
         for i, f in enumerate(todo, 1):
             got = add_per_ped(f)
             print(f"[{i}/{len(todo)}] {f.name}: {got['n']} pedestrians, ade {got['ade']:.4f}",
                   flush=True)
+        return 0
+    if a.health:
+        import json
+
+        from kagt_jax.study.screening import HEALTH_CACHE, run_stress
+
+        cache_file = Path(a.results).parent / "screening" / HEALTH_CACHE.name
+        cache = json.loads(cache_file.read_text()) if cache_file.is_file() else {}
+        folders = sorted(f for f in Path(a.results).glob(a.only or "*-base-a0-s[012]")
+                         if (f / "result.json").is_file())
+        for i, f in enumerate(folders, 1):
+            res = json.loads((f / "result.json").read_text())
+            known = f.name in cache or ("health" in res and "stress" in res)
+            h = run_stress(f, res, cache)
+            if not known:  # write as we go: each run costs minutes on a CPU
+                cache_file.parent.mkdir(parents=True, exist_ok=True)
+                cache_file.write_text(json.dumps(cache, indent=1, sort_keys=True) + "\n")
+            print(f"[{i}/{len(folders)}] {f.name}: {'cached' if known else 'computed'}, x2 ade "
+                  f"{h['stress']['scales']['2']['ade']:.3f}, x3 "
+                  f"{h['stress']['scales']['3']['ade']:.3f}", flush=True)
         return 0
     if a.baselines:
         from kagt_jax.study.results import write_baselines

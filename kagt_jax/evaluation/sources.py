@@ -110,21 +110,23 @@ STUDY_SEEDS = (0, 1, 2)  # the study's seeds (other seeds of some scenes are par
 PRETRAINED = Registry("pretrained model")
 PRETRAINED.register("base", label="Base (Social-STGCNN), trained here", variant="base",
                     alpha=0.0, tag=None)
-PRETRAINED.register("s_graph", label="S-Graph, alpha 0.3", variant="s_graph", alpha=0.3,
-                    tag=None)
-PRETRAINED.register("t_graph", label="T-Graph, alpha 0.3", variant="t_graph", alpha=0.3,
-                    tag=None)
-PRETRAINED.register("kagt", label="KAGT (ST-Graph, alpha 0.3), the committed study's reading",
-                    variant="st_graph", alpha=0.3, tag=None)
-# The reading the screening chose (issue 18), once its Tables 1 and 4 runs are committed
-# (bin/study.py --chosen); "kagt" and friends move to them when all of them are.
+# The reading the screening chose (issue 18) is DEFAULT_READING; its Tables 1 and 4 runs
+# (bin/study.py --chosen) carry the tag _CHOSEN. A plain name ("kagt") is the chosen reading
+# once all 15 of its runs are committed; "<name>_study" is the committed study's reading and
+# "<name>_<reading>" the chosen one, whatever the plain name points to.
 _CHOSEN = tables_tag(DEFAULT_READING)
-PRETRAINED.register(f"kagt_{DEFAULT_READING}", label=f"KAGT, reading {DEFAULT_READING}",
+PRETRAINED.register("kagt", label=f"KAGT (ST-Graph, alpha 0.3), reading {DEFAULT_READING}",
                     variant="st_graph", alpha=0.3, tag=_CHOSEN)
-PRETRAINED.register(f"s_graph_{DEFAULT_READING}", label=f"S-Graph, reading {DEFAULT_READING}",
-                    variant="s_graph", alpha=0.3, tag=_CHOSEN)
-PRETRAINED.register(f"t_graph_{DEFAULT_READING}", label=f"T-Graph, reading {DEFAULT_READING}",
-                    variant="t_graph", alpha=0.3, tag=_CHOSEN)
+# S-Graph and T-Graph stay on the study's runs until their chosen-reading runs all exist.
+PRETRAINED.register("s_graph", label="S-Graph, alpha 0.3, the committed study's reading",
+                    variant="s_graph", alpha=0.3, tag=None)
+PRETRAINED.register("t_graph", label="T-Graph, alpha 0.3, the committed study's reading",
+                    variant="t_graph", alpha=0.3, tag=None)
+for _v, _name in (("st_graph", "kagt"), ("s_graph", "s_graph"), ("t_graph", "t_graph")):
+    PRETRAINED.register(f"{_name}_study", label=f"{_name}, alpha 0.3, the committed study's "
+                        "reading", variant=_v, alpha=0.3, tag=None)
+    PRETRAINED.register(f"{_name}_{DEFAULT_READING}", label=f"{_name}, alpha 0.3, reading "
+                        f"{DEFAULT_READING}", variant=_v, alpha=0.3, tag=_CHOSEN)
 
 
 def parse_pretrained(spec: str) -> tuple[str, str | None] | None:

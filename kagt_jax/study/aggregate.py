@@ -2,7 +2,8 @@
 
 ``load(root)`` reads ``<root>/runs/*/`` (the study's run folders: ``result.json``,
 ``metrics.jsonl``, ``config.json``) and ``<root>/baselines/<sampler>.json`` into
-``{"runs": {config: {scene: {seed: run}}}, "baselines": {sampler: eval json}, "root"}``.
+``{"runs": {config: {scene: {seed: run}}}, "baselines": {sampler: eval json}, "root",
+"health": results/screening/health.json}``.
 Per-seed values come as ``{scene: {seed: value}}`` plus ``"avg"``/``"var"`` over the seeds
 that have all five scenes (AVG and Var per seed over the scenes, then over seeds).
 """
@@ -57,7 +58,19 @@ def load(root: str | Path = "results", seeds=STUDY_SEEDS) -> dict:
     base = {}
     for f in sorted((root / "baselines").glob("*.json")) if (root / "baselines").is_dir() else []:
         base[f.stem] = json.loads(f.read_text())
-    return {"runs": runs, "baselines": base, "root": str(root)}
+    cache = root / "screening" / "health.json"
+    health = json.loads(cache.read_text()) if cache.is_file() else {}
+    return {"runs": runs, "baselines": base, "root": str(root), "health": health}
+
+
+def stress_health(data: dict, run: dict) -> dict | None:
+    """A run's ``{"health", "stress"}``: from its ``result.json`` (runs exported since issue
+    18) or from ``results/screening/health.json`` (older runs: ``bin/study.py --health``
+    fills it); None when neither has it."""
+    r = run["result"]
+    if "health" in r and "stress" in r:
+        return {"health": r["health"], "stress": r["stress"]}
+    return data.get("health", {}).get(run["name"])
 
 
 def metric(run: dict, key: str, sampler: str = "mc") -> float:

@@ -4,9 +4,10 @@ beside the committed study's reading, from the ``*-<reading>_tables`` runs commi
 from __future__ import annotations
 
 from kagt_jax.config import SCENES
-from kagt_jax.study.aggregate import FULL_SEEDS, chosen_key, paired, per_seed
+from kagt_jax.study.aggregate import FULL_SEEDS, chosen_key, paired, per_seed, stress_health
 from kagt_jax.study.cells import head, ms, ours, paper_pair, row
-from kagt_jax.study.paper import CHOSEN, CHOSEN_CONFIGS, CHOSEN_TAG, LABELS, TABLE4, TABLES
+from kagt_jax.study.paper import (CHOSEN, CHOSEN_CONFIGS, CHOSEN_TAG, LABELS, STRESS_GOAL,
+                                  TABLE4, TABLES)
 
 TOTAL = len(CHOSEN_CONFIGS) * len(SCENES) * FULL_SEEDS
 
@@ -52,4 +53,52 @@ def section(data) -> list[str]:
         out.append(row(f"{LABELS[cfg].replace(' (ours)', '')} {CHOSEN} - Base",
                        [ms(d[k], 3) for k in (*SCENES, "avg", "avg_no_eth")]
                        + [f"{max(ratios):.2f}" if ratios else "-"]))
+    return out + ["", *stress_section(data)]
+
+
+def _gain(h: dict) -> float | None:
+    return h["health"]["layers"].get("tcn_bn1", {}).get("max_gain") if h else None
+
+
+def stress_section(data) -> list[str]:
+    """The val stress goal and the health of the layer after the spatial attention: per scene
+    the largest x2 / x3 ratio over seeds to the same seed's Base, and how many runs meet
+    ``STRESS_GOAL``; ``tcn_bn1``'s largest test-time gain, lowest to highest over runs."""
+    base = data["runs"].get("base", {})
+    out = [f"Val stress test, reading {CHOSEN}: per scene the largest ratio over seeds of the "
+           "best-of-20 val ADE with every walker 2x / 3x faster to the same seed's Base "
+           f"(the goal: at most {STRESS_GOAL['2']:.2f} / {STRESS_GOAL['3']:.2f}); the runs "
+           "that meet it; `tcn_bn1`'s test-time gain `1/sqrt(var + eps)` (lowest-highest over "
+           "runs; the layer after the spatial attention). A Base run's stress and health "
+           "come from `results/screening/health.json` (`python bin/study.py --health`).", ""]
+    cols = ["", *[sc.upper() for sc in SCENES], "meets goal", "tcn_bn1 gain"]
+    out += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    gains = [g for sc in base.values() for r in sc.values()
+             if (g := _gain(stress_health(data, r))) is not None]
+    for cfg in CHOSEN_CONFIGS:
+        runs = data["runs"].get(chosen_key(cfg), {})
+        cells, met, total, g_run = [], 0, 0, []
+        for sc in SCENES:
+            worst, n = {"2": None, "3": None}, 0
+            for seed, r in sorted(runs.get(sc, {}).items()):
+                hr, hb = stress_health(data, r), \
+                    stress_health(data, base[sc][seed]) if seed in base.get(sc, {}) else None
+                if hr is None or hb is None:
+                    continue
+                g_run.append(_gain(hr))
+                ratio = {k: hr["stress"]["scales"][k]["ade"] / hb["stress"]["scales"][k]["ade"]
+                         for k in STRESS_GOAL}
+                for k in STRESS_GOAL:
+                    worst[k] = ratio[k] if worst[k] is None else max(worst[k], ratio[k])
+                met += all(ratio[k] <= STRESS_GOAL[k] for k in STRESS_GOAL)
+                n += 1
+            total += n
+            tail = "" if n >= FULL_SEEDS else f" [{n}]"
+            cells.append("-" if not n else f"{worst['2']:.2f} / {worst['3']:.2f}{tail}")
+        g_run = [g for g in g_run if g is not None]
+        cells += [f"{met} of {total}" if total else "-",
+                  f"{min(g_run):.0f}-{max(g_run):.0f}" if g_run else "-"]
+        out.append(row(f"{LABELS[cfg].replace(' (ours)', '')} {CHOSEN} / Base", cells))
+    out.append(row(LABELS["base"], ["-"] * 6 + [f"{min(gains):.0f}-{max(gains):.0f}"
+                                                 if gains else "-"]))
     return out + [""]

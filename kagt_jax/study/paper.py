@@ -101,6 +101,9 @@ STUDY_READING = "study"
 CHOSEN = DEFAULT_READING
 CHOSEN_TAG = tables_tag(CHOSEN)
 CHOSEN_CONFIGS = ("st_graph-a0.3", "s_graph-a0.3", "t_graph-a0.3")
+# Issue 18's stress goal (and the screening's gate): at 2x and 3x walking speed, a run's
+# best-of-20 ADE on its val split at most this factor of the same scene's and seed's Base.
+STRESS_GOAL = {"2": 1.10, "3": 1.25}
 
 
 def chosen_specs(seeds: Sequence[int] = (0, 1, 2), scenes: Sequence[str] = SCENES,

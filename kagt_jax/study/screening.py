@@ -18,6 +18,7 @@ import numpy as np
 from kagt_jax.config import REPO_ROOT
 from kagt_jax.evaluation.health import run_health
 from kagt_jax.names import RunName
+from kagt_jax.study.paper import STRESS_GOAL
 from kagt_jax.training.queue import RunSpec
 from kagt_jax.training.rundir import load_run_variables
 
@@ -30,7 +31,7 @@ CANDIDATES = {
 }
 # The stress gate (the goal): at x2 and x3 speed, a run's val ADE at most this
 # factor of the same scene's and seed's Base run.
-GATE = {"2": 1.10, "3": 1.25}
+GATE = STRESS_GOAL
 
 
 def screen_specs(tags=tuple(CANDIDATES), scenes=SCREEN_SCENES, seeds=SCREEN_SEEDS):
