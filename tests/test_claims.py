@@ -62,6 +62,10 @@ def test_pairing_removes_pedestrian_spread_but_seed_disagreement_stays():
     c = {s: {sc: v + shift[s] for sc, v in d.items()} for s, d in b.items()}
     ci = paired_bootstrap(c, b, reps=500)
     assert ci["lo"] < 0 < ci["hi"] and verdict(ci) == "cannot tell at this many seeds"
+    # One seed's interval is over pedestrians only: the gain that holds over three seeds
+    # gives no verdict from seed 0 alone, though its interval is below zero.
+    one = paired_bootstrap({0: a[0]}, {0: b[0]}, reps=500)
+    assert one["hi"] < 0 and verdict(one) == "cannot tell at this many seeds"
 
 
 def test_per_ped_file_averages_to_the_committed_result(tmp_path):

@@ -9,7 +9,8 @@ replicate draws the seeds with replacement and, per scene, the pedestrians with 
 (one draw for all seeds: the pedestrians are the same), and recomputes the statistic;
 ``REPS`` replicates from a fixed generator, so the report is byte-reproducible. The 95%
 percentile interval gives the verdict: below zero "holds", above zero "does not hold", else
-"cannot tell at this many seeds". With three seeds the seed level has only ten distinct
+"cannot tell at this many seeds", which is also the verdict from a single seed (``MIN_SEEDS``:
+one seed's interval covers the pedestrians only). With three seeds the seed level has only ten distinct
 draws, so the interval is wide exactly when the seeds disagree.
 """
 
@@ -86,9 +87,17 @@ def paired_bootstrap(a: dict, b: dict, scenes=SCENES, reps: int = REPS, level: f
     return out[None] if keys == [None] else out
 
 
+# Below this many common seeds the seed level of the bootstrap has one draw: the interval
+# covers the pedestrians only, not how much another initial draw moves the result (the
+# study's spread between seeds is up to 3 m on eth), so it gives no verdict.
+MIN_SEEDS = 2
+
+
 def verdict(ci: dict | None) -> str:
     if ci is None:
         return "not measurable yet"
+    if len(ci.get("seeds", ())) < MIN_SEEDS:
+        return "cannot tell at this many seeds"
     if ci["hi"] < 0:
         return "holds"
     if ci["lo"] > 0:
@@ -152,7 +161,7 @@ def section(data) -> list[str]:
            "drawing seeds and pedestrians; `kagt_jax/study/claims.py`, from each run's "
            "`per_ped.npz`, `python bin/study.py --per-ped`). Verdict from the ADE interval: "
            "holds (below 0), does not hold (above 0), cannot tell at this many seeds "
-           "(it contains 0). The chosen reading's rows use its own runs of every KAGT variant "
+           "(it contains 0, or it comes from one seed and so covers the pedestrians only). The chosen reading's rows use its own runs of every KAGT variant "
            "and alpha (not measurable until they exist) and the study's Base.", "",
            "| reading | claim | A - B | seeds | ADE | FDE | verdict |",
            "|---|---|---|---|---|---|---|"]
