@@ -66,6 +66,14 @@ def test_unknown_scene_is_a_clear_error_and_fixed_scene_serves_any_data(tmp_path
     p = Predictor.from_spec("base:hotel")
     out = p.predict(np.cumsum(np.full((2, 8, 2), 0.4, np.float32), axis=1), samples=3)
     assert out.samples.shape == (3, 2, 12, 2)
+    # "kagt" is the chosen reading (its attention sees distances): it predicts from the
+    # Python API, and moving the whole scene moves its samples with it
+    k = Predictor.from_spec("kagt:hotel")
+    obs = np.cumsum(np.full((3, 8, 2), 0.4, np.float32), axis=1) + \
+        np.array([[0, 0], [2, 0], [0, 3]], np.float32)[:, None]
+    a, b = k.predict(obs, samples=4), k.predict(obs + 50.0, samples=4)
+    assert a.samples.shape == (4, 3, 12, 2)
+    np.testing.assert_allclose(b.samples - 50.0, a.samples, atol=1e-3)
     with pytest.raises(WeightsError, match="base:SCENE"):
         Predictor.from_spec("base")
 
