@@ -6,8 +6,15 @@ from __future__ import annotations
 from kagt_jax.config import SCENES
 from kagt_jax.study.aggregate import FULL_SEEDS, chosen_key, paired, per_seed, stress_health
 from kagt_jax.study.cells import head, ms, ours, paper_pair, row
-from kagt_jax.study.paper import (CHOSEN, CHOSEN_CONFIGS, CHOSEN_TAG, LABELS, STRESS_GOAL,
-                                  TABLE4, TABLES)
+from kagt_jax.study.paper import (
+    CHOSEN,
+    CHOSEN_CONFIGS,
+    CHOSEN_TAG,
+    LABELS,
+    STRESS_GOAL,
+    TABLE4,
+    TABLES,
+)
 
 TOTAL = len(CHOSEN_CONFIGS) * len(SCENES) * FULL_SEEDS
 

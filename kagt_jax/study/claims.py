@@ -9,9 +9,9 @@ replicate draws the seeds with replacement and, per scene, the pedestrians with 
 (one draw for all seeds: the pedestrians are the same), and recomputes the statistic;
 ``REPS`` replicates from a fixed generator, so the report is byte-reproducible. The 95%
 percentile interval gives the verdict: below zero "holds", above zero "does not hold", else
-"cannot tell at this many seeds", which is also the verdict from a single seed (``MIN_SEEDS``:
-one seed's interval covers the pedestrians only). With three seeds the seed level has only ten distinct
-draws, so the interval is wide exactly when the seeds disagree.
+"cannot tell at this many seeds", which is also the verdict from a single seed
+(``MIN_SEEDS``: one seed's interval covers the pedestrians only). With three seeds the seed
+level has only ten distinct draws, so the interval is wide exactly when the seeds disagree.
 """
 
 from __future__ import annotations
@@ -161,7 +161,8 @@ def section(data) -> list[str]:
            "drawing seeds and pedestrians; `kagt_jax/study/claims.py`, from each run's "
            "`per_ped.npz`, `python bin/study.py --per-ped`). Verdict from the ADE interval: "
            "holds (below 0), does not hold (above 0), cannot tell at this many seeds "
-           "(it contains 0, or it comes from one seed and so covers the pedestrians only). The chosen reading's rows use its own runs of every KAGT variant "
+           "(it contains 0, or it comes from one seed and so covers the pedestrians "
+           "only). The chosen reading's rows use its own runs of every KAGT variant "
            "and alpha (not measurable until they exist) and the study's Base.", "",
            "| reading | claim | A - B | seeds | ADE | FDE | verdict |",
            "|---|---|---|---|---|---|---|"]
