@@ -18,6 +18,7 @@ from kagt_jax.study.aggregate import (
     SAMPLER_NAMES,
     avg_mean,
     best_val,
+    chosen_key,
     paired,
     per_seed,
     seeds_of,
@@ -32,6 +33,7 @@ from kagt_jax.study.chosen import section as chosen_section
 from kagt_jax.study.claims import section as claims_section
 from kagt_jax.study.field import section as field_section
 from kagt_jax.study.paper import (
+    CHOSEN,
     CLAIMS,
     LABELS,
     STUDY,
@@ -243,13 +245,18 @@ def _provenance(data) -> list[str]:
 
 
 def _coverage(data) -> list[str]:
+    """Runs per configuration: the study's, then the chosen reading's (issue 18) where it has
+    any (its Base is the study's)."""
     out = ["| configuration | runs | seeds with all five scenes |", "|---|---|---|"]
-    for cfg in STUDY:
-        by_scene = data["runs"].get(cfg, {})
+    rows = [(cfg, LABELS[cfg]) for cfg in STUDY]
+    rows += [(chosen_key(cfg), f"{LABELS[cfg].replace(' (ours)', '')}, reading {CHOSEN} (ours)")
+             for cfg in STUDY if cfg != "base" and data["runs"].get(chosen_key(cfg))]
+    for key, label in rows:
+        by_scene = data["runs"].get(key, {})
         n = sum(len(v) for v in by_scene.values())
-        full = [s for s in seeds_of(data, cfg) if all(s in by_scene.get(sc, {})
+        full = [s for s in seeds_of(data, key) if all(s in by_scene.get(sc, {})
                                                        for sc in SCENES)]
-        out.append(f"| {LABELS[cfg]} | {n} of {5 * FULL_SEEDS} | "
+        out.append(f"| {label} | {n} of {5 * FULL_SEEDS} | "
                    f"{', '.join(map(str, full)) or 'none'} |")
     return out
 
