@@ -117,9 +117,9 @@ PRETRAINED.register("base", label="Base (Social-STGCNN), trained here", variant=
 _CHOSEN = tables_tag(DEFAULT_READING)
 PRETRAINED.register("kagt", label=f"KAGT (ST-Graph, alpha 0.3), reading {DEFAULT_READING}",
                     variant="st_graph", alpha=0.3, tag=_CHOSEN)
-# S-Graph and T-Graph stay on the study's runs until their chosen-reading runs all exist.
-PRETRAINED.register("s_graph", label="S-Graph, alpha 0.3, the committed study's reading",
-                    variant="s_graph", alpha=0.3, tag=None)
+# T-Graph stays on the study's runs until its chosen-reading runs all exist.
+PRETRAINED.register("s_graph", label=f"S-Graph, alpha 0.3, reading {DEFAULT_READING}",
+                    variant="s_graph", alpha=0.3, tag=_CHOSEN)
 PRETRAINED.register("t_graph", label="T-Graph, alpha 0.3, the committed study's reading",
                     variant="t_graph", alpha=0.3, tag=None)
 for _v, _name in (("st_graph", "kagt"), ("s_graph", "s_graph"), ("t_graph", "t_graph")):
