@@ -133,4 +133,5 @@ def test_a_plain_name_points_to_the_chosen_reading_only_when_all_its_runs_exist(
                     (name, scene)
         else:
             assert e.tag is None
-    assert PRETRAINED["kagt"].tag == chosen  # its 15 runs are committed (issue 18)
+    # all 45 runs of Tables 1 and 4 in the chosen reading are committed (issue 18)
+    assert all(PRETRAINED[n].tag == chosen for n in ("kagt", "s_graph", "t_graph"))

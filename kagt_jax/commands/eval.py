@@ -37,8 +37,7 @@ def parse_args(argv=None):
                         "the run that held it out, its seed chosen by val NLL; NAME:SCENE "
                         "for any data): base; kagt (the chosen reading, issue 18), "
                         "kagt_study (the committed study's reading), kagt_rb (= kagt); "
-                        "s_graph (the chosen reading), t_graph (the study's reading until "
-                        "its chosen-reading runs are all committed), s_graph_study, "
+                        "s_graph, t_graph (the chosen reading), s_graph_study, "
                         "t_graph_study, s_graph_rb, t_graph_rb; or none (default: "
                         "social-stgcnn unless --run)")
     p.add_argument("--weights-dir", default=None,

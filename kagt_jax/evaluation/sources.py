@@ -117,11 +117,10 @@ PRETRAINED.register("base", label="Base (Social-STGCNN), trained here", variant=
 _CHOSEN = tables_tag(DEFAULT_READING)
 PRETRAINED.register("kagt", label=f"KAGT (ST-Graph, alpha 0.3), reading {DEFAULT_READING}",
                     variant="st_graph", alpha=0.3, tag=_CHOSEN)
-# T-Graph stays on the study's runs until its chosen-reading runs all exist.
 PRETRAINED.register("s_graph", label=f"S-Graph, alpha 0.3, reading {DEFAULT_READING}",
                     variant="s_graph", alpha=0.3, tag=_CHOSEN)
-PRETRAINED.register("t_graph", label="T-Graph, alpha 0.3, the committed study's reading",
-                    variant="t_graph", alpha=0.3, tag=None)
+PRETRAINED.register("t_graph", label=f"T-Graph, alpha 0.3, reading {DEFAULT_READING}",
+                    variant="t_graph", alpha=0.3, tag=_CHOSEN)
 for _v, _name in (("st_graph", "kagt"), ("s_graph", "s_graph"), ("t_graph", "t_graph")):
     PRETRAINED.register(f"{_name}_study", label=f"{_name}, alpha 0.3, the committed study's "
                         "reading", variant=_v, alpha=0.3, tag=None)
