@@ -64,3 +64,27 @@ def test_kagt_study_toml_is_the_config_of_the_committed_study_runs():
         run = load_json_config(REPO / "results" / "runs" / f"eth-st_graph-a0.3-s1-{tag}" /
                                "config.json")
         assert cand.replace(scene="eth", train={"seed": 1}) == run, tag
+
+
+def test_study_health_fills_the_cache_for_runs_without_it_and_reuses_it(tmp_path):
+    """bin/study.py --health: a committed run that predates the stress test gets its health
+    and stress computed into <results>/../screening/health.json, the same numbers as the
+    committed cache's; a second call only reads them."""
+    import shutil
+    import subprocess
+    import sys
+
+    runs = tmp_path / "results" / "runs"
+    src = REPO / "results" / "runs" / "univ-base-a0-s0"
+    shutil.copytree(src, runs / src.name, ignore=shutil.ignore_patterns("per_ped.npz"))
+    cmd = [sys.executable, str(REPO / "bin" / "study.py"), "--health", "--results", str(runs)]
+    first = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+    assert first.returncode == 0, first.stderr
+    assert "univ-base-a0-s0: computed" in first.stdout
+    got = json.loads((tmp_path / "results" / "screening" / "health.json").read_text())
+    want = json.loads(HEALTH_CACHE.read_text())["univ-base-a0-s0"]
+    for s, v in want["stress"]["scales"].items():
+        assert abs(got["univ-base-a0-s0"]["stress"]["scales"][s]["ade"] - v["ade"]) < 1e-5
+    assert got["univ-base-a0-s0"]["health"]["layers"].keys() == want["health"]["layers"].keys()
+    again = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+    assert again.returncode == 0 and "univ-base-a0-s0: cached" in again.stdout
