@@ -126,8 +126,9 @@ def main(argv=None) -> int:
                          if (f / "result.json").is_file())
         for i, f in enumerate(folders, 1):
             res = json.loads((f / "result.json").read_text())
-            known = f.name in cache or ("health" in res and "stress" in res)
+            n = len(cache)
             h = run_stress(f, res, cache)
+            known = len(cache) == n
             if not known:  # write as we go: each run costs minutes on a CPU
                 cache_file.parent.mkdir(parents=True, exist_ok=True)
                 cache_file.write_text(json.dumps(cache, indent=1, sort_keys=True) + "\n")

@@ -67,10 +67,14 @@ def stress_health(data: dict, run: dict) -> dict | None:
     """A run's ``{"health", "stress"}``: from its ``result.json`` (runs exported since issue
     18) or from ``results/screening/health.json`` (older runs: ``bin/study.py --health``
     fills it); None when neither has it."""
-    r = run["result"]
-    if "health" in r and "stress" in r:
-        return {"health": r["health"], "stress": r["stress"]}
-    return data.get("health", {}).get(run["name"])
+    return known_stress(run["name"], run["result"], data.get("health", {}))
+
+
+def known_stress(name: str, result: dict, cache: dict) -> dict | None:
+    """``{"health", "stress"}`` of run ``name`` from its ``result`` or else ``cache``."""
+    if "health" in result and "stress" in result:
+        return {"health": result["health"], "stress": result["stress"]}
+    return cache.get(name)
 
 
 def metric(run: dict, key: str, sampler: str = "mc") -> float:

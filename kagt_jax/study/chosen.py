@@ -86,22 +86,20 @@ def stress_section(data) -> list[str]:
         runs = data["runs"].get(chosen_key(cfg), {})
         cells, met, total, g_run = [], 0, 0, []
         for sc in SCENES:
-            worst, n = {"2": None, "3": None}, 0
+            ratios = []  # per seed: {scale: run / Base}
             for seed, r in sorted(runs.get(sc, {}).items()):
-                hr, hb = stress_health(data, r), \
-                    stress_health(data, base[sc][seed]) if seed in base.get(sc, {}) else None
+                b = base.get(sc, {}).get(seed)
+                hr, hb = stress_health(data, r), b and stress_health(data, b)
                 if hr is None or hb is None:
                     continue
                 g_run.append(_gain(hr))
-                ratio = {k: hr["stress"]["scales"][k]["ade"] / hb["stress"]["scales"][k]["ade"]
-                         for k in STRESS_GOAL}
-                for k in STRESS_GOAL:
-                    worst[k] = ratio[k] if worst[k] is None else max(worst[k], ratio[k])
-                met += all(ratio[k] <= STRESS_GOAL[k] for k in STRESS_GOAL)
-                n += 1
-            total += n
+                ratios.append({k: hr["stress"]["scales"][k]["ade"] /
+                               hb["stress"]["scales"][k]["ade"] for k in STRESS_GOAL})
+            met += sum(all(q[k] <= STRESS_GOAL[k] for k in STRESS_GOAL) for q in ratios)
+            total += (n := len(ratios))
             tail = "" if n >= FULL_SEEDS else f" [{n}]"
-            cells.append("-" if not n else f"{worst['2']:.2f} / {worst['3']:.2f}{tail}")
+            cells.append("-" if not n else f"{max(q['2'] for q in ratios):.2f} / "
+                         f"{max(q['3'] for q in ratios):.2f}{tail}")
         g_run = [g for g in g_run if g is not None]
         cells += [f"{met} of {total}" if total else "-",
                   f"{min(g_run):.0f}-{max(g_run):.0f}" if g_run else "-"]

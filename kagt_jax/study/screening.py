@@ -18,6 +18,7 @@ import numpy as np
 from kagt_jax.config import REPO_ROOT
 from kagt_jax.evaluation.health import run_health
 from kagt_jax.names import RunName
+from kagt_jax.study.aggregate import known_stress
 from kagt_jax.study.paper import STRESS_GOAL
 from kagt_jax.training.queue import RunSpec
 from kagt_jax.training.rundir import load_run_variables
@@ -61,12 +62,11 @@ def run_stress(folder, res: dict, cache: dict, samples: int = 20, seed: int = 0)
     (``results/screening/health.json``), else computed from its ``best.npz`` and added to
     ``cache``."""
     folder = Path(folder)
-    if "health" in res and "stress" in res:
-        return {"health": res["health"], "stress": res["stress"]}
-    if folder.name not in cache:
+    known = known_stress(folder.name, res, cache)
+    if known is None:
         cfg, variables = load_run_variables(folder)
-        cache[folder.name] = run_health(cfg, variables, samples=samples, seed=seed)
-    return cache[folder.name]
+        known = cache[folder.name] = run_health(cfg, variables, samples=samples, seed=seed)
+    return known
 
 
 def screening_rows(results_root, tags, cache: dict, scenes=SCREEN_SCENES,
