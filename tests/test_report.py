@@ -133,7 +133,8 @@ def test_stress_goal_is_judged_per_run_against_the_same_seeds_base(fixture):
             # 1.3x at 3x: over 1.25; the others are at 1.05 / 1.2
             x2 = 1.2 if (sc, s) == ("hotel", 1) else 1.05
             x3 = 2.6 if (sc, s) == ("eth", 0) else 2.4
-            res.update(_stress(x2, x3, 100.0 if s else 20.0))
+            # tcn_bn1's gain: 100 in the run missing at 2x, 40 in seed 1's others, 20 in seed 0's
+            res.update(_stress(x2, x3, 100.0 if (sc, s) == ("hotel", 1) else 20.0 + 20.0 * s))
             (d / "result.json").write_text(json.dumps(res))
     lines = stress_section(load(fixture))
     kagt = next(x for x in lines if x.startswith("| KAGT a=0.3 rb / Base"))
@@ -141,7 +142,8 @@ def test_stress_goal_is_judged_per_run_against_the_same_seeds_base(fixture):
     assert cells[1] == "1.05 / 1.30 [2]"  # eth: the worst seed's ratios, two seeds
     assert cells[2] == "1.20 / 1.20 [2]"  # hotel
     assert cells[3] == "1.05 / 1.20 [2]"
-    assert cells[6] == "8 of 10" and cells[7] == "20-100"
+    # the gain over the runs that meet the goal / over the two that miss it (eth s0, hotel s1)
+    assert cells[6] == "8 of 10" and cells[7] == "20-40 / 20-100"
     base = next(x for x in lines if x.startswith("| Base (ours)"))
     assert base.rstrip(" |").endswith("15-15")
     # without the Base's cached stress there is nothing to compare with

@@ -70,21 +70,23 @@ def _gain(h: dict) -> float | None:
 def stress_section(data) -> list[str]:
     """The val stress goal and the health of the layer after the spatial attention: per scene
     the largest x2 / x3 ratio over seeds to the same seed's Base, and how many runs meet
-    ``STRESS_GOAL``; ``tcn_bn1``'s largest test-time gain, lowest to highest over runs."""
+    ``STRESS_GOAL``; ``tcn_bn1``'s largest test-time gain, lowest to highest over the runs that
+    meet the goal and over those that miss it (whether a high gain is what makes a run miss)."""
     base = data["runs"].get("base", {})
     out = [f"Val stress test, reading {CHOSEN}: per scene the largest ratio over seeds of the "
            "best-of-20 val ADE with every walker 2x / 3x faster to the same seed's Base "
            f"(the goal: at most {STRESS_GOAL['2']:.2f} / {STRESS_GOAL['3']:.2f}); the runs "
-           "that meet it; `tcn_bn1`'s test-time gain `1/sqrt(var + eps)` (lowest-highest over "
-           "runs; the layer after the spatial attention). A Base run's stress and health "
+           "that meet it; `tcn_bn1`'s test-time gain `1/sqrt(var + eps)` (the layer after the "
+           "spatial attention; lowest-highest over the runs that meet the goal / that miss "
+           "it). A Base run's stress and health "
            "come from `results/screening/health.json` (`python bin/study.py --health`).", ""]
-    cols = ["", *[sc.upper() for sc in SCENES], "meets goal", "tcn_bn1 gain"]
+    cols = ["", *[sc.upper() for sc in SCENES], "meets goal", "tcn_bn1 gain: meet / miss"]
     out += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     gains = [g for sc in base.values() for r in sc.values()
              if (g := _gain(stress_health(data, r))) is not None]
     for cfg in CHOSEN_CONFIGS:
         runs = data["runs"].get(chosen_key(cfg), {})
-        cells, met, total, g_run = [], 0, 0, []
+        cells, met, total, g_run = [], 0, 0, {True: [], False: []}
         for sc in SCENES:
             ratios = []  # per seed: {scale: run / Base}
             for seed, r in sorted(runs.get(sc, {}).items()):
@@ -92,18 +94,24 @@ def stress_section(data) -> list[str]:
                 hr, hb = stress_health(data, r), b and stress_health(data, b)
                 if hr is None or hb is None:
                     continue
-                g_run.append(_gain(hr))
-                ratios.append({k: hr["stress"]["scales"][k]["ade"] /
-                               hb["stress"]["scales"][k]["ade"] for k in STRESS_GOAL})
-            met += sum(all(q[k] <= STRESS_GOAL[k] for k in STRESS_GOAL) for q in ratios)
+                q = {k: hr["stress"]["scales"][k]["ade"] / hb["stress"]["scales"][k]["ade"]
+                     for k in STRESS_GOAL}
+                ok = all(q[k] <= STRESS_GOAL[k] for k in STRESS_GOAL)
+                if (g := _gain(hr)) is not None:
+                    g_run[ok].append(g)
+                ratios.append(q)
+                met += ok
             total += (n := len(ratios))
             tail = "" if n >= FULL_SEEDS else f" [{n}]"
             cells.append("-" if not n else f"{max(q['2'] for q in ratios):.2f} / "
                          f"{max(q['3'] for q in ratios):.2f}{tail}")
-        g_run = [g for g in g_run if g is not None]
         cells += [f"{met} of {total}" if total else "-",
-                  f"{min(g_run):.0f}-{max(g_run):.0f}" if g_run else "-"]
+                  " / ".join(_span(g_run[ok]) for ok in (True, False))]
         out.append(row(f"{LABELS[cfg].replace(' (ours)', '')} {CHOSEN} / Base", cells))
-    out.append(row(LABELS["base"], ["-"] * 6 + [f"{min(gains):.0f}-{max(gains):.0f}"
-                                                 if gains else "-"]))
+    out.append(row(LABELS["base"], ["-"] * 6 + [_span(gains)]))
     return out + [""]
+
+
+def _span(gains: list[float]) -> str:
+    """``"lo-hi"`` of a list of gains, ``"-"`` when empty."""
+    return f"{min(gains):.0f}-{max(gains):.0f}" if gains else "-"
