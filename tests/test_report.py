@@ -105,6 +105,38 @@ def test_chosen_section_shows_table_3_runs_as_they_land(fixture):
     assert not any(x.startswith("| KAGT a=0.5, reading rb") for x in text.splitlines())
 
 
+def test_alphas_are_compared_on_validation_nll_over_the_seeds_they_share(fixture):
+    from kagt_jax.study.chosen import val_nll_section
+
+    def tagged(scene, alpha, seed, best):
+        _run(fixture / "new", scene, "st_graph", alpha, seed, 0.4, 0.8)
+        src = fixture / "new" / "runs" / f"{scene}-st_graph-a{alpha:g}-s{seed}"
+        (src / "metrics.jsonl").write_text("".join(json.dumps({"epoch": e, "val_loss": v}) + "\n"
+                                                   for e, v in enumerate((0.0, best, -1.0))))
+        src.rename(fixture / "runs" / (src.name + "-rb_tables"))
+
+    configs = ("st_graph-a0.3", "st_graph-a0.1", "st_graph-a0.5")
+    for sc in SCENES:  # a=0.3: seeds 0 and 1; seed 1 is much better on validation
+        tagged(sc, 0.3, 0, -2.0)
+        tagged(sc, 0.3, 1, -3.0)
+    for sc in SCENES[:4]:  # a=0.1: seed 0 on four scenes only
+        tagged(sc, 0.1, 0, -2.5)
+    lines = val_nll_section(load(fixture), configs)
+    a3 = next(x for x in lines if x.startswith("| KAGT a=0.3, reading rb"))
+    assert "| -2.500±0.707 [2] |" in a3  # the lowest val_loss of each run, mean±sd over seeds
+    assert not any(x.startswith("| KAGT a=0.5") for x in lines)  # no run, no row
+    assert lines[-1].startswith("Lowest AVG best validation NLL: not yet")
+    tagged("zara2", 0.1, 0, -2.5)  # now seed 0 has all five scenes at both alphas
+    lines = val_nll_section(load(fixture), configs)
+    a1 = next(x for x in lines if x.startswith("| KAGT a=0.1, reading rb"))
+    assert a1.endswith("| -2.500 [1] |")
+    # compared over seed 0 only (a=0.1 has no seed 1), where a=0.1 is lower: not a=0.3's
+    # two-seed mean (-2.5), which would tie
+    assert lines[-1] == ("Lowest AVG best validation NLL over the seeds every alpha has with "
+                         "all five scenes (0): KAGT a=0.1 (KAGT a=0.3 -2.000; KAGT a=0.1 "
+                         "-2.500).")
+
+
 def _stress(x2, x3, gain):
     return {"health": {"eps": 1e-5, "layers": {"tcn_bn1": {"min_var": 1e-3, "max_var": 1e-2,
                                                             "max_gain": gain}}, "warnings": []},

@@ -3,8 +3,17 @@ beside the committed study's reading, from the ``*-<reading>_tables`` runs commi
 
 from __future__ import annotations
 
+import numpy as np
+
 from kagt_jax.config import SCENES
-from kagt_jax.study.aggregate import FULL_SEEDS, chosen_key, paired, per_seed, stress_health
+from kagt_jax.study.aggregate import (
+    FULL_SEEDS,
+    by_seed,
+    chosen_key,
+    paired,
+    per_seed,
+    stress_health,
+)
 from kagt_jax.study.cells import head, ms, ours, paper_pair, row
 from kagt_jax.study.paper import (
     CHOSEN,
@@ -47,6 +56,7 @@ def section(data) -> list[str]:
             if data["runs"].get(chosen_key(c)):
                 out.append(row(f"{LABELS[c].replace(' (ours)', '')}, reading {CHOSEN} (ours)",
                                ours(data, chosen_key(c), "ade", "fde", last="")))
+        out += ["", *val_nll_section(data, ("st_graph-a0.3", *TABLES[3]))]
     out += ["", f"Reading {CHOSEN} minus the Base, paired by seed (ADE, m; negative: better); "
             "the largest ratio to the same seed's Base over scenes and seeds (the goal: at "
             "most 1.3):", ""]
@@ -61,6 +71,37 @@ def section(data) -> list[str]:
                        [ms(d[k], 3) for k in (*SCENES, "avg", "avg_no_eth")]
                        + [f"{max(ratios):.2f}" if ratios else "-"]))
     return out + ["", *stress_section(data)]
+
+
+def best_val(run: dict) -> float | None:
+    """A run's best validation NLL (the lowest ``val_loss`` of its ``metrics.jsonl``)."""
+    return min(run["val"]) if run["val"] else None
+
+
+def val_nll_section(data, configs) -> list[str]:
+    """The alphas as model selection sees them: each configuration's best validation NLL in
+    the chosen reading, mean±sd over seeds per scene and AVG (NLL alone, deterministic, so
+    comparable across alphas; lower is better), and the alpha with the lowest AVG."""
+    out = [f"Best validation NLL per alpha, reading {CHOSEN} (mean±sd over seeds; what model "
+           "selection sees, no test split; lower is better):", "", *head(None)]
+    avg = {}
+    for c in configs:
+        if not data["runs"].get(key := chosen_key(c)):
+            continue
+        v = by_seed(data, key, best_val)
+        out.append(row(f"{LABELS[c].replace(' (ours)', '')}, reading {CHOSEN}",
+                       [ms(v[sc].values(), 3) for sc in (*SCENES, "avg")]))
+        avg[LABELS[c].replace(" (ours)", "")] = v["avg"]  # {seed: AVG}, full seeds only
+    common = sorted(set.intersection(*(set(a) for a in avg.values()))) if avg else []
+    if len(avg) > 1 and common:
+        mean = {k: float(np.mean([a[s] for s in common])) for k, a in avg.items()}
+        out += ["", f"Lowest AVG best validation NLL over the seeds every alpha has with all "
+                f"five scenes ({', '.join(map(str, common))}): {min(mean, key=mean.get)} "
+                f"({'; '.join(f'{k} {m:.3f}' for k, m in mean.items())})."]
+    else:
+        out += ["", "Lowest AVG best validation NLL: not yet (no seed has all five scenes at "
+                "every alpha)."]
+    return out
 
 
 def _gain(h: dict) -> float | None:
