@@ -52,7 +52,8 @@ def _forward(variables, b):
 def test_base_padding_invariance():
     s = load_split("hotel", "test")
     v = load_social_stgcnn("hotel")
-    idx = np.arange(0, s.num_windows, 7)
+    # One window of each pedestrian count (every size the padding must hide), in file order.
+    idx = np.sort(np.unique(s.n, return_index=True)[1])
     for w in idx:
         n = int(s.n[w])
         own = _forward(v, make_batch(s, np.array([w]), n))[0]

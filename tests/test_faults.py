@@ -101,6 +101,8 @@ def test_resume_refuses_a_folder_without_what_it_needs(tmp_path):
     wd = tmp_path / "run"
     one = SMALL.replace(train={"epochs": 1})
     train(one, wd, progress=False)
+    with pytest.raises(FileExistsError, match="--resume"):  # a run there: resume or elsewhere
+        train(one, wd, progress=False)
     import shutil
 
     shutil.rmtree(wd / "ckpt" / "latest")

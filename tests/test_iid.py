@@ -56,10 +56,14 @@ def test_iid_step_equals_the_padded_batch_step(hotel, variant):
                                         train={"alpha": 0.0, "batching": "iid"})
     tx = make_optimizer(cfg, 100)
     comp = Compiled(cfg, tx)
-    d = to_device(hotel, BUCKETS)
+    # Two bucket sizes (two micro-batch shapes, so two compilations instead of eight): the
+    # packing across shapes is what is compared, and a full 128-window batch spans both.
+    buckets = (16, 64)
+    d = to_device(hotel, buckets)
     root = jax.random.PRNGKey(1)
-    step = iid_plan(hotel, 128, BUCKETS, 0, 0, 256)[0]
-    batch = train_plan(hotel, 128, BUCKETS, 0, 0, "mixed")[0][0]
+    step = iid_plan(hotel, 128, buckets, 0, 0, 256)[0]
+    assert len({c[1] for c in step.chunks}) == 2
+    batch = train_plan(hotel, 128, buckets, 0, 0, "mixed")[0][0]
     copy = lambda t: jax.tree_util.tree_map(jnp.array, t)
     st = init_state(cfg, 100)
     a, ma = comp.iid_step(copy(st), d, step, jnp.float32(0), root)

@@ -86,6 +86,15 @@ def test_run_queue_records_failures_and_status(tmp_path):
     run_queue(specs, tmp_path, None, workers=1, log=logs.append, poll_s=0.5, table_every_s=None)
     assert logs[0].startswith("1 of 2 runs already done")
     assert json.loads((tmp_path / specs[0].name / "best.json").read_text())["epoch"] == 0
+    # `bin/eval.py --run <root>/*` must see only run folders: the queue's logs, pids and
+    # failure markers live in <root>/.queue (the refused run leaves no folder).
+    shell_glob = sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith("."))
+    assert shell_glob == [specs[0].name]  # what a shell's <root>/* expands to
+    assert (tmp_path / ".queue" / f"{specs[0].name}.log").is_file()
+    assert (tmp_path / ".queue" / f"{specs[1].name}.failed").is_file()
+    # status() of a root that does not exist reads nothing and creates nothing
+    assert status(specs, tmp_path / "nothing") == dict.fromkeys(st, "queued")
+    assert not (tmp_path / "nothing").exists()
 
 
 def test_run_queue_skips_a_run_another_queue_is_training(tmp_path):
@@ -104,22 +113,6 @@ def test_run_queue_skips_a_run_another_queue_is_training(tmp_path):
     assert st[busy.name].startswith("running")
     assert not (tmp_path / busy.name).exists()  # never started here
     assert any(m.startswith(f"skip {busy.name}: running") for m in logs)
-
-
-def test_queue_files_stay_out_of_the_run_glob(tmp_path):
-    """``bin/eval.py --run <root>/*`` must see only run folders: the queue's logs, pids and
-    failure markers live in ``<root>/.queue``."""
-    good = Config(scene="eth").replace(data={"buckets": (16, 64)},
-                                       train={"epochs": 1, "max_train_windows": 32,
-                                              "batch_size": 32})
-    spec = RunSpec(good, seed=3)
-    st = status([spec], tmp_path / "nothing")
-    assert st == {spec.name: "queued"} and not (tmp_path / "nothing").exists()
-    run_queue([spec], tmp_path, None, workers=1, log=lambda m: None, poll_s=0.5,
-              table_every_s=None)
-    shell_glob = sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith("."))
-    assert shell_glob == [spec.name]  # what a shell's <root>/* expands to
-    assert (tmp_path / ".queue" / f"{spec.name}.log").is_file()
 
 
 def test_study_order_and_config_filter():

@@ -5,7 +5,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import chex
 import jax
 import numpy as np
 import pytest
@@ -27,19 +26,9 @@ def _leaves(tree):
     return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
 
 
-def test_resume_equals_uninterrupted(tmp_path):
-    a = train(SMALL, tmp_path / "a", progress=False)
-    train(SMALL, tmp_path / "b", progress=False, stop_after=1)
-    with pytest.raises(FileExistsError, match="--resume"):
-        train(SMALL, tmp_path / "b", progress=False)
-    b = train(SMALL, tmp_path / "b", resume=True, progress=False)
-    chex.assert_trees_all_equal(a["state"], b["state"])
-    ha = [{k: v for k, v in h.items() if k not in ("windows_per_s", "epoch_s")}
-          for h in a["history"]]
-    hb = [{k: v for k, v in h.items() if k not in ("windows_per_s", "epoch_s")}
-          for h in RunDir(tmp_path / "b").read_history()]
-    assert ha == hb and len(ha) == 2
-    assert a["best_epoch"] == b["best_epoch"]
+# Resume equals the uninterrupted run: tests/test_faults.py, a kill at each write of the
+# checkpoint sequence (states, history and best epoch compared); a folder that holds a run
+# is refused without --resume: test_resume_refuses_a_folder_without_what_it_needs there.
 
 
 def test_sweep_member_equals_solo_run(tmp_path):

@@ -55,7 +55,11 @@ class Case:
     pattern: str  # expected in stdout+stderr (regex)
     setup: object = None  # fn(tmp) -> None, run before
     env: dict | None = None  # added to the environment of the command
-    ci: bool = False  # in the subset CI runs (tests/test_fault_probe.py)
+    # in the subset CI runs (tests/test_fault_probe.py): the refusals, one of each kind, and
+    # the small run they copy. What a run does after a refusal (--resume-from best, a resume
+    # after a kill before epoch 0, evaluating the run) is checked in-process by
+    # tests/test_faults.py and tests/test_results.py, and here by the full probe only.
+    ci: bool = False
 
 
 def _data_root(tmp: Path, name: str, edit) -> Path:
@@ -94,7 +98,7 @@ def cases(tmp: Path) -> list[Case]:
     add = lambda *a, **k: c.append(Case(*a, **k))
     add("train: a small run", TRAIN + SMALL + ["--workdir", str(run)], 0, r"done in", ci=True)
     add("eval: the small run", EVAL + ["--run", str(run), "--scene", "eth", "--samples", "5"], 0,
-        r"Table 1", ci=True)
+        r"Table 1")
     # -- flags
     for flag, val, pat in (("--samples", "0", "--samples must be >= 1"),
                            ("--samples", "-3", "--samples must be >= 1"),
@@ -176,7 +180,7 @@ def cases(tmp: Path) -> list[Case]:
         ci=True)
     add("train --resume --resume-from best", TRAIN + SMALL + ["--workdir", str(dmg), "--resume",
                                                               "--resume-from", "best"], 0,
-        "done in", ci=True)
+        "done in")
     # -- weights files
     add("eval --weights-dir: truncated npz", EVAL + ["--scene", "eth", "--weights-dir",
                                                      str(wdir)], 2, "not a readable npz",
@@ -227,7 +231,7 @@ def cases(tmp: Path) -> list[Case]:
     add("train --resume: killed before epoch 0 was committed", TRAIN + SMALL +
         ["--workdir", str(uncommitted), "--resume"], 0,
         r"no epoch was committed yet; starting from epoch 0",
-        setup=lambda t: _uncommit(run, uncommitted), ci=True)
+        setup=lambda t: _uncommit(run, uncommitted))
     add("train --resume: missing folder", TRAIN + SMALL + ["--workdir", str(tmp / "nowhere"),
                                                            "--resume"], 2, "holds no run")
     # (warnings: one line each, "warning: <file>:<line>: ...")
