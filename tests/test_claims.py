@@ -88,3 +88,21 @@ def test_per_ped_file_averages_to_the_committed_result(tmp_path):
     with pytest.raises(ValueError, match="re-export the run"):
         add_per_ped(dst)
     assert load_per_ped(dst) is None
+
+
+def test_every_committed_run_of_the_tables_has_its_per_pedestrian_errors():
+    """The claims are bootstrapped from ``per_ped.npz``: a committed run of the study or of
+    the chosen reading without one would silently drop out of them ("not measurable yet").
+    Each file has the run's pedestrian count and averages to its committed ADE / FDE."""
+    from kagt_jax.study.aggregate import load
+
+    data = load(REPO / "results")
+    runs = [r for by_scene in data["runs"].values() for seeds in by_scene.values()
+            for r in seeds.values()]
+    assert len(runs) > 100
+    for r in runs:
+        pp = load_per_ped(REPO / "results" / "runs" / r["name"])
+        assert pp is not None, f"{r['name']}: no {PER_PED} (python bin/study.py --per-ped)"
+        assert len(pp["ade"]) == r["result"]["n_peds"], r["name"]
+        assert abs(pp["ade"].mean() - r["result"]["ade"]) < 1e-5, r["name"]
+        assert abs(pp["fde"].mean() - r["result"]["fde"]) < 1e-5, r["name"]
