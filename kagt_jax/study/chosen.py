@@ -8,7 +8,7 @@ import numpy as np
 from kagt_jax.config import SCENES
 from kagt_jax.study.aggregate import (
     FULL_SEEDS,
-    by_seed,
+    best_val,
     chosen_key,
     paired,
     per_seed,
@@ -43,7 +43,7 @@ def section(data) -> list[str]:
     out.append(row(LABELS["base"], ours(data, "base", "ade", "fde", last="")))
     for cfg in CHOSEN_CONFIGS:
         out.append(row(f"{LABELS[cfg]}, study reading", ours(data, cfg, "ade", "fde", last="")))
-        out.append(row(f"{LABELS[cfg].replace(' (ours)', '')}, reading {CHOSEN} (ours)",
+        out.append(row(f"{_short(cfg)}, reading {CHOSEN} (ours)",
                        ours(data, chosen_key(cfg), "ade", "fde", last="")))
     t3 = [c for c in TABLES[3] if data["runs"].get(chosen_key(c))]
     if t3:  # Table 3 in the chosen reading (bin/study.py --chosen --tables 3), as it lands
@@ -54,7 +54,7 @@ def section(data) -> list[str]:
         for c in ("st_graph-a0.3", *TABLES[3]):
             out.append(row(f"{LABELS[c]}, study reading", ours(data, c, "ade", "fde", last="")))
             if data["runs"].get(chosen_key(c)):
-                out.append(row(f"{LABELS[c].replace(' (ours)', '')}, reading {CHOSEN} (ours)",
+                out.append(row(f"{_short(c)}, reading {CHOSEN} (ours)",
                                ours(data, chosen_key(c), "ade", "fde", last="")))
         out += ["", *val_nll_section(data, ("st_graph-a0.3", *TABLES[3]))]
     out += ["", f"Reading {CHOSEN} minus the Base, paired by seed (ADE, m; negative: better); "
@@ -67,15 +67,10 @@ def section(data) -> list[str]:
         d = paired(data, key, "base", "ade")
         pa, pb = per_seed(data, key, "ade"), per_seed(data, "base", "ade")
         ratios = [pa[sc][s] / pb[sc][s] for sc in SCENES for s in pa[sc] if s in pb[sc]]
-        out.append(row(f"{LABELS[cfg].replace(' (ours)', '')} {CHOSEN} - Base",
+        out.append(row(f"{_short(cfg)} {CHOSEN} - Base",
                        [ms(d[k], 3) for k in (*SCENES, "avg", "avg_no_eth")]
                        + [f"{max(ratios):.2f}" if ratios else "-"]))
     return out + ["", *stress_section(data)]
-
-
-def best_val(run: dict) -> float | None:
-    """A run's best validation NLL (the lowest ``val_loss`` of its ``metrics.jsonl``)."""
-    return min(run["val"]) if run["val"] else None
 
 
 def val_nll_section(data, configs) -> list[str]:
@@ -88,10 +83,10 @@ def val_nll_section(data, configs) -> list[str]:
     for c in configs:
         if not data["runs"].get(key := chosen_key(c)):
             continue
-        v = by_seed(data, key, best_val)
-        out.append(row(f"{LABELS[c].replace(' (ours)', '')}, reading {CHOSEN}",
+        v = best_val(data, key)
+        out.append(row(f"{_short(c)}, reading {CHOSEN}",
                        [ms(v[sc].values(), 3) for sc in (*SCENES, "avg")]))
-        avg[LABELS[c].replace(" (ours)", "")] = v["avg"]  # {seed: AVG}, full seeds only
+        avg[_short(c)] = v["avg"]  # {seed: AVG}, full seeds only
     common = sorted(set.intersection(*(set(a) for a in avg.values()))) if avg else []
     if len(avg) > 1 and common:
         mean = {k: float(np.mean([a[s] for s in common])) for k, a in avg.items()}
@@ -102,6 +97,11 @@ def val_nll_section(data, configs) -> list[str]:
         out += ["", "Lowest AVG best validation NLL: not yet (no seed has all five scenes at "
                 "every alpha)."]
     return out
+
+
+def _short(config: str) -> str:
+    """A configuration's label without " (ours)" (the rows here are all ours)."""
+    return LABELS[config].replace(" (ours)", "")
 
 
 def _gain(h: dict) -> float | None:
@@ -148,7 +148,7 @@ def stress_section(data) -> list[str]:
                          f"{max(q['3'] for q in ratios):.2f}{tail}")
         cells += [f"{met} of {total}" if total else "-",
                   " / ".join(_span(g_run[ok]) for ok in (True, False))]
-        out.append(row(f"{LABELS[cfg].replace(' (ours)', '')} {CHOSEN} / Base", cells))
+        out.append(row(f"{_short(cfg)} {CHOSEN} / Base", cells))
     out.append(row(LABELS["base"], ["-"] * 6 + [_span(gains)]))
     return out + [""]
 
