@@ -30,9 +30,9 @@ def read_scalars(folder) -> dict:
 
 
 def test_a_training_run_writes_its_curves_as_event_files(tmp_path):
-    cfg = Config(scene="eth").replace(model={"variant": "base"},
-                                      train={"epochs": 2, "max_train_windows": 48,
-                                             "alpha": 0.0})
+    cfg = Config(scene="eth").replace(model={"variant": "base"}, data={"buckets": (16, 64)},
+                                      train={"epochs": 2, "max_train_windows": 192,
+                                             "batch_size": 64, "alpha": 0.0})
     train(cfg, tmp_path / "run", progress=False, tensorboard=True)
     rows = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     got = read_scalars(tmp_path / "run" / "tb")

@@ -18,7 +18,7 @@ from kagt_jax.training.rundir import CheckpointError, RunDir, RunLocked
 REPO = Path(__file__).resolve().parent.parent
 SMALL = Config(scene="eth").replace(
     data={"buckets": (16, 64)},
-    train={"epochs": 3, "max_train_windows": 48, "batch_size": 24},
+    train={"epochs": 3, "max_train_windows": 192, "batch_size": 64},  # configs/smoke.toml's shapes
 )
 POINTS = ["saved_best", "saved_latest", "checksums", "best_json", "metrics_row"]
 

@@ -25,7 +25,7 @@ ray = pytest.importorskip("ray")
 REPO = Path(__file__).resolve().parent.parent
 SMOKE = Config(scene="eth").replace(
     data={"buckets": (16, 64)},
-    train={"epochs": 3, "max_train_windows": 64, "batch_size": 32, "alpha": 0.0})
+    train={"epochs": 3, "max_train_windows": 192, "batch_size": 64})  # smoke.toml's shapes
 TIMING = ("windows_per_s", "epoch_s", "train_s", "val_s")
 
 
@@ -87,7 +87,7 @@ def test_a_killed_ray_driver_takes_its_run_along_and_the_next_call_resumes(clust
     cfg.write_text(json.dumps(SMOKE.to_dict()))
     root = tmp_path / "sweep"
     cmd = [sys.executable, str(REPO / "bin" / "sweep.py"), "--config", str(cfg),
-           "--alphas", "0", "--seeds", "0", "--backend", "ray", "--address", cluster,
+           "--alphas", "0.3", "--seeds", "0", "--backend", "ray", "--address", cluster,
            "--root", str(root)]
     spec = RunSpec(SMOKE, seed=0)
     metrics = root / spec.name / "metrics.jsonl"

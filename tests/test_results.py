@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parent.parent
 SMALL = Config(scene="eth").replace(
     model={"variant": "base"},
     data={"buckets": (16, 64)},
-    train={"epochs": 1, "max_train_windows": 128, "batch_size": 64, "alpha": 0.0},
+    train={"epochs": 1, "max_train_windows": 192, "batch_size": 64, "alpha": 0.0},
 )
 
 

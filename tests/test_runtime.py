@@ -68,8 +68,8 @@ def test_warm_eval_process_uses_the_compile_cache(tmp_path):
 
 def test_run_queue_records_failures_and_status(tmp_path):
     good = Config(scene="eth").replace(data={"buckets": (16, 64)},
-                                       train={"epochs": 1, "max_train_windows": 32,
-                                              "batch_size": 32})
+                                       train={"epochs": 1, "max_train_windows": 192,
+                                              "batch_size": 64})
     bad = good.replace(train={"lr": float("nan")})  # refused by bin/train.py's validation
     specs = [RunSpec(good, seed=0), RunSpec(bad, seed=1)]
     assert set(status(specs, tmp_path).values()) == {"queued"}
@@ -101,8 +101,8 @@ def test_run_queue_skips_a_run_another_queue_is_training(tmp_path):
     """A run whose pid file names a live process (here: this test's) is left alone; the
     other run is trained."""
     good = Config(scene="eth").replace(data={"buckets": (16, 64)},
-                                       train={"epochs": 1, "max_train_windows": 32,
-                                              "batch_size": 32})
+                                       train={"epochs": 1, "max_train_windows": 192,
+                                              "batch_size": 64})
     busy, free = RunSpec(good, seed=4), RunSpec(good, seed=5)
     (tmp_path / ".queue").mkdir()
     (tmp_path / ".queue" / f"{busy.name}.pid").write_text(str(os.getpid()))

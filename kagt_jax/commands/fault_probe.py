@@ -44,7 +44,11 @@ def _command(name: str) -> list[str]:
 
 TRAIN = _command("train")
 EVAL = _command("eval")
-SMALL = ["--scene", "eth", "--epochs", "2", "--max-train-windows", "48", "--quiet"]
+# The small run: configs/smoke.toml's shapes, which the test suite's runs share (one compile
+# each in the suite's compilation cache); flags alone where the probe runs without a checkout.
+SMOKE_TOML = REPO / "configs" / "smoke.toml"
+SMALL = ["--scene", "eth", "--quiet"] + (["--config", str(SMOKE_TOML)] if SMOKE_TOML.is_file()
+                                         else ["--epochs", "2", "--max-train-windows", "48"])
 
 
 @dataclass
