@@ -1,5 +1,5 @@
 """The end-to-end fault probe (``kagt-fault-probe``), CI subset: real CLI processes on bad
-input, damaged run folders, a held lock and an interrupted run. The full probe (41 cases,
+input, damaged run folders, a held lock and an interrupted run. The full probe (47 cases,
 ``python scripts/fault_probe.py``) writes docs/fault_probe.md; the in-process checks of the
 same classes are in tests/test_faults.py. Deselect with ``-m "not fault_probe"``."""
 

@@ -113,7 +113,7 @@ def cases(tmp: Path) -> list[Case]:
     add("eval --weights none --no-baselines", EVAL + ["--weights", "none", "--no-baselines"], 2,
         "nothing to evaluate")
     add("eval --json <folder>", EVAL + ["--scene", "eth", "--json", str(tmp)], 2, "is a folder")
-    add("eval unknown scene", EVAL + ["--scene", "mars"], 2, "unknown scene")
+    add("eval unknown scene", EVAL + ["--scene", "mars"], 2, r"scene\(s\) mars not found under")
     add("eval missing data root", EVAL + ["--scene", "eth", "--data-root", str(tmp / "nope")],
         2, "not found. Looked in", ci=True)
     for flag, val, pat in (("--epochs", "0", "train.epochs must be"),
@@ -150,7 +150,7 @@ def cases(tmp: Path) -> list[Case]:
                          (bad_json / "config.json").write_text("{oops")))
     bad_field = tmp / "bad_field"
     add("eval --run: config.json wrong field", EVAL + ["--run", str(bad_field), "--scene", "eth"],
-        2, r"cannot be read for this model config|does not match",
+        2, r"edited after the run was trained: model\.feat",
         setup=lambda t: (shutil.copytree(run, bad_field),
                          (bad_field / "config.json").write_text(
                              (run / "config.json").read_text().replace('"feat": 5',
