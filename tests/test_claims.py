@@ -106,3 +106,30 @@ def test_every_committed_run_of_the_tables_has_its_per_pedestrian_errors():
         assert len(pp["ade"]) == r["result"]["n_peds"], r["name"]
         assert abs(pp["ade"].mean() - r["result"]["ade"]) < 1e-5, r["name"]
         assert abs(pp["fde"].mean() - r["result"]["fde"]) < 1e-5, r["name"]
+
+
+def test_the_mmd_claim_compares_alpha_03_with_alpha_0_of_the_same_reading(tmp_path):
+    """The claim the paper's Table 3 cannot make (it has no KAGT without the MMD term): the
+    alpha-0.3 runs against the alpha-0 runs of the same reading, paired by seed."""
+    from kagt_jax.study.aggregate import chosen_key
+    from kagt_jax.study.claims import judge
+
+    rng = np.random.default_rng(4)
+    base = {sc: rng.uniform(0.2, 1.5, SIZES[sc]) for sc in SCENES}
+    runs: dict = {}
+    for cfg, gap in (("st_graph-a0.3", -0.05), ("st_graph-a0", 0.0)):
+        key = chosen_key(cfg)
+        for seed in (0, 1):
+            for sc in SCENES:
+                name = f"{sc}-{cfg}-s{seed}-x"
+                (tmp_path / "runs" / name).mkdir(parents=True)
+                err = base[sc] + gap + rng.normal(0, 0.002, SIZES[sc])
+                np.savez(tmp_path / "runs" / name / PER_PED, ade=err, fde=2 * err)
+                runs.setdefault(key, {}).setdefault(sc, {})[seed] = {"name": name}
+    got = {c["claim"]: c for c in judge({"root": str(tmp_path), "runs": runs}, "rb")}
+    row = got["mmd_helps"]["rows"][0]
+    assert (row["a"], row["b"]) == ("st_graph-a0.3", "st_graph-a0")
+    assert row["ci"]["ade"]["seeds"] == [0, 1]
+    assert row["ci"]["ade"]["diff"] == pytest.approx(-0.05, abs=0.002)
+    assert got["mmd_helps"]["verdict"] == "holds"
+    assert got["kagt_beats_base"]["verdict"] == "not measurable yet"  # no Base runs given

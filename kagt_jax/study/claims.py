@@ -117,12 +117,20 @@ def _combine(verdicts: list[str]) -> str:
 
 
 SHORT = {"kagt_beats_base": "KAGT beats the Base", "alpha_0.3_best": "alpha 0.3 is the best",
-         "st_beats_s_and_t": "ST-Graph beats S-Graph and T-Graph"}
+         "st_beats_s_and_t": "ST-Graph beats S-Graph and T-Graph",
+         "mmd_helps": "the MMD term helps"}
+# Claims beside the paper's three (paper.CLAIMS). The paper credits the MMD term with the
+# gain over the Base ("with our introduced domain adaption method, the average error ... has
+# achieved a decrease, which approves the effectiveness of the mixed loss approach"), but its
+# Table 3 has no KAGT without it; the alpha-0 runs isolate the term.
+TEXTS = {**CLAIMS, "mmd_helps": "the MMD term lowers the error: KAGT at alpha 0.3 beats the "
+                                "same model trained on the NLL alone (alpha 0; our comparison)"}
 # claim -> the (A, B) comparisons "A beats B" it consists of (study configuration names)
 COMPARISONS = {
     "kagt_beats_base": [("st_graph-a0.3", "base")],
     "alpha_0.3_best": [("st_graph-a0.3", "st_graph-a0.1"), ("st_graph-a0.3", "st_graph-a0.5")],
     "st_beats_s_and_t": [("st_graph-a0.3", "s_graph-a0.3"), ("st_graph-a0.3", "t_graph-a0.3")],
+    "mmd_helps": [("st_graph-a0.3", "st_graph-a0")],
 }
 
 
@@ -147,7 +155,7 @@ def judge(data, reading: str | None = None) -> list[dict]:
         for a, b in comps:
             ci = paired_bootstrap(pp(a), pp(b))
             rows.append({"a": a, "b": b, "ci": ci, "verdict": verdict(ci and ci["ade"])})
-        out.append({"claim": claim, "text": CLAIMS[claim], "rows": rows,
+        out.append({"claim": claim, "text": TEXTS[claim], "rows": rows,
                     "verdict": _combine([r["verdict"] for r in rows])})
     return out
 
@@ -163,7 +171,9 @@ def section(data) -> list[str]:
            "holds (below 0), does not hold (above 0), cannot tell at this many seeds "
            "(it contains 0, or it comes from one seed and so covers the pedestrians "
            "only). The chosen reading's rows use its own runs of every KAGT variant "
-           "and alpha (not measurable until they exist) and the study's Base.", "",
+           "and alpha (not measurable until they exist) and the study's Base. The last "
+           "claim is ours: the paper credits the MMD term with its gain over the Base, "
+           "and its Table 3 has no KAGT without the term; the alpha-0 runs isolate it.", "",
            "| reading | claim | A - B | seeds | ADE | FDE | verdict |",
            "|---|---|---|---|---|---|---|"]
     for reading, label in ((None, "study"), (CHOSEN, CHOSEN)):
