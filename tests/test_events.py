@@ -6,9 +6,10 @@ import struct
 
 import pytest
 
-from kagt_jax.config import Config
 from kagt_jax.training.events import TAGS, EventLog
 from kagt_jax.training.loop import train
+
+from smoke_config import SMOKE
 
 event_pb2 = pytest.importorskip("tensorboardX.proto.event_pb2")
 
@@ -30,9 +31,7 @@ def read_scalars(folder) -> dict:
 
 
 def test_a_training_run_writes_its_curves_as_event_files(tmp_path):
-    cfg = Config(scene="eth").replace(model={"variant": "base"}, data={"buckets": (16, 64)},
-                                      train={"epochs": 2, "max_train_windows": 192,
-                                             "batch_size": 64, "alpha": 0.0})
+    cfg = SMOKE.replace(model={"variant": "base"}, train={"alpha": 0.0})
     train(cfg, tmp_path / "run", progress=False, tensorboard=True)
     rows = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     got = read_scalars(tmp_path / "run" / "tb")

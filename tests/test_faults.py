@@ -10,15 +10,16 @@ import jax
 import numpy as np
 import pytest
 
-from kagt_jax.config import Config, config_from_dict, validate
+from kagt_jax.config import config_from_dict, validate
 from kagt_jax.data import DataError, parse_trajectory_text, read_trajectory_file
 from kagt_jax.training.loop import _Fault, train
 from kagt_jax.training.rundir import CheckpointError, RunDir, RunLocked
 
+from smoke_config import SMOKE
+
 REPO = Path(__file__).resolve().parent.parent
-SMALL = Config(scene="eth").replace(
-    data={"buckets": (16, 64)},
-    train={"epochs": 3, "max_train_windows": 192, "batch_size": 64},  # configs/smoke.toml's shapes
+SMALL = SMOKE.replace(
+    train={"epochs": 3},  # configs/smoke.toml's shapes (tests/smoke_config.py)
 )
 POINTS = ["saved_best", "saved_latest", "checksums", "best_json", "metrics_row"]
 

@@ -26,6 +26,9 @@ from kagt_jax.training.loop import train
 
 GOLDEN = Path(__file__).resolve().parent / "golden" / "training_losses.json"
 KEYS = ("train_loss", "train_nll", "train_mmd", "val_loss")
+# The recorded runs' shapes, kept literal: the golden file holds what these trained. They are
+# configs/smoke.toml's (test_smoke_shapes_are_the_golden_shapes), which the suite's other
+# small runs use, so all of them share one compilation.
 SMOKE = Config(scene="eth").replace(
     data={"buckets": (16, 64)},
     train={"epochs": 2, "max_train_windows": 192, "batch_size": 64},
@@ -89,3 +92,16 @@ def test_training_losses_match_golden(name, tmp_path):
                 else:
                     np.testing.assert_allclose(float.fromhex(g[k]), float.fromhex(w[k]),
                                                rtol=1e-4, err_msg=f"{name} {k}")
+
+
+def test_smoke_shapes_are_the_golden_shapes():
+    """configs/smoke.toml (the install check, and the shapes of every small training run in the
+    suite, tests/smoke_config.py) trains with the golden runs' shapes; an edit to either one
+    shows here, not as a slower suite or a golden mismatch."""
+    from smoke_config import SMOKE as SUITE
+
+    def shapes(c):
+        return (c.data.buckets, c.train.batch_size, c.train.max_train_windows, c.train.epochs)
+
+    assert shapes(SUITE) == shapes(SMOKE)
+    assert SUITE.replace(scene=SMOKE.scene) == SMOKE

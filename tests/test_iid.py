@@ -11,6 +11,8 @@ from kagt_jax.data import iid_plan, load_split, make_batch, train_plan
 from kagt_jax.model.network import TrajectoryModel, init_variables
 from kagt_jax.training.loop import Compiled, RunDir, init_state, make_optimizer, to_device, train
 
+from smoke_config import SMOKE
+
 BUCKETS = (4, 8, 12, 16, 24, 32, 48, 64)
 
 
@@ -108,11 +110,9 @@ def test_bn_scale_init():
         np.testing.assert_array_equal(uni["params"][name]["bias"], 0.0)
 
 
-SMALL = Config(scene="eth").replace(
+SMALL = SMOKE.replace(
     model={"variant": "base", "bn_scale_init": "uniform"},
-    data={"buckets": (16, 64)},
-    train={"epochs": 2, "max_train_windows": 192, "batch_size": 64, "batching": "iid",
-           "micro_nodes": 512, "also_recompute": True, "bn_eval_windows": 64},
+    train={"batching": "iid", "micro_nodes": 512, "also_recompute": True, "bn_eval_windows": 64},
 )
 
 

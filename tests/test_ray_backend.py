@@ -16,16 +16,15 @@ from pathlib import Path
 
 import pytest
 
-from kagt_jax.config import Config
 from kagt_jax.training.backends import pid_file_alive, process_alive, start_local_ray
 from kagt_jax.training.queue import RunSpec, run_queue, status
+
+from smoke_config import SMOKE
 
 ray = pytest.importorskip("ray")
 
 REPO = Path(__file__).resolve().parent.parent
-SMOKE = Config(scene="eth").replace(
-    data={"buckets": (16, 64)},
-    train={"epochs": 3, "max_train_windows": 192, "batch_size": 64})  # smoke.toml's shapes
+SMOKE = SMOKE.replace(train={"epochs": 3})  # configs/smoke.toml's shapes, 3 epochs
 TIMING = ("windows_per_s", "epoch_s", "train_s", "val_s")
 
 

@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kagt_jax.config import Config
 from kagt_jax.evaluation.categories import CATEGORIES
 from kagt_jax.evaluation.metrics import METRICS
 from kagt_jax.study.results import FIELD_KEYS, add_field_metrics, export_run
@@ -15,12 +14,13 @@ from kagt_jax.training.loop import train
 from kagt_jax.training.rundir import load_run_variables
 from kagt_jax.training.variables import flatten_variables, load_variables_npz
 
+from smoke_config import SMOKE
+
 REPO = Path(__file__).resolve().parent.parent
 
-SMALL = Config(scene="eth").replace(
+SMALL = SMOKE.replace(
     model={"variant": "base"},
-    data={"buckets": (16, 64)},
-    train={"epochs": 1, "max_train_windows": 192, "batch_size": 64, "alpha": 0.0},
+    train={"epochs": 1, "alpha": 0.0},
 )
 
 

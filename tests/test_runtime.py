@@ -12,6 +12,8 @@ from kagt_jax import runtime
 from kagt_jax.config import Config
 from kagt_jax.training.queue import RunSpec, run_queue, status, status_table
 
+from smoke_config import SMOKE
+
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -67,9 +69,7 @@ def test_warm_eval_process_uses_the_compile_cache(tmp_path):
 
 
 def test_run_queue_records_failures_and_status(tmp_path):
-    good = Config(scene="eth").replace(data={"buckets": (16, 64)},
-                                       train={"epochs": 1, "max_train_windows": 192,
-                                              "batch_size": 64})
+    good = SMOKE.replace(train={"epochs": 1})
     bad = good.replace(train={"lr": float("nan")})  # refused by bin/train.py's validation
     specs = [RunSpec(good, seed=0), RunSpec(bad, seed=1)]
     assert set(status(specs, tmp_path).values()) == {"queued"}
@@ -100,9 +100,7 @@ def test_run_queue_records_failures_and_status(tmp_path):
 def test_run_queue_skips_a_run_another_queue_is_training(tmp_path):
     """A run whose pid file names a live process (here: this test's) is left alone; the
     other run is trained."""
-    good = Config(scene="eth").replace(data={"buckets": (16, 64)},
-                                       train={"epochs": 1, "max_train_windows": 192,
-                                              "batch_size": 64})
+    good = SMOKE.replace(train={"epochs": 1})
     busy, free = RunSpec(good, seed=4), RunSpec(good, seed=5)
     (tmp_path / ".queue").mkdir()
     (tmp_path / ".queue" / f"{busy.name}.pid").write_text(str(os.getpid()))

@@ -9,17 +9,16 @@ import jax
 import numpy as np
 import pytest
 
-from kagt_jax.config import Config, load_config
+from kagt_jax.config import load_config
 from kagt_jax.training.loop import TrainingDiverged, train
 from kagt_jax.training.rundir import RunDir, load_run_variables
 from kagt_jax.training.sweep import train_sweep, write_runs
 
+from smoke_config import SMOKE
+
 REPO = Path(__file__).resolve().parent.parent
 # Few windows and two buckets keep compilation (the main cost here) small.
-SMALL = Config(scene="eth").replace(
-    data={"buckets": (16, 64)},
-    train={"epochs": 2, "max_train_windows": 192, "batch_size": 64},
-)
+SMALL = SMOKE
 
 
 def _leaves(tree):
