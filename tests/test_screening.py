@@ -41,6 +41,16 @@ def test_no_choice_while_a_candidate_is_incomplete():
     assert "No choice yet: b" in screening_markdown([], d)
 
 
+def test_a_screened_option_is_reported_and_never_chosen_even_when_best_or_incomplete():
+    rows = _rows("a", -2.0, True) + _rows("rbaug", -3.0, True)  # the option is better
+    d = choose(rows)
+    assert d["choice"] == "a" and d["options"] == ["rbaug"] and "rbaug" in d["summary"]
+    md = screening_markdown([], d)
+    assert "| rbaug (option) | 9 |" in md and "**a**" in md and "never chosen (rbaug)" in md
+    # an option still training does not hold the candidates' choice back
+    assert choose(_rows("a", -2.0, True) + _rows("rbaug", -3.0, True, n=2))["choice"] == "a"
+
+
 def test_rows_from_the_committed_runs_pair_each_run_with_its_seeds_base():
     cache = json.loads(HEALTH_CACHE.read_text())  # older runs' stress, committed
     before = dict(cache)

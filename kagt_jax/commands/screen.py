@@ -2,10 +2,13 @@
 
     python bin/screen.py --train [--workers 2] [--tags ra,rb]   # resumable, exports each run
     python bin/screen.py --status
+    python bin/screen.py --train --tags rbaug                   # a screened option
     python bin/screen.py --report                               # docs/screening.md
 
-Each candidate (kagt_jax.screening.CANDIDATES) is ST-Graph at alpha 0.3 on eth, hotel and
-zara1 with seeds 0, 1, 2; finished runs land in results/runs/<name>-<tag>/ (commit them).
+Each candidate (kagt_jax.study.screening.CANDIDATES) is ST-Graph at alpha 0.3 on eth, hotel
+and zara1 with seeds 0, 1, 2; finished runs land in results/runs/<name>-<tag>/ (commit them).
+Screened options (OPTIONS: beyond the paper) are trained and reported the same way and never
+chosen.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--tags", default=None, help="candidates (default: all)")
     p.add_argument("--scenes", default="eth,hotel,zara1")
+    p.add_argument("--seeds", default=None, help="default 0,1,2")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--runs-root", default="runs/screen")
     p.add_argument("--results", default="results/runs")
@@ -34,17 +38,24 @@ def main(argv=None) -> int:
 
     configure()
     from kagt_jax.study.results import run_study
-    from kagt_jax.study.screening import CANDIDATES, screen_specs
+    from kagt_jax.study.screening import CANDIDATES, SCREEN_SEEDS, SCREENED, screen_specs
 
-    tags = a.tags.split(",") if a.tags else list(CANDIDATES)
-    unknown = [t for t in tags if t not in CANDIDATES]
+    # --train/--status default to the candidates; --report shows the options beside them
+    tags = a.tags.split(",") if a.tags else list(SCREENED if a.report else CANDIDATES)
+    unknown = [t for t in tags if t not in SCREENED]
     if unknown:
-        print(f"error: unknown candidate(s) {unknown}; known: {list(CANDIDATES)}",
+        print(f"error: unknown candidate(s) {unknown}; known: {list(SCREENED)}",
               file=sys.stderr)
         return 2
     if a.report:
         return report(["study", *tags], a.results)
-    specs = screen_specs(tags, a.scenes.split(","))
+    try:
+        seeds = [int(s) for s in a.seeds.split(",")] if a.seeds else list(SCREEN_SEEDS)
+    except ValueError:
+        print(f"error: --seeds must be whole numbers separated by commas (got {a.seeds!r})",
+              file=sys.stderr)
+        return 2
+    specs = screen_specs(tags, a.scenes.split(","), seeds)
     try:
         kw = backend_kw(a)
     except ValueError as e:

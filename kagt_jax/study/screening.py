@@ -30,15 +30,22 @@ CANDIDATES = {
     "ra": "configs/screen_ra.toml",
     "rb": "configs/screen_rb.toml",
 }
+# Screened the same way and reported beside the candidates, but never chosen: options beyond
+# the paper (the issue keeps them out of the default reading).
+OPTIONS = {
+    "rbaug": "configs/screen_rbaug.toml",  # rb + training-time speed augmentation x[1/2, 2]
+}
+SCREENED = {**CANDIDATES, **OPTIONS}
 # The stress gate (the issue's goal): at x2 and x3 speed, a run's val ADE at most this
 # factor of the same scene's and seed's Base run.
 GATE = STRESS_GOAL
 
 
 def screen_specs(tags=tuple(CANDIDATES), scenes=SCREEN_SCENES, seeds=SCREEN_SEEDS):
-    """The candidates' runs, eth first (where the committed reading breaks), seeds inner,
-    candidates innermost: a partial screening still compares the candidates on one scene."""
-    return [RunSpec(str(REPO_ROOT / CANDIDATES[t]), scene=sc, seed=sd, tag=t)
+    """The candidates' (or options') runs, eth first (where the committed reading breaks),
+    seeds inner, candidates innermost: a partial screening still compares the candidates on
+    one scene."""
+    return [RunSpec(str(REPO_ROOT / SCREENED[t]), scene=sc, seed=sd, tag=t)
             for sc in scenes for sd in seeds for t in tags]
 
 
@@ -101,9 +108,17 @@ def screening_rows(results_root, tags, cache: dict, scenes=SCREEN_SCENES,
     return rows
 
 
-def choose(rows: list[dict], n_runs: int = len(SCREEN_SCENES) * len(SCREEN_SEEDS)) -> dict:
+def choose(rows: list[dict], n_runs: int = len(SCREEN_SCENES) * len(SCREEN_SEEDS),
+           options=tuple(OPTIONS)) -> dict:
     """The selection rule (docs/decisions.md) over complete candidates: ``{"summary":
-    {tag: {...}}, "choice": tag | None, "complete": [tags]}``."""
+    {tag: {...}}, "choice": tag | None, "complete": [tags]}``. Rows of ``options`` (screened
+    options, ``OPTIONS``) are summarised but take no part in the choice."""
+    summary = _summary(rows)
+    decision = _choose({t: s for t, s in summary.items() if t not in options}, n_runs)
+    return {**decision, "summary": summary, "options": [t for t in summary if t in options]}
+
+
+def _summary(rows: list[dict]) -> dict:
     summary = {}
     for tag in dict.fromkeys(r["tag"] for r in rows):
         rs = [r for r in rows if r["tag"] == tag]
@@ -113,6 +128,10 @@ def choose(rows: list[dict], n_runs: int = len(SCREEN_SCENES) * len(SCREEN_SEEDS
                         "r3": float(np.mean([r["r3"] for r in rs])),
                         "test_ade": float(np.mean([r["test_ade"] for r in rs])),
                         "base_test_ade": float(np.mean([r["base_test_ade"] for r in rs]))}
+    return summary
+
+
+def _choose(summary: dict, n_runs: int) -> dict:
     complete = [t for t, s in summary.items() if s["runs"] == n_runs]
     if len(complete) < len(summary):  # the rule compares the candidates on all their runs
         return {"summary": summary, "choice": None, "complete": complete}
@@ -160,20 +179,28 @@ def screening_markdown(rows: list[dict], decision: dict) -> str:
                    f"{r['base_test_ade']:.3f} |")
     out += ["", "| candidate | runs | gate failures | mean best val NLL | mean x2 ratio | "
             "mean x3 ratio | mean test ADE (Base) |", "|---|---|---|---|---|---|---|"]
+    options = decision.get("options", [])
     for t, s in decision["summary"].items():
-        out.append(f"| {t} | {s['runs']} | {s['failures']} | {s['val_nll']:.3f} | "
+        name = f"{t} (option)" if t in options else t
+        out.append(f"| {name} | {s['runs']} | {s['failures']} | {s['val_nll']:.3f} | "
                    f"{_ratio(s['r2'])} | {_ratio(s['r3'])} | {s['test_ade']:.3f} "
                    f"({s['base_test_ade']:.3f}) |")
     out.append("")
+    judged = [t for t in decision["summary"] if t not in options]
     if decision["choice"] is None:
-        missing = [t for t in decision["summary"] if t not in decision["complete"]]
+        missing = [t for t in judged if t not in decision["complete"]]
         out.append(f"No choice yet: {', '.join(missing)} not complete (the rule compares the "
                    "candidates on all their runs).")
     else:
-        missing = [t for t in decision["summary"] if t not in decision["complete"]]
+        missing = [t for t in judged if t not in decision["complete"]]
         out.append(f"Choice among the complete candidates ({', '.join(decision['complete'])})"
                    f": **{decision['choice']}**" +
                    (f"; incomplete, not judged: {', '.join(missing)}." if missing else "."))
+    if options:
+        out += ["", f"Screened options, beyond the paper and never chosen ({', '.join(options)}"
+                "): reported beside the candidates. Their Base trains without the option, so "
+                "their ratios say what the option buys a user (docs/decisions.md, \"Speed "
+                "augmentation, screened as an option\")."]
     return "\n".join(out) + "\n"
 
 
