@@ -269,7 +269,7 @@ def render(data: dict, figures: bool = True) -> str:
          "found, `[n]` when fewer than three; AVG and Var per seed over the five scenes, then "
          "over seeds. ADE / FDE in metres, best of 20 samples per pedestrian (the paper's "
          "protocol) unless a table says otherwise. `paper:` rows are the published numbers "
-         "(`kagt_jax/paper.py`). Test numbers are reported, never used to choose anything: "
+         "(`kagt_jax/study/paper.py`). Test numbers are reported, never used to choose anything: "
          "checkpoints are chosen by validation NLL, the sampled-CV spreads on the val splits.",
          "", "## What exists", "", *_coverage(data), "", "## Claims", ""]
     for c, v in claims(data):
