@@ -18,9 +18,7 @@ import sys
 import zipfile
 from collections.abc import Callable
 
-from kagt_jax.data import DataError
-from kagt_jax.model.weights import WeightsError
-from kagt_jax.training.loop import TrainingDiverged
+from kagt_jax.errors import DataError, TrainingDiverged, WeightsError
 
 USER_ERRORS: tuple[type[BaseException], ...] = (
     ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError,

@@ -19,8 +19,8 @@ REPO = Path(__file__).resolve().parent.parent
 PKG = REPO / "kagt_jax"
 # Bottom to top; a module may import its own layer and those below it.
 LAYERS = {"config": 0, "runtime": 0, "registry": 0, "variants": 0, "names": 0,
-          "provenance": 0, "data": 1, "model": 2, "training": 3, "evaluation": 4, "study": 5,
-          "commands": 6, "cli": 6, "__init__": 7}
+          "provenance": 0, "errors": 0, "data": 1, "model": 2, "training": 3, "evaluation": 4,
+          "study": 5, "commands": 6, "cli": 6, "__init__": 7}
 
 
 def _layer(module: str) -> int:
@@ -128,3 +128,41 @@ def test_miss_rate_hand_computed():
     s = summarize({k: np.asarray(v)[m] if np.ndim(v) == 2 else np.asarray(v)
                    for k, v in errs.items()})
     assert math.isclose(s["miss_rate"], 0.5)
+
+
+REFUSALS = r"""
+import sys
+from kagt_jax.cli import run_cli
+from kagt_jax.commands import predict, report, screen, study, sweep, train
+from kagt_jax.commands import data as data_cmd
+out = []
+for mod, argv in [(train, ["--model", "nope"]), (train, ["--scene", "mars"]),
+                  (train, ["--epochs", "-3"]), (train, ["--config", "nope.toml"]),
+                  (study, ["--help"]), (screen, ["--help"]),
+                  (sweep, ["--help"]), (predict, ["--help"]), (report, ["--help"]),
+                  (data_cmd, ["--help"])]:
+    try:
+        rc = run_cli(mod.main, argv)
+    except SystemExit as e:
+        rc = e.code
+    out.append((mod.__name__.split(".")[-1], argv, rc, "jax" in sys.modules))
+print(repr(out))
+"""
+
+
+def test_refused_command_lines_answer_before_jax_is_imported():
+    """A command line that is refused (a wrong choice, an unknown scene, a bad value, a missing
+    config) or only asks for --help needs no JAX: its answer comes in a fraction of a second,
+    not after the ~2 s JAX import. (``bin/eval.py`` still imports JAX for its choices: its
+    registries hold the metric and sampler functions.)"""
+    import ast
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", REFUSALS], capture_output=True, text=True,
+                       cwd=REPO, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = ast.literal_eval(r.stdout.strip().splitlines()[-1])
+    assert [rc for *_, rc, _ in rows] == [2, 2, 2, 2, 0, 0, 0, 0, 0, 0], rows
+    assert not any(jax for *_, jax in rows), rows
+    assert "scene 'mars' not found" in r.stderr and "config file not found" in r.stderr

@@ -58,16 +58,13 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     a = parse_args(argv)
-    from kagt_jax.runtime import configure
-
     if a.devices is not None and a.devices < 1:
         print(f"error: --devices must be >= 1 (got {a.devices})", file=sys.stderr)
         return 2
-    configure(devices=a.devices if a.devices and a.devices > 1 else None,
-              cache=not a.no_compile_cache)
+    # The config and the data folders are checked before JAX is imported (a refused command
+    # line answers at once); the files themselves are read and checked by train().
     from kagt_jax.config import load_config
-    from kagt_jax.data import DataError
-    from kagt_jax.training.loop import TrainingDiverged, default_workdir, train
+    from kagt_jax.data import DataError, resolve_data_root, split_files
 
     try:
         cfg = load_config(a.config)
@@ -85,9 +82,19 @@ def main(argv=None) -> int:
         from kagt_jax.config import validate
 
         validate(cfg)
-    except (ValueError, FileNotFoundError) as e:
+        root = resolve_data_root(a.data_root if a.data_root is not None else cfg.data.data_root)
+        for split in ("train", "val"):
+            split_files(root, cfg.scene, split)
+    except (ValueError, FileNotFoundError) as e:  # DataError is a ValueError
         print(f"error: {e}", file=sys.stderr)
         return 2
+    from kagt_jax.runtime import configure
+
+    configure(devices=a.devices if a.devices and a.devices > 1 else None,
+              cache=not a.no_compile_cache)
+    from kagt_jax.errors import TrainingDiverged
+    from kagt_jax.training.loop import default_workdir, train
+
     workdir = a.workdir or default_workdir(cfg)
     print(f"training {cfg.model.variant} on {cfg.scene} (alpha {cfg.train.alpha:g}, seed "
           f"{cfg.train.seed}, {cfg.train.epochs} epochs) -> {workdir}", file=sys.stderr)

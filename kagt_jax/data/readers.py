@@ -14,10 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-class DataError(ValueError):
-    """Bad or missing trajectory data; the message names the file, line or split."""
-
+from kagt_jax.errors import DataError  # raised here; defined without JAX for the CLIs
 
 COLUMN_NAMES = {
     "frame": ("frame", "frame_id", "frameid", "frame_number", "t"),

@@ -13,10 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from kagt_jax.config import REPO_ROOT, SCENES, ModelConfig
-
-
-class WeightsError(ValueError):
-    pass
+from kagt_jax.errors import WeightsError  # noqa: F401  (raised here; defined without JAX)
 
 
 def default_weights_dir() -> Path:

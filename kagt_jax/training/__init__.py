@@ -8,11 +8,19 @@ where those processes run, this machine or a Ray cluster). Imports ``kagt_jax.da
 ``kagt_jax.model`` and ``kagt_jax.config``.
 """
 
-from kagt_jax.training.backends import BACKENDS
-from kagt_jax.training.loop import TrainingDiverged, train
-from kagt_jax.training.queue import RunSpec, run_queue
-from kagt_jax.training.rundir import CheckpointError, RunDir, load_run_variables
-from kagt_jax.training.sweep import train_sweep
+# Imported on first use, so that ``kagt_jax.training.backends`` (the CLIs' --backend
+# choices) and ``kagt_jax.training.queue`` load without JAX.
+_API = {
+    "BACKENDS": "backends", "TrainingDiverged": "loop", "train": "loop", "RunSpec": "queue",
+    "run_queue": "queue", "CheckpointError": "rundir", "RunDir": "rundir",
+    "load_run_variables": "rundir", "train_sweep": "sweep",
+}
+__all__ = list(_API)
 
-__all__ = ["BACKENDS", "TrainingDiverged", "train", "RunSpec", "run_queue", "CheckpointError",
-           "RunDir", "load_run_variables", "train_sweep"]
+
+def __getattr__(name):
+    if name in _API:
+        import importlib
+
+        return getattr(importlib.import_module(f"kagt_jax.training.{_API[name]}"), name)
+    raise AttributeError(f"module 'kagt_jax.training' has no attribute {name!r}")

@@ -22,6 +22,7 @@ import optax
 from kagt_jax.config import Config
 from kagt_jax.config import validate as validate_config
 from kagt_jax.data import Split, eval_plan, load_split, summary_line
+from kagt_jax.errors import TrainingDiverged
 from kagt_jax.names import RunName
 from kagt_jax.training.events import EventLog
 from kagt_jax.training.rundir import CheckpointError, RunDir
@@ -43,10 +44,6 @@ from kagt_jax.training.steps import (  # noqa: F401  (re-exported: the trainer's
     train_devices,
 )
 from kagt_jax.training.variables import save_variables_npz
-
-
-class TrainingDiverged(RuntimeError):
-    """A non-finite loss; the message names the epoch and step."""
 
 
 class Setup(NamedTuple):

@@ -1,0 +1,18 @@
+"""The errors a user can cause, in one light module (layer 0, no JAX): the CLIs' error
+handler (``kagt_jax.cli``) maps them to one-line messages without importing the layers
+that raise them, so a refused command line answers before JAX is loaded. Each class is
+also reachable where it is raised (``kagt_jax.data.DataError``,
+``kagt_jax.model.weights.WeightsError``, ``kagt_jax.training.loop.TrainingDiverged``).
+"""
+
+
+class DataError(ValueError):
+    """Bad or missing trajectory data; the message names the file, line or split."""
+
+
+class WeightsError(ValueError):
+    """Weights (a .npz, a run folder, a named model) that cannot be used."""
+
+
+class TrainingDiverged(RuntimeError):
+    """A non-finite loss; the message names the epoch and step."""
