@@ -12,7 +12,8 @@ order listed, so each time says what that process had to compile given the ones 
 - ``cold``: the first run, nothing cached;
 - ``same again``: the same config in a new process (all cached);
 - ``epochs 3``: another epoch count (the programs do not depend on it);
-- ``windows 160``, ``batch 32``: other shapes (new train and remainder programs);
+- ``windows 160``, ``batch 32``: another window count (160 = 2 x 64 + a remainder batch of
+  32) and another batch size (192 = 6 x 32, no remainder);
 - ``alpha 0``: no MMD term (another loss program).
 
 A last case, ``no cache``, trains the ``cold`` config again with the cache turned off: the

@@ -11,6 +11,16 @@ import argparse
 from pathlib import Path
 
 
+def floats(s: str) -> list[float]:
+    """An argparse ``type``: ``"0.1,0.3"`` -> ``[0.1, 0.3]``."""
+    return [float(x) for x in s.split(",") if x.strip()]
+
+
+def ints(s: str) -> list[int]:
+    """An argparse ``type``: ``"0,1,2"`` -> ``[0, 1, 2]``."""
+    return [int(x) for x in s.split(",") if x.strip()]
+
+
 def add_conversion(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("pixel data and frame rates")
     px = g.add_mutually_exclusive_group()

@@ -16,14 +16,15 @@ from __future__ import annotations
 import argparse
 import sys
 
-from kagt_jax.commands.options import add_backend, backend_kw
+from kagt_jax.commands.options import add_backend, backend_kw, ints
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--tags", default=None, help="candidates (default: all)")
+    p.add_argument("--tags", default=None,
+                   help="candidates or options (default: the candidates; with --report, all)")
     p.add_argument("--scenes", default="eth,hotel,zara1")
-    p.add_argument("--seeds", default=None, help="default 0,1,2")
+    p.add_argument("--seeds", default=None, type=ints, help="comma list (default 0,1,2)")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--runs-root", default="runs/screen")
     p.add_argument("--results", default="results/runs")
@@ -49,13 +50,7 @@ def main(argv=None) -> int:
         return 2
     if a.report:
         return report(["study", *tags], a.results)
-    try:
-        seeds = [int(s) for s in a.seeds.split(",")] if a.seeds else list(SCREEN_SEEDS)
-    except ValueError:
-        print(f"error: --seeds must be whole numbers separated by commas (got {a.seeds!r})",
-              file=sys.stderr)
-        return 2
-    specs = screen_specs(tags, a.scenes.split(","), seeds)
+    specs = screen_specs(tags, a.scenes.split(","), a.seeds or SCREEN_SEEDS)
     try:
         kw = backend_kw(a)
     except ValueError as e:

@@ -20,16 +20,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from kagt_jax.commands.options import add_backend, backend_kw
+from kagt_jax.commands.options import add_backend, backend_kw, floats, ints
 from kagt_jax.variants import VARIANTS
-
-
-def _floats(s: str) -> list[float]:
-    return [float(x) for x in s.split(",") if x.strip()]
-
-
-def _ints(s: str) -> list[int]:
-    return [int(x) for x in s.split(",") if x.strip()]
 
 
 def parse_args(argv=None):
@@ -37,8 +29,8 @@ def parse_args(argv=None):
     p.add_argument("--config", default=None, help="a configs/*.toml file (default: the paper's)")
     p.add_argument("--scene", default=None)
     p.add_argument("--model", default=None, choices=list(VARIANTS))
-    p.add_argument("--alphas", required=True, type=_floats, help="comma list, e.g. 0.1,0.3,0.5")
-    p.add_argument("--seeds", default=[0], type=_ints, help="comma list (default 0)")
+    p.add_argument("--alphas", required=True, type=floats, help="comma list, e.g. 0.1,0.3,0.5")
+    p.add_argument("--seeds", default=[0], type=ints, help="comma list (default 0)")
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--max-train-windows", type=int, default=None)
     p.add_argument("--workers", type=int, default=None, help="default: available cores")

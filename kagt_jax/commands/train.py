@@ -82,7 +82,7 @@ def main(argv=None) -> int:
         from kagt_jax.config import validate
 
         validate(cfg)
-        root = resolve_data_root(a.data_root if a.data_root is not None else cfg.data.data_root)
+        root = resolve_data_root(cfg.data.data_root)  # --data-root is in cfg by now
         for split in ("train", "val"):
             split_files(root, cfg.scene, split)
     except (ValueError, FileNotFoundError) as e:  # DataError is a ValueError
