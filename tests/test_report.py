@@ -45,26 +45,27 @@ def test_cells_are_mean_sd_over_seeds_and_the_claims_follow(fixture):
     data = load(fixture)
     md = render(data, figures=False)
     assert "| Base (ours) | 0.60±0.10 / 1.10±0.10 | 0.60±0.10 / 1.10±0.10" in md
-    assert "| KAGT a=0.3 (ours) | 0.55±0.10 / 1.00±0.10" in md
-    assert "| S-Graph a=0.3 (ours) | 0.40 [1] / 0.80 [1] | - |" in md
+    assert "| KAGT a=0.3, study reading (ours) | 0.55±0.10 / 1.00±0.10" in md
+    assert "| S-Graph a=0.3, study reading (ours) | 0.40 [1] / 0.80 [1] | - |" in md
     assert "9.00" not in md  # seed 7 is not part of the study
-    verdicts = dict(claims(data))
+    assert all(v.startswith("not measurable yet") for _, v in claims(data))  # no rb runs
+    verdicts = dict(claims(data, reading=None))
     kagt = next(v for c, v in verdicts.items() if c.startswith("KAGT"))
     assert kagt.startswith("holds here") and "-8.3%" in kagt
     assert "Without ETH it holds (AVG ADE 0.550 vs 0.600, -8.3%" in kagt
     assert all(v.startswith("not measurable yet") for c, v in verdicts.items()
                if not c.startswith("KAGT"))
     # Paired by seed: KAGT - Base = -0.05 ADE on every scene and seed.
-    assert "| KAGT a=0.3 - Base, ADE (m) | -0.050±0.000 |" in md
-    assert "| KAGT a=0.3 - Base, FDE (m) | " + " | ".join(["-0.100±0.000"] * 7) + " |" in md
+    assert "| KAGT a=0.3, study reading - Base, ADE (m) | -0.050±0.000 |" in md
+    assert "| KAGT a=0.3, study reading - Base, FDE (m) | " + " | ".join(["-0.100±0.000"] * 7) + " |" in md
     # One eth run of S-Graph: its eth cell alone, no AVG of either kind.
-    assert "| S-Graph a=0.3 - Base, ADE (m) | -0.100 [1] | - | - | - | - | - | - |" in md
+    assert "| S-Graph a=0.3, study reading - Base, ADE (m) | -0.100 [1] | - | - | - | - | - | - |" in md
     # The samplers table: AVG under mc, qmc and coherent.
     assert ("| Base (ours) | 0.60±0.10 / 1.10±0.10 | 0.59±0.10 / 1.09±0.10 | "
             "0.55±0.10 / 1.05±0.10 |") in md
     # Best validation NLL: every fixture run's lowest val_loss is -0.2; ties go to the first.
     assert "| Base (ours) | " + " | ".join(["-0.20±0.00"] * 6) + " |" in md
-    assert "| S-Graph a=0.3 (ours) | -0.20 [1] | - | - | - | - | - |" in md
+    assert "| S-Graph a=0.3, study reading (ours) | -0.20 [1] | - | - | - | - | - |" in md
     assert "validation would choose): ETH: Base (ours); HOTEL: Base (ours)" in md
     assert md == render(load(fixture), figures=False)  # the same results, the same bytes
 
@@ -101,23 +102,28 @@ def test_the_readme_results_table_is_the_render_of_the_committed_results():
         "README.md's results table is stale: run python bin/report.py"
 
 
-def test_chosen_section_shows_table_3_runs_as_they_land(fixture):
-    from kagt_jax.study.chosen import section
-
+def test_the_default_reading_leads_every_table_as_its_runs_land(fixture):
     def tagged(scene, variant, alpha, seed, ade):
         _run(fixture / "new", scene, variant, alpha, seed, ade, 2 * ade)
         src = fixture / "new" / "runs" / f"{scene}-{variant}-a{alpha:g}-s{seed}"
         src.rename(fixture / "runs" / (src.name + "-rb_tables"))
 
     tagged("eth", "st_graph", 0.3, 0, 0.41)
-    before = "\n".join(section(load(fixture)))
-    assert "Table 3 in reading rb" not in before and "1 of the 45 runs" in before
+    md = render(load(fixture), figures=False)
+    assert "1 of the 45 runs of Tables 1 and 4 committed" in md
+    assert "| KAGT a=0.1" not in md
     tagged("eth", "st_graph", 0.1, 0, 0.43)
-    text = "\n".join(section(load(fixture)))
-    assert "Table 3 in reading rb: 1 of the 45 runs committed." in text
-    line = next(x for x in text.splitlines() if x.startswith("| KAGT a=0.1, reading rb"))
+    lines = render(load(fixture), figures=False).splitlines()
+    t3 = lines[lines.index("## Table 3: alpha (and alpha = 0: attention without MMD)"):]
+    t3 = t3[:t3.index("## Table 4: which attention graph")]
+    rows = [x.split(" |")[0] for x in t3 if x.startswith("| ") and "ETH" not in x]
+    # the paper row of each configuration once, before its first row of ours; the Base, the
+    # default reading (plain labels), then the study reading
+    assert rows == ["| paper: Base", "| Base (ours)", "| paper: KAGT a=0.1",
+                    "| KAGT a=0.1 (ours)", "| paper: KAGT a=0.3", "| KAGT a=0.3 (ours)",
+                    "| KAGT a=0.3, study reading (ours)"]
+    line = next(x for x in t3 if x.startswith("| KAGT a=0.1 (ours)"))
     assert "0.43 [1] / 0.86 [1]" in line
-    assert not any(x.startswith("| KAGT a=0.5, reading rb") for x in text.splitlines())
 
 
 def test_alphas_are_compared_on_validation_nll_over_the_seeds_they_share(fixture):

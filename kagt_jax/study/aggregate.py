@@ -18,7 +18,7 @@ import numpy as np
 
 from kagt_jax.config import SCENES
 from kagt_jax.model.sampling import NOISE_SAMPLERS
-from kagt_jax.study.paper import CHOSEN, CHOSEN_TAG, config_of
+from kagt_jax.study.paper import CHOSEN, CHOSEN_TAG, config_of, label
 
 STUDY_SEEDS = (0, 1, 2)
 FULL_SEEDS = len(STUDY_SEEDS)
@@ -29,6 +29,16 @@ SAMPLER_NAMES = NOISE_SAMPLERS
 def chosen_key(config: str) -> str:
     """The ``runs`` key of a study configuration re-run with the chosen reading."""
     return f"{config}@{CHOSEN}"
+
+
+def lineup(data: dict, configs) -> list[tuple[str, str]]:
+    """``[(runs key, label)]`` of a table over the study ``configs``, those with runs only:
+    the Base, each KAGT configuration in the default reading, then the same configurations
+    in the committed study's reading (labelled as such, ``paper.label``)."""
+    keys = ["base"] if "base" in configs else []
+    keys += [chosen_key(c) for c in configs if c != "base"]
+    keys += [c for c in configs if c != "base"]
+    return [(k, label(k)) for k in keys if data["runs"].get(k)]
 
 
 def load(root: str | Path = "results", seeds=STUDY_SEEDS) -> dict:

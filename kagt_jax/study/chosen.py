@@ -14,14 +14,13 @@ from kagt_jax.study.aggregate import (
     per_seed,
     stress_health,
 )
-from kagt_jax.study.cells import head, ms, ours, paper_pair, row
+from kagt_jax.study.cells import head, ms, row
 from kagt_jax.study.paper import (
     CHOSEN,
     CHOSEN_CONFIGS,
     CHOSEN_TAG,
     LABELS,
     STRESS_GOAL,
-    TABLE4,
     TABLES,
 )
 
@@ -33,30 +32,14 @@ def section(data) -> list[str]:
     n = sum(len(v) for c in CHOSEN_CONFIGS for v in data["runs"].get(chosen_key(c), {}).values())
     if not n:
         return []
-    out = [f"## The chosen KAGT reading ({CHOSEN}): Tables 1 and 4 again (issue 18)", "",
-           f"{n} of the {TOTAL} runs committed (`results/runs/*-{CHOSEN_TAG}`, `python "
-           "bin/study.py --chosen`); a cell with `[n]` has n seeds, AVG only over seeds with "
-           "all five scenes. The reading was chosen on validation (docs/screening.md); the "
-           "Base runs are the study's.", "", *head(None)]
-    out.append(row("paper: KAGT", [paper_pair(TABLE4["st_graph-a0.3"][k])
-                                   for k in (*SCENES, "avg")]))
-    out.append(row(LABELS["base"], ours(data, "base", "ade", "fde", last="")))
-    for cfg in CHOSEN_CONFIGS:
-        out.append(row(f"{LABELS[cfg]}, study reading", ours(data, cfg, "ade", "fde", last="")))
-        out.append(row(f"{_short(cfg)}, reading {CHOSEN} (ours)",
-                       ours(data, chosen_key(cfg), "ade", "fde", last="")))
+    out = [f"## The default reading ({CHOSEN}) against the Base (issue 18)", "",
+           f"{n} of the {TOTAL} runs of Tables 1 and 4 committed (`results/runs/*-{CHOSEN_TAG}`, "
+           "`python bin/study.py --chosen`); the reading was chosen on validation "
+           "(docs/screening.md); the Base runs are the study's. The tables below show it "
+           "beside the study reading.", ""]
     t3 = [c for c in TABLES[3] if data["runs"].get(chosen_key(c))]
-    if t3:  # Table 3 in the chosen reading (bin/study.py --chosen --tables 3), as it lands
-        n3 = sum(len(v) for c in t3 for v in data["runs"][chosen_key(c)].values())
-        out += ["", f"Table 3 in reading {CHOSEN}: {n3} of the "
-                f"{len(TABLES[3]) * len(SCENES) * FULL_SEEDS} runs committed.", "",
-                *head(None)]
-        for c in ("st_graph-a0.3", *TABLES[3]):
-            out.append(row(f"{LABELS[c]}, study reading", ours(data, c, "ade", "fde", last="")))
-            if data["runs"].get(chosen_key(c)):
-                out.append(row(f"{_short(c)}, reading {CHOSEN} (ours)",
-                               ours(data, chosen_key(c), "ade", "fde", last="")))
-        out += ["", *val_nll_section(data, ("st_graph-a0.3", *TABLES[3]))]
+    if t3:
+        out += val_nll_section(data, ("st_graph-a0.3", *TABLES[3]))
     out += ["", f"Reading {CHOSEN} minus the Base, paired by seed (ADE, m; negative: better); "
             "the largest ratio to the same seed's Base over scenes and seeds (the goal: at "
             "most 1.3):", ""]

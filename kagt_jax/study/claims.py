@@ -170,13 +170,13 @@ def section(data) -> list[str]:
            "`per_ped.npz`, `python bin/study.py --per-ped`). Verdict from the ADE interval: "
            "holds (below 0), does not hold (above 0), cannot tell at this many seeds "
            "(it contains 0, or it comes from one seed and so covers the pedestrians "
-           "only). The chosen reading's rows use its own runs of every KAGT variant "
+           "only). The default reading's rows (first) use its own runs of every KAGT variant "
            "and alpha (not measurable until they exist) and the study's Base. The last "
            "claim is ours: the paper credits the MMD term with its gain over the Base, "
            "and its Table 3 has no KAGT without the term; the alpha-0 runs isolate it.", "",
            "| reading | claim | A - B | seeds | ADE | FDE | verdict |",
            "|---|---|---|---|---|---|---|"]
-    for reading, label in ((None, "study"), (CHOSEN, CHOSEN)):
+    for reading, label in ((CHOSEN, CHOSEN), (None, "study")):
         for c in judge(data, reading):
             text = SHORT[c["claim"]]
             for r in c["rows"]:

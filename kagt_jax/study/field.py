@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 from kagt_jax.config import SCENES
-from kagt_jax.study.aggregate import chosen_key, per_seed, seeds_of
+from kagt_jax.study.aggregate import lineup, per_seed, seeds_of
 from kagt_jax.study.cells import ms, row
-from kagt_jax.study.paper import CHOSEN, CHOSEN_CONFIGS, LABELS, STUDY
+from kagt_jax.study.paper import STUDY
 
 COLUMNS = (("ade", "ADE"), ("fde", "FDE"), ("miss_rate", "miss"), ("col1", "Col-I"),
            ("col1_k1", "Col-I K=1"), ("col2", "Col-II"), ("col2_k1", "Col-II K=1"),
@@ -25,10 +25,7 @@ BASELINES = (("social-stgcnn", "released Social-STGCNN weights"), ("linear", "li
 
 
 def _configs(data):
-    out = [(c, LABELS[c]) for c in STUDY if data["runs"].get(c)]
-    out += [(chosen_key(c), f"{LABELS[c].replace(' (ours)', '')}, reading {CHOSEN} (ours)")
-            for c in CHOSEN_CONFIGS if data["runs"].get(chosen_key(c))]
-    return out
+    return lineup(data, STUDY)
 
 
 def _fmt(v, key: str) -> str:

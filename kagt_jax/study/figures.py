@@ -12,8 +12,18 @@ from kagt_jax.data import load_split
 from kagt_jax.evaluation.evaluate import scene_key
 from kagt_jax.evaluation.plots import _pyplot, draw_moment, scene_extent
 from kagt_jax.evaluation.predict import Predictor
-from kagt_jax.study.aggregate import SAMPLER_NAMES, per_seed
-from kagt_jax.study.paper import LABELS, STUDY
+from kagt_jax.study.aggregate import SAMPLER_NAMES, chosen_key, lineup, per_seed
+from kagt_jax.study.paper import STUDY, label
+
+FIGURE_CONFIGS = ("base", "st_graph-a0.3", "s_graph-a0.3", "t_graph-a0.3")
+
+
+def figure_rows(data: dict) -> list[tuple[str, str]]:
+    """The series of the Table 1 and validation figures: the Base and Table 4's graphs in
+    the default reading, and KAGT in the study reading for contrast (the other study rows
+    are in the tables: 13 series would not read)."""
+    return [(k, n) for k, n in lineup(data, FIGURE_CONFIGS)
+            if "@" in k or k in ("base", "st_graph-a0.3")]
 
 
 def figures(data: dict, out_dir: str | Path) -> list[Path]:
@@ -26,29 +36,29 @@ def figures(data: dict, out_dir: str | Path) -> list[Path]:
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), dpi=110)
     cols = [*SCENES, "avg"]
     x = np.arange(len(cols))
-    rows = [c for c in STUDY if data["runs"].get(c)]
+    rows = figure_rows(data)
     width = 0.8 / max(1, len(rows))
     for ax, key in zip(axes, ("ade", "fde"), strict=True):
-        for i, cfg in enumerate(rows):
+        for i, (cfg, name) in enumerate(rows):
             p = per_seed(data, cfg, key)
             m = [np.mean(list(p[c].values())) if p[c] else np.nan for c in cols]
             e = [np.std(list(p[c].values()), ddof=1) if len(p[c]) > 1 else 0 for c in cols]
             ax.bar(x + (i - (len(rows) - 1) / 2) * width, m, width, yerr=e, capsize=2,
-                   label=LABELS[cfg])
+                   label=name)
         ax.set_xticks(x, [c.upper() for c in cols])
         ax.set_ylabel(f"{key.upper()} (m)")
     axes[0].legend(fontsize=7)
     written.append(_save(plt, fig, out_dir / "results_table1.png"))
     fig, axes = plt.subplots(1, len(SCENES), figsize=(15, 3.2), dpi=100, sharey=True)
     for ax, sc in zip(axes, SCENES, strict=True):
-        for cfg in rows:
+        for cfg, name in rows:
             curves = [r["val"] for r in data["runs"][cfg].get(sc, {}).values() if r["val"]]
             if not curves:
                 continue
             n = min(len(c) for c in curves)
             a = np.array([c[:n] for c in curves])
             ep = np.arange(n)
-            ax.plot(ep, np.median(a, 0), lw=1, label=LABELS[cfg])
+            ax.plot(ep, np.median(a, 0), lw=1, label=name)
             ax.fill_between(ep, a.min(0), a.max(0), alpha=0.2)
         ax.set_title(sc)
         ax.set_ylim(-2.2, 0.5)
@@ -78,7 +88,10 @@ def sample_windows(split, k: int = SAMPLE_FIGURE_WINDOWS) -> list[int]:
                    .astype(int)})
 
 
-def sample_figures(data: dict, out_dir: Path, models=("base", "st_graph-a0.3"), seed: int = 0,
+SAMPLE_MODELS = ("base", chosen_key("st_graph-a0.3"))  # the Base and KAGT, default reading
+
+
+def sample_figures(data: dict, out_dir: Path, models=SAMPLE_MODELS, seed: int = 0,
                    samples: int = 20) -> list[Path]:
     """``results_samples_<scene>.png``: for each scene where every one of ``models`` has its
     ``seed`` run, the futures each samples for ``sample_windows`` (Figure 3 of the paper:
@@ -102,7 +115,7 @@ def sample_figures(data: dict, out_dir: Path, models=("base", "st_graph-a0.3"), 
             smp = [p.predict(pos[:, :8], samples, key, window_id=w).samples for p in preds]
             ext = scene_extent(pos[:, :8], np.concatenate(smp, axis=0), pos[:, 8:])
             for j, (m, sm) in enumerate(zip(models, smp, strict=True)):
-                draw_moment(axes[i, j], pos[:, :8], sm, pos[:, 8:], f"{LABELS[m]}, {sc} "
+                draw_moment(axes[i, j], pos[:, :8], sm, pos[:, 8:], f"{label(m)}, {sc} "
                             f"test window {w}, seed {seed}", ext, legend=False)
         out.append(_save(plt, fig, out_dir / f"results_samples_{sc}.png"))
     return out
@@ -112,10 +125,10 @@ def sampler_figure(data: dict, out_dir: Path) -> Path:
     """``results_samplers.png``: AVG per-agent ADE of each model under each sampler."""
     plt = _pyplot()
     rows = []
-    for cfg in STUDY:
+    for cfg, name in lineup(data, STUDY):
         v = [list(per_seed(data, cfg, "ade", s)["avg"].values()) for s in SAMPLER_NAMES]
         if all(v):
-            rows.append((LABELS[cfg], [float(np.mean(x)) for x in v]))
+            rows.append((name, [float(np.mean(x)) for x in v]))
     ev = data["baselines"]
     if all(s in ev for s in SAMPLER_NAMES):
         rows.append(("released weights", [ev[s]["models"]["social-stgcnn"]["avg"]["ade"]

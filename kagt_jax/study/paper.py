@@ -94,6 +94,16 @@ LABELS = {"base": "Base (ours)", "st_graph-a0.3": "KAGT a=0.3 (ours)",
           "t_graph-a0.3": "T-Graph a=0.3 (ours)"}
 
 
+def label(key: str) -> str:
+    """The row label of a ``runs`` key (``aggregate.load``): a configuration in the default
+    reading (``<config>@<reading>``, the runs ``*-<reading>_tables``) gets the plain label,
+    the committed study's reading (the untagged runs) says so."""
+    cfg, _, reading = key.partition("@")
+    if reading or cfg == "base":
+        return LABELS[cfg]
+    return LABELS[cfg].replace(" (ours)", ", study reading (ours)")
+
+
 # The committed study was trained with the "study" reading (config.READINGS); its runs are
 # named without a tag. Tables 1 and 4 again for the reading the screening chose (issue 18):
 # these configurations, the Base runs kept, named with CHOSEN_TAG.

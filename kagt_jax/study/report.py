@@ -19,6 +19,7 @@ from kagt_jax.study.aggregate import (
     avg_mean,
     best_val,
     chosen_key,
+    lineup,
     paired,
     per_seed,
     seeds_of,
@@ -32,6 +33,7 @@ from kagt_jax.study.cells import row as _row
 from kagt_jax.study.chosen import section as chosen_section
 from kagt_jax.study.claims import section as claims_section
 from kagt_jax.study.field import section as field_section
+from kagt_jax.study.figures import SAMPLE_MODELS
 from kagt_jax.study.paper import (
     CHOSEN,
     CLAIMS,
@@ -43,6 +45,7 @@ from kagt_jax.study.paper import (
     TABLE4,
     TABLES,
 )
+from kagt_jax.study.paper import label as run_label
 
 FIG_DIR = "figures"  # relative to the markdown file
 
@@ -79,19 +82,22 @@ def _table1(data, a="ade", b="fde", sampler="mc", paper=True) -> list[str]:
         c = _baseline_cells(ev, model, a, b)
         if c is not None:
             out.append(_row(label, c))
-    for cfg in TABLES[1]:
-        out.append(_row(LABELS[cfg], ours(data, cfg, a, b, sampler)))
+    for key, label in lineup(data, TABLES[1]):
+        out.append(_row(label, ours(data, key, a, b, sampler)))
     return out
 
 
 def _small_table(data, paper_rows: dict, configs) -> list[str]:
-    out = _head(None)
-    for cfg in configs:
-        if cfg in paper_rows:
+    """Each configuration's paper row (once) before its first row of ours."""
+    out, shown = _head(None), set()
+    for key, label in lineup(data, configs):
+        cfg = key.partition("@")[0]
+        if cfg in paper_rows and cfg not in shown:
+            shown.add(cfg)
             p = paper_rows[cfg]
             out.append(_row(f"paper: {LABELS[cfg].replace(' (ours)', '')}",
                             [_paper_pair(p[sc]) for sc in SCENES] + [_paper_pair(p["avg"])]))
-        out.append(_row(LABELS[cfg], ours(data, cfg, "ade", "fde", last="")))
+        out.append(_row(label, ours(data, key, "ade", "fde", last="")))
     return out
 
 
@@ -104,20 +110,19 @@ def _table2(data) -> list[str]:
     if ev and "social-stgcnn" in ev["models"]:
         out.append(_row("released Social-STGCNN weights",
                         _baseline_cells(ev, "social-stgcnn", "var_ade", "var_fde", "var_all")))
-    for cfg in TABLES[1]:
-        out.append(_row(LABELS[cfg], ours(data, cfg, "var_ade", "var_fde", last="var_all")))
+    for key, label in lineup(data, TABLES[1]):
+        out.append(_row(label, ours(data, key, "var_ade", "var_fde", last="var_all")))
     return out
 
 
 def _samplers(data) -> list[str]:
     out = ["| model | mc | qmc | coherent |", "|---|---|---|---|"]
-    cfgs = [c for c in STUDY if data["runs"].get(c)]
-    for cfg in cfgs:
+    for cfg, label in lineup(data, STUDY):
         cells = []
         for smp in SAMPLER_NAMES:
             pa, pb = per_seed(data, cfg, "ade", smp), per_seed(data, cfg, "fde", smp)
             cells.append(_pair(pa["avg"].values(), pb["avg"].values()))
-        out.append(_row(LABELS[cfg], cells))
+        out.append(_row(label, cells))
     ev = {s: data["baselines"].get(s) for s in SAMPLER_NAMES}
     if all(ev.values()) and "social-stgcnn" in ev["mc"]["models"]:
         out.append(_row("released Social-STGCNN weights",
@@ -133,11 +138,10 @@ def _samplers(data) -> list[str]:
 
 def _nll(data) -> list[str]:
     out = _head(None)
-    for cfg in STUDY:
-        if data["runs"].get(cfg):
-            p = per_seed(data, cfg, "nll")
-            out.append(_row(LABELS[cfg], [_ms(p[sc].values()) for sc in SCENES]
-                            + [_ms(p["avg"].values())]))
+    for cfg, label in lineup(data, STUDY):
+        p = per_seed(data, cfg, "nll")
+        out.append(_row(label, [_ms(p[sc].values()) for sc in SCENES]
+                        + [_ms(p["avg"].values())]))
     ev = data["baselines"].get("mc")
     if ev and "social-stgcnn" in ev["models"]:
         m = ev["models"]["social-stgcnn"]
@@ -150,18 +154,18 @@ def _nll(data) -> list[str]:
 def _val_table(data) -> list[str]:
     out = _head(None)
     means: dict = {}
-    for cfg in STUDY:
-        if data["runs"].get(cfg):
-            b = best_val(data, cfg)
-            out.append(_row(LABELS[cfg], [_ms(b[k].values()) for k in (*SCENES, "avg")]))
-            means[cfg] = {k: float(np.mean(list(b[k].values()))) for k in (*SCENES, "avg")
-                          if b[k]}
+    labels = dict(lineup(data, STUDY))
+    for cfg, label in labels.items():
+        b = best_val(data, cfg)
+        out.append(_row(label, [_ms(b[k].values()) for k in (*SCENES, "avg")]))
+        means[cfg] = {k: float(np.mean(list(b[k].values()))) for k in (*SCENES, "avg")
+                      if b[k]}
     picks = []
     for k in (*SCENES, "avg"):
         have = [c for c in means if k in means[c]]
         if have:
             best = min(have, key=lambda c: means[c][k])
-            picks.append(f"{k.upper()}: {LABELS[best]}")
+            picks.append(f"{k.upper()}: {labels[best]}")
     if picks:
         out += ["", "Lowest mean validation NLL (the configuration validation would choose): "
                 + "; ".join(picks) + "."]
@@ -171,10 +175,10 @@ def _val_table(data) -> list[str]:
 def _diff_table(data) -> list[str]:
     """Every trained configuration minus the Base, per scene and seed, then over seeds."""
     out = _head("AVG without ETH")
-    for cfg in STUDY:
-        if cfg == "base" or cfg not in data["runs"]:
+    for cfg, label in lineup(data, STUDY):
+        if cfg == "base":
             continue
-        name = LABELS[cfg].removesuffix(" (ours)")
+        name = label.removesuffix(" (ours)")
         for key in ("ade", "fde"):
             d = paired(data, cfg, "base", key)
             out.append(_row(f"{name} - Base, {key.upper()} (m)",
@@ -182,15 +186,23 @@ def _diff_table(data) -> list[str]:
     return out
 
 
-def claims(data) -> list[tuple[str, str]]:
-    """``[(claim, verdict)]``: holds / does not hold / not measurable yet (and why). Each
-    claim compares its configurations on the seeds that all of them have on all five scenes
-    (paired by seed); each verdict then says whether it also holds on the four scenes
-    without ETH (not the paper's protocol: ETH's fast walkers dominate the AVG here)."""
+def claims(data, reading: str | None = CHOSEN) -> list[tuple[str, str]]:
+    """``[(claim, verdict)]``: holds / does not hold / not measurable yet (and why), for the
+    KAGT runs of ``reading`` (the default reading's ``*-<reading>_tables``; None: the
+    committed study's) against the study's Base. Each claim compares its configurations on
+    the seeds that all of them have on all five scenes (paired by seed); each verdict then
+    says whether it also holds on the four scenes without ETH (not the paper's protocol:
+    ETH's fast walkers dominate the AVG here)."""
+    def key(c):
+        return c if reading is None or c == "base" else chosen_key(c)
+
+    def lab(c):
+        return run_label(key(c))
+
     out = []
 
     def common(cfgs):
-        sets = [set(per_seed(data, c, "ade")["avg"]) for c in cfgs]
+        sets = [set(per_seed(data, key(c), "ade")["avg"]) for c in cfgs]
         return sorted(set.intersection(*sets)), [c for c, st in zip(cfgs, sets, strict=True)
                                                  if not st]
 
@@ -198,12 +210,12 @@ def claims(data) -> list[tuple[str, str]]:
         seeds, missing = common(cfgs)
         if missing:
             return ("not measurable yet: no seed with all five scenes for "
-                    + ", ".join(LABELS[c] for c in missing))
+                    + ", ".join(lab(c) for c in missing))
         if not seeds:
             return "not measurable yet: no seed has all five scenes for all of them"
-        means = {c: avg_mean(data, c, "ade", seeds) for c in cfgs}
+        means = {c: avg_mean(data, key(c), "ade", seeds) for c in cfgs}
         ok = min(means, key=means.get) == cfgs[-1]
-        rest = {c: avg_mean(data, c, "ade", seeds, scenes=NO_ETH) for c in cfgs}
+        rest = {c: avg_mean(data, key(c), "ade", seeds, scenes=NO_ETH) for c in cfgs}
         ok_rest = min(rest, key=rest.get) == cfgs[-1]
         return (("holds" if ok else "does not hold") + f" here ({detail(means, seeds, SCENES)}; "
                 f"seed(s) {', '.join(map(str, seeds))}, each with all five scenes). Without "
@@ -213,12 +225,12 @@ def claims(data) -> list[tuple[str, str]]:
     def pct(means, seeds, scenes):
         b, k = means["base"], means["st_graph-a0.3"]
         fb = avg_mean(data, "base", "fde", seeds, scenes=scenes)
-        fk = avg_mean(data, "st_graph-a0.3", "fde", seeds, scenes=scenes)
+        fk = avg_mean(data, key("st_graph-a0.3"), "fde", seeds, scenes=scenes)
         return (f"AVG ADE {k:.3f} vs {b:.3f}, {100 * (k - b) / b:+.1f}%; FDE "
                 f"{fk:.3f} vs {fb:.3f}, {100 * (fk - fb) / fb:+.1f}%")
 
     def listing(means, seeds, scenes):
-        return "AVG ADE " + ", ".join(f"{LABELS[c]} {v:.3f}" for c, v in means.items())
+        return "AVG ADE " + ", ".join(f"{lab(c)} {v:.3f}" for c, v in means.items())
 
     out.append((CLAIMS["kagt_beats_base"], verdict(("base", "st_graph-a0.3"), pct)))
     out.append((CLAIMS["alpha_0.3_best"],
@@ -245,18 +257,14 @@ def _provenance(data) -> list[str]:
 
 
 def _coverage(data) -> list[str]:
-    """Runs per configuration: the study's, then the chosen reading's (issue 18) where it has
-    any (its Base is the study's)."""
+    """Runs per configuration: the Base, the default reading's, then the study's."""
     out = ["| configuration | runs | seeds with all five scenes |", "|---|---|---|"]
-    rows = [(cfg, LABELS[cfg]) for cfg in STUDY]
-    rows += [(chosen_key(cfg), f"{LABELS[cfg].replace(' (ours)', '')}, reading {CHOSEN} (ours)")
-             for cfg in STUDY if cfg != "base" and data["runs"].get(chosen_key(cfg))]
-    for key, label in rows:
+    for key, name in lineup(data, STUDY):
         by_scene = data["runs"].get(key, {})
         n = sum(len(v) for v in by_scene.values())
         full = [s for s in seeds_of(data, key) if all(s in by_scene.get(sc, {})
                                                        for sc in SCENES)]
-        out.append(f"| {label} | {n} of {5 * FULL_SEEDS} | "
+        out.append(f"| {name} | {n} of {5 * FULL_SEEDS} | "
                    f"{', '.join(map(str, full)) or 'none'} |")
     return out
 
@@ -271,9 +279,15 @@ def render(data: dict, figures: bool = True) -> str:
          "protocol) unless a table says otherwise. `paper:` rows are the published numbers "
          "(`kagt_jax/study/paper.py`). Test numbers are reported, never used to choose anything: "
          "checkpoints are chosen by validation NLL, the sampled-CV spreads on the val splits.",
+         "", f"The default KAGT reading ({CHOSEN}: what `kagt`, `bin/train.py` and "
+         "`configs/kagt.toml` give; docs/screening.md) leads every table; the runs of the "
+         "committed study's first reading (issue 8) follow, labelled \"study reading\". Both "
+         "use the same Base runs. The tables here use seeds 0-2; the five-seed comparison "
+         "of the forecasters is docs/forecaster.md.",
          "", "## What exists", "", *_coverage(data), "", "## Claims", ""]
-    for c, v in claims(data):
-        L.append(f"- **{c}**: {v}.")
+    for reading, name in ((CHOSEN, f"reading {CHOSEN}, the default"), (None, "study reading")):
+        for c, v in claims(data, reading):
+            L.append(f"- **{c}** ({name}): {v}.")
     L += ["", *claims_section(data), *chosen_section(data)]
     L += ["## Table 1: ADE / FDE, per-agent best of 20", "", *_table1(data), "",
           "## Table 1, joint protocol (per window best of 20)", "",
@@ -302,15 +316,16 @@ def render(data: dict, figures: bool = True) -> str:
           "with); the val splits are the training scenes' own val files, never the test "
           "scene.", "", *_val_table(data), ""]
     if figures:
-        L += ["## Figures", "", "Table 1 (bars: mean over seeds, error bars: sd):", "",
+        L += ["## Figures", "", "Table 1 (bars: mean over seeds, error bars: sd; the Base, "
+              "Table 4's graphs in the default reading and KAGT in the study reading):", "",
               f"![Table 1]({FIG_DIR}/results_table1.png)", "",
-              "Validation NLL per configuration (median over seeds, band: min to max):", "",
+              "Validation NLL per configuration (the same series; median over seeds, band: "
+              "min to max):", "",
               f"![validation curves]({FIG_DIR}/results_val.png)", "",
               "AVG ADE per sampler (dashed: the sampled constant-velocity baseline):", "",
               f"![samplers]({FIG_DIR}/results_samplers.png)", ""]
         for sc in SCENES:
-            if all(data["runs"].get(m, {}).get(sc, {}).get(0) for m in ("base",
-                                                                         "st_graph-a0.3")):
+            if all(data["runs"].get(m, {}).get(sc, {}).get(0) for m in SAMPLE_MODELS):
                 L += [f"Sampled futures on {sc} (Figure 3 style; seed 0 of each, fixed test "
                       "windows, the evaluation's samples; dashed: ground truth):", "",
                       f"![samples {sc}]({FIG_DIR}/results_samples_{sc}.png)", ""]
