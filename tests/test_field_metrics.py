@@ -187,3 +187,17 @@ def test_eval_cli_refuses_an_unknown_metric(capsys):
 
     assert main(["--scene", "hotel", "--metrics", "col1,nope"]) == 2
     assert "--metrics: unknown 'nope'" in capsys.readouterr().err
+
+
+def test_default_metrics_leave_the_sample_collisions_to_be_asked_for():
+    from argparse import Namespace
+
+    from kagt_jax.commands.eval import metric_names
+
+    def names(spec):
+        return metric_names(Namespace(metrics=spec, kde_samples=None))
+
+    assert names("default") == (["miss_rate", "col1_k1", "col2_k1", "tcc"], False)
+    assert names("default,col1") == (["miss_rate", "col1_k1", "col2_k1", "tcc", "col1"], False)
+    assert names("all") == (list(METRICS), True)
+    assert names("none") == ([], False)

@@ -57,9 +57,11 @@ def test_cells_are_mean_sd_over_seeds_and_the_claims_follow(fixture):
                if not c.startswith("KAGT"))
     # Paired by seed: KAGT - Base = -0.05 ADE on every scene and seed.
     assert "| KAGT a=0.3, study reading - Base, ADE (m) | -0.050±0.000 |" in md
-    assert "| KAGT a=0.3, study reading - Base, FDE (m) | " + " | ".join(["-0.100±0.000"] * 7) + " |" in md
+    assert ("| KAGT a=0.3, study reading - Base, FDE (m) | "
+            + " | ".join(["-0.100±0.000"] * 7) + " |") in md
     # One eth run of S-Graph: its eth cell alone, no AVG of either kind.
-    assert "| S-Graph a=0.3, study reading - Base, ADE (m) | -0.100 [1] | - | - | - | - | - | - |" in md
+    assert ("| S-Graph a=0.3, study reading - Base, ADE (m) | -0.100 [1] | - | - | - | - | - "
+            "| - |") in md
     # The samplers table: AVG under mc, qmc and coherent.
     assert ("| Base (ours) | 0.60±0.10 / 1.10±0.10 | 0.59±0.10 / 1.09±0.10 | "
             "0.55±0.10 / 1.05±0.10 |") in md

@@ -84,8 +84,9 @@ def parse_args(argv=None):
                         "and --seed match them; else tune")
     p.add_argument("--metrics", default="default", metavar="LIST",
                    help="the metric tables beyond ADE/FDE, K = 1, NLL and Var: a comma list of "
-                        f"{', '.join(METRICS)}, kde_nll; 'default' (all but kde_nll), 'all' "
-                        "or 'none'")
+                        f"{', '.join(METRICS)}, kde_nll; 'default' (all but kde_nll and the "
+                        "collision rates over the samples, col1, col2 and col, which cost "
+                        "O(K T N^2): ask for them by name), 'all' or 'none'")
     p.add_argument("--kde-samples", type=int, default=None, metavar="N",
                    help="samples drawn for kde_nll (default 1000: two sampling seeds agree to "
                         "0.011 nats on hotel, scripts/kde_samples.py); implies kde_nll")
@@ -254,7 +255,7 @@ def metric_names(args) -> tuple[list[str], bool]:
     names, kde = [], args.kde_samples is not None
     for m in want:
         if m == "default":
-            names += list(METRICS)
+            names += [n for n in METRICS if METRICS[n].params.get("by_default", True)]
         elif m == "all":
             names, kde = names + list(METRICS), True
         elif m == "kde_nll":

@@ -50,7 +50,7 @@ def miss_rate(pred, gt, mask, mean=None, threshold: float = MISS_THRESHOLD_M):
     return (fde > threshold).astype(pred.dtype) * mask
 
 
-METRICS.register("miss_rate", miss_rate,
+METRICS.register("miss_rate", miss_rate, by_default=True,
                  label=f"miss rate (share of pedestrians whose best-of-K FDE > "
                        f"{MISS_THRESHOLD_M:g} m)")
 
@@ -66,9 +66,13 @@ def _midpoints(x):
 
 def _collides(a, b, mask, threshold: float = COLLISION_M):
     """``a [..., T, N, 2]`` against ``b [..., T, N, 2]``: ``[..., N]`` 1.0 where pedestrian
-    i of ``a`` comes within ``threshold`` of another real pedestrian j != i of ``b``."""
-    d = jnp.sqrt(jnp.sum(jnp.square(a[..., :, :, None, :] - b[..., :, None, :, :]), -1))
-    near = jnp.min(d, axis=-3) <= threshold  # [..., N, N]
+    i of ``a`` comes within ``threshold`` of another real pedestrian j != i of ``b``.
+    The steps are moved to the minor axis first (``[..., N, 2, T]``): the same distances and
+    minimum, but XLA's CPU reduction over a minor axis ran 6x faster than over ``T`` in
+    the middle (univ's test split: the collision metrics were most of ``bin/eval.py``)."""
+    at, bt = jnp.moveaxis(a, -3, -1), jnp.moveaxis(b, -3, -1)  # [..., N, 2, T]
+    d = jnp.sqrt(jnp.sum(jnp.square(at[..., :, None, :, :] - bt[..., None, :, :, :]), -2))
+    near = jnp.min(d, axis=-1) <= threshold  # [..., N, N]
     other = (mask[..., None, :] > 0) & ~jnp.eye(a.shape[-2], dtype=bool)
     return jnp.any(near & other, axis=-1).astype(a.dtype)
 
@@ -121,14 +125,18 @@ def tcc(pred, gt, mask, mean=None):
     return jnp.where(mask > 0, out, 0.0)
 
 
-for _name, _fn, _label in (
-        ("col1", col1, "Col-I (share of samples colliding with the predicted neighbours)"),
-        ("col1_k1", col1_k1, "Col-I, K = 1 (the mean prediction)"),
-        ("col2", col2, "Col-II (share of samples colliding with the true neighbours)"),
-        ("col2_k1", col2_k1, "Col-II, K = 1 (the mean prediction)"),
-        ("col", col, "COL (EigenTrajectory: share of samples within 0.2 m of another's)"),
-        ("tcc", tcc, "TCC (Pearson r of the best-FDE sample and the truth, x and y)")):
-    METRICS.register(_name, _fn, label=_label)
+# ``by_default``: part of ``bin/eval.py --metrics default``. The collision rates over the K
+# samples cost O(K T N^2) per window: on the 2-core AMD dev box they took ``bin/eval.py
+# --weights social-stgcnn --scene all`` from 7.7 s to 12.8 s warm (bench/eval_speed.py), so
+# they are asked for by name or with ``--metrics all`` (the committed results have them).
+for _name, _fn, _label, _default in (
+        ("col1", col1, "Col-I (share of samples colliding with the predicted neighbours)", False),
+        ("col1_k1", col1_k1, "Col-I, K = 1 (the mean prediction)", True),
+        ("col2", col2, "Col-II (share of samples colliding with the true neighbours)", False),
+        ("col2_k1", col2_k1, "Col-II, K = 1 (the mean prediction)", True),
+        ("col", col, "COL (EigenTrajectory: share of samples within 0.2 m of another's)", False),
+        ("tcc", tcc, "TCC (Pearson r of the best-FDE sample and the truth, x and y)", True)):
+    METRICS.register(_name, _fn, label=_label, by_default=_default)
 
 
 def kde_nll_per_ped(samples, gt, mask):
