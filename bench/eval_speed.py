@@ -3,7 +3,8 @@
 
     python bench/eval_speed.py [--samples 20] [--runs 3] [--json PATH] [--no-process]
 
-In-process: data loading (from the cache) and compilation are excluded: a first pass warms
+Both with ``bin/eval.py``'s default metrics (``metrics.default_metrics``). In-process: data
+loading (from the cache) and compilation are excluded: a first pass warms
 up, then the evaluation (forward pass, sampling, best-of-K metrics, host transfer) is timed
 ``--runs`` times. Whole process: ``bin/eval.py --weights social-stgcnn --scene all`` as a
 user runs it, first with an empty compilation cache (cold), then again (warm: the programs
@@ -28,7 +29,9 @@ import jax  # noqa: E402
 from kagt_jax.config import SCENES, ModelConfig  # noqa: E402
 from kagt_jax.data import load_split  # noqa: E402
 from kagt_jax.evaluation.evaluate import evaluate_split, scene_summary  # noqa: E402
+from kagt_jax.evaluation.metrics import default_metrics  # noqa: E402
 from kagt_jax.model.weights import load_social_stgcnn  # noqa: E402
+from kagt_jax.provenance import cpu_model  # noqa: E402
 
 
 def main():
@@ -47,7 +50,8 @@ def main():
         for s in SCENES:
             key = jax.random.fold_in(jax.random.PRNGKey(seed), SCENES.index(s))
             t = time.perf_counter()
-            r = scene_summary(evaluate_split((cfg, weights[s]), splits[s], a.samples, key))
+            r = scene_summary(evaluate_split((cfg, weights[s]), splits[s], a.samples, key,
+                                             metrics=default_metrics()))
             out[s] = (time.perf_counter() - t, r["ade"], r["fde"])
         return out
 
@@ -89,7 +93,8 @@ def main():
     print(f"{'total':<25}{min(totals):>26.3f}   (median {sorted(totals)[len(totals)//2]:.3f}; "
           f"reference 95 s; goal <= 5 s)")
     out = {"machine": f"{platform.machine()}, {jax.devices()[0].platform} x{len(jax.devices())}",
-           "jax": jax.__version__, "samples": a.samples, "in_process_s": min(totals),
+           "cpu": cpu_model(), "jax": jax.__version__, "samples": a.samples,
+           "metrics": "bin/eval.py's default metrics", "in_process_s": min(totals),
            "first_pass_s": first}
     if not a.no_process:
         out.update(whole_process(a.samples))

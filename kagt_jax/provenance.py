@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import platform
 import subprocess
+from pathlib import Path
 
 from kagt_jax.config import REPO_ROOT
 
@@ -48,3 +49,16 @@ def provenance() -> dict:
     return {"machine": f"{platform.machine()} {platform.node()}, "
                        f"{jax.devices()[0].platform}", "jax": jax.__version__,
             "commit": loaded_commit() or "unknown"}
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; ``platform.processor()`` elsewhere): the
+    machine a benchmark or a recorded number came from (CPUs of one kind give the same
+    floats; docs/decisions.md, "Tests on any CPU")."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"

@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 
 from kagt_jax.config import READINGS, Config
+from kagt_jax.provenance import cpu_model
 from kagt_jax.training.loop import train
 
 GOLDEN = Path(__file__).resolve().parent / "golden" / "training_losses.json"
@@ -52,16 +53,6 @@ CASES = {
 }
 
 
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def _isa() -> str:
     """The instruction set XLA was capped at (``--xla_cpu_max_isa``), "native" when not."""
     for f in os.environ.get("XLA_FLAGS", "").split():
@@ -71,7 +62,7 @@ def _isa() -> str:
 
 
 def _machine() -> dict:
-    m = {"machine": platform.machine(), "cpu": _cpu(), "jax": jax.__version__}
+    m = {"machine": platform.machine(), "cpu": cpu_model(), "jax": jax.__version__}
     if _isa() != "native":
         m["isa"] = _isa()
     return m

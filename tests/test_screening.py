@@ -69,9 +69,11 @@ def test_kagt_study_toml_is_the_config_of_the_committed_study_runs():
     for name in ("eth-st_graph-a0.3-s2", "zara2-st_graph-a0.3-s0"):
         run = load_json_config(REPO / "results" / "runs" / name / "config.json")
         assert base.replace(scene=run.scene, train={"seed": run.train.seed}) == run, name
-    for tag in ("ra", "rb"):  # and each screening config is its runs' config
-        cand = load_config(REPO / "configs" / f"screen_{tag}.toml")
-        run = load_json_config(REPO / "results" / "runs" / f"eth-st_graph-a0.3-s1-{tag}" /
+    from kagt_jax.study.screening import run_name
+
+    for tag in ("ra", "rb"):  # and each screening config is its runs' config (rb's runs are
+        cand = load_config(REPO / "configs" / f"screen_{tag}.toml")  # the rb Tables' runs)
+        run = load_json_config(REPO / "results" / "runs" / run_name("eth", 1, tag) /
                                "config.json")
         assert cand.replace(scene="eth", train={"seed": 1}) == run, tag
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from kagt_jax.commands.options import add_conversion, conversion
 from kagt_jax.evaluation.baselines import BASELINES
-from kagt_jax.evaluation.metrics import METRICS
+from kagt_jax.evaluation.metrics import METRICS, default_metrics
 from kagt_jax.model.sampling import NOISE_SAMPLERS
 
 
@@ -255,7 +255,7 @@ def metric_names(args) -> tuple[list[str], bool]:
     names, kde = [], args.kde_samples is not None
     for m in want:
         if m == "default":
-            names += [n for n in METRICS if METRICS[n].params.get("by_default", True)]
+            names += list(default_metrics())
         elif m == "all":
             names, kde = names + list(METRICS), True
         elif m == "kde_nll":

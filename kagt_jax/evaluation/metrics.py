@@ -139,6 +139,11 @@ for _name, _fn, _label, _default in (
     METRICS.register(_name, _fn, label=_label, by_default=_default)
 
 
+def default_metrics() -> tuple[str, ...]:
+    """The metrics ``bin/eval.py --metrics default`` computes (``by_default``, in order)."""
+    return tuple(n for n in METRICS if METRICS[n].params.get("by_default", True))
+
+
 def kde_nll_per_ped(samples, gt, mask):
     """KDE-NLL ``[B, N]`` (Trajectron++): for each pedestrian and future step, a 2-D Gaussian
     KDE over ``samples [S, B, T, N, 2]`` (Scott's bandwidth ``S^(-1/6)`` times the samples'

@@ -17,7 +17,7 @@ import numpy as np
 
 from kagt_jax.config import REPO_ROOT
 from kagt_jax.evaluation.health import run_health
-from kagt_jax.names import RunName
+from kagt_jax.names import RunName, tables_tag
 from kagt_jax.study.aggregate import known_stress
 from kagt_jax.study.paper import STRESS_GOAL
 from kagt_jax.training.queue import RunSpec
@@ -37,6 +37,15 @@ OPTIONS = {
     "rbrf": "configs/screen_rbrf.toml",  # rb + random rotation and mirror flips (issue 32)
 }
 SCREENED = {**CANDIDATES, **OPTIONS}
+# A candidate whose runs live under another tag: rb's nine screening runs are the same
+# training as the rb Tables' runs of eth, hotel and zara1 at seeds 0-2 (byte-identical
+# best.npz, checked when the copies were merged), so one copy is kept, ``-rb_tables``.
+FOLDER_TAG = {"rb": tables_tag("rb")}
+
+
+def folder_tag(tag: str) -> str:
+    """The run-folder suffix of screening candidate or option ``tag``."""
+    return FOLDER_TAG.get(tag, tag)
 # The stress gate (the issue's goal): at x2 and x3 speed, a run's val ADE at most this
 # factor of the same scene's and seed's Base run.
 GATE = STRESS_GOAL
@@ -46,12 +55,12 @@ def screen_specs(tags=tuple(CANDIDATES), scenes=SCREEN_SCENES, seeds=SCREEN_SEED
     """The candidates' (or options') runs, eth first (where the committed reading breaks),
     seeds inner, candidates innermost: a partial screening still compares the candidates on
     one scene."""
-    return [RunSpec(str(REPO_ROOT / SCREENED[t]), scene=sc, seed=sd, tag=t)
+    return [RunSpec(str(REPO_ROOT / SCREENED[t]), scene=sc, seed=sd, tag=folder_tag(t))
             for sc in scenes for sd in seeds for t in tags]
 
 
 def run_name(scene: str, seed: int, tag: str | None) -> str:
-    return str(RunName(scene, "st_graph", 0.3, seed, None if tag == "study" else tag))
+    return str(RunName(scene, "st_graph", 0.3, seed, None if tag == "study" else folder_tag(tag)))
 
 
 def base_name(scene: str, seed: int) -> str:
