@@ -283,7 +283,10 @@ def render(data: dict, figures: bool = True) -> str:
          "`configs/kagt.toml` give; docs/screening.md) leads every table; the runs of the "
          "committed study's first reading (issue 8) follow, labelled \"study reading\". Both "
          "use the same Base runs. The tables here use seeds 0-2; the five-seed comparison "
-         "of the forecasters is docs/forecaster.md.",
+         "of the forecasters is docs/forecaster.md. The paper's own tables disagree once: "
+         "KAGT's AVG is 0.41 / 0.71 in its Table I and 0.41 / 0.72 in Tables III and IV, "
+         "with the same per-scene cells (they average to 0.412 / 0.712); each `paper:` row "
+         "here is its own table's.",
          "", "## What exists", "", *_coverage(data), "", "## Claims", ""]
     for reading, name in ((CHOSEN, f"reading {CHOSEN}, the default"), (None, "study reading")):
         for c, v in claims(data, reading):
