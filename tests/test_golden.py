@@ -11,7 +11,9 @@ which says so: ``KAGT_UPDATE_GOLDEN=1 python -m pytest tests/test_golden.py``.
 On another CPU, instruction set (``--xla_cpu_max_isa``) or jax version than the one recorded
 in the file, XLA picks other kernels; there the test checks the numbers to ``CROSS_ISA_RTOL``
 relative instead of bit for bit. That bound is 7.5 times the largest difference measured
-between the recording machine's numbers (an AVX-512 Xeon) and four instruction sets by
+between the recording machine's numbers (then an AVX-512 Xeon; re-recorded on the AMD EPYC
+dev box when the NLL's saturated branch moved KAGT's losses by one ulp, issue 33) and four
+instruction sets by
 ``python scripts/isa_spread.py`` (``results/isa_spread.json``; docs/decisions.md, "Tests on
 any CPU").
 """

@@ -7,29 +7,57 @@ traced (vmapped sweeps).
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 
 from kagt_jax.model.network import gaussian_params
 from kagt_jax.model.sampling import sample_displacements
 
-LOG_PDF_FLOOR = jnp.log(1e-20)  # the reference clamps the pdf at 1e-20
+LOG_PDF_FLOOR = math.log(1e-20)  # the reference clamps the pdf at 1e-20 (a Python float:
+# importing the module must not start the XLA backend before ``runtime`` configures it)
+# |r| (the pre-tanh correlation) below which the reference's quadratic form is used as it is:
+# there 1 - |rho| >= 1 - tanh(5) = 9e-5, far above float32 rounding, so
+# d0^2 + d1^2 - 2 rho d0 d1 >= (1 - |rho|)(d0^2 + d1^2) cannot round below 0. Above it the
+# form that cannot go negative, d0^2 + (d1 - rho d0)^2 cosh^2(r), with cosh^2 taken at
+# min(|r|, COSH_CLIP) (finite, and never larger than the true factor: the value stays at or
+# below the true log-density's maximum) and the quadratic capped at QUAD_CAP (the pdf floor
+# is far below it), so values and gradients stay finite for every finite input.
+R_SAFE = 5.0
+COSH_CLIP = 30.0  # cosh^2(30) = 2.9e25
+QUAD_CAP = 1e30
+
+
+def _log_one_minus_tanh2(a):
+    """``log(1 - tanh(a)^2) = log sech(a)^2`` for ``a >= 0``, without cancellation."""
+    return 2.0 * (math.log(2.0) - a - jnp.log1p(jnp.exp(-2.0 * a)))
 
 
 def gaussian_nll(out, target):
     """Pointwise ``-log max(pdf, 1e-20)`` of the bivariate Gaussian: ``[B, T, N]``.
 
-    ``1 - rho^2`` is computed from the raw output ``r`` as ``sech(r)^2`` in log space, so a
-    saturated ``tanh`` (``rho`` rounding to 1 in float32) gives a large finite loss instead of
-    the ``0/0`` that the pdf formula would produce.
+    Finite, with finite gradients, for every finite ``out``: ``log(1 - rho^2)`` is computed
+    from the raw output ``r`` as ``log sech(r)^2``, and where ``tanh`` saturates (``rho``
+    rounds to 1 in float32) the quadratic form is one that cannot cancel below zero
+    (``R_SAFE``), so the log-density never exceeds its analytic maximum
+    ``-log(2 pi sigma_x sigma_y sqrt(1 - rho^2))``. Below ``R_SAFE`` it is the reference's
+    formula, bit for bit (the golden losses do not move).
     """
     mu, sigma, rho = gaussian_params(out)
     a = jnp.abs(out[..., 4])
-    log_one_m = 2.0 * (jnp.log(2.0) - a - jnp.log1p(jnp.exp(-2.0 * a)))  # log(1 - tanh^2)
+    log_one_m = _log_one_minus_tanh2(a)  # log(1 - tanh^2)
     d = (target - mu) / sigma
-    z = d[..., 0] ** 2 + d[..., 1] ** 2 - 2.0 * rho * d[..., 0] * d[..., 1]
-    log_pdf = (-0.5 * z * jnp.exp(-log_one_m) - jnp.log(2.0 * jnp.pi) - out[..., 2]
-               - out[..., 3] - 0.5 * log_one_m)
+    d0, d1 = d[..., 0], d[..., 1]
+    small = a < R_SAFE
+    # the reference's form, fed a harmless r where it is not used (no inf * 0 in gradients)
+    lom_small = jnp.where(small, log_one_m, 0.0)
+    q_small = (d0 ** 2 + d1 ** 2 - 2.0 * rho * d0 * d1) * jnp.exp(-lom_small)
+    cosh2 = jnp.exp(-_log_one_minus_tanh2(jnp.minimum(a, COSH_CLIP)))
+    q_big = jnp.minimum(d0 ** 2 + jnp.square(d1 - rho * d0) * cosh2, QUAD_CAP)
+    q = jnp.where(small, q_small, q_big)
+    log_pdf = (-0.5 * q - math.log(2.0 * math.pi) - out[..., 2] - out[..., 3]
+               - 0.5 * log_one_m)
     return -jnp.maximum(log_pdf, LOG_PDF_FLOOR)
 
 
