@@ -180,3 +180,32 @@ def test_set_per_pedestrian_errors_average_to_the_committed_result(tmp_path):
     (dst / "sample_set.json").write_text(json.dumps(bad))
     with pytest.raises(ValueError, match="averages to"):
         forecaster.add_set_per_ped(dst)
+
+
+def test_the_final_comparison_counts_a_seed_only_with_all_five_scenes(tmp_path):
+    import json
+    import shutil
+
+    from kagt_jax.config import SCENES
+    from kagt_jax.study import final
+    from kagt_jax.study.forecaster import RESULTS, folder_of
+
+    runs = tmp_path / "runs"
+    for sc in SCENES:  # seed 0 of the Base and KAGT everywhere, seed 1 of KAGT without zara2
+        for bb, seeds in (("base", (0,)), ("rb", (0, 1) if sc != "zara2" else (0,))):
+            for sd in seeds:
+                src = folder_of(bb, sc, 0, RESULTS / "runs")
+                dst = runs / folder_of(bb, sc, sd, runs).name
+                dst.mkdir(parents=True)
+                res = json.loads((src / "result.json").read_text())
+                (dst / "result.json").write_text(json.dumps({**res, "ade": res["ade"] + sd}))
+                shutil.copy(src / "per_ped.npz", dst / "per_ped.npz")
+    data = final.collect(runs)
+    assert list(data["Base"]) == [0] and list(data["KAGT rb"]) == [0]
+    assert data["kagt_plus (KAGT rb + learned set)"] == {}  # no set fitted here
+    rows = final.metric_rows(data)
+    kagt = next(r for r in rows if r.startswith("| KAGT rb |"))
+    want = sum(json.loads((folder_of("rb", sc, 0, RESULTS / "runs") / "result.json")
+                          .read_text())["ade"] for sc in SCENES) / len(SCENES)
+    assert kagt.split(" | ")[2] == f"{want:.3f}"  # one seed: its AVG, no sd
+    assert final.seeds_needed({"diff": -0.02, "lo": -0.05, "hi": 0.01, "seeds": [0, 1, 2]}) == 7

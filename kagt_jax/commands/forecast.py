@@ -4,6 +4,8 @@ the forecaster (issue 32; docs/decisions.md, "A forecaster worth using").
     python bin/forecast.py --calibrate --backbones rb,rbaug          # tau (and coherence)
     python bin/forecast.py --fit-set --backbones rb --scenes hotel   # the learned sample set
     python bin/forecast.py --per-ped --scenes eth,hotel,univ,zara1,zara2   # for the claims
+    python bin/forecast.py --stress --scenes eth,hotel,univ,zara1,zara2 --seeds 0,1,2,3,4
+                                        # the val stress test of each run's learned set
     python bin/forecast.py --report                                  # docs/forecaster.md
 
 Each job reads one committed run folder (results/runs/<name>), chooses or fits on that run's
@@ -27,6 +29,8 @@ def main(argv=None) -> int:
     g.add_argument("--fit-set", action="store_true")
     g.add_argument("--report", action="store_true",
                    help="render docs/forecaster.md from the committed runs (and print it)")
+    g.add_argument("--stress", action="store_true",
+                   help="the val stress test of each run's learned set (sample_set.json)")
     g.add_argument("--per-ped", action="store_true",
                    help="write each run's sample_set_per_ped.npz (for the claims)")
     p.add_argument("--backbones", default="rb", help="comma list of rb, rbaug, rbrf, base")
@@ -48,7 +52,10 @@ def main(argv=None) -> int:
     from kagt_jax.training.sample_set import SET_JSON
 
     if a.report:
-        text = fc.render(fc.screen(a.results), fc.claims(a.results))
+        from kagt_jax.study import final
+
+        text = fc.render(fc.screen(a.results), fc.claims(a.results),
+                         final.section(a.results, final.claims(a.results)))
         out = Path(fc.REPO_ROOT / "docs" / "forecaster.md")
         out.write_text(text)
         print(text)
@@ -69,6 +76,14 @@ def main(argv=None) -> int:
                     if (f / SET_JSON).is_file() and (
                             not (f / fc.SET_PER_PED).is_file() or a.redo):
                         print(f"{f.name}: {fc.add_set_per_ped(f).name}", flush=True)
+                elif a.stress:
+                    if (f / SET_JSON).is_file() and (
+                            "stress" not in json.loads((f / SET_JSON).read_text()) or a.redo):
+                        from kagt_jax.study.final import add_set_stress
+
+                        st = add_set_stress(f)
+                        print(f"{f.name}: set stress x2 ADE {st['scales']['2']['ade']:.4f}, "
+                              f"x3 {st['scales']['3']['ade']:.4f}", flush=True)
                 elif a.calibrate:
                     done = "calibrated" in json.loads((f / "result.json").read_text())
                     if not done or a.redo:

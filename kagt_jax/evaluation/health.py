@@ -66,20 +66,22 @@ def scale_split(split: Split, s: float) -> Split:
 
 
 def stress_test(cfg: Config, variables: dict, split: Split, scales=STRESS_SCALES,
-                samples: int = 20, seed: int = 0) -> dict:
+                samples: int = 20, seed: int = 0, source=None) -> dict:
     """``{"split", "samples", "seed", "scales": {"2": {"ade", "fde", "nll", "cv_ade",
-    "cv_fde"}, ...}}`` for one model on one (validation) split."""
+    "cv_fde"}, ...}}`` for one model on one (validation) split; ``source``: what is scored
+    instead of the run's own sampler (e.g. its learned sample set; it has no NLL)."""
     data_cfg = run_data_config(cfg)
     key = scene_key(seed, cfg.scene)
     out = {"split": split.name, "samples": samples, "seed": seed, "scales": {}}
     for s in scales:
         sp = scale_split(split, s)
-        m = evaluate_split((cfg.model, variables), sp, samples, key, data_cfg)
+        m = evaluate_split(source or (cfg.model, variables), sp, samples, key, data_cfg)
         cv = evaluate_split("cv", sp, samples, key, data_cfg)
         out["scales"][f"{s:g}"] = {
             "ade": float(m["ade"].mean()), "fde": float(m["fde"].mean()),
-            "nll": float(m["nll"].mean()), "cv_ade": float(cv["ade"].mean()),
-            "cv_fde": float(cv["fde"].mean())}
+            "cv_ade": float(cv["ade"].mean()), "cv_fde": float(cv["fde"].mean())}
+        if "nll" in m:
+            out["scales"][f"{s:g}"]["nll"] = float(m["nll"].mean())
     return out
 
 

@@ -307,8 +307,9 @@ def claims_lines(rows: list[dict]) -> list[str]:
     return lines
 
 
-def render(sc: dict, claim_rows: list[dict] | None = None) -> str:
-    """docs/forecaster.md from ``screen()`` (and ``claims()``)."""
+def render(sc: dict, claim_rows: list[dict] | None = None, final: list[str] = ()) -> str:
+    """docs/forecaster.md from ``screen()`` (and ``claims()``, and the lines of the final
+    comparison, ``kagt_jax.study.final.section``)."""
     lines = ["# Screening the forecaster (issue 32)", "",
              "Written by `python bin/forecast.py --report` from the committed runs; the rule is "
              "docs/decisions.md, \"A forecaster worth using\" (validation only). Mean over the "
@@ -353,4 +354,4 @@ def render(sc: dict, claim_rows: list[dict] | None = None) -> str:
                   "uncertainty\"; the per-pedestrian files are `per_ped.npz` (KAGT, the "
                   "paper's sampler) and `sample_set_per_ped.npz` (the set) of each run.", "",
                   *claims_lines(claim_rows), ""]
-    return "\n".join(lines)
+    return "\n".join([*lines, *final])

@@ -1,0 +1,231 @@
+"""Issue 32's final comparison: the Base, KAGT rb and the winner (``kagt_plus``: KAGT rb with
+its learned sample set) on all five scenes at every committed seed (0-4), every metric, and
+the claims with the paired bootstrap of docs/RESULTS.md.
+
+Per run folder: the Base and KAGT numbers are the run's ``result.json`` (the paper's
+sampler, best of 20) and ``per_ped.npz``; the set's are ``sample_set.json`` ("test", and
+"stress" once ``bin/forecast.py --stress`` has run) and ``sample_set_per_ped.npz``. A seed
+counts for a model when all five scenes have it. ``add_set_stress`` runs the val stress test
+on a run's set (what ``bin/eval.py --stress`` does for the run's own sampler).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from kagt_jax.config import SCENES
+from kagt_jax.evaluation.evaluate import SampleSetSource
+from kagt_jax.evaluation.health import stress_split, stress_test
+from kagt_jax.study.aggregate import known_stress
+from kagt_jax.study.claims import paired_bootstrap, verdict
+from kagt_jax.study.forecaster import (
+    METRIC_COLS,
+    RESULTS,
+    SET_PER_PED,
+    _scv_per_ped,
+    folder_of,
+)
+from kagt_jax.training.rundir import load_run_variables
+from kagt_jax.training.sample_set import SET_JSON, load_sample_set
+
+FINAL_SEEDS = (0, 1, 2, 3, 4)
+# model -> (backbone of forecaster.BACKBONES, where its numbers are)
+MODELS = {"Base": ("base", "run"), "KAGT rb": ("rb", "run"),
+          "kagt_plus (KAGT rb + learned set)": ("rb", "set")}
+CATEGORIES = ("static", "linear", "interacting", "non-linear")
+
+
+def _numbers(backbone: str, where: str, scene: str, seed: int, root) -> dict | None:
+    f = folder_of(backbone, scene, seed, root)
+    path = f / ("result.json" if where == "run" else SET_JSON)
+    if not path.is_file():
+        return None
+    d = json.loads(path.read_text())
+    return d if where == "run" else {**d["test"], "stress": d.get("stress")}
+
+
+def collect(root=RESULTS / "runs", seeds=FINAL_SEEDS) -> dict:
+    """``{model: {seed: {scene: numbers}}}`` for the seeds with all five scenes."""
+    out = {}
+    for model, (bb, where) in MODELS.items():
+        got = {}
+        for sd in seeds:
+            per = {sc: _numbers(bb, where, sc, sd, root) for sc in SCENES}
+            if all(v is not None for v in per.values()):
+                got[sd] = per
+        out[model] = got
+    return out
+
+
+def _ms(v: list[float], digits: int = 3) -> str:
+    if not v:
+        return "-"
+    if len(v) == 1:
+        return f"{v[0]:.{digits}f}"
+    return f"{np.mean(v):.{digits}f}±{np.std(v, ddof=1):.{digits}f}"
+
+
+def metric_rows(data: dict) -> list[str]:
+    lines = ["| model | seeds | " + " | ".join(h for _, h in METRIC_COLS) + " |",
+             "|---|---|" + "---|" * len(METRIC_COLS)]
+    base = json.loads((RESULTS / "baselines" / "mc.json").read_text())["models"]
+    for key, label in (("scv", "sampled constant velocity"), ("cv", "constant velocity")):
+        a = base[key]["avg"]
+        lines.append(f"| {label} | - | " + " | ".join(
+            "-" if a.get(k) is None or a[k] != a[k] else f"{a[k]:.3f}"
+            for k, _ in METRIC_COLS) + " |")
+    for model, per in data.items():
+        cells = []
+        for k, _ in METRIC_COLS:
+            v = [float(np.mean([per[s][sc][k] for sc in SCENES])) for s in per
+                 if all(per[s][sc].get(k) is not None for sc in SCENES)]
+            cells.append(_ms(v))
+        lines.append(f"| {model} | {', '.join(map(str, per)) or '-'} | " + " | ".join(cells)
+                     + " |")
+    return lines
+
+
+def category_rows(data: dict) -> list[str]:
+    """Best-of-20 ADE / FDE per TrajNet++ category, pooled over the five scenes'
+    pedestrians per seed, then mean over seeds."""
+    lines = ["| model | " + " | ".join(CATEGORIES) + " |", "|---|" + "---|" * len(CATEGORIES)]
+    for model, per in data.items():
+        cells = []
+        for c in CATEGORIES:
+            a, f = [], []
+            for s in per:
+                cs = [per[s][sc].get("categories", {}).get(c) for sc in SCENES]
+                n = sum(x["n_peds"] for x in cs if x)
+                if n:
+                    a.append(sum(x["ade"] * x["n_peds"] for x in cs if x) / n)
+                    f.append(sum(x["fde"] * x["n_peds"] for x in cs if x) / n)
+            cells.append(f"{np.mean(a):.2f} / {np.mean(f):.2f}" if a else "-")
+        lines.append(f"| {model} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def stress_rows(data: dict, root=RESULTS / "runs") -> list[str]:
+    """The val stress test: best-of-20 val ADE with every walker 2x / 3x faster, as a ratio
+    to the same scene's and seed's Base (mean over seeds of the AVG over scenes)."""
+    cache_f = Path(root).parent / "screening" / "health.json"
+    cache = json.loads(cache_f.read_text()) if cache_f.is_file() else {}
+
+    def st(model, s, sc):
+        n = data[model][s][sc]
+        if MODELS[model][1] == "set":
+            return n.get("stress")
+        name = folder_of(MODELS[model][0], sc, s, root).name
+        got = known_stress(name, n, cache)
+        return got and got["stress"]
+
+    lines = ["| model | seeds | ADE x2 / Base x2 | ADE x3 / Base x3 | val ADE x1 |",
+             "|---|---|---|---|---|"]
+    for model, per in data.items():
+        r2, r3, r1, seeds = [], [], [], []
+        for s in per:
+            if s not in data["Base"]:
+                continue
+            q = [(st(model, s, sc), st("Base", s, sc)) for sc in SCENES]
+            if any(a is None or b is None for a, b in q):
+                continue
+            seeds.append(s)
+            r2.append(np.mean([a["scales"]["2"]["ade"] / b["scales"]["2"]["ade"] for a, b in q]))
+            r3.append(np.mean([a["scales"]["3"]["ade"] / b["scales"]["3"]["ade"] for a, b in q]))
+            r1.append(np.mean([a["scales"]["1"]["ade"] for a, _ in q]))
+        lines.append(f"| {model} | {', '.join(map(str, seeds)) or '-'} | {_ms(r2, 2)} | "
+                     f"{_ms(r3, 2)} | {_ms(r1, 3)} |")
+    return lines
+
+
+def _per_ped(backbone: str, file: str, seeds, root) -> dict:
+    out = {}
+    for sd in seeds:
+        arrs = {}
+        for sc in SCENES:
+            f = folder_of(backbone, sc, sd, root) / file
+            if not f.is_file():
+                break
+            with np.load(f) as z:
+                arrs[sc] = {k: z[k].astype(np.float64) for k in ("ade", "fde")}
+        else:
+            out[sd] = arrs
+    return out
+
+
+def seeds_needed(ci: dict) -> int | None:
+    """For an interval that contains 0: the seeds at which its half-width would shrink to
+    the size of the difference, if it narrows as 1/sqrt(seeds) (None when the difference
+    is 0)."""
+    half, d = (ci["hi"] - ci["lo"]) / 2, abs(ci["diff"])
+    if d == 0:
+        return None
+    return math.ceil(len(ci["seeds"]) * (half / d) ** 2)
+
+
+def claims(root=RESULTS / "runs", seeds=FINAL_SEEDS, data_root=None) -> list[dict]:
+    base = _per_ped("base", "per_ped.npz", seeds, root)
+    kagt = _per_ped("rb", "per_ped.npz", seeds, root)
+    sets = _per_ped("rb", SET_PER_PED, seeds, root)
+    scv_one = {sc: _scv_per_ped(sc, data_root) for sc in SCENES}
+    scv = {sd: scv_one for sd in seeds}
+    out = []
+    for name, a, b in (("KAGT rb beats the Base", kagt, base),
+                       ("kagt_plus beats KAGT rb", sets, kagt),
+                       ("kagt_plus beats sampled CV", sets, scv),
+                       ("KAGT rb beats sampled CV", kagt, scv)):
+        ci = paired_bootstrap(a, b, scenes=SCENES)
+        if ci is None:
+            continue
+        v = verdict(ci["ade"])
+        out.append({"claim": name, "ade": ci["ade"], "fde": ci["fde"], "verdict": v,
+                    "seeds_needed": seeds_needed(ci["ade"]) if v.startswith("cannot") else None})
+    return out
+
+
+def add_set_stress(folder, data_root=None) -> dict:
+    """The val stress test of a run's learned set, stored in its ``sample_set.json``."""
+    folder = Path(folder)
+    cfg, variables = load_run_variables(folder)
+    src = SampleSetSource((cfg.model, variables), load_sample_set(folder))
+    st = stress_test(cfg, variables, stress_split(cfg, data_root), source=src)
+    f = folder / SET_JSON
+    d = json.loads(f.read_text())
+    d["stress"] = st
+    f.write_text(json.dumps(d, indent=2) + "\n")
+    return st
+
+
+def section(root=RESULTS / "runs", claim_rows: list[dict] | None = None) -> list[str]:
+    data = collect(root)
+    if not any(data.values()):
+        return []
+    lines = ["## The final comparison: every committed seed (issue 32)", "",
+             "AVG over the five test scenes, mean ± sd over the seeds that have all five "
+             "(`python bin/forecast.py --report`; the runs of seeds 3-4 were trained at one "
+             "commit, recorded in each `result.json`). The Base and KAGT rb with the paper's "
+             "sampler (independent draws, tau 1); kagt_plus is the winner of the screening "
+             "above. Best of 20 per agent unless a column says otherwise.", "",
+             *metric_rows(data), "",
+             "Per TrajNet++ category (best of 20 ADE / FDE, pooled over the five scenes):", "",
+             *category_rows(data), "",
+             "Val stress test (every walker 2x / 3x faster on each run's val split; ratio to "
+             "the same seed's Base, AVG over scenes; `ADE x1`: the unscaled val split):", "",
+             *stress_rows(data, root), ""]
+    if claim_rows:
+        lines += ["Claims at these seeds (paired bootstrap over seeds and pedestrians; "
+                  "sampled CV's one draw stands beside every seed):", "",
+                  "| claim | seeds | ADE difference (m), 95% interval | FDE difference | "
+                  "verdict |", "|---|---|---|---|---|"]
+        for r in claim_rows:
+            a, f = r["ade"], r["fde"]
+            v = r["verdict"] + (f" (about {r['seeds_needed']} seeds would tell)"
+                                if r.get("seeds_needed") else "")
+            lines.append(f"| {r['claim']} | {', '.join(map(str, a['seeds']))} | "
+                         f"{a['diff']:+.3f} [{a['lo']:+.3f}, {a['hi']:+.3f}] | "
+                         f"{f['diff']:+.3f} [{f['lo']:+.3f}, {f['hi']:+.3f}] | {v} |")
+        lines.append("")
+    return lines
