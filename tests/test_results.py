@@ -87,7 +87,8 @@ def test_eval_of_folder_reproduces_result_json(exported, tmp_path):
     _, dest = exported
     out = tmp_path / "e.json"
     rc = eval_cli.main(["--run", str(dest), "--scene", "eth", "--samples", "5", "--seed", "3",
-                        "--no-baselines", "--protocol", "both", "--json", str(out)])
+                        "--no-baselines", "--protocol", "both", "--metrics", ",".join(METRICS),
+                        "--json", str(out)])
     assert rc == 0
     got = json.loads(out.read_text())["models"]["base-a0-s0"]["scenes"]["eth"]
     want = json.loads((dest / "result.json").read_text())
