@@ -78,7 +78,8 @@ def steps(arrays, data):
     cfg = Config(scene="zara2").replace(model={"variant": "base"}, train={"alpha": 0.0})
     model = TrajectoryModel(cfg.model)
     tx = make_optimizer(cfg, steps=1000)
-    step = jax.jit(make_step(cfg, tx), static_argnums=5)
+    # alpha 0, as the trainer builds it for a Base run: no MMD term in the program
+    step = jax.jit(make_step(cfg, tx, mmd=False), static_argnums=5)
 
     @jax.jit
     def grad_and_nll(variables, idx):
