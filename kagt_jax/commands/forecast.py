@@ -48,12 +48,11 @@ def main(argv=None) -> int:
 
     configure()
     from kagt_jax.model.sample_set import SetConfig
+    from kagt_jax.study import final
     from kagt_jax.study import forecaster as fc
     from kagt_jax.training.sample_set import SET_JSON
 
     if a.report:
-        from kagt_jax.study import final
-
         text = fc.render(fc.screen(a.results), fc.claims(a.results),
                          final.section(a.results, final.claims(a.results)))
         out = Path(fc.REPO_ROOT / "docs" / "forecaster.md")
@@ -79,9 +78,7 @@ def main(argv=None) -> int:
                 elif a.stress:
                     if (f / SET_JSON).is_file() and (
                             "stress" not in json.loads((f / SET_JSON).read_text()) or a.redo):
-                        from kagt_jax.study.final import add_set_stress
-
-                        st = add_set_stress(f)
+                        st = final.add_set_stress(f)
                         print(f"{f.name}: set stress x2 ADE {st['scales']['2']['ade']:.4f}, "
                               f"x3 {st['scales']['3']['ade']:.4f}", flush=True)
                 elif a.calibrate:

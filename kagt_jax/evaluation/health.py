@@ -69,7 +69,8 @@ def stress_test(cfg: Config, variables: dict, split: Split, scales=STRESS_SCALES
                 samples: int = 20, seed: int = 0, source=None) -> dict:
     """``{"split", "samples", "seed", "scales": {"2": {"ade", "fde", "nll", "cv_ade",
     "cv_fde"}, ...}}`` for one model on one (validation) split; ``source``: what is scored
-    instead of the run's own sampler (e.g. its learned sample set; it has no NLL)."""
+    instead of the run's own sampler (e.g. its learned sample set, whose NLL is the
+    backbone's Gaussian's)."""
     data_cfg = run_data_config(cfg)
     key = scene_key(seed, cfg.scene)
     out = {"split": split.name, "samples": samples, "seed": seed, "scales": {}}
@@ -79,9 +80,8 @@ def stress_test(cfg: Config, variables: dict, split: Split, scales=STRESS_SCALES
         cv = evaluate_split("cv", sp, samples, key, data_cfg)
         out["scales"][f"{s:g}"] = {
             "ade": float(m["ade"].mean()), "fde": float(m["fde"].mean()),
-            "cv_ade": float(cv["ade"].mean()), "cv_fde": float(cv["fde"].mean())}
-        if "nll" in m:
-            out["scales"][f"{s:g}"]["nll"] = float(m["nll"].mean())
+            "nll": float(m["nll"].mean()), "cv_ade": float(cv["ade"].mean()),
+            "cv_fde": float(cv["fde"].mean())}
     return out
 
 

@@ -31,6 +31,16 @@ def chosen_key(config: str) -> str:
     return f"{config}@{CHOSEN}"
 
 
+def reading_key(config: str, reading: str | None) -> str:
+    """The ``runs`` key of a study configuration's runs in ``reading`` (None: the committed
+    study's untagged runs); the Base has one set of runs for every reading."""
+    return config if reading is None or config == "base" else chosen_key(config)
+
+
+# The runs the sampled-futures figures show: the Base and KAGT in the default reading.
+SAMPLE_MODELS = ("base", chosen_key("st_graph-a0.3"))
+
+
 def lineup(data: dict, configs) -> list[tuple[str, str]]:
     """``[(runs key, label)]`` of a table over the study ``configs``, those with runs only:
     the Base, each KAGT configuration in the default reading, then the same configurations

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from kagt_jax.config import SCENES
-from kagt_jax.study.aggregate import chosen_key
+from kagt_jax.study.aggregate import reading_key
 from kagt_jax.study.paper import CHOSEN, CLAIMS, LABELS
 from kagt_jax.study.results import load_per_ped
 
@@ -139,14 +139,11 @@ def judge(data, reading: str | None = None) -> list[dict]:
     the chosen reading (every KAGT variant and alpha its own runs, never the study's; the
     Base is the study's, as in the tables): ``[{"claim", "text", "rows": [{"a", "b", "ci": {"ade",
     "fde"} or None, "verdict"}], "verdict"}]``, the verdict from the ADE interval."""
-    def name(c):
-        return c if reading is None or c == "base" else chosen_key(c)
-
     cache: dict = {}
 
     def pp(c):
         if c not in cache:
-            cache[c] = per_ped(data, name(c))
+            cache[c] = per_ped(data, reading_key(c, reading))
         return cache[c]
 
     out = []

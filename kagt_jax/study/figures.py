@@ -12,7 +12,7 @@ from kagt_jax.data import load_split
 from kagt_jax.evaluation.evaluate import scene_key
 from kagt_jax.evaluation.plots import _pyplot, draw_moment, scene_extent
 from kagt_jax.evaluation.predict import Predictor
-from kagt_jax.study.aggregate import SAMPLER_NAMES, chosen_key, lineup, per_seed
+from kagt_jax.study.aggregate import SAMPLE_MODELS, SAMPLER_NAMES, lineup, per_seed
 from kagt_jax.study.paper import STUDY, label
 
 FIGURE_CONFIGS = ("base", "st_graph-a0.3", "s_graph-a0.3", "t_graph-a0.3")
@@ -86,9 +86,6 @@ def sample_windows(split, k: int = SAMPLE_FIGURE_WINDOWS) -> list[int]:
         cand = np.arange(split.num_windows)
     return sorted({int(cand[i]) for i in np.linspace(0, len(cand) - 1, k + 2)[1:-1].round()
                    .astype(int)})
-
-
-SAMPLE_MODELS = ("base", chosen_key("st_graph-a0.3"))  # the Base and KAGT, default reading
 
 
 def sample_figures(data: dict, out_dir: Path, models=SAMPLE_MODELS, seed: int = 0,

@@ -21,13 +21,14 @@ from kagt_jax.config import SCENES
 from kagt_jax.evaluation.evaluate import SampleSetSource
 from kagt_jax.evaluation.health import stress_split, stress_test
 from kagt_jax.study.aggregate import known_stress
-from kagt_jax.study.claims import paired_bootstrap, verdict
 from kagt_jax.study.forecaster import (
     METRIC_COLS,
     RESULTS,
     SET_PER_PED,
-    _scv_per_ped,
     folder_of,
+    judge,
+    per_ped_files,
+    scv_per_seed,
 )
 from kagt_jax.training.rundir import load_run_variables
 from kagt_jax.training.sample_set import SET_JSON, load_sample_set
@@ -141,21 +142,6 @@ def stress_rows(data: dict, root=RESULTS / "runs") -> list[str]:
     return lines
 
 
-def _per_ped(backbone: str, file: str, seeds, root) -> dict:
-    out = {}
-    for sd in seeds:
-        arrs = {}
-        for sc in SCENES:
-            f = folder_of(backbone, sc, sd, root) / file
-            if not f.is_file():
-                break
-            with np.load(f) as z:
-                arrs[sc] = {k: z[k].astype(np.float64) for k in ("ade", "fde")}
-        else:
-            out[sd] = arrs
-    return out
-
-
 def seeds_needed(ci: dict) -> int | None:
     """For an interval that contains 0: the seeds at which its half-width would shrink to
     the size of the difference, if it narrows as 1/sqrt(seeds) (None when the difference
@@ -167,23 +153,19 @@ def seeds_needed(ci: dict) -> int | None:
 
 
 def claims(root=RESULTS / "runs", seeds=FINAL_SEEDS, data_root=None) -> list[dict]:
-    base = _per_ped("base", "per_ped.npz", seeds, root)
-    kagt = _per_ped("rb", "per_ped.npz", seeds, root)
-    sets = _per_ped("rb", SET_PER_PED, seeds, root)
-    scv_one = {sc: _scv_per_ped(sc, data_root) for sc in SCENES}
-    scv = {sd: scv_one for sd in seeds}
-    out = []
-    for name, a, b in (("KAGT rb beats the Base", kagt, base),
-                       ("kagt_plus beats KAGT rb", sets, kagt),
-                       ("kagt_plus beats sampled CV", sets, scv),
-                       ("KAGT rb beats sampled CV", kagt, scv)):
-        ci = paired_bootstrap(a, b, scenes=SCENES)
-        if ci is None:
-            continue
-        v = verdict(ci["ade"])
-        out.append({"claim": name, "ade": ci["ade"], "fde": ci["fde"], "verdict": v,
-                    "seeds_needed": seeds_needed(ci["ade"]) if v.startswith("cannot") else None})
-    return out
+    """``forecaster.judge`` of the final claims at ``seeds``; an undecided row also gives
+    ``seeds_needed``."""
+    base = per_ped_files("base", "per_ped.npz", seeds, root)
+    kagt = per_ped_files("rb", "per_ped.npz", seeds, root)
+    sets = per_ped_files("rb", SET_PER_PED, seeds, root)
+    scv = scv_per_seed(seeds, data_root)
+    rows = judge((("KAGT rb beats the Base", kagt, base),
+                  ("kagt_plus beats KAGT rb", sets, kagt),
+                  ("kagt_plus beats sampled CV", sets, scv),
+                  ("KAGT rb beats sampled CV", kagt, scv)))
+    for r in rows:
+        r["seeds_needed"] = seeds_needed(r["ade"]) if r["verdict"].startswith("cannot") else None
+    return rows
 
 
 def add_set_stress(folder, data_root=None) -> dict:

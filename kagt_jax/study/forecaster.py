@@ -16,6 +16,7 @@ applies the rule of docs/decisions.md ("A forecaster worth using": validation on
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -254,6 +255,7 @@ def add_set_per_ped(folder, data_root=None) -> Path:
     return folder / SET_PER_PED
 
 
+@functools.cache  # the report's two claim sections ask for the same draws
 def _scv_per_ped(scene: str, data_root=None) -> dict:
     """Sampled CV's per-pedestrian best-of-20 ADE / FDE on a test scene (the stored spreads,
     sampling seed 0: the committed baseline evaluation's draw)."""
@@ -264,37 +266,54 @@ def _scv_per_ped(scene: str, data_root=None) -> dict:
     return {"ade": out["ade"], "fde": out["fde"]}
 
 
+def per_ped_files(backbone: str, file: str, seeds, root=RESULTS / "runs") -> dict:
+    """``{seed: {scene: {"ade", "fde"}}}`` (float64) from each run's ``file`` (``per_ped.npz``
+    or ``SET_PER_PED``), for the seeds that have it on all five scenes."""
+    out = {}
+    for sd in seeds:
+        arrs = {}
+        for sc in ALL_SCENES:
+            f = folder_of(backbone, sc, sd, root) / file
+            if not f.is_file():
+                break
+            with np.load(f) as z:
+                arrs[sc] = {k: z[k].astype(np.float64) for k in ("ade", "fde")}
+        else:
+            out[sd] = arrs
+    return out
+
+
+def scv_per_seed(seeds, data_root=None) -> dict:
+    """Sampled CV's per-pedestrian errors beside every seed (it has no training seed: its
+    one draw stands beside each)."""
+    one = {sc: _scv_per_ped(sc, data_root) for sc in ALL_SCENES}
+    return {sd: one for sd in seeds}
+
+
+def judge(comparisons) -> list[dict]:
+    """``[(claim, a, b)]`` -> ``[{"claim", "ade": ci, "fde": ci, "verdict"}]``: the paired
+    bootstrap of ``a - b`` over the five scenes (comparisons without a common seed left
+    out)."""
+    out = []
+    for name, a, b in comparisons:
+        ci = paired_bootstrap(a, b, scenes=ALL_SCENES)
+        if ci is not None:
+            out.append({"claim": name, "ade": ci["ade"], "fde": ci["fde"],
+                        "verdict": verdict(ci["ade"])})
+    return out
+
+
 def claims(root=RESULTS / "runs", seeds=SCREEN_SEEDS, data_root=None) -> list[dict]:
     """The forecaster's claims with the paired bootstrap of docs/RESULTS.md (seeds and
     pedestrians resampled): the learned set minus KAGT rb (both per run), the set minus
-    sampled CV and KAGT rb minus sampled CV (sampled CV has no training seed: its one draw
-    stands beside every seed). ``[{"claim", "ade": ci, "fde": ci, "verdict"}]``."""
-    def load(f):
-        if not f.is_file():
-            return None
-        with np.load(f) as z:
-            return {k: z[k].astype(np.float64) for k in ("ade", "fde")}
-
-    sets, kagt = {}, {}
-    for sd in seeds:
-        a = {sc: load(folder_of("rb", sc, sd, root) / SET_PER_PED) for sc in ALL_SCENES}
-        b = {sc: load(folder_of("rb", sc, sd, root) / "per_ped.npz") for sc in ALL_SCENES}
-        if all(v is not None for v in a.values()):
-            sets[sd] = a
-        if all(v is not None for v in b.values()):
-            kagt[sd] = b
-    scv_one = {sc: _scv_per_ped(sc, data_root) for sc in ALL_SCENES}
-    scv = {sd: scv_one for sd in seeds}
-    out = []
-    for name, a, b in (("the learned set beats KAGT rb", sets, kagt),
-                       ("the learned set beats sampled CV", sets, scv),
-                       ("KAGT rb beats sampled CV", kagt, scv)):
-        ci = paired_bootstrap(a, b, scenes=ALL_SCENES)
-        if ci is None:
-            continue
-        out.append({"claim": name, "ade": ci["ade"], "fde": ci["fde"],
-                    "verdict": verdict(ci["ade"])})
-    return out
+    sampled CV and KAGT rb minus sampled CV. ``[{"claim", "ade": ci, "fde": ci,
+    "verdict"}]``."""
+    sets = per_ped_files("rb", SET_PER_PED, seeds, root)
+    kagt = per_ped_files("rb", "per_ped.npz", seeds, root)
+    scv = scv_per_seed(seeds, data_root)
+    return judge((("the learned set beats KAGT rb", sets, kagt),
+                  ("the learned set beats sampled CV", sets, scv),
+                  ("KAGT rb beats sampled CV", kagt, scv)))
 
 
 def claims_lines(rows: list[dict]) -> list[str]:

@@ -15,13 +15,14 @@ from kagt_jax.config import SCENES
 from kagt_jax.study.aggregate import (
     FULL_SEEDS,
     NO_ETH,
+    SAMPLE_MODELS,
     SAMPLER_NAMES,
     avg_mean,
     best_val,
-    chosen_key,
     lineup,
     paired,
     per_seed,
+    reading_key,
     seeds_of,
 )
 from kagt_jax.study.cells import head as _head
@@ -33,7 +34,6 @@ from kagt_jax.study.cells import row as _row
 from kagt_jax.study.chosen import section as chosen_section
 from kagt_jax.study.claims import section as claims_section
 from kagt_jax.study.field import section as field_section
-from kagt_jax.study.figures import SAMPLE_MODELS
 from kagt_jax.study.paper import (
     CHOSEN,
     CLAIMS,
@@ -194,7 +194,7 @@ def claims(data, reading: str | None = CHOSEN) -> list[tuple[str, str]]:
     says whether it also holds on the four scenes without ETH (not the paper's protocol:
     ETH's fast walkers dominate the AVG here)."""
     def key(c):
-        return c if reading is None or c == "base" else chosen_key(c)
+        return reading_key(c, reading)
 
     def lab(c):
         return run_label(key(c))

@@ -46,6 +46,8 @@ FOLDER_TAG = {"rb": tables_tag("rb")}
 def folder_tag(tag: str) -> str:
     """The run-folder suffix of screening candidate or option ``tag``."""
     return FOLDER_TAG.get(tag, tag)
+
+
 # The stress gate (the issue's goal): at x2 and x3 speed, a run's val ADE at most this
 # factor of the same scene's and seed's Base run.
 GATE = STRESS_GOAL
