@@ -62,3 +62,53 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or "unknown"
+
+
+# XLA's CPU instruction sets, oldest first (the values ``--xla_cpu_max_isa`` takes), each with
+# the /proc/cpuinfo flag that says a CPU has it.
+_ISAS = (("SSE4_2", "sse4_2"), ("AVX", "avx"), ("AVX2", "avx2"), ("AVX512", "avx512f"))
+
+
+def _cpuinfo() -> dict[str, str]:
+    """The first processor's fields of /proc/cpuinfo (empty where there is none)."""
+    fields: dict[str, str] = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if not line.strip():
+                break
+            k, _, v = line.partition(":")
+            fields.setdefault(k.strip(), v.strip())
+    except OSError:
+        pass
+    return fields
+
+
+def xla_isa(xla_flags: str | None = None) -> str:
+    """The instruction set XLA's CPU code is built for: the CPU's newest (of ``_ISAS``), or
+    the cap of ``--xla_cpu_max_isa`` in ``xla_flags`` (``$XLA_FLAGS`` by default) when older.
+    ``"unknown"`` without /proc/cpuinfo and a cap."""
+    import os
+
+    flags = os.environ.get("XLA_FLAGS", "") if xla_flags is None else xla_flags
+    cap = next((f.split("=", 1)[1].upper() for f in flags.split()
+                if f.startswith("--xla_cpu_max_isa=")), None)
+    have = set(_cpuinfo().get("flags", "").split())
+    names = [n for n, _ in _ISAS]
+    native = next((n for n, flag in reversed(_ISAS) if flag in have), None)
+    if native is None:
+        return cap or "unknown"
+    if cap in names and names.index(cap) < names.index(native):
+        return cap
+    return native
+
+
+def cpu_signature() -> dict:
+    """What decides XLA's float results on a CPU, beyond the code and jax: the architecture,
+    the model name, the CPU family and model number (LLVM tunes its code to them: one AMD EPYC
+    capped to AVX2 still rounds one loss differently from another that is AVX2 natively;
+    docs/decisions.md, "Tests on any CPU") and the instruction set XLA targets. Two machines
+    with equal signatures give the same floats bit for bit."""
+    info = _cpuinfo()
+    return {"machine": platform.machine(), "cpu": cpu_model(),
+            "family": info.get("cpu family", "?"), "model": info.get("model", "?"),
+            "isa": xla_isa()}

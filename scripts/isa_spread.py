@@ -29,20 +29,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _cpu() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return platform.processor() or "unknown"
 
 
 def _measure() -> dict:
@@ -103,8 +95,13 @@ def main(argv=None) -> int:
         return 0
     import jax
 
-    report = {"machine": {"cpu": _cpu(), "machine": platform.machine(), "jax": jax.__version__},
-              "command": "python scripts/isa_spread.py", "isas": {}}
+    from kagt_jax.provenance import cpu_signature
+
+    # The machine as the golden test names it; its "isa" is the CPU's own (no cap here).
+    command = "python scripts/isa_spread.py" + "".join(
+        f" {x}" for x in (argv if argv is not None else sys.argv[1:]))
+    report = {"machine": {**cpu_signature(), "jax": jax.__version__},
+              "command": command, "isas": {}}
     for isa in a.isas.split(","):
         # The child imports the tests' helpers (tests/parity_steps.py, tests/test_golden.py).
         path = os.pathsep.join(filter(None, [str(REPO / "tests"), os.environ.get("PYTHONPATH")]))

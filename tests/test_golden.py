@@ -8,19 +8,19 @@ values in ``tests/golden/training_losses.json``, compared as exact hex floats.
 
 A change that alters training numerics on purpose regenerates the file in its own commit,
 which says so: ``KAGT_UPDATE_GOLDEN=1 python -m pytest tests/test_golden.py``.
-On another CPU, instruction set (``--xla_cpu_max_isa``) or jax version than the one recorded
-in the file, XLA picks other kernels; there the test checks the numbers to ``CROSS_ISA_RTOL``
-relative instead of bit for bit. That bound is 7.5 times the largest difference measured
-between the recording machine's numbers (then an AVX-512 Xeon; re-recorded on the AMD EPYC
-dev box when the NLL's saturated branch moved KAGT's losses by one ulp, issue 33) and four
-instruction sets by
-``python scripts/isa_spread.py`` (``results/isa_spread.json``; docs/decisions.md, "Tests on
-any CPU").
+On another CPU (model name, family and model number), instruction set (``--xla_cpu_max_isa``)
+or jax version than the one recorded in the file (``provenance.cpu_signature``), XLA picks
+other kernels; there the test checks the numbers to ``CROSS_ISA_RTOL`` relative instead of bit
+for bit. (The model name alone is not enough: two "AMD EPYC" hosts, one AVX2 and one AVX-512,
+differ by one ulp in one loss even with the second capped to AVX2.) That bound is 7.5 times the
+largest difference measured between the recording machine's numbers and four instruction sets
+by ``python scripts/isa_spread.py`` (first on the AVX2 AMD box, ``results/isa_spread.json``;
+again on the AVX-512 AMD box that recorded today's file, ``results/isa_spread_avx512.json``;
+docs/decisions.md, "Tests on any CPU").
 """
 
 import json
 import os
-import platform
 from pathlib import Path
 
 import jax
@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 from kagt_jax.config import READINGS, Config
-from kagt_jax.provenance import cpu_model
+from kagt_jax.provenance import cpu_signature
 from kagt_jax.training.loop import train
 
 GOLDEN = Path(__file__).resolve().parent / "golden" / "training_losses.json"
@@ -55,19 +55,9 @@ CASES = {
 }
 
 
-def _isa() -> str:
-    """The instruction set XLA was capped at (``--xla_cpu_max_isa``), "native" when not."""
-    for f in os.environ.get("XLA_FLAGS", "").split():
-        if f.startswith("--xla_cpu_max_isa="):
-            return f.split("=", 1)[1]
-    return "native"
-
-
 def _machine() -> dict:
-    m = {"machine": platform.machine(), "cpu": cpu_model(), "jax": jax.__version__}
-    if _isa() != "native":
-        m["isa"] = _isa()
-    return m
+    """The recording machine's identity: equal identities give equal floats."""
+    return {**cpu_signature(), "jax": jax.__version__}
 
 
 def _hex(v):
@@ -114,3 +104,16 @@ def test_smoke_shapes_are_the_golden_shapes():
 
     assert shapes(SUITE) == shapes(SMOKE)
     assert SUITE.replace(scene=SMOKE.scene) == SMOKE
+
+
+def test_xla_isa_reads_the_cap_and_never_raises_above_the_cpu():
+    """The signature's ISA is the cap of ``--xla_cpu_max_isa`` where it is older than the CPU's
+    own and the CPU's otherwise: a cap cannot lend a CPU instructions it lacks."""
+    from kagt_jax.provenance import _ISAS, xla_isa
+
+    native = xla_isa("")
+    names = [n for n, _ in _ISAS]
+    assert native in names  # every x86-64 CPU XLA runs on has SSE4.2
+    for cap in names:
+        want = cap if names.index(cap) < names.index(native) else native
+        assert xla_isa(f"--xla_foo=1 --xla_cpu_max_isa={cap}") == want
