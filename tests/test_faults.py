@@ -239,12 +239,13 @@ def test_positions_beyond_the_bound_name_file_and_line(tmp_path):
 
     f = tmp_path / "far.txt"
     f.write_text("9750\t180.0\t1.0\t-6.7\n9760\t180.0\t1e30\t-6.7\n")
-    with pytest.raises(DataError, match=r"far.txt:2: position beyond 100000 m.*subtract an "
-                                        r"origin"):
+    with pytest.raises(DataError, match=r"far.txt:2: position beyond 1e\+07 m.*unit"):
         read_trajectory_file(f)
-    f.write_text("9750\t180.0\t532000.5\t5.2e6\n")  # UTM-like world coordinates
+    f.write_text("9750\t180.0\t532000.5\t5.2e9\n")  # UTM in millimetres
     with pytest.raises(DataError, match=r"far.txt:1: position beyond"):
         read_trajectory_file(f)
+    f.write_text("9750\t180.0\t532000.5\t5.2e6\n")  # UTM in metres: the windows' origins
+    assert read_trajectory_file(f).shape == (1, 4)  # keep its precision (tests/test_origin.py)
 
 
 def test_a_non_finite_metric_names_scene_file_and_window():

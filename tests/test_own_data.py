@@ -195,8 +195,8 @@ def test_predictor_shapes_padding_and_agreement_with_eval(hotel_pred):
     split = load_split("hotel", "test")
     w = int(np.argmax(split.n))
     n = int(split.n[w])
-    obs = split.pos[w, :8, :n].transpose(1, 0, 2)
-    gt = split.pos[w, 8:, :n].transpose(1, 0, 2)
+    world = split.world(w).transpose(1, 0, 2)  # [n, 20, 2] where the file puts them
+    obs, gt = world[:, :8], world[:, 8:]
     key = jax.random.PRNGKey(7)
     out = hotel_pred.predict(obs, samples=20, key=key, window_id=w)
     assert out.samples.shape == (20, n, 12, 2) and out.mean.shape == (n, 12, 2)

@@ -57,7 +57,7 @@ def test_a_21_frame_scene_drops_its_first_frame_and_gapped_neighbours(tmp_path):
     assert members.tolist() == [7, 9]  # the primary first; 3 has a gap
     sp = load_files([f], "s", use_cache=False)
     assert sp.num_windows == 1 and int(sp.n[0]) == 2
-    np.testing.assert_allclose(sp.pos[0, :, 0, 0], 0.4 * np.arange(1, 21), atol=1e-5)
+    np.testing.assert_allclose(sp.world(0)[:, 0, 0], 0.4 * np.arange(1, 21), atol=1e-5)
 
 
 def test_scenes_that_give_no_window_are_counted_named_and_an_empty_file_refused(tmp_path):

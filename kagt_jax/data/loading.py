@@ -26,8 +26,9 @@ from kagt_jax.data.split import Split
 from kagt_jax.data.windows import STATS_KEYS
 from kagt_jax.runtime import data_cache_dir
 
-# 5: TrajNet++ scenes that give no window, counted in the report (issue 35)
-CACHE_VERSION = 5  # 2: the files' DataWarnings ("notes"); 3: the data report; 4: a digest
+# 5: TrajNet++ scenes that give no window, counted in the report (issue 35); 6: positions
+# relative to a per-window origin (``window_origins``)
+CACHE_VERSION = 6  # 2: the files' DataWarnings ("notes"); 3: the data report; 4: a digest
 
 
 def _dense(flat: np.ndarray, counts: np.ndarray, n_max: int) -> np.ndarray:
@@ -38,6 +39,29 @@ def _dense(flat: np.ndarray, counts: np.ndarray, n_max: int) -> np.ndarray:
     j = np.arange(len(w)) - np.repeat(np.cumsum(counts) - counts, counts)
     out[w, :, j] = flat
     return out
+
+
+def displacements(pos: np.ndarray) -> np.ndarray:
+    """``pos [..., T, 2]`` float64 positions on the 0.1 mm grid (``data.windows`` rounds them)
+    -> ``[..., T - 1, 2]`` steps ``pos[t] - pos[t-1]``, put back on that grid.
+
+    A float64 difference carries the two positions' representation error (1e-15 m near the
+    origin, 1e-9 m at 5e6 m), so two walkers with the same step would get steps that differ in
+    float32's last bit far from the origin, and Social-STGCNN's kernel ``1/||rel_i - rel_j||``
+    jumps from 0 (equal steps) to 1e7 there. On the grid, equal steps are equal numbers."""
+    return np.round(pos[..., 1:, :] - pos[..., :-1, :], 4)
+
+
+def window_origins(pos: np.ndarray, counts: np.ndarray, obs_len: int) -> np.ndarray:
+    """``origin [W, 2]`` float64: the mean of each window's last observed positions, from
+    the pedestrian-windows ``pos [P, T, 2]`` (float64, as read) grouped by ``counts [W]``.
+
+    Positions are kept relative to it (``Split.pos = world - origin``) and only then made
+    float32, so no number depends on where the file puts its origin: float32 keeps 1e-6 m
+    within 10 m of the origin but 1 mm at 1e4 m, and a difference of two far-out positions
+    (a distance, a centred TCC) would inherit that (docs/decisions.md, "Coordinates")."""
+    starts = np.cumsum(counts) - counts
+    return np.add.reduceat(pos[:, obs_len - 1], starts, axis=0) / counts[:, None]
 
 
 def _cache_dir(cfg: DataConfig) -> Path:
@@ -57,27 +81,33 @@ def _process(files: list[Path], cfg: DataConfig):
         stats.append(st)
     pos = np.concatenate(pos_l)  # float64, rounded
     rel = np.zeros_like(pos)
-    rel[:, 1:] = pos[:, 1:] - pos[:, :-1]
+    rel[:, 1:] = displacements(pos)
+    counts = np.concatenate(cnt_l).astype(np.int32)
+    origin = (window_origins(pos, counts, cfg.obs_len) if len(counts)
+              else np.zeros((0, 2)))
     arrays = (
-        pos.astype(np.float32),
+        (pos - np.repeat(origin, counts, axis=0)[:, None]).astype(np.float32),
         rel.astype(np.float32),
-        np.concatenate(cnt_l).astype(np.int32),
+        counts,
         np.concatenate(fi_l),
         np.concatenate(st_l),
+        origin,
     )
     return arrays, stats
 
 
 def _consistent(arrays, seq_len: int) -> bool:
     """A cache entry whose arrays fit together (else it is rebuilt)."""
-    pos, rel, counts, file_index, starts = arrays
+    pos, rel, counts, file_index, starts, origin = arrays
     return bool(pos.ndim == 3 and pos.shape[1:] == (seq_len, 2) and rel.shape == pos.shape
                 and counts.ndim == 1 and len(file_index) == len(counts) == len(starts)
+                and origin.shape == (len(counts), 2) and origin.dtype == np.float64
                 and int(counts.sum()) == len(pos) and (counts >= 1).all()
-                and np.isfinite(pos).all() and np.isfinite(rel).all())
+                and np.isfinite(pos).all() and np.isfinite(rel).all()
+                and np.isfinite(origin).all())
 
 
-ENTRY_KEYS = ("pos", "rel", "counts", "file_index", "starts")
+ENTRY_KEYS = ("pos", "rel", "counts", "file_index", "starts", "origin")
 
 
 def _entry_digest(arrays, notes, stats) -> str:
@@ -176,7 +206,7 @@ def load_files(files: Sequence[str | os.PathLike], name: str, cfg: DataConfig | 
     for note in notes:
         k, rest = note.split("|", 1)
         warnings.warn(f"{files[int(k)]}{rest}" if k != "-" else rest, DataWarning, stacklevel=2)
-    pos, rel, counts, file_index, starts = arrays
+    pos, rel, counts, file_index, starts, origin = arrays
     report = split_report(name, [str(f) for f in files], stats, cfg)
     if len(counts) == 0:
         raise DataError(
@@ -197,6 +227,7 @@ def load_files(files: Sequence[str | os.PathLike], name: str, cfg: DataConfig | 
         start_frame=starts,
         files=tuple(f.name for f in files),
         report=report,
+        origin=origin,
     )
 
 

@@ -25,7 +25,7 @@ COLUMN_NAMES = {
 }
 
 
-MAX_POSITION_M = 1e5  # the largest |x| or |y| a position may have (metres)
+MAX_POSITION_M = 1e7  # the largest |x| or |y| a position may have (metres; UTM fits)
 
 def _fields(line: str, comma: bool) -> list[str]:
     return [p.strip() for p in line.split(",")] if comma else line.split()
@@ -107,17 +107,15 @@ def parse_trajectory_text(text: str, name: str) -> np.ndarray:
         i = int(np.argmax(big))
         raise DataError(f"{name}:{linenos[i]}: value out of the float32 range (|x| > 3.4e38) "
                         f"in {' '.join(rows[i])!r}")
-    # Positions are metres in float32, where 1e5 m still keeps centimetres (the spacing of
-    # float32 there is 8 mm); farther out the 4-decimal positions and their differences lose
-    # the precision the model needs, and squares of such values overflow float32 long before
-    # the values do. No pedestrian scene is 100 km across: such a value is a unit mistake or
-    # world (UTM) coordinates, whose origin the user should subtract.
+    # Positions are read in float64 and held relative to each window's origin before they
+    # become float32 (``loading.window_origins``), so a map frame or UTM coordinates keep
+    # their precision: at 1e7 m float64 resolves 2e-9 m. Beyond that (the largest UTM
+    # northing) a value is a unit mistake (millimetres, pixels) or garbage.
     far = (np.abs(arr[:, 2:4]) > MAX_POSITION_M).any(axis=1)
     if far.any():
         i = int(np.argmax(far))
         raise DataError(f"{name}:{linenos[i]}: position beyond {MAX_POSITION_M:g} m in "
-                        f"{' '.join(rows[i])!r}: positions are metres within a scene; for "
-                        "world (e.g. UTM) coordinates subtract an origin first")
+                        f"{' '.join(rows[i])!r}: positions are metres (is the unit right?)")
     _warn_off_grid(arr[:, 0], linenos, name)
     # Duplicate (frame, ped) rows make a trajectory ambiguous.
     key = np.lexsort((arr[:, 0], arr[:, 1]))

@@ -2,7 +2,10 @@
 
 Shapes (W windows, T = 20 frames = 8 observed + 12 predicted, N_max pedestrians):
 
-* ``Split.pos``  ``[W, T, N_max, 2]`` absolute positions (metres, rounded to 4 decimals)
+* ``Split.pos``  ``[W, T, N_max, 2]`` positions (metres) relative to the window's origin
+* ``Split.origin`` ``[W, 2]`` float64: the window's origin in the file's frame (the mean of
+  its last observed positions), so ``pos + origin`` is where the file puts them (rounded to
+  4 decimals); every metric is a difference of positions and ignores it
 * ``Split.rel``  ``[W, T, N_max, 2]`` displacements ``pos[t] - pos[t-1]``, ``rel[:, 0] = 0``
 * ``Split.mask`` ``[W, N_max]`` 1.0 for a real pedestrian, 0.0 for padding
 
@@ -32,6 +35,13 @@ class Split:
     # The data report of the split's files (kagt_jax.data.report.split_report); None when
     # the split was built by hand.
     report: dict | None = None
+    # [W, 2] float64, the windows' origins in the file's frame; None: ``pos`` is that frame
+    origin: np.ndarray | None = None
+
+    def world(self, w: int) -> np.ndarray:
+        """``[T, N_w, 2]`` float64: window ``w``'s real pedestrians where the file puts them."""
+        p = self.pos[w, :, :int(self.n[w])].astype(np.float64)
+        return p if self.origin is None else p + self.origin[w]
 
     @property
     def num_windows(self) -> int:
@@ -58,4 +68,5 @@ class Split:
             self.start_frame[idx],
             self.files,
             self.report,
+            None if self.origin is None else self.origin[idx],
         )

@@ -128,8 +128,7 @@ def plot_windows(predictor, split, windows, out_dir, samples: int = 20, key=None
     key = jax.random.PRNGKey(0) if key is None else key
     out = []
     for w in windows:
-        n = int(split.n[w])
-        pos = split.pos[w, :, :n].transpose(1, 0, 2)  # [N, T, 2]
+        pos = split.world(w).transpose(1, 0, 2)  # [N, T, 2] where the file puts them
         obs_len = predictor.obs_len
         pred = predictor.predict(pos[:, :obs_len], samples, key, window_id=int(w))
         name = f"{prefix}{split.name.replace('/', '-')}-w{int(w):04d}.png"

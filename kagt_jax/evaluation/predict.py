@@ -21,11 +21,11 @@ import os
 from dataclasses import dataclass
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from kagt_jax.config import ModelConfig
 from kagt_jax.data.batching import bucket_size
+from kagt_jax.data.loading import displacements
 from kagt_jax.evaluation.sources import PRETRAINED, parse_pretrained, pretrained_run
 from kagt_jax.model.network import TrajectoryModel, gaussian_params
 from kagt_jax.model.sample_set import SetConfig, sample_set
@@ -41,10 +41,11 @@ PREDICT_BUCKETS = (4, 8, 16, 32, 64)
 class Prediction:
     """The outputs for N pedestrians (``B`` leading with ``predict_batch``).
 
-    ``samples [K, N, 12, 2]`` positions; ``mean [N, 12, 2]`` the mean-displacement
-    trajectory (the K = 1 protocol); per future step the bivariate Gaussian of the
-    *displacement* from the previous position: ``mu [N, 12, 2]``, ``sigma [N, 12, 2]``,
-    ``rho [N, 12]``.
+    ``samples [K, N, 12, 2]`` positions in the caller's frame (float64: the model works
+    relative to the scene's centre in float32, and the centre is added back in float64);
+    ``mean [N, 12, 2]`` the mean-displacement trajectory (the K = 1 protocol); per future
+    step the bivariate Gaussian of the *displacement* from the previous position:
+    ``mu [N, 12, 2]``, ``sigma [N, 12, 2]``, ``rho [N, 12]``.
     """
 
     samples: np.ndarray
@@ -59,10 +60,19 @@ class Prediction:
                 "sigma": r(self.sigma), "rho": r(self.rho)}
 
 
-def _observed_rel(pos, mask):
-    """``pos [B, obs_len, N, 2]`` -> displacements with ``rel[0] = 0``, as the windows have."""
-    rel = jnp.concatenate([jnp.zeros_like(pos[:, :1]), pos[:, 1:] - pos[:, :-1]], axis=1)
-    return rel * mask[:, None, :, None]
+def _local(obs: np.ndarray, mask: np.ndarray):
+    """``obs [B, obs_len, N, 2]`` float64 (zeros where ``mask [B, N]`` is 0) -> ``(pos, rel,
+    origin)``: float32 positions relative to each entry's origin ``[B, 2]`` (the mean of its
+    real pedestrians' last observed positions, as ``Split.origin``) and the displacements
+    (``rel[:, 0] = 0``), both formed in float64 as the data pipeline forms them, so the
+    outputs do not depend on where the caller's frame has its origin."""
+    n = np.maximum(mask.sum(axis=1), 1.0)[:, None]
+    origin = (obs[:, -1] * mask[:, :, None]).sum(axis=1) / n  # [B, 2]
+    rel = np.zeros_like(obs)
+    rel[:, 1:] = displacements(obs.transpose(0, 2, 1, 3)).transpose(0, 2, 1, 3)
+    m = mask[:, None, :, None]
+    pos = (obs - origin[:, None, None]) * m
+    return pos.astype(np.float32), (rel * m).astype(np.float32), origin
 
 
 @functools.lru_cache(maxsize=16)
@@ -70,8 +80,7 @@ def _predict_fn(model_cfg: ModelConfig, samples: int, obs_len: int, pred_len: in
     model = TrajectoryModel(model_cfg, pred_len)
 
     @jax.jit
-    def fn(variables, pos, mask, key, ids):
-        rel = _observed_rel(pos, mask)
+    def fn(variables, pos, rel, mask, key, ids):
         out = model.apply(variables, rel, mask, train=False, obs_pos=pos)  # [B, T, N, 5]
         last = pos[:, -1]
         smp = sample_trajectories(key, out, last, samples, ids)  # [K, B, T, N, 2]
@@ -89,8 +98,7 @@ def _predict_set_fn(model_cfg: ModelConfig, set_cfg: SetConfig, samples: int, pr
     model = TrajectoryModel(model_cfg, pred_len)
 
     @jax.jit
-    def fn(variables, set_vars, pos, mask, key, ids):
-        rel = _observed_rel(pos, mask)
+    def fn(variables, set_vars, pos, rel, mask, key, ids):
         smp, out = sample_set(model, variables, set_vars, rel, mask, pos, set_cfg)
         mu, sigma, rho = gaussian_params(out)
         return (smp[:samples].transpose(1, 0, 3, 2, 4), smp[0].transpose(0, 2, 1, 3),
@@ -153,7 +161,7 @@ class Predictor:
 
     def predict(self, observed, samples: int = 20, key=None, window_id: int = 0) -> Prediction:
         """``observed [N, obs_len, 2]`` -> ``Prediction`` with ``samples [K, N, 12, 2]``."""
-        obs = np.asarray(observed, np.float32)
+        obs = np.asarray(observed, np.float64)  # float32 at 1e4 m would keep 1 mm
         if obs.ndim != 3 or obs.shape[1:] != (self.obs_len, 2):
             raise ValueError(f"observed must be [N, {self.obs_len}, 2] (got {obs.shape})")
         p = self.predict_batch(obs[None], np.ones(obs.shape[:1], np.float32)[None], samples,
@@ -165,7 +173,7 @@ class Predictor:
         """``observed [B, N, obs_len, 2]``, ``mask [B, N]`` (1 = real; default all) ->
         ``Prediction`` with a leading ``B`` (``samples [B, K, N, 12, 2]``); the outputs of
         masked slots are zeros. ``window_ids [B]``: the sampling streams (default 0..B-1)."""
-        obs = np.asarray(observed, np.float32)
+        obs = np.asarray(observed, np.float64)
         if obs.ndim != 4 or obs.shape[2:] != (self.obs_len, 2):
             raise ValueError(f"observed must be [B, N, {self.obs_len}, 2] (got {obs.shape})")
         if samples < 1:
@@ -178,10 +186,15 @@ class Predictor:
             raise ValueError(f"mask must be [B, N] = {(B, N)} (got {mask.shape})")
         n_pad = bucket_size(N, self.buckets)
         b_pad = 1 << (B - 1).bit_length()
-        pos = np.zeros((b_pad, self.obs_len, n_pad, 2), np.float32)
-        pos[:B, :, :N] = obs.transpose(0, 2, 1, 3) * mask[:, None, :, None]
+        world = np.zeros((b_pad, self.obs_len, n_pad, 2), np.float64)
+        # To 0.1 mm, as the data pipeline rounds a file's positions (data.windows): the
+        # Social-STGCNN kernel 1/||rel_i - rel_j|| is 0 for equal displacements and 4e6 for
+        # ones 2.4e-7 apart, so the displacements must be formed from the same numbers for a
+        # prediction to equal the evaluation's (tests/test_own_data.py).
+        world[:B, :, :N] = np.round(obs.transpose(0, 2, 1, 3), 4)
         m = np.zeros((b_pad, n_pad), np.float32)
         m[:B, :N] = mask
+        pos, rel, origin = _local(world, m)
         ids = np.arange(b_pad, dtype=np.int32)
         if window_ids is not None:
             ids[:B] = np.asarray(window_ids, np.int32)
@@ -192,13 +205,15 @@ class Predictor:
                 raise ValueError(f"the learned sample set has {set_cfg.k} samples (asked for "
                                  f"{samples})")
             fn = _predict_set_fn(self.model_cfg, set_cfg, int(samples), self.pred_len)
-            outs = jax.device_get(fn(self.variables, set_vars, pos, m, key, ids))
+            outs = jax.device_get(fn(self.variables, set_vars, pos, rel, m, key, ids))
         else:
             fn = _predict_fn(self.model_cfg, int(samples), self.obs_len, self.pred_len)
-            outs = jax.device_get(fn(self.variables, pos, m, key, ids))
+            outs = jax.device_get(fn(self.variables, pos, rel, m, key, ids))
         keep = mask[:, :, None, None]
         smp, mean, mu, sigma, rho = (np.asarray(a)[:B] for a in outs)
-        return Prediction(smp[:, :, :N] * keep[:, None], mean[:, :N] * keep, mu[:, :N] * keep,
+        o = origin[:B, None, None]  # positions go back to the caller's frame, in float64
+        return Prediction((smp[:, :, :N] + o[:, None]) * keep[:, None],
+                          (mean[:, :N] + o) * keep, mu[:, :N] * keep,
                           sigma[:, :N] * keep, rho[:, :N] * mask[:, :, None])
 
 

@@ -107,8 +107,7 @@ def sample_figures(data: dict, out_dir: Path, models=SAMPLE_MODELS, seed: int = 
                                                                   3.6 * len(wins)),
                                  dpi=90, squeeze=False)
         for i, w in enumerate(wins):
-            n = int(split.n[w])
-            pos = split.pos[w, :, :n].transpose(1, 0, 2)
+            pos = split.world(w).transpose(1, 0, 2)
             smp = [p.predict(pos[:, :8], samples, key, window_id=w).samples for p in preds]
             ext = scene_extent(pos[:, :8], np.concatenate(smp, axis=0), pos[:, 8:])
             for j, (m, sm) in enumerate(zip(models, smp, strict=True)):
