@@ -38,7 +38,7 @@ from kagt_jax.evaluation.metrics import (
     var_all,
 )
 from kagt_jax.model.losses import gaussian_nll
-from kagt_jax.model.network import TrajectoryModel
+from kagt_jax.model.network import TrajectoryModel, forward
 from kagt_jax.model.sample_set import SetConfig, sample_set
 from kagt_jax.model.sampling import SAMPLERS, mean_trajectory, sample_trajectories, sobol_base
 
@@ -78,8 +78,7 @@ def _model_step(model_cfg: ModelConfig, samples: int, obs_len: int, sampler: str
 
     @jax.jit
     def step(variables, pos, rel, mask, key, ids, base, tau):
-        out = model.apply(variables, rel[:, :obs_len], mask, train=False,
-                          obs_pos=pos[:, :obs_len])
+        out = forward(model, variables, pos, rel, mask, obs_len)
         last = pos[:, obs_len - 1]
         smp = sample_trajectories(key, out, last, samples, ids, sampler, base, coherence, tau)
         errs = _errors(smp, mean_trajectory(out, last), pos, mask, obs_len, metrics)
@@ -185,8 +184,7 @@ def _kde_model_step(model_cfg: ModelConfig, kde_samples: int, obs_len: int, samp
 
     @jax.jit
     def step(variables, pos, rel, mask, key, ids, base, tau):
-        out = model.apply(variables, rel[:, :obs_len], mask, train=False,
-                          obs_pos=pos[:, :obs_len])
+        out = forward(model, variables, pos, rel, mask, obs_len)
         smp = sample_trajectories(key, out, pos[:, obs_len - 1], kde_samples, ids, sampler,
                                   base, coherence, tau)
         return {"kde_nll": kde_nll_per_ped(smp, pos[:, obs_len:], mask)}

@@ -27,7 +27,7 @@ from kagt_jax.config import ModelConfig
 from kagt_jax.data.batching import bucket_size
 from kagt_jax.data.loading import displacements
 from kagt_jax.evaluation.sources import PRETRAINED, parse_pretrained, pretrained_run
-from kagt_jax.model.network import TrajectoryModel, gaussian_params
+from kagt_jax.model.network import TrajectoryModel, forward, gaussian_params
 from kagt_jax.model.sample_set import SetConfig, sample_set
 from kagt_jax.model.sampling import mean_trajectory, sample_trajectories
 from kagt_jax.model.weights import RELEASED, WeightsError, parse_weights_spec, released_source
@@ -81,7 +81,7 @@ def _predict_fn(model_cfg: ModelConfig, samples: int, obs_len: int, pred_len: in
 
     @jax.jit
     def fn(variables, pos, rel, mask, key, ids):
-        out = model.apply(variables, rel, mask, train=False, obs_pos=pos)  # [B, T, N, 5]
+        out = forward(model, variables, pos, rel, mask, obs_len)  # [B, T, N, 5]
         last = pos[:, -1]
         smp = sample_trajectories(key, out, last, samples, ids)  # [K, B, T, N, 2]
         mu, sigma, rho = gaussian_params(out)

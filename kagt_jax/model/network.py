@@ -244,6 +244,19 @@ def gaussian_params(out):
     return out[..., 0:2], jnp.exp(out[..., 2:4]), jnp.tanh(out[..., 4])
 
 
+def forward(model: TrajectoryModel, variables, pos, rel, mask, obs_len: int, *,
+            train: bool = False, **apply_kw):
+    """The forward pass of training, evaluation and prediction alike: ``model`` on the first
+    ``obs_len`` frames of a batch of windows.
+
+    ``pos, rel [B, T, N, 2]`` (``T >= obs_len``): positions (relative to each window's origin)
+    and displacements; ``mask [B, N]`` -> ``out [B, pred_len, N, 5]``, or ``(out, updated
+    collections)`` when ``apply_kw`` names ``mutable`` (``Module.apply``'s keywords pass
+    through: ``mutable``, ``bn_weights``, ``capture_intermediates``)."""
+    return model.apply(variables, rel[:, :obs_len], mask, train=train,
+                       obs_pos=pos[:, :obs_len], **apply_kw)
+
+
 def init_variables(model: TrajectoryModel, key, n: int = 4, obs_len: int = 8):
     """Initialise ``{'params', 'batch_stats'}`` with a dummy ``[1, obs_len, n, 2]`` input."""
     x = jnp.zeros((1, obs_len, n, 2), jnp.float32)

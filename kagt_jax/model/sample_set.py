@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import flax.linen as nn
 import jax.numpy as jnp
 
-from kagt_jax.model.network import gaussian_params
+from kagt_jax.model.network import forward, gaussian_params
 
 
 @dataclass(frozen=True)
@@ -154,9 +154,9 @@ def set_loss(tracks, gt_agent, cfg: SetConfig):
 def encoder_and_out(model, variables, obs_rel, mask, obs_pos):
     """The frozen model in eval mode: ``(out [B, T', N, 5], enc [B, T, N, C])``, ``enc`` the
     graph encoder's output (the block's last PReLU, the TXP-CNN's input)."""
-    out, inter = model.apply(variables, obs_rel, mask, train=False, obs_pos=obs_pos,
-                             capture_intermediates=lambda m, _: m.name == "prelu",
-                             mutable=["intermediates"])
+    out, inter = forward(model, variables, obs_pos, obs_rel, mask, obs_rel.shape[1],
+                         capture_intermediates=lambda m, _: m.name == "prelu",
+                         mutable=["intermediates"])
     enc = inter["intermediates"]["prelu"]["__call__"][0] * mask[:, None, :, None]
     return out, enc
 

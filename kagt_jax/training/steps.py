@@ -17,9 +17,9 @@ import numpy as np
 import optax
 
 from kagt_jax.config import Config
-from kagt_jax.data import Split, bucket_size, iid_plan, train_plan
+from kagt_jax.data import Batch, Split, bucket_size, iid_plan, train_plan
 from kagt_jax.model.losses import mmd_loss, nll_loss, nll_per_window, total_loss
-from kagt_jax.model.network import TrajectoryModel, init_variables
+from kagt_jax.model.network import TrajectoryModel, forward, init_variables
 from kagt_jax.training.augment import augment
 
 
@@ -68,14 +68,15 @@ def train_devices(cfg: Config, devices=None) -> list:
     return devs
 
 
-def gather(data: DeviceSplit, idx, n_pad: int):
-    """``(pos, rel [B, 20, n_pad, 2], mask [B, n_pad])`` for windows ``idx`` (``-1``: empty)."""
+def gather(data: DeviceSplit, idx, n_pad: int) -> Batch:
+    """The ``Batch`` of windows ``idx`` (``-1``: empty) padded to ``n_pad``, gathered on the
+    device (``data.batching.make_batch`` is its host twin): ``pos, rel [B, 20, n_pad, 2]``,
+    ``mask [B, n_pad]`` (zero for empty windows), ``wmask [B]``."""
     valid = idx >= 0
     safe = jnp.where(valid, idx, 0)
-    pos = data.pos[safe, :, :n_pad]
-    rel = data.rel[safe, :, :n_pad]
-    mask = data.mask[safe, :n_pad] * valid[:, None].astype(data.mask.dtype)
-    return pos, rel, mask
+    wm = valid.astype(data.mask.dtype)
+    return Batch(pos=data.pos[safe, :, :n_pad], rel=data.rel[safe, :, :n_pad],
+                 mask=data.mask[safe, :n_pad] * wm[:, None], wmask=wm)
 
 
 def epoch_plan(split: Split, cfg: Config, epoch: int):
@@ -128,15 +129,14 @@ def make_step(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
     obs_len = cfg.data.obs_len
 
     def step(state, data, idx, alpha, loss_root, n_pad):
-        pos, rel, mask = gather(data, idx, n_pad)
+        pos, rel, mask, _ = gather(data, idx, n_pad)
         key = jax.random.fold_in(loss_root, state["step"])
         pos, rel = augment(key, pos, rel, cfg.train.augment_rotate, cfg.train.augment_speed,
                            cfg.train.augment_flip)
 
         def loss_fn(params):
-            out, upd = model.apply({"params": params, "batch_stats": state["batch_stats"]},
-                                   rel[:, :obs_len], mask, train=True, mutable=["batch_stats"],
-                                   obs_pos=pos[:, :obs_len])
+            out, upd = forward(model, {"params": params, "batch_stats": state["batch_stats"]},
+                               pos, rel, mask, obs_len, train=True, mutable=["batch_stats"])
             if not mmd:
                 nll = nll_loss(out, rel[:, obs_len:], mask)
                 return nll, (upd["batch_stats"], nll, jnp.float32(jnp.nan))
@@ -169,16 +169,16 @@ def make_micro(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
     obs_len = cfg.data.obs_len
 
     def chunk(acc, state, data, idx, ema_w, alpha, loss_root, ci, n_pad):
-        pos, rel, mask = gather(data, idx, n_pad)
+        pos, rel, mask, _ = gather(data, idx, n_pad)
         key = jax.random.fold_in(jax.random.fold_in(loss_root, state["step"]), ci)
         pos, rel = augment(key, pos, rel, cfg.train.augment_rotate, cfg.train.augment_speed,
                            cfg.train.augment_flip)
         real = jnp.sum((jnp.sum(mask, axis=-1) > 0).astype(jnp.float32))
 
         def loss_fn(params):
-            out, upd = model.apply({"params": params, "batch_stats": state["batch_stats"]},
-                                   rel[:, :obs_len], mask, train=True, mutable=["batch_stats"],
-                                   bn_weights=ema_w, obs_pos=pos[:, :obs_len])
+            out, upd = forward(model, {"params": params, "batch_stats": state["batch_stats"]},
+                               pos, rel, mask, obs_len, train=True, mutable=["batch_stats"],
+                               bn_weights=ema_w)
             nll = jnp.sum(nll_per_window(out, rel[:, obs_len:], mask))
             if not mmd:
                 return nll, (upd["batch_stats"], nll, jnp.float32(jnp.nan))
@@ -215,10 +215,9 @@ def make_population_stats(cfg: Config):
     obs_len = cfg.data.obs_len
 
     def stats(variables, data, idx, weights, n_pad):
-        pos, rel, mask = gather(data, idx, n_pad)
-        _, upd = model.apply(variables, rel[:, :obs_len], mask, train=True,
-                             mutable=["batch_stats"], bn_weights=weights,
-                             obs_pos=pos[:, :obs_len])
+        pos, rel, mask, _ = gather(data, idx, n_pad)
+        _, upd = forward(model, variables, pos, rel, mask, obs_len, train=True,
+                         mutable=["batch_stats"], bn_weights=weights)
         return upd["batch_stats"]
 
     return stats
@@ -230,9 +229,8 @@ def make_val(cfg: Config):
     obs_len = cfg.data.obs_len
 
     def val(variables, data, idx, n_pad):
-        pos, rel, mask = gather(data, idx, n_pad)
-        out = model.apply(variables, rel[:, :obs_len], mask, train=False,
-                          obs_pos=pos[:, :obs_len])
+        pos, rel, mask, _ = gather(data, idx, n_pad)
+        out = forward(model, variables, pos, rel, mask, obs_len)
         return jnp.sum(nll_per_window(out, rel[:, obs_len:], mask))
 
     return val
