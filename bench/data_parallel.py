@@ -24,7 +24,7 @@ import numpy as np  # noqa: E402
 
 from kagt_jax.config import Config  # noqa: E402
 from kagt_jax.training.loop import (  # noqa: E402
-    Compiled,
+    StepPrograms,
     init_state,
     load_data,
     make_optimizer,
@@ -47,7 +47,7 @@ def main() -> None:
                                         train={"alpha": a.alpha, "batching": "iid"})
     tr, _ = load_data(cfg)
     spe = steps_per_epoch(tr, cfg)
-    comp = Compiled(cfg, make_optimizer(cfg, spe))
+    comp = StepPrograms(cfg, make_optimizer(cfg, spe))
     alpha, root = jnp.float32(a.alpha), seed_keys(cfg.train.seed)[1]
     final = {}
     for name, data in (("1 device", to_device(tr, cfg.data.buckets)),

@@ -6,7 +6,8 @@
     python bench/epoch_profile.py --plan-only [--buckets 4,6,8,12,16] [--micro-nodes 128]
 
 For each variant, one ``iid`` epoch plan (epoch 1) is run three ways with the compiled
-programs ``kagt_jax.training.loop.Compiled`` trains with, after a warm-up pass that compiles them:
+programs ``kagt_jax.training.loop.StepPrograms`` trains with, after a warm-up pass that
+compiles them:
 
 - ``blocked``: every micro-batch (``chunk``) and every update waits for its result, so each
   part's time is its own: the micro-batches summed per shape ``B x N``, the updates, and the
@@ -39,7 +40,7 @@ import numpy as np  # noqa: E402
 from kagt_jax.config import Config  # noqa: E402
 from kagt_jax.runtime import available_cores  # noqa: E402
 from kagt_jax.training.loop import (  # noqa: E402
-    Compiled,
+    StepPrograms,
     epoch_plan,
     init_state,
     load_data,
@@ -93,9 +94,9 @@ def profile(cfg: Config, reps: int) -> dict:
     out = {"windows": train_s.num_windows, "updates": len(plan),
            "padding": plan_padding(train_s, plan)}
     with_mmd = cfg.train.alpha != 0
-    comps = {"nll": Compiled(cfg.replace(train={"alpha": 0.0}), tx)}
+    comps = {"nll": StepPrograms(cfg.replace(train={"alpha": 0.0}), tx)}
     if with_mmd:
-        comps["nll+mmd"] = Compiled(cfg, tx)
+        comps["nll+mmd"] = StepPrograms(cfg, tx)
     state0 = init_state(cfg, spe)
 
     def variables(st):

@@ -49,7 +49,7 @@ def flops_of_epoch(comp, state, dtrain, plan, alpha, root):
 def time_training(cfg, members=None, epochs=3):
     """Returns (train s/epoch, val s/epoch, windows, flops/epoch)."""
     su = setup(cfg, members=bool(members))
-    train_s, val_s, spe, comp = su.train, su.val, su.steps, su.comp
+    train_s, val_s, spe, comp = su.train, su.val, su.steps, su.programs
     dtrain, dval = su.dtrain, su.dval
     if members:
         state, alpha, root = stack_members(cfg, members, spe)

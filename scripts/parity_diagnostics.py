@@ -128,7 +128,8 @@ def from_released(scene: str, epochs: int = 12, lr: float = 0.002) -> None:
     cfg = Config(scene=scene).replace(model={"variant": "base"},
                                       train={"alpha": 0.0, "batching": "mixed", "lr": lr})
     su = setup(cfg)
-    tr, va, spe, tx, comp, dtr, dva = su.train, su.val, su.steps, su.tx, su.comp, su.dtrain, su.dval
+    tr, va, spe, tx = su.train, su.val, su.steps, su.tx
+    comp, dtr, dva = su.programs, su.dtrain, su.dval
     st = init_state(cfg, spe)
     v = jax.tree_util.tree_map(jnp.asarray, load_social_stgcnn(scene))
     st.update(params=v["params"], batch_stats=v["batch_stats"], opt_state=tx.init(v["params"]))

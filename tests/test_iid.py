@@ -9,7 +9,14 @@ import pytest
 from kagt_jax.config import Config, ModelConfig
 from kagt_jax.data import iid_plan, load_split, make_batch, train_plan
 from kagt_jax.model.network import TrajectoryModel, init_variables
-from kagt_jax.training.loop import Compiled, RunDir, init_state, make_optimizer, to_device, train
+from kagt_jax.training.loop import (
+    RunDir,
+    StepPrograms,
+    init_state,
+    make_optimizer,
+    to_device,
+    train,
+)
 
 from smoke_config import SMOKE
 
@@ -57,7 +64,7 @@ def test_iid_step_equals_the_padded_batch_step(hotel, variant):
     cfg = Config(scene="hotel").replace(model={"variant": variant},
                                         train={"alpha": 0.0, "batching": "iid"})
     tx = make_optimizer(cfg, 100)
-    comp = Compiled(cfg, tx)
+    comp = StepPrograms(cfg, tx)
     # Two bucket sizes (two micro-batch shapes, so two compilations instead of eight): the
     # packing across shapes is what is compared, and a full 128-window batch spans both.
     buckets = (16, 64)
@@ -79,7 +86,7 @@ def test_iid_step_equals_the_padded_batch_step(hotel, variant):
 
 def test_population_stats_are_the_average_of_per_window_stats(hotel):
     cfg = Config(scene="hotel").replace(model={"variant": "base", "bn_scale_init": "uniform"})
-    comp = Compiled(cfg, make_optimizer(cfg, 10))
+    comp = StepPrograms(cfg, make_optimizer(cfg, 10))
     st = init_state(cfg, 10)
     v = {"params": st["params"], "batch_stats": st["batch_stats"]}
     d = to_device(hotel, BUCKETS)
@@ -136,7 +143,7 @@ def test_bn_eval_recompute_validates_with_the_recomputed_stats(tmp_path):
     from kagt_jax.training.loop import bn_eval_plan, load_data, validate
 
     tr, va = load_data(cfg)
-    comp = Compiled(cfg, make_optimizer(cfg, 10))
+    comp = StepPrograms(cfg, make_optimizer(cfg, 10))
     st = r["state"]
     v = {"params": st["params"], "batch_stats": st["batch_stats"]}
     re = comp.population_stats(v, to_device(tr, cfg.data.buckets), bn_eval_plan(tr, cfg))
@@ -158,7 +165,7 @@ def test_data_parallel_iid_step_equals_one_device(hotel):
     cfg = Config(scene="hotel").replace(model={"variant": "base"},
                                         train={"alpha": 0.3, "batching": "iid"})
     tx = make_optimizer(cfg, 100)
-    comp = Compiled(cfg, tx)
+    comp = StepPrograms(cfg, tx)
     root = jax.random.PRNGKey(1)
     # Micro-batches of one shape (one compilation per device), from the first batches.
     from kagt_jax.data import IIDStep
@@ -198,9 +205,9 @@ def test_alpha_zero_skips_the_mmd_but_not_the_gradient(hotel):
     root = jax.random.PRNGKey(1)
     st = init_state(cfg, 100)
     copy = lambda t: jax.tree_util.tree_map(jnp.array, t)
-    a, ma = Compiled(cfg, tx).iid_step(copy(st), d, step, jnp.float32(0), root)
+    a, ma = StepPrograms(cfg, tx).iid_step(copy(st), d, step, jnp.float32(0), root)
     # members=True always computes the MMD (a sweep's alpha is traced): vmap over one member.
-    c, mc = Compiled(cfg, tx, members=True).iid_step(
+    c, mc = StepPrograms(cfg, tx, members=True).iid_step(
         jax.tree_util.tree_map(lambda x: x[None], copy(st)), d, step, jnp.zeros(1),
         root[None])
     assert np.isnan(np.asarray(ma)[2]) and np.isfinite(np.asarray(mc)[0, 2])

@@ -24,7 +24,7 @@ import numpy as np
 from kagt_jax.config import Config
 from kagt_jax.data import Split, load_split
 from kagt_jax.evaluation.evaluate import evaluate_split, run_data_config, scene_key
-from kagt_jax.training.loop import smoke_val
+from kagt_jax.training.loop import run_val_split
 from kagt_jax.variants import VARIANTS
 
 STRESS_SCALES = (1.0, 1.5, 2.0, 3.0)
@@ -87,7 +87,7 @@ def stress_test(cfg: Config, variables: dict, split: Split, scales=STRESS_SCALES
 
 def stress_split(cfg: Config, data_root=None) -> Split:
     """The validation windows a run's stress test uses: those it validated on."""
-    return smoke_val(cfg, load_split(cfg.scene, "val", run_data_config(cfg), data_root))
+    return run_val_split(cfg, load_split(cfg.scene, "val", run_data_config(cfg), data_root))
 
 
 def run_health(cfg: Config, variables: dict, data_root=None, samples: int = 20,

@@ -65,7 +65,7 @@ def run_folder_name(cfg: Config, tag: str | None = None) -> str:
     return str(RunName.of(cfg, tag))
 
 
-def test_result(cfg: Config, variables: dict, samples: int = 20, seed: int = 0,
+def score_on_test(cfg: Config, variables: dict, samples: int = 20, seed: int = 0,
                 data_root=None) -> dict:
     """The run's test numbers on its own scene (see the module docstring)."""
     # Evaluation as bin/eval.py does it (the default data config), so that the same K and
@@ -185,7 +185,7 @@ def export_run(run_dir, out_root="results/runs", tag: str | None = None, samples
         if (run.path / "format.json").is_file():  # the trained config, checked on load
             shutil.copyfile(run.path / "format.json", dest / "format.json")
         save_variables_npz(dest / "best.npz", variables)
-    result = test_result(cfg, variables, samples, seed, data_root)
+    result = score_on_test(cfg, variables, samples, seed, data_root)
     result.update(run_health(cfg, variables, data_root, samples, seed))
     result.update(provenance())
     result["best"] = run.read_best()
@@ -197,7 +197,7 @@ def export_run(run_dir, out_root="results/runs", tag: str | None = None, samples
         hist = [json.loads(x) for x in (run.path / "metrics.jsonl").read_text().splitlines()
                 if x.strip()]
         b = min(hist, key=lambda h: h.get("val_loss_recompute", float("inf")))
-        result["recompute"] = test_result(cfg, v_re, samples, seed, data_root)
+        result["recompute"] = score_on_test(cfg, v_re, samples, seed, data_root)
         result["recompute"]["best"] = {"epoch": b["epoch"],
                                        "val_loss": b.get("val_loss_recompute")}
     if extra:

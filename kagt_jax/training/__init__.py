@@ -1,6 +1,6 @@
 """Layer 3, training: augmentation, step factories, the loop, run folders, sweeps, the queue.
 
-Modules: ``augment``, ``steps`` (state, pure step factories, ``Compiled``), ``variables``
+Modules: ``augment``, ``steps`` (state, pure step factories, ``StepPrograms``), ``variables``
 (flat npz of a model's variables), ``rundir`` (run folders and orbax checkpoints), ``loop``
 (``train``, resume, the one epoch loop; ``setup``), ``sweep`` (vmapped alpha/seed sweeps),
 ``queue`` (``RunSpec``, ``run_queue``: many runs as processes), ``backends`` (``BACKENDS``:

@@ -27,8 +27,8 @@ from kagt_jax.names import RunName
 from kagt_jax.training.events import EventLog
 from kagt_jax.training.rundir import CheckpointError, RunDir
 from kagt_jax.training.steps import (  # noqa: F401  (re-exported: the trainer's API)
-    Compiled,
     DeviceSplit,
+    StepPrograms,
     epoch_plan,
     init_state,
     lr_at_epoch,
@@ -55,7 +55,7 @@ class Setup(NamedTuple):
     val: Split
     steps: int  # updates per epoch
     tx: optax.GradientTransformation
-    comp: Compiled
+    programs: StepPrograms
     dtrain: DeviceSplit  # on the first device
     dtrain_all: object  # DeviceSplit, or a tuple of them (data parallel)
     dval: DeviceSplit
@@ -67,9 +67,9 @@ def setup(cfg: Config, data_root=None, devices=None, members: bool = False) -> S
     """Load and upload the data and compile the steps of ``cfg`` (``members``: vmapped over
     sweep members): the one set-up the trainer, the sweep and the benchmarks share."""
     train_s, val_s = load_data(cfg, data_root)
-    spe = steps_per_epoch(train_s, cfg)
-    tx = make_optimizer(cfg, spe)
-    comp = Compiled(cfg, tx, members=members)
+    n_steps = steps_per_epoch(train_s, cfg)
+    tx = make_optimizer(cfg, n_steps)
+    programs = StepPrograms(cfg, tx, members=members)
     devs = train_devices(cfg, devices)
     if len(devs) > 1:
         dtrain_all = replicate(train_s, cfg.data.buckets, devs)
@@ -79,7 +79,8 @@ def setup(cfg: Config, data_root=None, devices=None, members: bool = False) -> S
     dval = to_device(val_s, cfg.data.buckets)
     recompute = cfg.train.bn_eval == "recompute" or (cfg.train.also_recompute and not members)
     stats_plan = bn_eval_plan(train_s, cfg) if recompute else None
-    return Setup(cfg, train_s, val_s, spe, tx, comp, dtrain, dtrain_all, dval, stats_plan, devs)
+    return Setup(cfg, train_s, val_s, n_steps, tx, programs, dtrain, dtrain_all, dval,
+                 stats_plan, devs)
 
 
 def train_epoch(s: Setup, state, epoch: int, alpha, loss_root, check):
@@ -89,16 +90,16 @@ def train_epoch(s: Setup, state, epoch: int, alpha, loss_root, check):
     Returns ``(state, losses [steps, (members,) 3], val ((members,)), took)``, ``took`` the
     seconds the updates took."""
     t0 = time.perf_counter()
-    state, losses = run_epoch(s.comp, state, s.train, s.dtrain_all, s.cfg, epoch, alpha,
+    state, losses = run_epoch(s.programs, state, s.train, s.dtrain_all, s.cfg, epoch, alpha,
                               loss_root)
     losses = np.asarray(losses)
     took = time.perf_counter() - t0
     check(losses)
     # "recompute": the running averages are replaced by the average statistics of a
     # fixed set of training windows (training itself never reads them).
-    state["batch_stats"] = eval_batch_stats(s.comp, state, s.dtrain, s.stats_plan, s.cfg)
+    state["batch_stats"] = eval_batch_stats(s.programs, state, s.dtrain, s.stats_plan, s.cfg)
     variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
-    val = validate(s.comp, variables, s.val, s.dval, s.cfg)
+    val = validate(s.programs, variables, s.val, s.dval, s.cfg)
     return state, losses, val, took
 
 
@@ -108,10 +109,10 @@ def load_data(cfg: Config, data_root=None):
         rng = np.random.default_rng(cfg.train.data_seed)
         keep = np.sort(rng.choice(train.num_windows, cfg.train.max_train_windows, replace=False))
         train = train.subset(keep)
-    return train, smoke_val(cfg, load_split(cfg.scene, "val", cfg.data, data_root))
+    return train, run_val_split(cfg, load_split(cfg.scene, "val", cfg.data, data_root))
 
 
-def smoke_val(cfg: Config, val: Split) -> Split:
+def run_val_split(cfg: Config, val: Split) -> Split:
     """The validation windows a run uses: all, or for a smoke run (``max_train_windows``)
     a matching slice of them."""
     if not cfg.train.max_train_windows:
@@ -120,16 +121,16 @@ def smoke_val(cfg: Config, val: Split) -> Split:
     return val.subset(np.arange(k))
 
 
-def run_epoch(comp: Compiled, state, train: Split, dtrain: DeviceSplit, cfg: Config, epoch,
+def run_epoch(programs: StepPrograms, state, train: Split, dtrain: DeviceSplit, cfg: Config, epoch,
               alpha, loss_root):
     """One epoch of updates; returns ``(state, losses [steps, (members,) 3])`` (on device)."""
     losses = []
     for item in epoch_plan(train, cfg, epoch):
         if cfg.train.batching == "iid":
-            state, m = comp.iid_step(state, dtrain, item, alpha, loss_root)
+            state, m = programs.iid_step(state, dtrain, item, alpha, loss_root)
         else:
             idx, n_pad = item
-            state, m = comp.step(state, dtrain, jnp.asarray(idx, jnp.int32), alpha, loss_root,
+            state, m = programs.step(state, dtrain, jnp.asarray(idx, jnp.int32), alpha, loss_root,
                                  n_pad)
         losses.append(m)
     return state, jnp.stack(losses)
@@ -146,18 +147,18 @@ def bn_eval_plan(train: Split, cfg: Config):
             for i, n in eval_plan(sub, cfg.data.buckets, nodes_per_batch=4096)]
 
 
-def eval_batch_stats(comp: Compiled, state, dtrain: DeviceSplit, plan, cfg: Config):
+def eval_batch_stats(programs: StepPrograms, state, dtrain: DeviceSplit, plan, cfg: Config):
     """The statistics validation and the saved checkpoints use (``train.bn_eval``)."""
     if cfg.train.bn_eval == "running":
         return state["batch_stats"]
     variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
-    return comp.population_stats(variables, dtrain, plan)
+    return programs.population_stats(variables, dtrain, plan)
 
 
-def validate(comp: Compiled, variables, val: Split, dval: DeviceSplit, cfg: Config):
+def validate(programs: StepPrograms, variables, val: Split, dval: DeviceSplit, cfg: Config):
     tot = 0.0
     for idx, n_pad in eval_plan(val, cfg.data.buckets, nodes_per_batch=4096):
-        tot = tot + comp.val(variables, dval, jnp.asarray(idx, jnp.int32), n_pad)
+        tot = tot + programs.val(variables, dval, jnp.asarray(idx, jnp.int32), n_pad)
     return tot / val.num_windows
 
 
@@ -314,15 +315,15 @@ class _Fault(Exception):
 def _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_from, _fault,
            report=None, events=None):
     fault = _fault or (lambda point, epoch: None)
-    su = setup(cfg, data_root, devices)
-    train_s, val_s, spe = su.train, su.val, su.steps
+    ctx = setup(cfg, data_root, devices)
+    train_s, val_s, n_steps = ctx.train, ctx.val, ctx.steps
     if report is not None:
         for s in (train_s, val_s):
             if s.report:
                 report(summary_line(s.report))
                 for w in s.report["warnings"]:
                     report(f"warning: {w}")
-    state = init_state(cfg, spe)
+    state = init_state(cfg, n_steps)
     start, history, best = 0, [], {"epoch": -1, "val_loss": math.inf}
     started = (run.path / "config.json").is_file() and (
         run.read_history() or run.epochs("latest") or run.epochs("best"))
@@ -354,36 +355,37 @@ def _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_fr
     else:  # (a --resume without config.json was refused by train, before the lock)
         run.write_config(cfg)
         run.write_history([])
-    comp, dtrain, dval, stats_plan, devs = su.comp, su.dtrain, su.dval, su.stats_plan, su.devices
+    programs, dtrain, dval = ctx.programs, ctx.dtrain, ctx.dval
+    stats_plan, devs = ctx.stats_plan, ctx.devices
     loss_root = seed_keys(cfg.train.seed)[1]
     alpha = jnp.asarray(cfg.train.alpha, jnp.float32)
-    also = cfg.train.also_recompute and cfg.train.bn_eval == "running"
-    best_re = min((h["val_loss_recompute"] for h in history if "val_loss_recompute" in h),
-                  default=math.inf)
+    recompute = cfg.train.also_recompute and cfg.train.bn_eval == "running"
+    best_val_recompute = min((h["val_loss_recompute"] for h in history
+                              if "val_loss_recompute" in h), default=math.inf)
     bar = Progress(cfg.train.epochs, progress)
     t_run = time.perf_counter()
     end = cfg.train.epochs if stop_after is None else min(cfg.train.epochs, start + stop_after)
     for epoch in range(start, end):
         t0 = time.perf_counter()
         state, losses, val, took = train_epoch(
-            su, state, epoch, alpha, loss_root,
-            lambda ls, e=epoch: check_finite(ls[:, 0], e, spe, kept=_kept(run)))
+            ctx, state, epoch, alpha, loss_root,
+            lambda ls, e=epoch: check_finite(ls[:, 0], e, n_steps, kept=_kept(run)))
         variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
         val_loss = float(val)
         if not math.isfinite(val_loss):
             raise TrainingDiverged(f"non-finite validation loss at epoch {epoch}; training "
                                    f"stopped, {_kept(run)}")
         improved = val_loss < best["val_loss"]
-        if also:
+        if recompute:
             v_re = {"params": state["params"],
-                    "batch_stats": comp.population_stats(variables, dtrain, stats_plan)}
-            val_re = float(validate(comp, v_re, val_s, dval, cfg))
-            if val_re < best_re:
-                best_re = val_re
+                    "batch_stats": programs.population_stats(variables, dtrain, stats_plan)}
+            val_re = float(validate(programs, v_re, val_s, dval, cfg))
+            if val_re < best_val_recompute:
+                best_val_recompute = val_re
                 save_variables_npz(run.path / "best_recompute.npz", v_re)
         row = history_row(cfg, epoch, losses, val_loss, train_s.num_windows, took,
                           time.perf_counter() - t0, improved)
-        if also:
+        if recompute:
             row["val_loss_recompute"] = val_re
         # The epoch's writes, in an order whose every prefix resume_run can repair:
         # checkpoints (the latest one also whenever the best improves, so the best epoch

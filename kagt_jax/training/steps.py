@@ -1,4 +1,4 @@
-"""Training steps: the train state, pure step factories over device-resident data, ``Compiled``.
+"""Training steps: the train state, pure step factories over device-resident data, ``StepPrograms``.
 
 The state is a pytree ``{"params", "batch_stats", "opt_state", "step"}``. Batches are drawn
 from the split held on the device (``DeviceSplit``: ``pos, rel [W, 20, N_max, 2]``,
@@ -187,22 +187,22 @@ def make_micro(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
             return nll + alpha * mm, (upd["batch_stats"], nll, mm)
 
         (loss, (bs, nll, mm)), g = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
-        new = {"g": g, "bs": bs, "m": jnp.stack([loss, nll, mm])}
+        new = {"grad": g, "batch_stats": bs, "metrics": jnp.stack([loss, nll, mm])}
         return jax.tree_util.tree_map(jnp.add, acc, new)
 
     def update(state, acc, keep, n_real):
-        g = jax.tree_util.tree_map(lambda x: x / n_real, acc["g"])
+        g = jax.tree_util.tree_map(lambda x: x / n_real, acc["grad"])
         updates, opt = tx.update(g, state["opt_state"], state["params"])
         bs = jax.tree_util.tree_map(lambda old, c: keep * old + c, state["batch_stats"],
-                                    acc["bs"])
+                                    acc["batch_stats"])
         new = {"params": optax.apply_updates(state["params"], updates), "batch_stats": bs,
                "opt_state": opt, "step": state["step"] + 1}
-        return new, acc["m"] / n_real
+        return new, acc["metrics"] / n_real
 
     def zeros(state):
         z = lambda t: jax.tree_util.tree_map(jnp.zeros_like, t)
-        return {"g": z(state["params"]), "bs": z(state["batch_stats"]),
-                "m": jnp.zeros(jnp.shape(state["step"]) + (3,), jnp.float32)}
+        return {"grad": z(state["params"]), "batch_stats": z(state["batch_stats"]),
+                "metrics": jnp.zeros(jnp.shape(state["step"]) + (3,), jnp.float32)}
 
     return chunk, update, zeros
 
@@ -236,7 +236,7 @@ def make_val(cfg: Config):
     return val
 
 
-class Compiled:
+class StepPrograms:
     """jit (optionally vmapped over members) versions of step and val, one per ``n_pad``.
 
     ``iid_step`` with ``data`` a tuple of per-device splits (``replicate``) is data parallel:

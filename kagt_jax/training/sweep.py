@@ -94,9 +94,9 @@ def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = Fal
         raise ValueError(f"backend {backend!r} needs mode='processes' (a vmapped sweep trains "
                          "on this process's device)")
     members = list(itertools.product([float(a) for a in alphas], [int(s) for s in seeds]))
-    su = setup(cfg, data_root, members=True)
-    train_s, spe = su.train, su.steps
-    state, alpha, roots = stack_members(cfg, members, spe)
+    ctx = setup(cfg, data_root, members=True)
+    train_s, n_steps = ctx.train, ctx.steps
+    state, alpha, roots = stack_members(cfg, members, n_steps)
     M = len(members)
     hist = [[] for _ in range(M)]
     best = [{"epoch": -1, "val_loss": math.inf, "state": None} for _ in range(M)]
@@ -104,11 +104,11 @@ def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = Fal
 
     def check(losses, epoch):
         for m, (a, s) in enumerate(members):
-            check_finite(losses[:, m, 0], epoch, spe, what=f"member alpha={a:g} seed={s}: ")
+            check_finite(losses[:, m, 0], epoch, n_steps, what=f"member alpha={a:g} seed={s}: ")
 
     for epoch in range(cfg.train.epochs):
         t0 = time.perf_counter()
-        state, losses, val, took = train_epoch(su, state, epoch, alpha, roots,
+        state, losses, val, took = train_epoch(ctx, state, epoch, alpha, roots,
                                                lambda ls, e=epoch: check(ls, e))
         val = np.asarray(val)
         for m in range(M):
