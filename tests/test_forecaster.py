@@ -155,7 +155,9 @@ def test_calibrated_choice_is_stored_with_the_run(tmp_path, monkeypatch):
     after = json.loads((dst / "result.json").read_text())
     assert after["calibrated"]["mc"]["tau"] in (0.8, 1.0)
     assert after["calibrated"]["coherent"]["tau"] == 0.7 == got["coherent"]["tau"]
-    assert {k: v for k, v in after.items() if k != "calibrated"} == before
+    # (The committed run has its own calibration now; only that key may change.)
+    assert ({k: v for k, v in after.items() if k != "calibrated"}
+            == {k: v for k, v in before.items() if k != "calibrated"})
 
 
 def test_set_per_pedestrian_errors_average_to_the_committed_result(tmp_path):
