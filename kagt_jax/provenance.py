@@ -8,6 +8,7 @@ source archive) it is ``"unknown"``, and git's messages never reach the terminal
 
 from __future__ import annotations
 
+import os
 import platform
 import subprocess
 from pathlib import Path
@@ -53,15 +54,9 @@ def provenance() -> dict:
 
 def cpu_model() -> str:
     """The CPU's model name (``/proc/cpuinfo``; ``platform.processor()`` elsewhere): the
-    machine a benchmark or a recorded number came from (CPUs of one kind give the same
-    floats; docs/decisions.md, "Tests on any CPU")."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+    machine a benchmark or a recorded number came from (``cpu_signature`` says which floats
+    it gives; docs/decisions.md, "Tests on any CPU")."""
+    return _cpuinfo().get("model name") or platform.processor() or "unknown"
 
 
 # XLA's CPU instruction sets, oldest first (the values ``--xla_cpu_max_isa`` takes), each with
@@ -87,8 +82,6 @@ def xla_isa(xla_flags: str | None = None) -> str:
     """The instruction set XLA's CPU code is built for: the CPU's newest (of ``_ISAS``), or
     the cap of ``--xla_cpu_max_isa`` in ``xla_flags`` (``$XLA_FLAGS`` by default) when older.
     ``"unknown"`` without /proc/cpuinfo and a cap."""
-    import os
-
     flags = os.environ.get("XLA_FLAGS", "") if xla_flags is None else xla_flags
     cap = next((f.split("=", 1)[1].upper() for f in flags.split()
                 if f.startswith("--xla_cpu_max_isa=")), None)

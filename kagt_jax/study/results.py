@@ -66,7 +66,7 @@ def run_folder_name(cfg: Config, tag: str | None = None) -> str:
 
 
 def score_on_test(cfg: Config, variables: dict, samples: int = 20, seed: int = 0,
-                data_root=None) -> dict:
+                  data_root=None) -> dict:
     """The run's test numbers on its own scene (see the module docstring)."""
     # Evaluation as bin/eval.py does it (the default data config), so that the same K and
     # seed give the same numbers there.
