@@ -1,5 +1,6 @@
 """Issue 32: calibrated sampling (tau, coherence chosen on val) and the learned sample set."""
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -211,3 +212,21 @@ def test_the_final_comparison_counts_a_seed_only_with_all_five_scenes(tmp_path):
                           .read_text())["ade"] for sc in SCENES) / len(SCENES)
     assert kagt.split(" | ")[2] == f"{want:.3f}"  # one seed: its AVG, no sd
     assert final.seeds_needed({"diff": -0.02, "lo": -0.05, "hi": 0.01, "seeds": [0, 1, 2]}) == 7
+
+
+def test_the_bases_screened_augmentations_train_the_base_with_kagts_options():
+    """Rule 2b's runs (``bin/forecast.py --train``): the Base's recipe plus exactly the
+    augmentation of KAGT's rbaug / rbrf, named where ``folder_of`` looks for them."""
+    from kagt_jax.config import load_config
+    from kagt_jax.study import forecaster as fc
+
+    base = load_config(REPO / "configs" / "base.toml")
+    for bb, kagt in (("baseaug", "rbaug"), ("baserf", "rbrf")):
+        (spec,) = fc.train_specs([bb], ["eth"], [1])
+        c, k = spec.cfg(), load_config(REPO / "configs" / f"screen_{kagt}.toml")
+        assert c.model == base.model and c.scene == "eth" and c.train.seed == 1
+        aug = ("augment_rotate", "augment_speed", "augment_flip")
+        assert dataclasses.replace(c.train, **{a: getattr(base.train, a) for a in aug}) == \
+            dataclasses.replace(base.train, seed=1)
+        assert all(getattr(c.train, a) == getattr(k.train, a) for a in aug)
+        assert fc.folder_of(bb, "eth", 1).name == spec.name

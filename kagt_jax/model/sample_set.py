@@ -15,7 +15,8 @@ plus, on sample 0 alone, the plain mean ADE, so that sample 0 is the K = 1 predi
 
 Shapes: ``set_features(...) -> feats [B, N, F]``, ``SampleSetNet(feats) -> [B, N, K, T, 2]``
 offsets; ``set_trajectories(...) -> [K, B, T, N, 2]`` absolute positions (the samplers'
-layout). Pure functions and one linen module; fitting is ``kagt_jax.training.sample_set``.
+layout); ``assign_indices`` re-pairs them across a window's pedestrians (``SetConfig.assign``).
+Pure functions and one linen module; fitting is ``kagt_jax.training.sample_set``.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
 from kagt_jax.model.network import forward, gaussian_params
@@ -42,6 +44,9 @@ class SetConfig:
     batch: int = 512  # pedestrians per update
     copies: int = 2  # training windows seen in 1 + (copies - 1) random rotations and flips
     seed: int = 0
+    # Inference only (no refit): pair the K samples of the pedestrians of a window so that
+    # the joint scene samples collide less (``assign_indices``; docs/decisions.md, rule 5).
+    assign: bool = False
 
 
 def rotate(x, cs):
@@ -151,6 +156,64 @@ def set_loss(tracks, gt_agent, cfg: SetConfig):
     return wta + cfg.mean_weight * err[..., 0]
 
 
+# Two pedestrians of radius 0.1 m touch (TrajNet++); the same threshold as the evaluation's
+# Col-I (``kagt_jax.evaluation.metrics.COLLISION_M``, checked by a test).
+ASSIGN_RADIUS_M = 0.2
+
+
+def _with_midpoints(x):
+    """``[..., T, N, 2]`` -> ``[..., 2T - 1, N, 2]``: the steps and the segments' midpoints."""
+    mid = 0.5 * (x[..., 1:, :, :] + x[..., :-1, :, :])
+    return jnp.concatenate([x, mid], axis=-3)
+
+
+def _assign_window(tr, mask, radius):
+    """One window: ``tr [K, T, N, 2]`` -> ``perm [N, K]``, ``perm[i, k]`` the sample of
+    pedestrian i placed at index k (see ``assign_indices``)."""
+    K, _, N, _ = tr.shape
+    x = _with_midpoints(tr)  # [K, S, N, 2]
+    real = mask > 0
+    # A tie (most costs are 0) goes to the sample's own index: no change without a reason.
+    moved = 1e-3 * (1.0 - jnp.eye(K, dtype=tr.dtype))
+
+    def place(slots_done, i):
+        slots, done = slots_done  # slots [K, S, N, 2]: the placed tracks; done [N]
+        cand = x[:, :, i]  # [K (sample), S, 2]
+        d2 = jnp.sum(jnp.square(cand[:, None, :, None, :] - slots[None]), -1)  # [Ks, Kk, S, N]
+        near = jnp.min(d2, axis=2) <= radius * radius  # [Ks, Kk, N]
+        other = done & real & (jnp.arange(N) != i)
+        cost = jnp.sum(near & other, -1).astype(tr.dtype) + moved  # [Ks, Kk]
+        big = jnp.asarray(1e9, tr.dtype)
+        cost = cost.at[0, :].set(big).at[:, 0].set(big)  # sample 0 stays at index 0
+
+        def pick(_, c_perm):
+            c, perm = c_perm
+            f = jnp.argmin(c)
+            s_, k_ = f // K, f % K
+            return c.at[s_, :].set(big).at[:, k_].set(big), perm.at[k_].set(s_)
+
+        _, perm = jax.lax.fori_loop(1, K, pick, (cost, jnp.zeros((K,), jnp.int32)))
+        slots = slots.at[:, :, i].set(cand[perm])
+        return (slots, done.at[i].set(real[i])), perm
+
+    init = (jnp.zeros_like(x), jnp.zeros((N,), bool))
+    _, perms = jax.lax.scan(place, init, jnp.arange(N))
+    return perms  # [N, K]
+
+
+def assign_indices(smp, mask, radius: float = ASSIGN_RADIUS_M):
+    """Re-pair the pedestrians' samples ``smp [K, B, T, N, 2]`` across a window: pedestrian
+    by pedestrian (index order), its samples 1..K-1 go to the indices 1..K-1 greedily, the pair
+    (sample, index) with the fewest collisions (within ``radius`` at a step or a segment's
+    midpoint) with the pedestrians already placed first; sample 0 (the K = 1 prediction)
+    stays. Each pedestrian keeps its own K tracks, only their order changes: per-agent
+    best-of-K, K = 1 and the KDE are unchanged; the joint scene samples (sample k of every
+    pedestrian) and so Col-I and the joint ADE / FDE change. ``mask [B, N]``."""
+    perms = jax.vmap(_assign_window, in_axes=(1, 0, None))(smp, mask, radius)  # [B, N, K]
+    idx = jnp.transpose(perms, (2, 0, 1))[:, :, None, :, None]  # [K, B, 1, N, 1]
+    return jnp.take_along_axis(smp, idx, axis=0)
+
+
 def encoder_and_out(model, variables, obs_rel, mask, obs_pos):
     """The frozen model in eval mode: ``(out [B, T', N, 5], enc [B, T, N, C])``, ``enc`` the
     graph encoder's output (the block's last PReLU, the TXP-CNN's input)."""
@@ -168,9 +231,11 @@ def sample_set(model, variables, set_vars, obs_rel, mask, obs_pos, cfg: SetConfi
     net = SampleSetNet(cfg.k, cfg.hidden, out.shape[1])
     off = net.apply({"params": set_vars["params"]}, feats, set_vars["mean"], set_vars["std"])
     tracks = agent_tracks(off, obs_rel)
-    return set_trajectories(tracks, obs_rel, obs_pos[:, -1]), out
+    smp = set_trajectories(tracks, obs_rel, obs_pos[:, -1])
+    return (assign_indices(smp, mask) if cfg.assign else smp), out
 
 
-__all__ = ["SetConfig", "SampleSetNet", "agent_frame", "agent_tracks", "cv_plus",
+__all__ = ["ASSIGN_RADIUS_M", "SetConfig", "SampleSetNet", "agent_frame", "agent_tracks",
+           "assign_indices", "cv_plus",
            "encoder_and_out",
            "rotate", "sample_set", "set_features", "set_loss", "set_trajectories", "unrotate"]

@@ -37,6 +37,7 @@ from kagt_jax.evaluation.evaluate import (
 from kagt_jax.model.sample_set import SetConfig
 from kagt_jax.provenance import loaded_commit
 from kagt_jax.study.claims import paired_bootstrap, verdict
+from kagt_jax.training.queue import RunSpec
 from kagt_jax.training.rundir import load_run_variables
 from kagt_jax.training.sample_set import (
     SET_JSON,
@@ -51,10 +52,24 @@ RESULTS = REPO_ROOT / "results"
 # The backbones, by the tag of their committed run folders: KAGT rb (the Tables' runs), the
 # screened augmentations, the Base.
 BACKBONES = {"rb": ("st_graph", 0.3, "rb_tables"), "rbaug": ("st_graph", 0.3, "rbaug"),
-             "rbrf": ("st_graph", 0.3, "rbrf"), "base": ("base", 0.0, None)}
+             "rbrf": ("st_graph", 0.3, "rbrf"), "base": ("base", 0.0, None),
+             "baseaug": ("base", 0.0, "baseaug"), "baserf": ("base", 0.0, "baserf")}
+# The backbones trained for this issue from a config of their own (``bin/forecast.py
+# --train``): the Base with KAGT's two screened augmentations (docs/decisions.md, rule 2b).
+BACKBONE_CONFIGS = {"baseaug": "configs/screen_baseaug.toml",
+                    "baserf": "configs/screen_baserf.toml"}
 SUMMARY_KEYS = ("ade", "fde", "joint_ade", "joint_fde", "mean_ade", "mean_fde", "nll",
                 "kde_nll", "col1", "col1_k1", "col2", "col2_k1", "col", "miss_rate", "tcc")
 TIE_M = 0.005  # the rule's tie margin on the mean val ADE
+# Rule 2b (docs/decisions.md): the Base's augmentation among these, simplest first.
+BASE_OPTIONS = ("base", "baseaug", "baserf")
+
+
+def train_specs(backbones, scenes=SCREEN_SCENES, seeds=SCREEN_SEEDS) -> list:
+    """The runs of ``backbones`` (keys of ``BACKBONE_CONFIGS``), scene outer, seed, then
+    backbone innermost (a partial job still compares the options on one scene)."""
+    return [RunSpec(str(REPO_ROOT / BACKBONE_CONFIGS[b]), scene=sc, seed=sd,
+                    tag=BACKBONES[b][2]) for sc in scenes for sd in seeds for b in backbones]
 
 
 def folder_of(backbone: str, scene: str, seed: int, root=RESULTS / "runs") -> Path:
@@ -143,10 +158,12 @@ def _cell_numbers(backbone: str, scene: str, seed: int, root) -> dict:
 def screen(root=RESULTS / "runs", scenes=SCREEN_SCENES, seeds=SCREEN_SEEDS) -> dict:
     """The screening table and the choices of the rule (docs/decisions.md)."""
     rows: dict[str, list] = {}
-    for bb in ("rb", "rbaug", "rbrf"):
+    for bb in ("rb", "rbaug", "rbrf", *BASE_OPTIONS):
         for sc in scenes:
             for sd in seeds:
                 for cand, nums in _cell_numbers(bb, sc, sd, root).items():
+                    if bb in BASE_OPTIONS and cand != "mc":
+                        continue  # rule 2b compares the Base's options with the paper's sampler
                     rows.setdefault(f"{bb} {cand}", []).append({"scene": sc, "seed": sd,
                                                                  **nums})
     n_cells = len(scenes) * len(seeds)
@@ -172,7 +189,9 @@ def screen(root=RESULTS / "runs", scenes=SCREEN_SCENES, seeds=SCREEN_SEEDS) -> d
     forecaster = choose(fc) if aug else None
     # Until rule 2 can choose, rule 3 among the candidates that do not depend on it.
     provisional = None if forecaster else choose(fc[:3])
+    base_aug = choose([f"{b} mc" for b in BASE_OPTIONS])
     return {"rows": rows, "summary": summary, "augmentation": aug, "forecaster": forecaster,
+            "base_augmentation": base_aug,
             "provisional": provisional, "forecaster_candidates": fc, "cells": n_cells,
             "scv_val": scv_val(scenes)}
 
@@ -337,7 +356,8 @@ def render(sc: dict, claim_rows: list[dict] | None = None, final: list[str] = ()
              "| candidate | cells | val ADE | val FDE | test ADE | test FDE |",
              "|---|---|---|---|---|---|"]
     for name, s in sorted(sc["summary"].items(), key=lambda kv: kv[1]["val_ade"]):
-        mark = "**" if name in (sc["augmentation"], sc["forecaster"]) else ""
+        mark = "**" if name in (sc["augmentation"], sc["forecaster"],
+                                sc.get("base_augmentation")) else ""
         lines.append(f"| {mark}{name}{mark} | {s['n']} | {s['val_ade']:.4f} | "
                      f"{s['val_fde']:.4f} | {s['test_ade']:.4f} | {s['test_fde']:.4f} |")
     sv = sc["scv_val"]
@@ -350,7 +370,9 @@ def render(sc: dict, claim_rows: list[dict] | None = None, final: list[str] = ()
               f"rbrf mc): **{sc['augmentation']}**",
               f"- forecaster chosen (rule 3, among {', '.join(sc['forecaster_candidates'])}"
               f"{' and the set on the augmentation of rule 2' if not sc['augmentation'] else ''}"
-              f"): **{sc['forecaster']}**"]
+              f"): **{sc['forecaster']}**",
+              f"- the Base's augmentation (rule 2b, mc at tau 1, among "
+              f"{', '.join(b + ' mc' for b in BASE_OPTIONS)}): **{sc.get('base_augmentation')}**"]
     if sc.get("provisional"):
         lines.append(f"- until rule 2 chooses: rule 3 among the three candidates that do not "
                      f"depend on it gives **{sc['provisional']}** (the named model `kagt_plus`"
