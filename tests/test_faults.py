@@ -12,7 +12,7 @@ import pytest
 
 from kagt_jax.config import config_from_dict, validate
 from kagt_jax.data import DataError, parse_trajectory_text, read_trajectory_file
-from kagt_jax.training.loop import _Fault, train
+from kagt_jax.training.loop import WRITE_POINTS, TrainHooks, train
 from kagt_jax.training.rundir import CheckpointError, RunDir, RunLocked
 
 from smoke_config import SMOKE
@@ -21,7 +21,8 @@ REPO = Path(__file__).resolve().parent.parent
 SMALL = SMOKE.replace(
     train={"epochs": 3},  # configs/smoke.toml's shapes (tests/smoke_config.py)
 )
-POINTS = ["saved_best", "saved_latest", "checksums", "best_json", "metrics_row"]
+POINTS = list(WRITE_POINTS)
+assert POINTS == ["saved_best", "saved_latest", "checksums", "best_json", "metrics_row"]
 
 
 @pytest.fixture(scope="module")
@@ -39,18 +40,22 @@ def _strip(history):
             for h in history]
 
 
+class _Fault(Exception):
+    """A simulated kill (raised by ``_kill_at``'s hook)."""
+
+
 def _kill_at(point, at_epoch):
     def hook(p, epoch):
         if p == point and epoch == at_epoch:
             raise _Fault(f"killed at {p}, epoch {epoch}")
-    return hook
+    return TrainHooks(after_write=hook)
 
 
 @pytest.mark.parametrize("point", POINTS)
 def test_a_kill_at_any_write_resumes_to_the_uninterrupted_run(tmp_path, reference, point):
     wd = tmp_path / "run"
     with pytest.raises(_Fault):
-        train(SMALL, wd, progress=False, _fault=_kill_at(point, 1))
+        train(SMALL, wd, progress=False, hooks=_kill_at(point, 1))
     r = train(SMALL, wd, resume=True, progress=False)
     for x, y in zip(_leaves(reference["state"]), _leaves(r["state"]), strict=True):
         np.testing.assert_array_equal(x, y)
@@ -323,7 +328,7 @@ def test_a_checkpoint_without_its_checksum_is_not_loaded(tmp_path):
 def test_a_kill_before_epoch_0_is_committed_resumes_from_epoch_0(tmp_path, reference, point):
     wd = tmp_path / "run"
     with pytest.raises(_Fault):
-        train(SMALL, wd, progress=False, _fault=_kill_at(point, 0))
+        train(SMALL, wd, progress=False, hooks=_kill_at(point, 0))
     said = []
     r = train(SMALL, wd, resume=True, progress=False, report=said.append)
     assert any("starting from epoch 0 in this folder" in m for m in said)

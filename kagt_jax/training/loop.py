@@ -1,6 +1,8 @@
 """The training loop: one epoch loop for solo runs, resume, validation, the run's history.
 
-The state is a pytree ``{"params", "batch_stats", "opt_state", "step"}`` (``steps.init_state``).
+Opening a run folder (a fresh start, or a resume repaired to its last committed epoch) is
+``kagt_jax.training.resume``. The state is a pytree ``{"params", "batch_stats", "opt_state",
+"step"}`` (``steps.init_state``).
 Batches are drawn from the split held on the device (``DeviceSplit``: ``pos, rel
 [W, 20, N_max, 2]``, ``mask [W, N_max]``) by index (``idx [B]``, ``-1`` = filler), so a step
 moves only ``B`` integers to the device. Everything random derives from ``(seed, step)`` and
@@ -13,6 +15,8 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -25,6 +29,7 @@ from kagt_jax.data import Split, eval_plan, load_split, summary_line
 from kagt_jax.errors import TrainingDiverged
 from kagt_jax.names import RunName
 from kagt_jax.training.events import EventLog
+from kagt_jax.training.resume import kept_message, open_run
 from kagt_jax.training.rundir import CheckpointError, RunDir
 from kagt_jax.training.steps import (  # noqa: F401  (re-exported: the trainer's API)
     DeviceSplit,
@@ -173,13 +178,6 @@ def check_finite(losses: np.ndarray, epoch: int, steps: int, what: str = "",
         )
 
 
-def _kept(run: RunDir) -> str:
-    e = run.latest_epoch("latest")
-    if e is None:
-        return "no checkpoint had been written yet"
-    return f"the checkpoints of the last good epoch ({e}) are kept in {run.path}/ckpt"
-
-
 def _finite_or_none(x: np.ndarray):
     m = float(np.mean(x))
     return m if math.isfinite(m) else None  # null: not computed (alpha = 0)
@@ -215,9 +213,38 @@ class Progress:
             print(msg, file=sys.stderr, flush=True)
 
 
+# The writes of an epoch's commit, in order (``TrainHooks.after_write`` is called after each).
+WRITE_POINTS = ("saved_best", "saved_latest", "checksums", "best_json", "metrics_row")
+
+
+@dataclass(frozen=True)
+class TrainHooks:
+    """Callbacks of ``train``. ``after_write(point, epoch)``: after each write of an epoch's
+    commit (``WRITE_POINTS``; the crash-safety tests raise here to simulate a kill at each
+    point); ``on_epoch(row)``: after an epoch is committed, with its ``metrics.jsonl`` row."""
+
+    after_write: Callable[[str, int], None] | None = None
+    on_epoch: Callable[[dict], None] | None = None
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    """How ``train`` runs (its keyword arguments, see there)."""
+
+    resume: bool = False
+    data_root: object = None
+    progress: bool = True
+    stop_after: int | None = None
+    devices: object = None
+    resume_from: str = "latest"
+    report: Callable[[str], None] | None = None
+    hooks: TrainHooks = TrainHooks()
+
+
 def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: bool = True,
           stop_after: int | None = None, devices=None, resume_from: str = "latest",
-          _fault=None, report=None, tensorboard: bool | None = None) -> dict:
+          report=None, tensorboard: bool | None = None,
+          hooks: TrainHooks | None = None) -> dict:
     """Train ``cfg`` into ``workdir``; returns ``{"history", "best_epoch", "best_val", ...}``.
 
     ``resume``: continue from the latest checkpoint. Without it, a folder that already holds
@@ -228,9 +255,11 @@ def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: 
     ``report(line)``: called with the one-line data summary of the train and validation
     splits and each data warning (``kagt_jax.data.report``). ``tensorboard``: also write
     TensorBoard event files under ``workdir/tb`` (``training.events``; None: when
-    tensorboardX is installed).
+    tensorboardX is installed). ``hooks``: ``TrainHooks``.
     """
     validate_config(cfg)  # before anything is written
+    opts = TrainOptions(resume, data_root, progress, stop_after, devices, resume_from, report,
+                        hooks or TrainHooks())
     run = RunDir(workdir)
     if resume and not (run.path / "config.json").is_file():  # before the lock makes a folder
         raise CheckpointError(f"cannot resume {run.path}: it holds no run (no config.json); "
@@ -238,147 +267,52 @@ def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: 
     run.lock()
     events = EventLog(run.path / "tb", tensorboard)
     try:
-        return _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_from,
-                      _fault, report, events)
+        return _train(cfg, run, opts, events)
     finally:
         events.close()
         run.close()
 
 
-def resume_run(run: RunDir, like, resume_from: str = "latest"):
-    """Bring an interrupted run folder to a consistent state and restore it.
-
-    Derives everything from ``metrics.jsonl`` (an epoch is committed by its row) instead of
-    trusting the order of writes: checkpoints of uncommitted epochs are deleted, the state is
-    restored from the newest ``ckpt/<resume_from>`` checkpoint (verified), the history is cut
-    to that epoch, and the best epoch is recomputed from it, with ``ckpt/best`` and
-    ``best.json`` made to agree. Returns ``(epoch, state, history, best)``.
-    """
-    rows = run.read_history()
-    committed = rows[-1]["epoch"] if rows else -1
-    for which in ("latest", "best"):
-        for e in run.epochs(which):
-            if e > committed:
-                run.delete(which, e)  # killed after the save, before the metrics row
-    have = run.epochs(resume_from)
-    if not have:
-        other = "best" if resume_from == "latest" else "latest"
-        hint = (f"continue from ckpt/{other}/{run.epochs(other)[-1]} with --resume "
-                f"--resume-from {other}" if run.epochs(other) else
-                "start again with a new --workdir (or delete this one)")
-        raise CheckpointError(
-            f"cannot resume {run.path}: ckpt/{resume_from} holds no checkpoint (metrics.jsonl "
-            f"has {len(rows)} epoch(s)); {hint}")
-    last = have[-1]
-    try:
-        _, state = run.restore(resume_from, like, last)
-    except CheckpointError as e:
-        other = "best" if resume_from == "latest" else "latest"
-        hint = ""
-        for alt in reversed(run.epochs(other)):
-            try:
-                run.verify(other, alt)
-            except CheckpointError:
-                continue
-            hint = (f"; ckpt/{other}/{alt} is intact: continue from epoch {alt} with "
-                    f"--resume --resume-from {other}")
-            break
-        raise CheckpointError(f"{e}{hint}") from None
-    history = [h for h in rows if h["epoch"] <= last]
-    best = {"epoch": -1, "val_loss": math.inf}
-    for h in history:  # the training loop's rule: strictly better
-        if h["val_loss"] < best["val_loss"]:
-            best = {"epoch": h["epoch"], "val_loss": h["val_loss"]}
-    if best["epoch"] >= 0 and best["epoch"] not in run.epochs("best"):
-        if best["epoch"] != last:
-            raise CheckpointError(
-                f"cannot resume {run.path}: ckpt/best/{best['epoch']} (the best epoch in "
-                "metrics.jsonl) is missing; start again with a new --workdir")
-        run.save("best", last, state)  # the restored state is the best one
-        run.wait()
-    run.prune("best", [best["epoch"]])
-    for e in run.epochs("latest"):
-        if e > last:
-            run.delete("latest", e)
-    run.write_history(history)
-    if best["epoch"] >= 0:
-        run.write_best(best)
-    elif (run.path / "best.json").is_file():
-        (run.path / "best.json").unlink()
-    return last, state, history, best
+def _report_data(report, *splits) -> None:
+    for s in splits:
+        if s.report:
+            report(summary_line(s.report))
+            for w in s.report["warnings"]:
+                report(f"warning: {w}")
 
 
-class _Fault(Exception):
-    """Raised by the ``_fault`` hook of ``train`` (tests simulate a kill at a given point)."""
-
-
-def _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_from, _fault,
-           report=None, events=None):
-    fault = _fault or (lambda point, epoch: None)
-    ctx = setup(cfg, data_root, devices)
+def _train(cfg: Config, run: RunDir, opts: TrainOptions, events: EventLog) -> dict:
+    fault = opts.hooks.after_write or (lambda point, epoch: None)
+    ctx = setup(cfg, opts.data_root, opts.devices)
     train_s, val_s, n_steps = ctx.train, ctx.val, ctx.steps
-    if report is not None:
-        for s in (train_s, val_s):
-            if s.report:
-                report(summary_line(s.report))
-                for w in s.report["warnings"]:
-                    report(f"warning: {w}")
-    state = init_state(cfg, n_steps)
-    start, history, best = 0, [], {"epoch": -1, "val_loss": math.inf}
-    started = (run.path / "config.json").is_file() and (
-        run.read_history() or run.epochs("latest") or run.epochs("best"))
-    if started or (resume and (run.path / "config.json").is_file()):
-        if not resume:
-            raise FileExistsError(f"{run.path} already holds a run; pass --resume to continue "
-                                  "it or choose another --workdir")
-        saved = run.read_config()
-        if saved.to_dict() != cfg.to_dict():
-            diff = [f"{sec}.{k}" for sec in ("data", "model", "train")
-                    for k, v in saved.to_dict()[sec].items() if cfg.to_dict()[sec][k] != v]
-            if saved.scene != cfg.scene:
-                diff.insert(0, "scene")
-            raise ValueError(f"{run.path}: --resume with a config that differs from the run's "
-                             f"config.json ({', '.join(diff)})")
-        if not run.read_history():
-            # Nothing was committed (killed before epoch 0's metrics row): whatever
-            # checkpoints exist are uncommitted; start from epoch 0 in the same folder.
-            for which in ("latest", "best"):
-                for e in run.epochs(which):
-                    run.delete(which, e)
-            (run.path / "best.json").unlink(missing_ok=True)
-            if report is not None:
-                report(f"{run.path}: no epoch was committed yet; starting from epoch 0 in "
-                       "this folder")
-        else:
-            last, state, history, best = resume_run(run, state, resume_from)
-            start = last + 1
-    else:  # (a --resume without config.json was refused by train, before the lock)
-        run.write_config(cfg)
-        run.write_history([])
+    if opts.report is not None:
+        _report_data(opts.report, train_s, val_s)
+    start, state, history, best = open_run(cfg, run, init_state(cfg, n_steps), opts.resume,
+                                           opts.resume_from, opts.report)
     programs, dtrain, dval = ctx.programs, ctx.dtrain, ctx.dval
-    stats_plan, devs = ctx.stats_plan, ctx.devices
     loss_root = seed_keys(cfg.train.seed)[1]
     alpha = jnp.asarray(cfg.train.alpha, jnp.float32)
     recompute = cfg.train.also_recompute and cfg.train.bn_eval == "running"
     best_val_recompute = min((h["val_loss_recompute"] for h in history
                               if "val_loss_recompute" in h), default=math.inf)
-    bar = Progress(cfg.train.epochs, progress)
+    bar = Progress(cfg.train.epochs, opts.progress)
     t_run = time.perf_counter()
-    end = cfg.train.epochs if stop_after is None else min(cfg.train.epochs, start + stop_after)
+    end = cfg.train.epochs if opts.stop_after is None else min(cfg.train.epochs,
+                                                               start + opts.stop_after)
     for epoch in range(start, end):
         t0 = time.perf_counter()
         state, losses, val, took = train_epoch(
             ctx, state, epoch, alpha, loss_root,
-            lambda ls, e=epoch: check_finite(ls[:, 0], e, n_steps, kept=_kept(run)))
+            lambda ls, e=epoch: check_finite(ls[:, 0], e, n_steps, kept=kept_message(run)))
         variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
         val_loss = float(val)
         if not math.isfinite(val_loss):
             raise TrainingDiverged(f"non-finite validation loss at epoch {epoch}; training "
-                                   f"stopped, {_kept(run)}")
+                                   f"stopped, {kept_message(run)}")
         improved = val_loss < best["val_loss"]
         if recompute:
             v_re = {"params": state["params"],
-                    "batch_stats": programs.population_stats(variables, dtrain, stats_plan)}
+                    "batch_stats": programs.population_stats(variables, dtrain, ctx.stats_plan)}
             val_re = float(validate(programs, v_re, val_s, dval, cfg))
             if val_re < best_val_recompute:
                 best_val_recompute = val_re
@@ -405,18 +339,18 @@ def _train(cfg, run, resume, data_root, progress, stop_after, devices, resume_fr
             run.write_best(best)
         fault("best_json", epoch)
         run.append_history(row)
-        if events is not None:
-            events.write(row)  # committed epochs only
+        events.write(row)  # committed epochs only
         fault("metrics_row", epoch)
         run.prune("best", [best["epoch"]])
         if due or improved:
             run.prune("latest", [epoch])
         history.append(row)
         bar.update(row)
+        if opts.hooks.on_epoch is not None:
+            opts.hooks.on_epoch(row)
     return {"history": history, "best_epoch": best["epoch"], "best_val": best["val_loss"],
             "workdir": str(run.path), "wall_s": time.perf_counter() - t_run,
-            "devices": len(devs),
-            "state": state}
+            "devices": len(ctx.devices), "state": state}
 
 
 def default_workdir(cfg: Config) -> str:
