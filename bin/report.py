@@ -1,9 +1,9 @@
 #!/usr/bin/env python
-"""``python bin/report.py ...``: the command ``kagt-report`` (``kagt_jax.commands.report``)."""
+"""``python bin/report.py ...``: the command ``kagt-report`` (``kagt_repro.commands.report``)."""
 
 import sys
 
-from kagt_jax.commands.report import cli
+from kagt_repro.commands.report import cli
 
 if __name__ == "__main__":
     sys.exit(cli())

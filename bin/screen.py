@@ -1,9 +1,9 @@
 #!/usr/bin/env python
-"""``python bin/screen.py ...``: the command ``kagt-screen`` (``kagt_jax.commands.screen``)."""
+"""``python bin/screen.py ...``: the command ``kagt-screen`` (``kagt_repro.commands.screen``)."""
 
 import sys
 
-from kagt_jax.commands.screen import cli
+from kagt_repro.commands.screen import cli
 
 if __name__ == "__main__":
     sys.exit(cli())

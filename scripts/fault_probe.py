@@ -1,10 +1,10 @@
 #!/usr/bin/env python
 """``python scripts/fault_probe.py ...``: the command ``kagt-fault-probe``
-(``kagt_jax.commands.fault_probe``): bad input and interrupted runs, end to end."""
+(``kagt_repro.commands.fault_probe``): bad input and interrupted runs, end to end."""
 
 import sys
 
-from kagt_jax.commands.fault_probe import cli
+from kagt_repro.commands.fault_probe import cli
 
 if __name__ == "__main__":
     sys.exit(cli())

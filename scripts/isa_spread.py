@@ -45,7 +45,7 @@ def _measure() -> dict:
     from parity_steps import one_step_deviations
     from test_golden import CASES, GOLDEN, KEYS, _losses
 
-    from kagt_jax.study.results import add_per_ped, load_per_ped
+    from kagt_repro.results import add_per_ped, load_per_ped
 
     out: dict = {"parity": one_step_deviations()}
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np  # noqa: E402
 
-from kagt_jax.study.parity import reference_curves, tail_stats  # noqa: E402
+from kagt_repro.parity import reference_curves, tail_stats  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 

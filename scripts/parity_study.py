@@ -43,8 +43,8 @@ def main(argv=None) -> int:
     from kagt_jax.runtime import configure
 
     configure()
-    from kagt_jax.study.results import export_run
     from kagt_jax.training.queue import RunSpec, run_queue, status
+    from kagt_repro.results import export_run
 
     scenes = list(SCENES) if a.scenes == "all" else a.scenes.split(",")
     seeds = [int(s) for s in a.seeds.split(",")]
@@ -62,7 +62,7 @@ def main(argv=None) -> int:
                 print(export_run(wd, a.results, s.tag), flush=True)
         return 0
     if a.what == "reevaluate":
-        from kagt_jax.study.results import reevaluate
+        from kagt_repro.results import reevaluate
 
         for f in sorted(Path(a.results).iterdir()):
             if (f / "best.npz").is_file():
@@ -74,7 +74,7 @@ def main(argv=None) -> int:
         for k, v in st.items():
             print(f"{k:<40} {v}")
         return 0 if all(v == "done" for v in st.values()) else 1
-    from kagt_jax.study.parity import parity_report
+    from kagt_repro.parity import parity_report
 
     text = parity_report(specs, a.results, a.figures)
     if a.out:

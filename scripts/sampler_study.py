@@ -5,7 +5,7 @@
 
 For the released Social-STGCNN weights (each scene's held-out model), the per-agent
 best-of-K ADE/FDE averaged over the five *validation* splits for mc, qmc and coherent at each
-coherence. The default of ``kagt_jax.study.results.OTHER_SAMPLERS`` is the coherence with the
+coherence. The default of ``kagt_repro.results.OTHER_SAMPLERS`` is the coherence with the
 lowest validation ADE. Test splits are never read.
 """
 

@@ -27,8 +27,8 @@ from kagt_jax.data.batching import eval_plan, make_batch  # noqa: E402
 from kagt_jax.evaluation.evaluate import evaluate_split, scene_key  # noqa: E402
 from kagt_jax.evaluation.metrics import gather_real  # noqa: E402
 from kagt_jax.model.network import TrajectoryModel, gaussian_params  # noqa: E402
-from kagt_jax.study.paper import config_of  # noqa: E402
 from kagt_jax.training.rundir import load_run_variables  # noqa: E402
+from kagt_repro.paper import config_of  # noqa: E402
 
 
 def observed_speed(split: Split, buckets, obs_len: int = 8, out=None) -> dict:

@@ -20,8 +20,8 @@ import sys
 from kagt_jax.runtime import configure
 
 configure()
-from kagt_jax.study.paper import CHOSEN, CHOSEN_TAG, study_specs  # noqa: E402
-from kagt_jax.study.results import run_study  # noqa: E402
+from kagt_repro.paper import CHOSEN, CHOSEN_TAG, study_specs  # noqa: E402
+from kagt_repro.results import run_study  # noqa: E402
 
 CONFIGS = ("st_graph-a0.1", "st_graph-a0.5", "st_graph-a0")
 

@@ -1,4 +1,4 @@
-"""The claims' paired bootstrap (kagt_jax.study.claims) and the per-pedestrian files it reads."""
+"""The claims' paired bootstrap (kagt_repro.claims) and the per-pedestrian files it reads."""
 
 import json
 import shutil
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from kagt_jax.config import SCENES
-from kagt_jax.study.claims import paired_bootstrap, verdict
-from kagt_jax.study.results import PER_PED, add_per_ped, load_per_ped
+from kagt_repro.claims import paired_bootstrap, verdict
+from kagt_repro.results import PER_PED, add_per_ped, load_per_ped
 
 REPO = Path(__file__).resolve().parent.parent
 SIZES = {"eth": 30, "hotel": 50, "univ": 400, "zara1": 80, "zara2": 120}
@@ -97,7 +97,7 @@ def test_every_committed_run_of_the_tables_has_its_per_pedestrian_errors():
     """The claims are bootstrapped from ``per_ped.npz``: a committed run of the study or of
     the chosen reading without one would silently drop out of them ("not measurable yet").
     Each file has the run's pedestrian count and averages to its committed ADE / FDE."""
-    from kagt_jax.study.aggregate import load
+    from kagt_repro.aggregate import load
 
     data = load(REPO / "results")
     runs = [r for by_scene in data["runs"].values() for seeds in by_scene.values()
@@ -114,8 +114,8 @@ def test_every_committed_run_of_the_tables_has_its_per_pedestrian_errors():
 def test_the_mmd_claim_compares_alpha_03_with_alpha_0_of_the_same_reading(tmp_path):
     """The claim the paper's Table 3 cannot make (it has no KAGT without the MMD term): the
     alpha-0.3 runs against the alpha-0 runs of the same reading, paired by seed."""
-    from kagt_jax.study.aggregate import chosen_key
-    from kagt_jax.study.claims import judge
+    from kagt_repro.aggregate import chosen_key
+    from kagt_repro.claims import judge
 
     rng = np.random.default_rng(4)
     base = {sc: rng.uniform(0.2, 1.5, SIZES[sc]) for sc in SCENES}

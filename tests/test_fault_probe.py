@@ -5,7 +5,7 @@ same classes are in tests/test_faults.py. Deselect with ``-m "not fault_probe"``
 
 import pytest
 
-from kagt_jax.commands.fault_probe import cases, run_cases, table, verdict
+from kagt_repro.commands.fault_probe import cases, run_cases, table, verdict
 
 
 @pytest.mark.fault_probe

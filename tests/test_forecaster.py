@@ -140,7 +140,7 @@ def test_calibrated_choice_is_stored_with_the_run(tmp_path, monkeypatch):
     """``calibrate_folder`` writes its val choice and test numbers into result.json and
     leaves the paper-protocol numbers as they were (a committed Base run, grid cut short)."""
     import kagt_jax.evaluation.calibration as cal
-    from kagt_jax.study import forecaster
+    from kagt_repro import forecaster
 
     src = REPO / "results" / "runs" / "hotel-base-a0-s0"
     dst = tmp_path / src.name
@@ -164,7 +164,7 @@ def test_calibrated_choice_is_stored_with_the_run(tmp_path, monkeypatch):
 def test_set_per_pedestrian_errors_average_to_the_committed_result(tmp_path):
     """sample_set_per_ped.npz (the claims' input) is the committed set's evaluation; a
     sample_set.json that its arrays do not reproduce is refused."""
-    from kagt_jax.study import forecaster
+    from kagt_repro import forecaster
 
     src = REPO / "results" / "runs" / "hotel-st_graph-a0.3-s0-rb_tables"
     dst = tmp_path / src.name
@@ -190,8 +190,8 @@ def test_the_final_comparison_counts_a_seed_only_with_all_five_scenes(tmp_path):
     import shutil
 
     from kagt_jax.config import SCENES
-    from kagt_jax.study import final
-    from kagt_jax.study.forecaster import RESULTS, folder_of
+    from kagt_repro import final
+    from kagt_repro.forecaster import RESULTS, folder_of
 
     runs = tmp_path / "runs"
     for sc in SCENES:  # seed 0 of the Base and KAGT everywhere, seed 1 of KAGT without zara2
@@ -218,7 +218,7 @@ def test_the_bases_screened_augmentations_train_the_base_with_kagts_options():
     """Rule 2b's runs (``bin/forecast.py --train``): the Base's recipe plus exactly the
     augmentation of KAGT's rbaug / rbrf, named where ``folder_of`` looks for them."""
     from kagt_jax.config import load_config
-    from kagt_jax.study import forecaster as fc
+    from kagt_repro import forecaster as fc
 
     base = load_config(REPO / "configs" / "base.toml")
     for bb, kagt in (("baseaug", "rbaug"), ("baserf", "rbrf")):

@@ -17,10 +17,11 @@ from kagt_jax.variants import VARIANTS
 
 REPO = Path(__file__).resolve().parent.parent
 PKG = REPO / "kagt_jax"
+REPRO = REPO / "kagt_repro"  # the paper reproduction: imports the library, never the reverse
 # Bottom to top; a module may import its own layer and those below it.
 LAYERS = {"config": 0, "runtime": 0, "registry": 0, "variants": 0, "names": 0,
           "provenance": 0, "errors": 0, "data": 1, "model": 2, "training": 3, "evaluation": 4,
-          "study": 5, "commands": 6, "cli": 6, "__init__": 7}
+          "commands": 6, "cli": 6, "__init__": 7}
 
 
 def _layer(module: str) -> int:
@@ -28,9 +29,9 @@ def _layer(module: str) -> int:
     return LAYERS[parts[1] if len(parts) > 1 else "__init__"]
 
 
-def _imports(path: Path):
-    """``(module, top_level)`` for every ``kagt_jax`` import of a file, outside strings and
-    ``if TYPE_CHECKING:`` blocks."""
+def _imports(path: Path, packages=("kagt_jax",)):
+    """``(module, top_level)`` for every import of ``packages`` in a file, outside strings
+    and ``if TYPE_CHECKING:`` blocks."""
     tree = ast.parse(path.read_text())
     guarded = set()
     for node in ast.walk(tree):
@@ -47,7 +48,7 @@ def _imports(path: Path):
         else:
             continue
         for n in names:
-            if n.split(".")[0] == "kagt_jax":
+            if n.split(".")[0] in packages:
                 yield n, id(node) in top
 
 
@@ -62,6 +63,19 @@ def test_every_module_imports_only_its_layer_and_below():
     assert bad == []
 
 
+def test_the_library_never_imports_the_reproduction():
+    """``kagt_jax`` (data, model, training, evaluation, the user commands) stands alone;
+    ``kagt_repro`` (tables, screening, claims, report, fault probe) builds on it."""
+    bad = [f"{m} imports {n}" for p, m in _modules() for n, _ in _imports(p, ("kagt_repro",))]
+    assert bad == []
+    assert not (PKG / "study").exists()
+    for name in ("study", "screen", "report", "forecast", "fault_probe"):
+        assert not (PKG / "commands" / f"{name}.py").exists(), name
+        assert (REPRO / "commands" / f"{name}.py").is_file(), name
+    used = {n for p in sorted(REPRO.rglob("*.py")) for n, _ in _imports(p)}
+    assert any(n.startswith("kagt_jax.") for n in used)
+
+
 def test_no_function_local_imports_of_the_package():
     # Function-local imports hid the two import circles. Only the commands (the top layer,
     # which nothing imports, so they cannot hide a circle) defer theirs, so that --help and a
@@ -72,17 +86,18 @@ def test_no_function_local_imports_of_the_package():
 
 
 def test_subpackages_name_their_api():
-    for sub in ("data", "model", "training", "evaluation", "study", "commands"):
-        init = PKG / sub / "__init__.py"
-        assert init.is_file() and ast.get_docstring(ast.parse(init.read_text())), sub
+    subs = [PKG / s for s in ("data", "model", "training", "evaluation", "commands")]
+    for init in [d / "__init__.py" for d in subs + [REPRO, REPRO / "commands"]]:
+        assert init.is_file() and ast.get_docstring(ast.parse(init.read_text())), init
 
 
 def test_bin_scripts_are_thin_wrappers():
     for p in sorted((REPO / "bin").glob("*.py")):
         text = p.read_text()
         assert "sys.path" not in text, p.name
-        mods = {n for n, _ in _imports(p)}
-        assert mods == {f"kagt_jax.commands.{p.stem}"}, p.name
+        mods = {n for n, _ in _imports(p, ("kagt_jax", "kagt_repro"))}
+        assert mods in ({f"kagt_jax.commands.{p.stem}"}, {f"kagt_repro.commands.{p.stem}"}), \
+            p.name
         assert len(text.splitlines()) <= 12, p.name
     for d in ("scripts", "bench"):
         for p in sorted((REPO / d).glob("*.py")):
@@ -133,7 +148,8 @@ def test_miss_rate_hand_computed():
 REFUSALS = r"""
 import sys
 from kagt_jax.cli import run_cli
-from kagt_jax.commands import predict, report, screen, study, sweep, train
+from kagt_jax.commands import predict, sweep, train
+from kagt_repro.commands import report, screen, study
 from kagt_jax.commands import data as data_cmd
 out = []
 for mod, argv in [(train, ["--model", "nope"]), (train, ["--scene", "mars"]),

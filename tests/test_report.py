@@ -6,8 +6,8 @@ from pathlib import Path
 import pytest
 
 from kagt_jax.config import SCENES
-from kagt_jax.study.aggregate import load
-from kagt_jax.study.report import claims, render
+from kagt_repro.aggregate import load
+from kagt_repro.report import claims, render
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -73,8 +73,8 @@ def test_cells_are_mean_sd_over_seeds_and_the_claims_follow(fixture):
 
 
 def test_bin_report_writes_and_checks(fixture, tmp_path):
-    from kagt_jax.commands import report as report_cli  # bin/report.py
-    from kagt_jax.study.front import BEGIN, END
+    from kagt_repro.commands import report as report_cli  # bin/report.py
+    from kagt_repro.front import BEGIN, END
 
     out = tmp_path / "R.md"
     readme = tmp_path / "README.md"
@@ -97,7 +97,7 @@ def test_committed_results_md_is_the_render_of_the_committed_results():
 
 
 def test_the_readme_results_table_is_the_render_of_the_committed_results():
-    from kagt_jax.study.front import readme_table, replace_block
+    from kagt_repro.front import readme_table, replace_block
 
     text = (REPO / "README.md").read_text()
     assert replace_block(text, readme_table(load(REPO / "results"), REPO / "results")) == text, \
@@ -129,7 +129,7 @@ def test_the_default_reading_leads_every_table_as_its_runs_land(fixture):
 
 
 def test_alphas_are_compared_on_validation_nll_over_the_seeds_they_share(fixture):
-    from kagt_jax.study.chosen import val_nll_section
+    from kagt_repro.chosen import val_nll_section
 
     def tagged(scene, alpha, seed, best):
         _run(fixture / "new", scene, "st_graph", alpha, seed, 0.4, 0.8)
@@ -170,7 +170,7 @@ def _stress(x2, x3, gain):
 
 
 def test_stress_goal_is_judged_per_run_against_the_same_seeds_base(fixture):
-    from kagt_jax.study.chosen import stress_section
+    from kagt_repro.chosen import stress_section
 
     # Base runs predate the stress test: theirs come from results/screening/health.json
     cache = {f"{sc}-base-a0-s{s}": _stress(1.0, 2.0, 15.0) for sc in SCENES for s in (0, 1)}

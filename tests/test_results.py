@@ -9,10 +9,10 @@ import pytest
 
 from kagt_jax.evaluation.categories import CATEGORIES
 from kagt_jax.evaluation.metrics import METRICS
-from kagt_jax.study.results import FIELD_KEYS, add_field_metrics, export_run
 from kagt_jax.training.loop import train
 from kagt_jax.training.rundir import load_run_variables
 from kagt_jax.training.variables import flatten_variables, load_variables_npz
+from kagt_repro.results import FIELD_KEYS, add_field_metrics, export_run
 
 from smoke_config import SMOKE
 
@@ -120,8 +120,8 @@ def test_mismatched_npz_is_a_clear_error(exported, tmp_path):
 
 
 def test_parity_report_renders_a_row_per_scene_and_a_png(tmp_path):
-    from kagt_jax.study.parity import parity_report
     from kagt_jax.training.queue import RunSpec
+    from kagt_repro.parity import parity_report
 
     rng = np.random.default_rng(0)
     specs, minima = [], []
@@ -186,7 +186,7 @@ def test_no_git_at_import_and_unknown_outside_a_checkout(tmp_path):
     code = ("import subprocess\n"
             "def boom(*a, **k): raise SystemExit('subprocess at import')\n"
             "subprocess.run = boom\n"
-            "import kagt_jax.study.results, kagt_jax.study.report, kagt_jax.training\n"
+            "import kagt_repro.results, kagt_repro.report, kagt_jax.training\n"
             "import importlib, kagt_jax.provenance as p\n"
             "importlib.reload(subprocess)\n"
             "p.subprocess = subprocess\n"

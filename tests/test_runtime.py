@@ -114,7 +114,7 @@ def test_run_queue_skips_a_run_another_queue_is_training(tmp_path):
 
 
 def test_study_order_and_config_filter():
-    from kagt_jax.study.paper import study_specs
+    from kagt_repro.paper import study_specs
 
     names = [s.name for s in study_specs((1, 3, 4), (0, 1), ("eth", "hotel"))]
     assert len(names) == len(set(names)) == 7 * 2 * 2
@@ -130,8 +130,8 @@ def test_study_order_and_config_filter():
 
 
 def test_chosen_reading_tables_keep_the_base_and_add_table_3_on_request(capsys):
-    from kagt_jax.commands.study import main
-    from kagt_jax.study.paper import chosen_specs
+    from kagt_repro.commands.study import main
+    from kagt_repro.paper import chosen_specs
 
     t14 = [s.name for s in chosen_specs((0, 1), ("eth",))]
     assert t14 == ["eth-st_graph-a0.3-s0-rb_tables", "eth-st_graph-a0.3-s1-rb_tables",
@@ -147,7 +147,7 @@ def test_chosen_reading_tables_keep_the_base_and_add_table_3_on_request(capsys):
 
 
 def test_study_cli_lists_a_filtered_part(capsys):
-    from kagt_jax.commands import study as cli
+    from kagt_repro.commands import study as cli
 
     assert cli.main(["--tables", "3", "--configs", "st_graph-a0", "--scenes", "eth",
                      "--seeds", "1,2", "--list"]) == 0

@@ -4,7 +4,7 @@ and its rendering from the committed runs."""
 import json
 from pathlib import Path
 
-from kagt_jax.study.screening import HEALTH_CACHE, choose, screening_markdown, screening_rows
+from kagt_repro.screening import HEALTH_CACHE, choose, screening_markdown, screening_rows
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -69,7 +69,7 @@ def test_kagt_study_toml_is_the_config_of_the_committed_study_runs():
     for name in ("eth-st_graph-a0.3-s2", "zara2-st_graph-a0.3-s0"):
         run = load_json_config(REPO / "results" / "runs" / name / "config.json")
         assert base.replace(scene=run.scene, train={"seed": run.train.seed}) == run, name
-    from kagt_jax.study.screening import run_name
+    from kagt_repro.screening import run_name
 
     for tag in ("ra", "rb"):  # and each screening config is its runs' config (rb's runs are
         cand = load_config(REPO / "configs" / f"screen_{tag}.toml")  # the rb Tables' runs)

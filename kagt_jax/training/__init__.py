@@ -1,8 +1,9 @@
 """Layer 3, training: augmentation, step factories, the loop, run folders, sweeps, the queue.
 
 Modules: ``augment``, ``steps`` (state, pure step factories, ``StepPrograms``), ``variables``
-(flat npz of a model's variables), ``rundir`` (run folders and orbax checkpoints), ``loop``
-(``train``, resume, the one epoch loop; ``setup``), ``sweep`` (vmapped alpha/seed sweeps),
+(flat npz of a model's variables), ``rundir`` (run folders and orbax checkpoints), ``resume``
+(opening a run folder: a fresh start or a repaired resume), ``loop`` (``train``, the one
+epoch loop; ``setup``), ``sweep`` (vmapped alpha/seed sweeps),
 ``queue`` (``RunSpec``, ``run_queue``: many runs as processes), ``backends`` (``BACKENDS``:
 where those processes run, this machine or a Ray cluster). Imports ``kagt_jax.data``,
 ``kagt_jax.model`` and ``kagt_jax.config``.

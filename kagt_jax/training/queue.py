@@ -9,7 +9,7 @@ own files live in the hidden ``.queue/``, so ``bin/eval.py --run <runs_root>/*``
 run folders):
 
 - finished runs are skipped: with ``results_root``, a run is finished when
-  ``<results_root>/<name>/result.json`` exists (the committed results, ``kagt_jax.study.results``;
+  ``<results_root>/<name>/result.json`` exists (the committed results, ``kagt_repro.results``;
   a run is exported there as soon as it ends); without, when its run folder holds all epochs;
 - an interrupted run continues from its latest checkpoint (``--resume``);
 - a failed run is recorded in ``<runs_root>/.queue/<name>.failed`` (its error line) and does not
@@ -151,7 +151,7 @@ def run_queue(specs, runs_root="runs/study", results_root="results/runs", worker
     """Train (and, with ``results_root``, export) every spec not finished yet; returns the
     final ``status``. ``table_every_s``: log the status table that often (None: never).
     ``export(run_dir, results_root, tag, samples, seed) -> Path`` writes a finished run's
-    committed folder (``kagt_jax.study.results.export_run``); needed with ``results_root``.
+    committed folder (``kagt_repro.results.export_run``); needed with ``results_root``.
     ``env``: variables added to the workers' environment (this process's stays as it is).
     ``backend``: a name of ``kagt_jax.training.backends.BACKENDS`` (``"local"``: ``workers``
     processes on this machine; ``"ray"``: one Ray task per run on the cluster at ``address``,
@@ -162,7 +162,7 @@ def run_queue(specs, runs_root="runs/study", results_root="results/runs", worker
     overlapping runs never train one run twice."""
     if results_root and export is None:
         raise ValueError("run_queue with a results_root needs export= (e.g. "
-                         "kagt_jax.study.results.export_run)")
+                         "kagt_repro.results.export_run)")
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
         raise ValueError("two specs give the same run name; give them different tags")

@@ -301,7 +301,7 @@ class RunDir:
 def load_run_variables(path) -> tuple[Config, dict]:
     """``(config, {'params', 'batch_stats'})`` of a run folder's best checkpoint.
 
-    A committed results folder (``best.npz``, see ``kagt_jax.study.results``) needs no orbax
+    A committed results folder (``best.npz``, see ``kagt_repro.results``) needs no orbax
     checkpoint; a training run folder is read from ``ckpt/best``.
     """
     run = RunDir(path)

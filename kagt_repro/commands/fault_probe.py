@@ -33,12 +33,16 @@ from kagt_jax.model.weights import default_weights_dir
 REPO = Path(__file__).resolve().parents[2]
 
 
+# The library commands the probe drives.
+MODULES = {"train": "kagt_jax.commands.train", "eval": "kagt_jax.commands.eval"}
+
+
 def _command(name: str) -> list[str]:
     """``bin/<name>.py`` of this checkout, as a user runs it (or the module's ``cli``)."""
     script = REPO / "bin" / f"{name}.py"
     if script.is_file():
         return [sys.executable, str(script)]
-    return [sys.executable, "-c", f"import sys; from kagt_jax.commands.{name} import cli; "
+    return [sys.executable, "-c", f"import sys; from {MODULES[name]} import cli; "
             "sys.exit(cli())"]
 
 

@@ -36,7 +36,6 @@ from kagt_jax.evaluation.evaluate import (
 )
 from kagt_jax.model.sample_set import SetConfig
 from kagt_jax.provenance import loaded_commit
-from kagt_jax.study.claims import paired_bootstrap, verdict
 from kagt_jax.training.queue import RunSpec
 from kagt_jax.training.rundir import load_run_variables
 from kagt_jax.training.sample_set import (
@@ -45,6 +44,7 @@ from kagt_jax.training.sample_set import (
     load_sample_set,
     save_sample_set,
 )
+from kagt_repro.claims import paired_bootstrap, verdict
 
 SCREEN_SCENES = ("eth", "hotel", "zara1")
 SCREEN_SEEDS = (0, 1, 2)
@@ -347,7 +347,7 @@ def claims_lines(rows: list[dict]) -> list[str]:
 
 def render(sc: dict, claim_rows: list[dict] | None = None, final: list[str] = ()) -> str:
     """docs/forecaster.md from ``screen()`` (and ``claims()``, and the lines of the final
-    comparison, ``kagt_jax.study.final.section``)."""
+    comparison, ``kagt_repro.final.section``)."""
     lines = ["# Screening the forecaster (issue 32)", "",
              "Written by `python bin/forecast.py --report` from the committed runs; the rule is "
              "docs/decisions.md, \"A forecaster worth using\" (validation only). Mean over the "

@@ -15,7 +15,7 @@ import numpy as np
 from kagt_jax.config import REPO_ROOT, ModelConfig
 from kagt_jax.evaluation.evaluate import evaluate
 from kagt_jax.model.weights import default_weights_dir, load_social_stgcnn
-from kagt_jax.study.results import provenance
+from kagt_repro.results import provenance
 
 # The paper's Base (Social-STGCNN) row of Table 1, ADE/FDE per scene (earlier weights).
 PAPER_BASE = {"eth": (0.64, 1.11), "hotel": (0.49, 0.85), "univ": (0.44, 0.79),

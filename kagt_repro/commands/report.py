@@ -5,7 +5,7 @@
                                       # table is not the fresh render
 
 The markdown is a pure function of ``results/runs/*`` and ``results/baselines/*.json``
-(``kagt_jax.study.report``): the same results give the same bytes.
+(``kagt_repro.report``): the same results give the same bytes.
 """
 
 from __future__ import annotations
@@ -25,10 +25,10 @@ def main(argv=None) -> int:
     p.add_argument("--check", action="store_true",
                    help="compare --out with a fresh render instead of writing it")
     a = p.parse_args(argv)
-    from kagt_jax.study.aggregate import load
-    from kagt_jax.study.figures import figures
-    from kagt_jax.study.front import readme_table, replace_block
-    from kagt_jax.study.report import render
+    from kagt_repro.aggregate import load
+    from kagt_repro.figures import figures
+    from kagt_repro.front import readme_table, replace_block
+    from kagt_repro.report import render
 
     data = load(a.results)
     text = render(data)

@@ -20,9 +20,9 @@ from kagt_jax.config import run_data_config
 from kagt_jax.data import load_split
 from kagt_jax.evaluation.evaluate import SampleSetSource, evaluate_split, scene_key, scene_summary
 from kagt_jax.provenance import loaded_commit
-from kagt_jax.study.forecaster import RESULTS, SCREEN_SCENES, SCREEN_SEEDS, _test, folder_of
 from kagt_jax.training.rundir import load_run_variables
 from kagt_jax.training.sample_set import SET_JSON, load_sample_set
+from kagt_repro.forecaster import RESULTS, SCREEN_SCENES, SCREEN_SEEDS, _test, folder_of
 
 VAL_KEYS = ("ade", "fde", "joint_ade", "joint_fde", "col1", "col2", "col")
 COL_DROP = 0.01  # the rule: mean val Col-I at least this much lower ...

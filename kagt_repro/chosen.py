@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from kagt_jax.config import SCENES
-from kagt_jax.study.aggregate import (
+from kagt_repro.aggregate import (
     FULL_SEEDS,
     best_val,
     chosen_key,
@@ -14,8 +14,8 @@ from kagt_jax.study.aggregate import (
     per_seed,
     stress_health,
 )
-from kagt_jax.study.cells import head, ms, row
-from kagt_jax.study.paper import (
+from kagt_repro.cells import head, ms, row
+from kagt_repro.paper import (
     CHOSEN,
     CHOSEN_CONFIGS,
     CHOSEN_TAG,

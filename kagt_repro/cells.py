@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from kagt_jax.config import SCENES
-from kagt_jax.study.aggregate import FULL_SEEDS, per_seed, var_all
+from kagt_repro.aggregate import FULL_SEEDS, per_seed, var_all
 
 
 def ms(vals, digits: int = 2) -> str:

@@ -59,9 +59,9 @@ def main(argv=None) -> int:
 
     configure()
     from kagt_jax.model.sample_set import SetConfig
-    from kagt_jax.study import final, pairing
-    from kagt_jax.study import forecaster as fc
     from kagt_jax.training.sample_set import SET_JSON
+    from kagt_repro import final, pairing
+    from kagt_repro import forecaster as fc
 
     if a.report:
         text = fc.render(fc.screen(a.results), fc.claims(a.results),
@@ -109,8 +109,8 @@ def main(argv=None) -> int:
 
 def train(a) -> int:
     """``--train``: the screening cells of backbones that have a config of their own."""
-    from kagt_jax.study import forecaster as fc
-    from kagt_jax.study.results import run_study
+    from kagt_repro import forecaster as fc
+    from kagt_repro.results import run_study
 
     bbs = a.backbones.split(",")
     bad = [b for b in bbs if b not in fc.BACKBONE_CONFIGS]

@@ -12,8 +12,8 @@ from kagt_jax.data import load_split
 from kagt_jax.evaluation.evaluate import scene_key
 from kagt_jax.evaluation.plots import _pyplot, draw_moment, scene_extent
 from kagt_jax.evaluation.predict import Predictor
-from kagt_jax.study.aggregate import SAMPLE_MODELS, SAMPLER_NAMES, lineup, per_seed
-from kagt_jax.study.paper import STUDY, label
+from kagt_repro.aggregate import SAMPLE_MODELS, SAMPLER_NAMES, lineup, per_seed
+from kagt_repro.paper import STUDY, label
 
 FIGURE_CONFIGS = ("base", "st_graph-a0.3", "s_graph-a0.3", "t_graph-a0.3")
 

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from kagt_jax.config import SCENES
-from kagt_jax.study.aggregate import chosen_key
-from kagt_jax.study.cells import head, ours, paper_pair, row
-from kagt_jax.study.paper import TABLE1
+from kagt_repro.aggregate import chosen_key
+from kagt_repro.cells import head, ours, paper_pair, row
+from kagt_repro.paper import TABLE1
 
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 SEEDS = (0, 1, 2)

@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 from kagt_jax.config import SCENES
-from kagt_jax.study.aggregate import lineup, per_seed, seeds_of
-from kagt_jax.study.cells import ms, row
-from kagt_jax.study.paper import STUDY
+from kagt_repro.aggregate import lineup, per_seed, seeds_of
+from kagt_repro.cells import ms, row
+from kagt_repro.paper import STUDY
 
 COLUMNS = (("ade", "ADE"), ("fde", "FDE"), ("miss_rate", "miss"), ("col1", "Col-I"),
            ("col1_k1", "Col-I K=1"), ("col2", "Col-II"), ("col2_k1", "Col-II K=1"),

@@ -18,7 +18,7 @@ import numpy as np
 
 from kagt_jax.config import SCENES
 from kagt_jax.model.sampling import NOISE_SAMPLERS
-from kagt_jax.study.paper import CHOSEN, CHOSEN_TAG, config_of, label
+from kagt_repro.paper import CHOSEN, CHOSEN_TAG, config_of, label
 
 STUDY_SEEDS = (0, 1, 2)
 FULL_SEEDS = len(STUDY_SEEDS)

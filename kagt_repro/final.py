@@ -20,8 +20,10 @@ import numpy as np
 from kagt_jax.config import SCENES
 from kagt_jax.evaluation.evaluate import SampleSetSource
 from kagt_jax.evaluation.health import stress_split, stress_test
-from kagt_jax.study.aggregate import known_stress
-from kagt_jax.study.forecaster import (
+from kagt_jax.training.rundir import load_run_variables
+from kagt_jax.training.sample_set import SET_JSON, load_sample_set
+from kagt_repro.aggregate import known_stress
+from kagt_repro.forecaster import (
     METRIC_COLS,
     RESULTS,
     SET_PER_PED,
@@ -30,8 +32,6 @@ from kagt_jax.study.forecaster import (
     per_ped_files,
     scv_per_seed,
 )
-from kagt_jax.training.rundir import load_run_variables
-from kagt_jax.training.sample_set import SET_JSON, load_sample_set
 
 FINAL_SEEDS = (0, 1, 2, 3, 4)
 # model -> (backbone of forecaster.BACKBONES, where its numbers are)

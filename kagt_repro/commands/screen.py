@@ -5,7 +5,7 @@
     python bin/screen.py --train --tags rbaug                   # a screened option
     python bin/screen.py --report                               # docs/screening.md
 
-Each candidate (kagt_jax.study.screening.CANDIDATES) is ST-Graph at alpha 0.3 on eth, hotel
+Each candidate (kagt_repro.screening.CANDIDATES) is ST-Graph at alpha 0.3 on eth, hotel
 and zara1 with seeds 0, 1, 2; finished runs land in results/runs/<name>-<tag>/ (commit them).
 Screened options (OPTIONS: beyond the paper) are trained and reported the same way and never
 chosen.
@@ -38,8 +38,8 @@ def main(argv=None) -> int:
     from kagt_jax.runtime import configure
 
     configure()
-    from kagt_jax.study.results import run_study
-    from kagt_jax.study.screening import CANDIDATES, SCREEN_SEEDS, SCREENED, screen_specs
+    from kagt_repro.results import run_study
+    from kagt_repro.screening import CANDIDATES, SCREEN_SEEDS, SCREENED, screen_specs
 
     # --train/--status default to the candidates; --report shows the options beside them
     tags = a.tags.split(",") if a.tags else list(SCREENED if a.report else CANDIDATES)
@@ -62,7 +62,7 @@ def main(argv=None) -> int:
 
 
 def report(tags, results_root) -> int:
-    from kagt_jax.study.screening import render_report
+    from kagt_repro.screening import render_report
 
     print(render_report(tags, results_root))
     return 0

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from kagt_jax.config import SCENES
-from kagt_jax.study.aggregate import reading_key
-from kagt_jax.study.paper import CHOSEN, CLAIMS, LABELS
-from kagt_jax.study.results import load_per_ped
+from kagt_repro.aggregate import reading_key
+from kagt_repro.paper import CHOSEN, CLAIMS, LABELS
+from kagt_repro.results import load_per_ped
 
 REPS = 1000
 LEVEL = 0.95
@@ -163,7 +163,7 @@ def section(data) -> list[str]:
            f"Each cell: config A minus config B, the AVG over the five scenes of per-agent "
            f"best-of-20 errors (m; negative: A is better), paired by seed and test "
            f"pedestrian, with its {int(LEVEL * 100)}% bootstrap interval ({REPS} replicates "
-           "drawing seeds and pedestrians; `kagt_jax/study/claims.py`, from each run's "
+           "drawing seeds and pedestrians; `kagt_repro/claims.py`, from each run's "
            "`per_ped.npz`, `python bin/study.py --per-ped`). Verdict from the ADE interval: "
            "holds (below 0), does not hold (above 0), cannot tell at this many seeds "
            "(it contains 0, or it comes from one seed and so covers the pedestrians "

@@ -18,10 +18,10 @@ import numpy as np
 from kagt_jax.config import REPO_ROOT
 from kagt_jax.evaluation.health import run_health
 from kagt_jax.names import RunName, tables_tag
-from kagt_jax.study.aggregate import known_stress
-from kagt_jax.study.paper import STRESS_GOAL
 from kagt_jax.training.queue import RunSpec
 from kagt_jax.training.rundir import load_run_variables
+from kagt_repro.aggregate import known_stress
+from kagt_repro.paper import STRESS_GOAL
 
 SCREEN_SCENES = ("eth", "hotel", "zara1")
 SCREEN_SEEDS = (0, 1, 2)

@@ -13,7 +13,7 @@
 
 * ``per_ped.npz`` (``add_per_ped``): each test pedestrian's per-agent best-of-K ``ade`` and
   ``fde`` (float32, in the evaluation's order, the same for every run of a scene), so claims
-  can be tested paired over pedestrians (``kagt_jax.study.claims``).
+  can be tested paired over pedestrians (``kagt_repro.claims``).
 
 ``bin/eval.py --run <folder>`` evaluates such a folder (no orbax checkpoint needed) and, with
 the same K and seed, reproduces its ``result.json``.

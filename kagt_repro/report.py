@@ -1,8 +1,8 @@
 """docs/RESULTS.md from the committed results: the paper's tables beside ours, the claims.
 
-``render(data)`` (``data`` from ``kagt_jax.study.aggregate.load``) returns the markdown, a
+``render(data)`` (``data`` from ``kagt_repro.aggregate.load``) returns the markdown, a
 pure function of what was read (no clock, no machine state: the same results give the same
-bytes); ``kagt_jax.study.figures.figures(data, out_dir)`` draws the PNGs it links.
+bytes); ``kagt_repro.figures.figures(data, out_dir)`` draws the PNGs it links.
 A cell is ``mean ± sd`` over the seeds found (``[n]`` when fewer than three); AVG and Var
 are computed per seed over the five scenes, then over seeds.
 """
@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from kagt_jax.config import SCENES
-from kagt_jax.study.aggregate import (
+from kagt_repro.aggregate import (
     FULL_SEEDS,
     NO_ETH,
     SAMPLE_MODELS,
@@ -25,16 +25,16 @@ from kagt_jax.study.aggregate import (
     reading_key,
     seeds_of,
 )
-from kagt_jax.study.cells import head as _head
-from kagt_jax.study.cells import ms as _ms
-from kagt_jax.study.cells import ours
-from kagt_jax.study.cells import pair as _pair
-from kagt_jax.study.cells import paper_pair as _paper_pair
-from kagt_jax.study.cells import row as _row
-from kagt_jax.study.chosen import section as chosen_section
-from kagt_jax.study.claims import section as claims_section
-from kagt_jax.study.field import section as field_section
-from kagt_jax.study.paper import (
+from kagt_repro.cells import head as _head
+from kagt_repro.cells import ms as _ms
+from kagt_repro.cells import ours
+from kagt_repro.cells import pair as _pair
+from kagt_repro.cells import paper_pair as _paper_pair
+from kagt_repro.cells import row as _row
+from kagt_repro.chosen import section as chosen_section
+from kagt_repro.claims import section as claims_section
+from kagt_repro.field import section as field_section
+from kagt_repro.paper import (
     CHOSEN,
     CLAIMS,
     LABELS,
@@ -45,7 +45,7 @@ from kagt_jax.study.paper import (
     TABLE4,
     TABLES,
 )
-from kagt_jax.study.paper import label as run_label
+from kagt_repro.paper import label as run_label
 
 FIG_DIR = "figures"  # relative to the markdown file
 
@@ -277,7 +277,7 @@ def render(data: dict, figures: bool = True) -> str:
          "found, `[n]` when fewer than three; AVG and Var per seed over the five scenes, then "
          "over seeds. ADE / FDE in metres, best of 20 samples per pedestrian (the paper's "
          "protocol) unless a table says otherwise. `paper:` rows are the published numbers "
-         "(`kagt_jax/study/paper.py`). Test numbers are reported, never used to choose anything: "
+         "(`kagt_repro/paper.py`). Test numbers are reported, never used to choose anything: "
          "checkpoints are chosen by validation NLL, the sampled-CV spreads on the val splits.",
          "", f"The default KAGT reading ({CHOSEN}: what `kagt`, `bin/train.py` and "
          "`configs/kagt.toml` give; docs/screening.md) leads every table; the runs of the "

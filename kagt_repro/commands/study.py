@@ -13,7 +13,7 @@
     python bin/study.py --tables 1 --backend ray --address auto \
         --runs-root /shared/kagt/runs                                  # on a Ray cluster
 
-Seven configurations (kagt_jax.study.paper.STUDY) x 5 scenes x the seeds, 250 epochs each, run
+Seven configurations (kagt_repro.paper.STUDY) x 5 scenes x the seeds, 250 epochs each, run
 ``--workers`` at a time (default: one per core), each pinned to a core. The order puts the
 most important numbers first: Table 1 with every seed, then Tables 3 and 4 with the first
 seed, then their other seeds. A run whose ``results/runs/<name>/result.json`` is committed is
@@ -30,7 +30,7 @@ the paired tests of the claims) where missing, again from its own ``best.npz``.
 before issue 18 (default: the Base runs, ``*-base-a0-s[012]``) to
 ``results/screening/health.json``, where the report's stress goal reads them.
 ``--chosen`` trains Tables 1 and 4 again for the KAGT reading the screening chose (issue 18;
-``kagt_jax.study.paper.chosen_specs``: st_graph, s_graph, t_graph at alpha 0.3, named with the
+``kagt_repro.paper.chosen_specs``: st_graph, s_graph, t_graph at alpha 0.3, named with the
 suffix ``-<reading>_tables``; the Base runs are kept).
 ``--backend ray`` trains each run as a Ray task on the cluster at ``--address`` (README,
 "Studies on a cluster"); ``--runs-root`` must then be a folder every node shares.
@@ -55,7 +55,7 @@ def parse_args(argv=None):
     p.add_argument("--scenes", default="all")
     p.add_argument("--configs", default=None,
                    help="only these configurations of the tables, e.g. st_graph-a0,base "
-                        "(kagt_jax.study.paper.STUDY; default: all)")
+                        "(kagt_repro.paper.STUDY; default: all)")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--runs-root", default="runs/study")
     p.add_argument("--results", default="results/runs")
@@ -86,13 +86,13 @@ def main(argv=None) -> int:
 
     configure()
     from kagt_jax.config import SCENES
-    from kagt_jax.study.paper import chosen_specs, study_specs
-    from kagt_jax.study.results import run_study
+    from kagt_repro.paper import chosen_specs, study_specs
+    from kagt_repro.results import run_study
 
     if a.field_metrics:
         import json
 
-        from kagt_jax.study.results import add_field_metrics
+        from kagt_repro.results import add_field_metrics
 
         folders = sorted(f for f in Path(a.results).iterdir() if (f / "result.json").is_file())
         todo = [f for f in folders
@@ -105,7 +105,7 @@ def main(argv=None) -> int:
                   f"{got['kde_nll']:.3f}", flush=True)
         return 0
     if a.per_ped:
-        from kagt_jax.study.results import PER_PED, add_per_ped
+        from kagt_repro.results import PER_PED, add_per_ped
 
         todo = sorted(f for f in Path(a.results).glob(a.only or "*")
                       if (f / "result.json").is_file() and not (f / PER_PED).is_file())
@@ -118,7 +118,7 @@ def main(argv=None) -> int:
     if a.health:
         import json
 
-        from kagt_jax.study.screening import HEALTH_CACHE, run_stress
+        from kagt_repro.screening import HEALTH_CACHE, run_stress
 
         cache_file = Path(a.results).parent / "screening" / HEALTH_CACHE.name
         cache = json.loads(cache_file.read_text()) if cache_file.is_file() else {}
@@ -137,7 +137,7 @@ def main(argv=None) -> int:
                   f"{h['stress']['scales']['3']['ade']:.3f}", flush=True)
         return 0
     if a.baselines:
-        from kagt_jax.study.results import write_baselines
+        from kagt_repro.results import write_baselines
 
         for path in write_baselines(Path(a.results).parent / "baselines"):
             print(f"wrote {path}")
