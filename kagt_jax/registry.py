@@ -45,6 +45,11 @@ class Registry(Mapping):
         self._entries[name] = Entry(name, fn, label or name, dict(params))
         return fn
 
+    def unregister(self, name: str) -> None:
+        """Remove ``name`` (a plug-in's or a test's own declaration; unknown: ``ValueError``)."""
+        self[name]  # noqa: B018  (raises the usual error for an unknown name)
+        del self._entries[name]
+
     def __getitem__(self, name: str) -> Entry:
         try:
             return self._entries[name]

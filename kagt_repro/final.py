@@ -35,8 +35,11 @@ from kagt_repro.forecaster import (
 
 FINAL_SEEDS = (0, 1, 2, 3, 4)
 # model -> (backbone of forecaster.BACKBONES, where its numbers are)
+# "paired": the set with its samples paired across pedestrians (SetConfig.assign; chosen by
+# rule 5, docs/decisions.md): only the joint metrics (Col-I, COL, joint ADE / FDE) differ.
 MODELS = {"Base": ("base", "run"), "KAGT rb": ("rb", "run"),
-          "kagt_plus (KAGT rb + learned set)": ("rb", "set")}
+          "KAGT rb + learned set (unpaired)": ("rb", "set"),
+          "kagt_plus (KAGT rb + learned set, paired)": ("rb", "paired")}
 CATEGORIES = ("static", "linear", "interacting", "non-linear")
 
 
@@ -46,7 +49,11 @@ def _numbers(backbone: str, where: str, scene: str, seed: int, root) -> dict | N
     if not path.is_file():
         return None
     d = json.loads(path.read_text())
-    return d if where == "run" else {**d["test"], "stress": d.get("stress")}
+    if where == "run":
+        return d
+    if where == "paired":
+        return {**d["pairing"]["test"], "stress": d.get("stress")} if "pairing" in d else None
+    return {**d["test"], "stress": d.get("stress")}
 
 
 def collect(root=RESULTS / "runs", seeds=FINAL_SEEDS) -> dict:
@@ -117,7 +124,7 @@ def stress_rows(data: dict, root=RESULTS / "runs") -> list[str]:
 
     def st(model, s, sc):
         n = data[model][s][sc]
-        if MODELS[model][1] == "set":
+        if MODELS[model][1] in ("set", "paired"):
             return n.get("stress")
         name = folder_of(MODELS[model][0], sc, s, root).name
         got = known_stress(name, n, cache)
@@ -190,7 +197,9 @@ def section(root=RESULTS / "runs", claim_rows: list[dict] | None = None) -> list
              "(`python bin/forecast.py --report`; the runs of seeds 3-4 were trained at one "
              "commit, recorded in each `result.json`). The Base and KAGT rb with the paper's "
              "sampler (independent draws, tau 1); kagt_plus is the winner of the screening "
-             "above. Best of 20 per agent unless a column says otherwise.", "",
+             "above, its samples paired across pedestrians by rule 5 (the unpaired set "
+             "differs only in the joint columns and Col-I). Best of 20 per agent unless a "
+             "column says otherwise.", "",
              *metric_rows(data), "",
              "Per TrajNet++ category (best of 20 ADE / FDE, pooled over the five scenes):", "",
              *category_rows(data), "",

@@ -80,4 +80,25 @@ def pairing_rule(root=RESULTS / "runs", scenes=SCREEN_SCENES, seeds=SCREEN_SEEDS
     return {"cells": n, "of": n, "val_off": off, "val_on": on, "chosen": bool(chosen)}
 
 
-__all__ = ["COL_DROP", "JOINT_RISE", "pair_folder", "pairing_rule"]
+def section(root=RESULTS / "runs") -> list[str]:
+    """The markdown of rule 5 for docs/forecaster.md (empty before any cell is measured)."""
+    r = pairing_rule(root)
+    if r["chosen"] is None:
+        return [] if not r["cells"] else [
+            f"Rule 5 (pairing): {r['cells']} of {r['of']} screening cells measured.", ""]
+    off, on = r["val_off"], r["val_on"]
+    lines = ["## Rule 5: the set's samples paired across pedestrians", "",
+             "`SetConfig.assign` (docs/decisions.md, \"Rule 5\"): each pedestrian keeps its own "
+             "20 tracks, their order is chosen so that sample k of neighbours collide less. "
+             f"Mean over the {r['of']} screening cells, each run's val split "
+             "(`python bin/forecast.py --pair`):", "",
+             "| | ADE | FDE | joint ADE | joint FDE | Col-I | Col-II | COL |",
+             "|---|---|---|---|---|---|---|---|"]
+    for name, v in (("unpaired", off), ("paired", on)):
+        lines.append(f"| {name} | " + " | ".join(f"{v[k]:.4f}" for k in VAL_KEYS) + " |")
+    lines += ["", f"- the rule (Col-I at least {COL_DROP} lower, joint ADE at most "
+              f"{JOINT_RISE} m higher): **{'paired' if r['chosen'] else 'unpaired'}**", ""]
+    return lines
+
+
+__all__ = ["COL_DROP", "JOINT_RISE", "pair_folder", "pairing_rule", "section"]

@@ -205,7 +205,8 @@ def test_the_final_comparison_counts_a_seed_only_with_all_five_scenes(tmp_path):
                 shutil.copy(src / "per_ped.npz", dst / "per_ped.npz")
     data = final.collect(runs)
     assert list(data["Base"]) == [0] and list(data["KAGT rb"]) == [0]
-    assert data["kagt_plus (KAGT rb + learned set)"] == {}  # no set fitted here
+    assert data["KAGT rb + learned set (unpaired)"] == {}  # no set fitted here
+    assert data["kagt_plus (KAGT rb + learned set, paired)"] == {}
     rows = final.metric_rows(data)
     kagt = next(r for r in rows if r.startswith("| KAGT rb |"))
     want = sum(json.loads((folder_of("rb", sc, 0, RESULTS / "runs") / "result.json")

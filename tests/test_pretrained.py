@@ -12,6 +12,7 @@ import pytest
 from kagt_jax.evaluation.predict import Predictor
 from kagt_jax.evaluation.sources import PRETRAINED, pretrained_run, pretrained_source
 from kagt_jax.model.weights import WeightsError
+from kagt_jax.training.sample_set import load_sample_set
 
 REPO = Path(__file__).resolve().parent.parent
 RUNS = REPO / "results" / "runs"
@@ -84,6 +85,18 @@ def test_kagt_plus_is_kagt_rb_with_its_sample_set_picked_by_the_sets_val_ade():
     np.testing.assert_allclose(a.mean, a.samples[0], atol=1e-6)
     with pytest.raises(ValueError, match="has 20 samples"):
         p.predict(obs, samples=21)
+    # Paired across pedestrians (rule 5): the same 20 tracks per pedestrian as the unpaired
+    # set, in another order.
+    assert p.sample_set[1].assign
+    from kagt_jax.evaluation.sources import pretrained_sample_set
+
+    assert pretrained_sample_set("kagt", pretrained_run("kagt", "hotel")) is None
+    raw = Predictor.from_run(pretrained_run("kagt_plus", "hotel"),
+                             sample_set=load_sample_set(pretrained_run("kagt_plus", "hotel")))
+    assert not raw.sample_set[1].assign
+    c = raw.predict(obs, samples=20).samples
+    for i in range(3):
+        assert sorted(map(bytes, c[:, i])) == sorted(map(bytes, a.samples[:, i]))
 
 
 def test_calibrated_rows_use_each_runs_own_choice(tmp_path):

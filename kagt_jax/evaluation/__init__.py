@@ -1,8 +1,9 @@
 """Layer 4, evaluation: metrics, baselines, evaluation, sources, prediction, plots, health.
 
 Modules: ``metrics`` (the ``METRICS`` registry), ``baselines`` (the ``BASELINES`` registry),
-``evaluate`` (best-of-K evaluation), ``tables`` (its text tables), ``categories``
-(TrajNet++ types), ``sources`` (what a table row evaluates), ``predict``
+``evaluate`` (best-of-K evaluation), ``programs`` (what each kind of source runs: one
+dispatch), ``tables`` (its text tables), ``categories`` (TrajNet++ types), ``sources``
+(what a table row evaluates), ``predict``
 (``Predictor``), ``plots``, ``health`` (BatchNorm gains, the val stress test). Imports the
 layers below (config, data, model, training's run folders).
 """

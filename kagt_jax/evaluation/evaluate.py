@@ -1,46 +1,40 @@
 """Evaluation over test splits: best-of-K (per-agent and joint), K = 1 mean, variances, tables.
 
 A *source* is a baseline name (``"linear"``, ``"cv"``), a ``SampledCV`` (the sampled
-constant-velocity baseline) or a callable ``scene -> (ModelConfig, variables)`` (the released
-weights, a trained run). Results:
+constant-velocity baseline), a model ``(ModelConfig, variables)`` or ``scene -> (ModelConfig,
+variables)`` (the released weights, a trained run), or a ``Calibrated`` / ``SampleSetSource``
+wrapper of one; what each runs is ``kagt_jax.evaluation.programs.source_program``. Results:
 ``{"models": {NAME: {"scenes": {SCENE: {...}}, "avg": {...}, "var": {...}, "var_all": {...}}}}``.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import zlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from kagt_jax.config import SCENES, DataConfig, ModelConfig, run_data_config  # noqa: F401
 from kagt_jax.data import Split, eval_plan, load_split, make_batch
-from kagt_jax.evaluation.baselines import (
-    BASELINES,
-    SCV_HEADING_GRID,
-    SCV_SPEED_GRID,
-    constant_velocity,
-    sampled_constant_velocity,
-)
-from kagt_jax.evaluation.categories import CATEGORIES, categorize
+from kagt_jax.evaluation.baselines import SCV_HEADING_GRID, SCV_SPEED_GRID
+from kagt_jax.evaluation.categories import CATEGORIES
 from kagt_jax.evaluation.metrics import (
     METRICS,
     cross_scene_variance,
     gather_real,
-    kde_nll_per_ped,
-    pedestrian_errors,
     summarize,
     var_all,
 )
-from kagt_jax.model.losses import gaussian_nll
-from kagt_jax.model.network import TrajectoryModel, forward
-from kagt_jax.model.sample_set import SetConfig, sample_set
-from kagt_jax.model.sampling import SAMPLERS, mean_trajectory, sample_trajectories, sobol_base
+from kagt_jax.evaluation.programs import (  # noqa: F401  (re-exported: the sources)
+    Calibrated,
+    ModelWrapper,
+    ProgramOptions,
+    SampledCV,
+    SampleSetSource,
+    source_program,
+)
 
 EVAL_NODES_PER_BATCH = 1024  # pedestrian slots per evaluation batch (bin/eval.py's memory check)
 KDE_FOLD = 0x4B4445  # folded into the scene key for KDE-NLL's own draw ("KDE")
@@ -60,149 +54,6 @@ def scene_key(seed: int, scene: str):
     return jax.random.fold_in(jax.random.PRNGKey(seed), scene_index(scene))
 
 
-def _errors(pred, mean, pos, mask, obs_len: int, metrics):
-    """Best-of-K errors and ``metrics`` of ``pred``, the K = 1 errors of ``mean`` and the
-    ground-truth category of each pedestrian (``[B, N]`` arrays)."""
-    gt = pos[:, obs_len:]
-    errs = pedestrian_errors(pred, gt, mask, mean, metrics)
-    e1 = pedestrian_errors(mean[None], gt, mask, metrics=())
-    errs["mean_ade"], errs["mean_fde"] = e1["ade"], e1["fde"]
-    errs["category"] = categorize(pos, mask, obs_len)
-    return errs
-
-
-@functools.lru_cache(maxsize=32)
-def _model_step(model_cfg: ModelConfig, samples: int, obs_len: int, sampler: str = "mc",
-                coherence: float = 1.0, metrics: tuple = tuple(METRICS)):
-    model = TrajectoryModel(model_cfg)
-
-    @jax.jit
-    def step(variables, pos, rel, mask, key, ids, base, tau):
-        out = forward(model, variables, pos, rel, mask, obs_len)
-        last = pos[:, obs_len - 1]
-        smp = sample_trajectories(key, out, last, samples, ids, sampler, base, coherence, tau)
-        errs = _errors(smp, mean_trajectory(out, last), pos, mask, obs_len, metrics)
-        # The test NLL of the true future displacements under the predicted Gaussians (mean
-        # over the steps): a likelihood, which best-of-K cannot game.
-        errs["nll"] = jnp.mean(gaussian_nll(out, rel[:, obs_len:]), axis=1) * mask
-        return errs
-
-    return step
-
-
-@dataclass(frozen=True)
-class SampledCV:
-    """The sampled constant-velocity baseline as an evaluation source
-    (``baselines.sampled_constant_velocity``): ``spreads`` is one ``(heading_sd, speed_sd)``
-    for every scene or ``{scene: (heading_sd, speed_sd)}`` (``tune_sampled_cv``)."""
-
-    spreads: object
-
-    def for_scene(self, scene):
-        sp = self.spreads
-        return tuple(sp[scene]) if isinstance(sp, dict) else tuple(sp)
-
-
-@functools.lru_cache(maxsize=8)
-def _scv_step(samples: int, obs_len: int, pred_len: int, metrics: tuple = tuple(METRICS)):
-    @jax.jit
-    def step(pos, mask, key, ids, heading_sd, speed_sd):
-        pred = sampled_constant_velocity(key, pos[:, :obs_len], ids, samples, pred_len,
-                                         heading_sd, speed_sd)
-        return _errors(pred, constant_velocity(pos[:, :obs_len], pred_len), pos, mask,
-                       obs_len, metrics)
-
-    return step
-
-
-@dataclass(frozen=True)
-class _Wrapped:
-    """A model source with something added per scene: ``source`` is ``(ModelConfig,
-    variables)`` or ``scene -> (ModelConfig, variables) | None``."""
-
-    source: object
-
-    def model(self, scene):
-        return self.source(scene) if callable(self.source) else self.source
-
-    def __call__(self, scene):  # the model of ``scene`` (None: no model for it)
-        return self.model(scene)
-
-
-@dataclass(frozen=True)
-class Calibrated(_Wrapped):
-    """A model source scored with per-scene sampling settings (see the module docstring).
-
-    ``source``: ``(ModelConfig, variables)`` or ``scene -> (ModelConfig, variables) | None``;
-    ``choice``: ``{scene: {"sampler": str, "tau": float, "coherence": float}}`` or one such
-    dict for every scene."""
-
-    choice: dict
-
-    def for_scene(self, scene) -> dict:
-        c = self.choice
-        c = c[scene] if scene in c else c
-        return {"sampler": c.get("sampler", "mc"), "tau": float(c.get("tau", 1.0)),
-                "coherence": float(c.get("coherence", 1.0))}
-
-
-@dataclass(frozen=True)
-class SampleSetSource(_Wrapped):
-    """A frozen model with its learned sample set (``kagt_jax.model.sample_set``; the ``set``
-    sampler) as an evaluation source. ``source``: as for models; ``sets``: ``(set_vars,
-    SetConfig)`` or ``scene -> (set_vars, SetConfig) | None``. Best-of-K takes the set's first
-    K samples (K at most its size), K = 1 its sample 0, KDE-NLL the KDE over its samples."""
-
-    sets: object
-
-    def set_for(self, scene):
-        return self.sets(scene) if callable(self.sets) else self.sets
-
-
-@functools.lru_cache(maxsize=8)
-def _set_step(model_cfg: ModelConfig, set_cfg: SetConfig, samples: int, obs_len: int,
-              metrics: tuple, kde: bool):
-    model = TrajectoryModel(model_cfg)
-
-    @jax.jit
-    def step(variables, set_vars, pos, rel, mask):
-        smp, out = sample_set(model, variables, set_vars, rel[:, :obs_len], mask,
-                              pos[:, :obs_len], set_cfg)
-        errs = _errors(smp[:samples], smp[0], pos, mask, obs_len, metrics)
-        errs["nll"] = jnp.mean(gaussian_nll(out, rel[:, obs_len:]), axis=1) * mask
-        if kde:
-            errs["kde_nll"] = kde_nll_per_ped(smp, pos[:, obs_len:], mask)
-        return errs
-
-    return step
-
-
-@functools.lru_cache(maxsize=8)
-def _kde_model_step(model_cfg: ModelConfig, kde_samples: int, obs_len: int, sampler: str,
-                    coherence: float):
-    model = TrajectoryModel(model_cfg)
-
-    @jax.jit
-    def step(variables, pos, rel, mask, key, ids, base, tau):
-        out = forward(model, variables, pos, rel, mask, obs_len)
-        smp = sample_trajectories(key, out, pos[:, obs_len - 1], kde_samples, ids, sampler,
-                                  base, coherence, tau)
-        return {"kde_nll": kde_nll_per_ped(smp, pos[:, obs_len:], mask)}
-
-    return step
-
-
-@functools.lru_cache(maxsize=8)
-def _kde_scv_step(kde_samples: int, obs_len: int, pred_len: int):
-    @jax.jit
-    def step(pos, mask, key, ids, heading_sd, speed_sd):
-        smp = sampled_constant_velocity(key, pos[:, :obs_len], ids, kde_samples, pred_len,
-                                        heading_sd, speed_sd)
-        return {"kde_nll": kde_nll_per_ped(smp, pos[:, obs_len:], mask)}
-
-    return step
-
-
 def tune_sampled_cv(split: Split, samples: int = 20, seed: int = 0, data_cfg=None,
                     headings=SCV_HEADING_GRID, speeds=SCV_SPEED_GRID) -> dict:
     """Choose the sampled-CV spreads on ``split`` (a validation split, never a test split):
@@ -217,18 +68,6 @@ def tune_sampled_cv(split: Split, samples: int = 20, seed: int = 0, data_cfg=Non
     best = min(grid, key=lambda r: r[2])
     return {"heading_sd": best[0], "speed_sd": best[1], "ade": best[2], "fde": best[3],
             "grid": grid}
-
-
-@functools.lru_cache(maxsize=8)
-def _baseline_step(name: str, obs_len: int, metrics: tuple = tuple(METRICS)):
-    fn = BASELINES[name].fn
-
-    @jax.jit
-    def step(pos, mask):
-        pred = fn(pos[:, :obs_len], pos.shape[1] - obs_len)
-        return _errors(pred[None], pred, pos, mask, obs_len, metrics)
-
-    return step
 
 
 def evaluate_split(source, split: Split, samples: int = 20, key=None, data_cfg=None,
@@ -250,51 +89,18 @@ def evaluate_split(source, split: Split, samples: int = 20, key=None, data_cfg=N
     obs_len, pred_len = data_cfg.obs_len, data_cfg.pred_len
     metrics = tuple(METRICS) if metrics is None else tuple(metrics)
     key = jax.random.PRNGKey(0) if key is None else key
-    if isinstance(source, Calibrated):  # the run's own sampling, chosen on its val split
-        opts = source.for_scene(scene)
-        sampler, tau, coherence = opts["sampler"], opts["tau"], opts["coherence"]
-        source = source.model(scene)
-    kkey = jax.random.fold_in(key, KDE_FOLD)
-    kde = None
-    if isinstance(source, SampleSetSource):
-        model_cfg, variables = source.model(scene)
-        set_vars, set_cfg = source.set_for(scene)
-        if samples > set_cfg.k:
-            raise ValueError(f"the learned sample set has {set_cfg.k} samples; asked for "
-                             f"best of {samples}")
-        step = _set_step(model_cfg, set_cfg, samples, obs_len, metrics, bool(kde_samples))
-        call = lambda b, ids: step(variables, set_vars, b.pos, b.rel, b.mask)
-    elif isinstance(source, str):
-        step = _baseline_step(source, obs_len, metrics)
-        call = lambda b, k: step(b.pos, b.mask)
-        if kde_samples:  # one deterministic future: no density to speak of
-            kde = lambda b, k: {"kde_nll": np.full(b.mask.shape, np.nan, np.float32)}
-    elif isinstance(source, SampledCV):
-        h, sp = (jnp.float32(v) for v in source.for_scene(scene))
-        step = _scv_step(samples, obs_len, pred_len, metrics)
-        call = lambda b, ids: step(b.pos, b.mask, key, ids, h, sp)
-        if kde_samples:
-            kstep = _kde_scv_step(kde_samples, obs_len, pred_len)
-            kde = lambda b, ids: kstep(b.pos, b.mask, kkey, ids, h, sp)
-    else:
-        model_cfg, variables = source(scene) if callable(source) else source
-        step = _model_step(model_cfg, samples, obs_len, sampler, float(coherence), metrics)
-        base = _base(sampler, samples, 2 * pred_len, sampler_seed)
-        t = jnp.float32(tau)
-        call = lambda b, ids: step(variables, b.pos, b.rel, b.mask, key, ids, base, t)
-        if kde_samples:
-            kstep = _kde_model_step(model_cfg, kde_samples, obs_len, sampler, float(coherence))
-            kbase = _base(sampler, kde_samples, 2 * pred_len, sampler_seed)
-            kde = lambda b, ids: kstep(variables, b.pos, b.rel, b.mask, kkey, ids, kbase, t)
+    opts = ProgramOptions(samples, obs_len, pred_len, key, jax.random.fold_in(key, KDE_FOLD),
+                          metrics, kde_samples, scene, sampler, sampler_seed, coherence, tau)
+    prog = source_program(source, opts)
     acc: dict = {}
     outs = []
     plan = eval_plan(split, data_cfg.eval_buckets, nodes_per_batch, cap=False)
     for idx, n_pad in plan:
         b = make_batch(split, idx, n_pad)
         ids = np.maximum(idx, 0).astype(np.int32)
-        o = call(b, ids)
-        if kde is not None:
-            o = {**o, **kde(b, ids)}
+        o = prog.errors(b, ids)
+        if prog.kde is not None:
+            o = {**o, **prog.kde(b, ids)}
         outs.append((o, b.mask, idx))
     for o, m, idx in outs:  # fetch after dispatching everything
         o = jax.device_get(o)
@@ -302,13 +108,6 @@ def evaluate_split(source, split: Split, samples: int = 20, key=None, data_cfg=N
         gather_real(o, m, acc)
     return {k: np.concatenate(v).astype(np.int32 if k == "category" else np.float64)
             for k, v in acc.items()}
-
-
-def _base(sampler: str, samples: int, dims: int, seed: int):
-    """The sampler's fixed base points ``[samples, dims]`` (zeros when it needs none)."""
-    if SAMPLERS[sampler].needs_base:
-        return sobol_base(samples, dims, seed)
-    return np.zeros((samples, dims), np.float32)
 
 
 class NonFiniteMetric(ValueError):
@@ -371,7 +170,7 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
     if sampler == "coherent":
         res["coherence"] = coherence
     for name, source in sources.items():
-        wrapped = isinstance(source, _Wrapped)
+        wrapped = isinstance(source, ModelWrapper)
         inner = source.source if wrapped else source
         if callable(inner):
             loaded = {s: inner(s) for s in scenes}

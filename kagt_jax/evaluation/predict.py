@@ -26,13 +26,17 @@ import numpy as np
 from kagt_jax.config import ModelConfig
 from kagt_jax.data.batching import bucket_size
 from kagt_jax.data.loading import displacements
-from kagt_jax.evaluation.sources import PRETRAINED, parse_pretrained, pretrained_run
+from kagt_jax.evaluation.sources import (
+    PRETRAINED,
+    parse_pretrained,
+    pretrained_run,
+    pretrained_sample_set,
+)
 from kagt_jax.model.network import TrajectoryModel, forward, gaussian_params
 from kagt_jax.model.sample_set import SetConfig, sample_set
 from kagt_jax.model.sampling import mean_trajectory, sample_trajectories
 from kagt_jax.model.weights import RELEASED, WeightsError, parse_weights_spec, released_source
 from kagt_jax.training.rundir import load_run_variables
-from kagt_jax.training.sample_set import load_sample_set
 
 PREDICT_BUCKETS = (4, 8, 16, 32, 64)
 
@@ -147,7 +151,7 @@ class Predictor:
                                    f"(e.g. {name}:zara1, the run trained without zara1)")
             run = pretrained_run(name, scene)
             if PRETRAINED[name].sample_set:
-                kw = {**kw, "sample_set": load_sample_set(run)}
+                kw = {**kw, "sample_set": pretrained_sample_set(name, run)}
             p = cls.from_run(run, **kw)
             p.name = spec
             return p

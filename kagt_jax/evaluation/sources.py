@@ -7,6 +7,7 @@ into table rows.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -14,6 +15,7 @@ from pathlib import Path
 from kagt_jax.config import DEFAULT_READING, REPO_ROOT, SCENES, Config
 from kagt_jax.data import DataError, load_split
 from kagt_jax.evaluation.evaluate import Calibrated, SampledCV, SampleSetSource, tune_sampled_cv
+from kagt_jax.model.sample_set import SetConfig
 from kagt_jax.model.weights import RELEASED, WeightsError, released_source
 from kagt_jax.names import RunName, tables_tag
 from kagt_jax.registry import Registry
@@ -116,25 +118,28 @@ RESULTS_RUNS = REPO_ROOT / "results" / "runs"
 STUDY_SEEDS = (0, 1, 2)  # the study's seeds (other seeds of some scenes are parity runs)
 PRETRAINED = Registry("pretrained model")
 PRETRAINED.register("base", label="Base (Social-STGCNN), trained here", variant="base",
-                    alpha=0.0, tag=None, sample_set=False)
+                    alpha=0.0, tag=None, sample_set=False, paired=False)
 # The reading the screening chose (issue 18) is DEFAULT_READING; its Tables 1 and 4 runs
 # (bin/study.py --chosen) carry the tag _CHOSEN. A plain name ("kagt") is the chosen reading
 # once all 15 of its runs are committed; "<name>_study" is the committed study's reading.
-# ``sample_set``: the model's samples are its runs' learned sets (ranked by their val ADE).
+# ``sample_set``: the model's samples are its runs' learned sets (ranked by their val ADE);
+# ``paired``: those samples paired across pedestrians (``SetConfig.assign``).
 _CHOSEN = tables_tag(DEFAULT_READING)
 PRETRAINED.register("kagt", label=f"KAGT (ST-Graph, alpha 0.3), reading {DEFAULT_READING}",
-                    variant="st_graph", alpha=0.3, tag=_CHOSEN, sample_set=False)
+                    variant="st_graph", alpha=0.3, tag=_CHOSEN, sample_set=False, paired=False)
 PRETRAINED.register("s_graph", label=f"S-Graph, alpha 0.3, reading {DEFAULT_READING}",
-                    variant="s_graph", alpha=0.3, tag=_CHOSEN, sample_set=False)
+                    variant="s_graph", alpha=0.3, tag=_CHOSEN, sample_set=False, paired=False)
 PRETRAINED.register("t_graph", label=f"T-Graph, alpha 0.3, reading {DEFAULT_READING}",
-                    variant="t_graph", alpha=0.3, tag=_CHOSEN, sample_set=False)
+                    variant="t_graph", alpha=0.3, tag=_CHOSEN, sample_set=False, paired=False)
 # The forecaster of issue 32: KAGT rb with its learned sample set (kagt_jax.model.sample_set),
-# each scene's seed chosen by the set's validation best-of-20 ADE (sample_set.json).
+# each scene's seed chosen by the set's validation best-of-20 ADE (sample_set.json), its
+# samples paired across pedestrians (rule 5 of docs/decisions.md chose it on validation).
 PRETRAINED.register("kagt_plus", label=f"KAGT (reading {DEFAULT_READING}) + learned sample set",
-                    variant="st_graph", alpha=0.3, tag=_CHOSEN, sample_set=True)
+                    variant="st_graph", alpha=0.3, tag=_CHOSEN, sample_set=True, paired=True)
 for _v, _name in (("st_graph", "kagt"), ("s_graph", "s_graph"), ("t_graph", "t_graph")):
     PRETRAINED.register(f"{_name}_study", label=f"{_name}, alpha 0.3, the committed study's "
-                        "reading", variant=_v, alpha=0.3, tag=None, sample_set=False)
+                        "reading", variant=_v, alpha=0.3, tag=None, sample_set=False,
+                        paired=False)
 # Old names, still accepted with a one-line notice: "<name>_rb" is "<name>" (one scheme: a
 # plain name is the default reading, "_study" the study's; README, "Pretrained models").
 ALIASES = {f"{n}_{DEFAULT_READING}": n for n in ("kagt", "s_graph", "t_graph")}
@@ -181,6 +186,16 @@ def pretrained_run(name: str, scene: str, root=BUNDLED) -> Path:
     return min(found)[2]
 
 
+def pretrained_sample_set(name: str, run) -> tuple[dict, SetConfig] | None:
+    """The learned set of pretrained model ``name``'s run ``run`` as the model uses it
+    (paired across pedestrians where its entry says so); None for a model without one."""
+    e = PRETRAINED[name]
+    if not e.sample_set:
+        return None
+    set_vars, set_cfg = load_sample_set(run)
+    return set_vars, dataclasses.replace(set_cfg, assign=e.paired)
+
+
 def pretrained_source(spec: str, root=BUNDLED):
     """``(row name, source)`` for ``--weights kagt`` (each ETH/UCY scene with the run that
     held it out) or ``--weights kagt:SCENE`` (that one run for any data)."""
@@ -193,7 +208,7 @@ def pretrained_source(spec: str, root=BUNDLED):
         if which not in cache:
             run = pretrained_run(name, which, root)
             cfg, variables = load_run_variables(run)
-            cache[which] = ((cfg.model, variables), load_sample_set(run) if with_set else None)
+            cache[which] = ((cfg.model, variables), pretrained_sample_set(name, run))
         return cache[which]
 
     source = lambda scene: load(scene)[0]

@@ -65,7 +65,8 @@ def main(argv=None) -> int:
 
     if a.report:
         text = fc.render(fc.screen(a.results), fc.claims(a.results),
-                         final.section(a.results, final.claims(a.results)))
+                         [*pairing.section(a.results),
+                          *final.section(a.results, final.claims(a.results))])
         out = Path(fc.REPO_ROOT / "docs" / "forecaster.md")
         out.write_text(text)
         print(text)
