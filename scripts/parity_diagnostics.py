@@ -142,7 +142,7 @@ def from_released(scene: str, epochs: int = 12, lr: float = 0.002) -> None:
     for e in range(epochs):
         st, losses = run_epoch(comp, st, tr, dtr, cfg, e, jnp.float32(0), seed_keys(0)[1])
         g1 = np.asarray(st["params"]["tcn_bn1"]["scale"])
-        print(f"epoch {e}: train {float(np.asarray(losses)[:, 1].mean()):.3f} val {val(st):.3f}"
+        print(f"epoch {e}: train {float(np.asarray(losses.nll).mean()):.3f} val {val(st):.3f}"
               f" tcn_bn1 scale {np.round(g1, 3)}", flush=True)
 
 

@@ -110,7 +110,7 @@ def steps(arrays, data):
         state, m = step(state, data, idx, jnp.float32(0.0), jax.random.PRNGKey(0), 16)
         opt_state = state["opt_state"]
         after = _state(arrays, f"step{s}/after/")
-        ours = {"window_nll": np.asarray(wnll), "loss": float(m[0]), "grad": flat(g),
+        ours = {"window_nll": np.asarray(wnll), "loss": float(m.loss), "grad": flat(g),
                 "after": _after(state)}
         ref = {"window_nll": arrays[f"step{s}/window_nll"], "loss": float(arrays[f"step{s}/loss"]),
                "grad": flat(_grads(arrays, s)),

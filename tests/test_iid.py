@@ -77,7 +77,7 @@ def test_iid_step_equals_the_padded_batch_step(hotel, variant):
     st = init_state(cfg, 100)
     a, ma = comp.iid_step(copy(st), d, step, jnp.float32(0), root)
     b, mb = comp.step(copy(st), d, jnp.asarray(batch, jnp.int32), jnp.float32(0), root, 64)
-    np.testing.assert_allclose(np.asarray(ma)[:2], np.asarray(mb)[:2], rtol=1e-5)
+    np.testing.assert_allclose([ma.loss, ma.nll], [mb.loss, mb.nll], rtol=1e-5)
     for col in ("params", "batch_stats"):
         for x, y in zip(jax.tree_util.tree_leaves(a[col]), jax.tree_util.tree_leaves(b[col]),
                         strict=True):
@@ -180,7 +180,7 @@ def test_data_parallel_iid_step_equals_one_device(hotel):
     a, ma = comp.iid_step(copy(st), to_device(hotel, BUCKETS), step, jnp.float32(0.3), root)
     b, mb = comp.iid_step(copy(st), replicate(hotel, BUCKETS, devs[:2]), step,
                           jnp.float32(0.3), root)
-    np.testing.assert_allclose(np.asarray(ma), np.asarray(mb), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(ma), np.asarray(mb), rtol=1e-5)  # (loss, nll, mmd)
     moved = 0
     for col in ("params", "batch_stats"):
         for x, y, x0 in zip(jax.tree_util.tree_leaves(a[col]), jax.tree_util.tree_leaves(b[col]),
@@ -210,8 +210,8 @@ def test_alpha_zero_skips_the_mmd_but_not_the_gradient(hotel):
     c, mc = StepPrograms(cfg, tx, members=True).iid_step(
         jax.tree_util.tree_map(lambda x: x[None], copy(st)), d, step, jnp.zeros(1),
         root[None])
-    assert np.isnan(np.asarray(ma)[2]) and np.isfinite(np.asarray(mc)[0, 2])
-    np.testing.assert_allclose(np.asarray(ma)[:2], np.asarray(mc)[0, :2], rtol=1e-6)
+    assert np.isnan(ma.mmd) and np.isfinite(mc.mmd[0])
+    np.testing.assert_allclose([ma.loss, ma.nll], [mc.loss[0], mc.nll[0]], rtol=1e-6)
     for x, y in zip(jax.tree_util.tree_leaves(a["params"]),
                     jax.tree_util.tree_leaves(c["params"]), strict=True):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y)[0], atol=1e-6)

@@ -19,6 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
@@ -33,6 +34,7 @@ from kagt_jax.training.resume import kept_message, open_run
 from kagt_jax.training.rundir import CheckpointError, RunDir
 from kagt_jax.training.steps import (  # noqa: F401  (re-exported: the trainer's API)
     DeviceSplit,
+    StepMetrics,
     StepPrograms,
     epoch_plan,
     init_state,
@@ -44,6 +46,7 @@ from kagt_jax.training.steps import (  # noqa: F401  (re-exported: the trainer's
     make_val,
     replicate,
     seed_keys,
+    stack_metrics,
     steps_per_epoch,
     to_device,
     train_devices,
@@ -92,12 +95,12 @@ def train_epoch(s: Setup, state, epoch: int, alpha, loss_root, check):
     """One epoch of the one loop: the updates, ``check(losses)`` (raises on a non-finite
     loss), the evaluation statistics (``train.bn_eval``) and the validation NLL.
 
-    Returns ``(state, losses [steps, (members,) 3], val ((members,)), took)``, ``took`` the
-    seconds the updates took."""
+    Returns ``(state, losses, val ((members,)), took)``: ``losses`` the ``StepMetrics`` of
+    ``[steps, (members)]`` numpy arrays, ``took`` the seconds the updates took."""
     t0 = time.perf_counter()
     state, losses = run_epoch(s.programs, state, s.train, s.dtrain_all, s.cfg, epoch, alpha,
                               loss_root)
-    losses = np.asarray(losses)
+    losses = jax.tree_util.tree_map(np.asarray, losses)
     took = time.perf_counter() - t0
     check(losses)
     # "recompute": the running averages are replaced by the average statistics of a
@@ -128,7 +131,8 @@ def run_val_split(cfg: Config, val: Split) -> Split:
 
 def run_epoch(programs: StepPrograms, state, train: Split, dtrain: DeviceSplit, cfg: Config, epoch,
               alpha, loss_root):
-    """One epoch of updates; returns ``(state, losses [steps, (members,) 3])`` (on device)."""
+    """One epoch of updates; returns ``(state, StepMetrics)`` of ``[steps, (members)]``
+    arrays (on device)."""
     losses = []
     for item in epoch_plan(train, cfg, epoch):
         if cfg.train.batching == "iid":
@@ -138,7 +142,7 @@ def run_epoch(programs: StepPrograms, state, train: Split, dtrain: DeviceSplit, 
             state, m = programs.step(state, dtrain, jnp.asarray(idx, jnp.int32), alpha, loss_root,
                                  n_pad)
         losses.append(m)
-    return state, jnp.stack(losses)
+    return state, stack_metrics(losses)
 
 
 def bn_eval_plan(train: Split, cfg: Config):
@@ -185,9 +189,9 @@ def _finite_or_none(x: np.ndarray):
 
 def history_row(cfg: Config, epoch: int, losses: np.ndarray, val_loss: float, windows: int,
                 train_s: float, epoch_s: float, best: bool) -> dict:
-    """One ``metrics.jsonl`` line; ``losses [steps, 3]`` holds (loss, nll, mmd) per step."""
-    return {"epoch": epoch, "train_loss": float(losses[:, 0].mean()),
-            "train_nll": float(losses[:, 1].mean()), "train_mmd": _finite_or_none(losses[:, 2]),
+    """One ``metrics.jsonl`` line from the epoch's ``StepMetrics`` (``[steps]`` arrays)."""
+    return {"epoch": epoch, "train_loss": float(losses.loss.mean()),
+            "train_nll": float(losses.nll.mean()), "train_mmd": _finite_or_none(losses.mmd),
             "val_loss": val_loss, "lr": lr_at_epoch(cfg, epoch),
             "windows_per_s": windows / train_s, "epoch_s": epoch_s, "best": best}
 
@@ -303,7 +307,7 @@ def _train(cfg: Config, run: RunDir, opts: TrainOptions, events: EventLog) -> di
         t0 = time.perf_counter()
         state, losses, val, took = train_epoch(
             ctx, state, epoch, alpha, loss_root,
-            lambda ls, e=epoch: check_finite(ls[:, 0], e, n_steps, kept=kept_message(run)))
+            lambda ls, e=epoch: check_finite(ls.loss, e, n_steps, kept=kept_message(run)))
         variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
         val_loss = float(val)
         if not math.isfinite(val_loss):

@@ -119,8 +119,23 @@ def init_state(cfg: Config, steps_per_epoch: int, seed: int | None = None) -> di
             "opt_state": tx.init(v["params"]), "step": jnp.zeros((), jnp.int32)}
 
 
+class StepMetrics(NamedTuple):
+    """What one update reports, by name (each a scalar; ``[steps, ...]`` once an epoch's
+    are stacked, ``[..., members]`` in a sweep): the loss minimised, its NLL term and its MMD
+    term (NaN where the program leaves the MMD out)."""
+
+    loss: jax.Array
+    nll: jax.Array
+    mmd: jax.Array
+
+
+def stack_metrics(metrics: list[StepMetrics]) -> StepMetrics:
+    """An epoch's per-update ``StepMetrics`` as one with a leading ``[steps]`` axis."""
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *metrics)
+
+
 def make_step(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
-    """Pure ``step(state, data, idx, alpha, loss_root, n_pad) -> (state, (loss, nll, mmd))``.
+    """Pure ``step(state, data, idx, alpha, loss_root, n_pad) -> (state, StepMetrics)``.
 
     ``mmd=False`` (a solo run with ``alpha = 0``) leaves the MMD term out of the program: the
     same loss and gradient, without its cost; its metric is then NaN (logged as null).
@@ -148,7 +163,7 @@ def make_step(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
         updates, opt = tx.update(g, state["opt_state"], state["params"])
         new = {"params": optax.apply_updates(state["params"], updates), "batch_stats": bs,
                "opt_state": opt, "step": state["step"] + 1}
-        return new, jnp.stack([loss, nll, mm])
+        return new, StepMetrics(loss, nll, mm)
 
     return step
 
@@ -159,7 +174,7 @@ def make_micro(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
     ``chunk(acc, state, data, idx, ema_w, alpha, loss_root, ci, n_pad) -> acc``: adds one
     micro-batch's gradient of ``sum_w NLL_w + alpha * n_real * MMD`` (sums, not means), its
     metrics and its running-statistics contributions to ``acc``.
-    ``update(state, acc, keep, n_real) -> (state, (loss, nll, mmd))``: the SGD step with the
+    ``update(state, acc, keep, n_real) -> (state, StepMetrics)``: the SGD step with the
     batch-mean gradient ``acc / n_real`` and ``running = keep * running + contributions``.
     The sum over micro-batches of the window sums is the padded batch's gradient (up to
     rounding); the MMD term is estimated per micro-batch and weighted by its windows
@@ -187,7 +202,7 @@ def make_micro(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
             return nll + alpha * mm, (upd["batch_stats"], nll, mm)
 
         (loss, (bs, nll, mm)), g = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
-        new = {"grad": g, "batch_stats": bs, "metrics": jnp.stack([loss, nll, mm])}
+        new = {"grad": g, "batch_stats": bs, "metrics": StepMetrics(loss, nll, mm)}
         return jax.tree_util.tree_map(jnp.add, acc, new)
 
     def update(state, acc, keep, n_real):
@@ -197,12 +212,13 @@ def make_micro(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
                                     acc["batch_stats"])
         new = {"params": optax.apply_updates(state["params"], updates), "batch_stats": bs,
                "opt_state": opt, "step": state["step"] + 1}
-        return new, acc["metrics"] / n_real
+        return new, jax.tree_util.tree_map(lambda m: m / n_real, acc["metrics"])
 
     def zeros(state):
         z = lambda t: jax.tree_util.tree_map(jnp.zeros_like, t)
         return {"grad": z(state["params"]), "batch_stats": z(state["batch_stats"]),
-                "metrics": jnp.zeros(jnp.shape(state["step"]) + (3,), jnp.float32)}
+                "metrics": StepMetrics(*(jnp.zeros(jnp.shape(state["step"]), jnp.float32)
+                                         for _ in StepMetrics._fields))}
 
     return chunk, update, zeros
 

@@ -104,7 +104,7 @@ def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = Fal
 
     def check(losses, epoch):
         for m, (a, s) in enumerate(members):
-            check_finite(losses[:, m, 0], epoch, n_steps, what=f"member alpha={a:g} seed={s}: ")
+            check_finite(losses.loss[:, m], epoch, n_steps, what=f"member alpha={a:g} seed={s}: ")
 
     for epoch in range(cfg.train.epochs):
         t0 = time.perf_counter()
@@ -119,7 +119,8 @@ def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = Fal
             improved = v < best[m]["val_loss"]
             if improved:
                 best[m] = {"epoch": epoch, "val_loss": v, "state": _take(state, m)}
-            hist[m].append(history_row(cfg, epoch, losses[:, m], v, M * train_s.num_windows,
+            mine = jax.tree_util.tree_map(lambda x, m=m: x[:, m], losses)
+            hist[m].append(history_row(cfg, epoch, mine, v, M * train_s.num_windows,
                                        took, time.perf_counter() - t0, improved))
         if progress:
             print(f"sweep epoch {epoch + 1}/{cfg.train.epochs}: val "
