@@ -171,16 +171,20 @@ def _assign_window(tr, mask, radius):
     """One window: ``tr [K, T, N, 2]`` -> ``perm [N, K]``, ``perm[i, k]`` the sample of
     pedestrian i placed at index k (see ``assign_indices``)."""
     K, _, N, _ = tr.shape
-    x = _with_midpoints(tr)  # [K, S, N, 2]
+    # x and y apart, the points (steps and midpoints) on the minor axis: [K, N, S] each. The
+    # same distances as a sum over a coordinate axis, bit for bit, but XLA's CPU code for
+    # this layout ran about 10x faster (bench/pairing_cost.py).
+    x = jnp.transpose(_with_midpoints(tr), (3, 0, 2, 1))  # [2, K, N, S]
     real = mask > 0
     # A tie (most costs are 0) goes to the sample's own index: no change without a reason.
     moved = 1e-3 * (1.0 - jnp.eye(K, dtype=tr.dtype))
 
     def place(slots_done, i):
-        slots, done = slots_done  # slots [K, S, N, 2]: the placed tracks; done [N]
-        cand = x[:, :, i]  # [K (sample), S, 2]
-        d2 = jnp.sum(jnp.square(cand[:, None, :, None, :] - slots[None]), -1)  # [Ks, Kk, S, N]
-        near = jnp.min(d2, axis=2) <= radius * radius  # [Ks, Kk, N]
+        slots, done = slots_done  # slots [2, K, N, S]: the placed tracks; done [N]
+        cand = x[:, :, i]  # [2, K (sample), S]
+        d2 = (jnp.square(cand[0][:, None, None, :] - slots[0][None])
+              + jnp.square(cand[1][:, None, None, :] - slots[1][None]))  # [Ks, Kk, N, S]
+        near = jnp.min(d2, axis=-1) <= radius * radius  # [Ks, Kk, N]
         other = done & real & (jnp.arange(N) != i)
         cost = jnp.sum(near & other, -1).astype(tr.dtype) + moved  # [Ks, Kk]
         big = jnp.asarray(1e9, tr.dtype)
@@ -193,7 +197,7 @@ def _assign_window(tr, mask, radius):
             return c.at[s_, :].set(big).at[:, k_].set(big), perm.at[k_].set(s_)
 
         _, perm = jax.lax.fori_loop(1, K, pick, (cost, jnp.zeros((K,), jnp.int32)))
-        slots = slots.at[:, :, i].set(cand[perm])
+        slots = slots.at[:, :, i].set(cand[:, perm])
         return (slots, done.at[i].set(real[i])), perm
 
     init = (jnp.zeros_like(x), jnp.zeros((N,), bool))
