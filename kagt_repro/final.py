@@ -30,6 +30,7 @@ from kagt_repro.forecaster import (
     folder_of,
     judge,
     per_ped_files,
+    screen,
     scv_per_seed,
 )
 
@@ -41,6 +42,27 @@ MODELS = {"Base": ("base", "run"), "KAGT rb": ("rb", "run"),
           "KAGT rb + learned set (unpaired)": ("rb", "set"),
           "kagt_plus (KAGT rb + learned set, paired)": ("rb", "paired")}
 CATEGORIES = ("static", "linear", "interacting", "non-linear")
+# Rule 2b's option for the Base (docs/decisions.md), when it chose one: its row and the
+# claim "KAGT rb beats the Base" judged against it too.
+BASE_AUG_NAMES = {"baseaug": "Base + speed augmentation (rule 2b)",
+                  "baserf": "Base + rotation / flips (rule 2b)"}
+
+
+def base_augmentation(root=RESULTS / "runs") -> str | None:
+    """The backbone rule 2b chose for the Base (``"baseaug"`` / ``"baserf"``), or None
+    (the plain Base, or no choice yet)."""
+    chosen = screen(root)["base_augmentation"]
+    bb = chosen.split()[0] if chosen else None
+    return bb if bb in BASE_AUG_NAMES else None
+
+
+def models(root=RESULTS / "runs") -> dict:
+    """``MODELS`` with rule 2b's Base after the plain Base, when it chose one."""
+    bb = base_augmentation(root)
+    if bb is None:
+        return dict(MODELS)
+    items = list(MODELS.items())
+    return dict(items[:1] + [(BASE_AUG_NAMES[bb], (bb, "run"))] + items[1:])
 
 
 def _numbers(backbone: str, where: str, scene: str, seed: int, root) -> dict | None:
@@ -59,7 +81,7 @@ def _numbers(backbone: str, where: str, scene: str, seed: int, root) -> dict | N
 def collect(root=RESULTS / "runs", seeds=FINAL_SEEDS) -> dict:
     """``{model: {seed: {scene: numbers}}}`` for the seeds with all five scenes."""
     out = {}
-    for model, (bb, where) in MODELS.items():
+    for model, (bb, where) in models(root).items():
         got = {}
         for sd in seeds:
             per = {sc: _numbers(bb, where, sc, sd, root) for sc in SCENES}
@@ -121,12 +143,14 @@ def stress_rows(data: dict, root=RESULTS / "runs") -> list[str]:
     to the same scene's and seed's Base (mean over seeds of the AVG over scenes)."""
     cache_f = Path(root).parent / "screening" / "health.json"
     cache = json.loads(cache_f.read_text()) if cache_f.is_file() else {}
+    table = models(root)
 
     def st(model, s, sc):
         n = data[model][s][sc]
-        if MODELS[model][1] in ("set", "paired"):
+        bb, where = table[model]
+        if where in ("set", "paired"):
             return n.get("stress")
-        name = folder_of(MODELS[model][0], sc, s, root).name
+        name = folder_of(bb, sc, s, root).name
         got = known_stress(name, n, cache)
         return got and got["stress"]
 
@@ -166,7 +190,12 @@ def claims(root=RESULTS / "runs", seeds=FINAL_SEEDS, data_root=None) -> list[dic
     kagt = per_ped_files("rb", "per_ped.npz", seeds, root)
     sets = per_ped_files("rb", SET_PER_PED, seeds, root)
     scv = scv_per_seed(seeds, data_root)
-    rows = judge((("KAGT rb beats the Base", kagt, base),
+    pairs = [("KAGT rb beats the Base", kagt, base)]
+    bb = base_augmentation(root)
+    if bb is not None:
+        pairs.append((f"KAGT rb beats the {BASE_AUG_NAMES[bb].split(' (')[0]}", kagt,
+                      per_ped_files(bb, "per_ped.npz", seeds, root)))
+    rows = judge((*pairs,
                   ("kagt_plus beats KAGT rb", sets, kagt),
                   ("kagt_plus beats sampled CV", sets, scv),
                   ("KAGT rb beats sampled CV", kagt, scv)))

@@ -12,23 +12,26 @@ import pytest
 
 from kagt_jax.config import config_from_dict, validate
 from kagt_jax.data import DataError, parse_trajectory_text, read_trajectory_file
-from kagt_jax.training.loop import WRITE_POINTS, TrainHooks, train
+from kagt_jax.training.loop import WRITE_POINTS, train
 from kagt_jax.training.rundir import CheckpointError, RunDir, RunLocked
 
 from smoke_config import SMOKE
 
 REPO = Path(__file__).resolve().parent.parent
-SMALL = SMOKE.replace(
-    train={"epochs": 3},  # configs/smoke.toml's shapes (tests/smoke_config.py)
-)
+# configs/smoke.toml's shapes (tests/smoke_config.py); at this rate the validation loss goes
+# 1.53, 0.97, 1.42: the best epoch (1) is not the last, so the best checkpoint is not the
+# newest and orbax's policy has both to keep.
+SMALL = SMOKE.replace(train={"epochs": 3, "lr": 0.05})
 POINTS = list(WRITE_POINTS)
-assert POINTS == ["saved_best", "saved_latest", "checksums", "best_json", "metrics_row"]
+assert POINTS == ["checksums", "best_json", "metrics_row", "saved"]
 
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     """The uninterrupted run every interrupted one must end equal to."""
-    return train(SMALL, tmp_path_factory.mktemp("ref") / "run", progress=False)
+    r = train(SMALL, tmp_path_factory.mktemp("ref") / "run", progress=False)
+    assert r["best_epoch"] == 1, "the premise: the best epoch is not the last"
+    return r
 
 
 def _leaves(tree):
@@ -40,85 +43,144 @@ def _strip(history):
             for h in history]
 
 
-class _Fault(Exception):
-    """A simulated kill (raised by ``_kill_at``'s hook)."""
+_KILL = """
+import os, sys, time
+sys.path.insert(0, {tests!r})
+from smoke_config import SMOKE
+from kagt_jax.training.loop import TrainHooks, train
+
+def hook(point, epoch):
+    if point == {point!r} and epoch == {epoch}:
+        time.sleep({wait})  # let orbax's background save finish (and prune) first
+        os._exit(57)  # no cleanup of any kind: the process is gone
+
+train(SMOKE.replace(train={{"epochs": 3, "lr": 0.05}}), {wd!r}, progress=False,
+      hooks=TrainHooks(after_write=hook))
+"""
 
 
-def _kill_at(point, at_epoch):
-    def hook(p, epoch):
-        if p == point and epoch == at_epoch:
-            raise _Fault(f"killed at {p}, epoch {epoch}")
-    return TrainHooks(after_write=hook)
+def _kill_at(wd, point, epoch, wait=0.0):
+    """Train ``SMALL`` into ``wd`` in a child process that dies (``os._exit``) right after
+    ``point`` of ``epoch``: no ``finally``, no commit, orbax's threads cut off."""
+    code = _KILL.format(tests=str(REPO / "tests"), point=point, epoch=epoch, wait=wait,
+                        wd=str(wd))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=REPO, timeout=600)
+    assert out.returncode == 57, out.stderr[-2000:]
 
 
-@pytest.mark.parametrize("point", POINTS)
-def test_a_kill_at_any_write_resumes_to_the_uninterrupted_run(tmp_path, reference, point):
+@pytest.mark.parametrize("point,wait", [(p, 0.0) for p in POINTS] + [("saved", 3.0)],
+                         ids=POINTS + ["saved-and-finalized"])
+def test_a_kill_at_any_write_resumes_to_the_uninterrupted_run(tmp_path, reference, point,
+                                                              wait):
     wd = tmp_path / "run"
-    with pytest.raises(_Fault):
-        train(SMALL, wd, progress=False, hooks=_kill_at(point, 1))
+    _kill_at(wd, point, 2, wait)  # epoch 2: the best (1) is older than the newest
+    if point == "saved" and wait:  # the case orbax's policy is chosen for: epoch 2 saved
+        run = RunDir(wd)  # and pruned by, but not committed
+        assert 2 in run.all_epochs() and 2 not in run.epochs()
+        run.close()
     r = train(SMALL, wd, resume=True, progress=False)
     for x, y in zip(_leaves(reference["state"]), _leaves(r["state"]), strict=True):
         np.testing.assert_array_equal(x, y)
     run = RunDir(wd)
     assert _strip(run.read_history()) == _strip(reference["history"])  # no lost row
     best = run.read_best()
-    assert best["epoch"] == reference["best_epoch"] and run.epochs("best") == [best["epoch"]]
-    assert run.epochs("latest") == [SMALL.train.epochs - 1]
+    assert best["epoch"] == reference["best_epoch"]
+    assert run.epochs() == RunDir(reference["workdir"]).epochs() == [1, 2]
+    assert sorted(p.name for p in (wd / "checksums").iterdir()) == ["1.json", "2.json"]
 
 
-def test_damaged_checkpoint_is_refused_by_name_and_the_other_is_offered(tmp_path):
+def test_damaged_checkpoint_is_refused_by_name_and_the_best_is_offered(tmp_path):
     wd = tmp_path / "run"
-    two = SMALL.replace(train={"epochs": 2})
-    train(two, wd, progress=False)
+    train(SMALL, wd, progress=False)
     run = RunDir(wd)
-    e = run.latest_epoch("latest")
-    files = sorted(p for p in (wd / "ckpt" / "latest" / str(e)).rglob("*") if p.is_file()
+    e = run.latest_epoch()
+    assert e == 2 and run.read_best()["epoch"] == 1
+    files = sorted(p for p in (wd / "checkpoints" / str(e)).rglob("*") if p.is_file()
                    and p.stat().st_size > 64)
     f = files[-1]
     b = bytearray(f.read_bytes())
     b[len(b) // 2] ^= 0x10  # one bit
     f.write_bytes(bytes(b))
-    with pytest.raises(CheckpointError, match=rf"ckpt/latest/{e} is damaged") as ei:
-        train(two, wd, resume=True, progress=False)
+    with pytest.raises(CheckpointError, match=rf"checkpoints/{e} is damaged") as ei:
+        train(SMALL, wd, resume=True, progress=False)
     assert "--resume-from best" in str(ei.value)
     # The evaluation path verifies the best checkpoint the same way.
-    fb = sorted(p for p in (wd / "ckpt" / "best").rglob("*") if p.is_file()
+    fb = sorted(p for p in (wd / "checkpoints" / "1").rglob("*") if p.is_file()
                 and p.stat().st_size > 64)[-1]
     fb.write_bytes(fb.read_bytes()[:-3] + b"xyz")
     from kagt_jax.training.rundir import load_run_variables
 
-    with pytest.raises(CheckpointError, match="ckpt/best/.* is damaged"):
+    with pytest.raises(CheckpointError, match="checkpoints/1 is damaged"):
         load_run_variables(wd)
 
 
 def test_resume_from_best_when_latest_is_damaged(tmp_path, reference):
     wd = tmp_path / "run"
     train(SMALL, wd, progress=False)
-    run = RunDir(wd)
-    b = run.read_best()["epoch"]
-    (wd / "checksums" / f"latest-{run.latest_epoch('latest')}.json").write_text('{"x": "0"}')
+    (wd / "checksums" / "2.json").write_text('{"x": "0"}')
     r = train(SMALL, wd, resume=True, resume_from="best", progress=False)
-    assert r["best_epoch"] == reference["best_epoch"] == b
+    assert r["best_epoch"] == reference["best_epoch"] == 1
     for x, y in zip(_leaves(reference["state"]), _leaves(r["state"]), strict=True):
-        np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(x, y)  # epoch 2 trained again from epoch 1
 
 
 def test_resume_refuses_a_folder_without_what_it_needs(tmp_path):
     wd = tmp_path / "run"
-    one = SMALL.replace(train={"epochs": 1})
-    train(one, wd, progress=False)
+    two = SMALL.replace(train={"epochs": 2})
+    train(two, wd, progress=False)
     with pytest.raises(FileExistsError, match="--resume"):  # a run there: resume or elsewhere
-        train(one, wd, progress=False)
+        train(two, wd, progress=False)
     import shutil
 
-    shutil.rmtree(wd / "ckpt" / "latest")
-    with pytest.raises(CheckpointError, match="ckpt/latest holds no checkpoint") as ei:
-        train(one, wd, resume=True, progress=False)
-    assert "--resume --resume-from best" in str(ei.value)  # ckpt/best is intact
+    shutil.rmtree(wd / "checkpoints")
+    with pytest.raises(CheckpointError, match="holds no committed checkpoint") as ei:
+        train(two, wd, resume=True, progress=False)
+    assert "new --workdir" in str(ei.value)
     with pytest.raises(CheckpointError, match="no config.json"):
         train(SMALL, tmp_path / "empty", resume=True, progress=False)
     assert not (tmp_path / "empty").exists()  # a refused resume leaves no folder behind
-    assert len(RunDir(wd).read_history()) == 1  # nothing was rewritten
+    assert len(RunDir(wd).read_history()) == 2  # nothing was rewritten
+
+
+def test_a_format_2_folder_is_read_and_moved_on_resume(tmp_path, reference):
+    """A folder written before the one-manager layout (``ckpt/latest``, ``ckpt/best``, one
+    checksum per checkpoint, format 2) is evaluated as it is and resumed into today's."""
+    import hashlib
+    import shutil
+
+    import orbax.checkpoint as ocp
+
+    from kagt_jax.training.rundir import load_run_variables
+
+    src = tmp_path / "new"
+    train(SMALL, src, progress=False, stop_after=2)
+    run = RunDir(src)
+    wd = tmp_path / "old"
+    wd.mkdir()
+    for f in ("config.json", "metrics.jsonl", "best.json"):
+        shutil.copyfile(src / f, wd / f)
+    fmt = json.loads((src / "format.json").read_text())
+    (wd / "format.json").write_text(json.dumps({**fmt, "format": 2}))
+    (wd / "checksums").mkdir()
+    for which, e in (("latest", 1), ("best", 1)):
+        _, state = run.restore(reference["state"], e)
+        d = wd / "ckpt" / which / str(e)
+        with ocp.StandardCheckpointer() as ck:
+            ck.save(d / "default", state)
+        sums = {str(p.relative_to(d)): hashlib.sha256(p.read_bytes()).hexdigest()
+                for p in sorted(d.rglob("*")) if p.is_file()}
+        (wd / "checksums" / f"{which}-{e}.json").write_text(json.dumps(sums))
+    run.close()
+    _, v_old = load_run_variables(wd)
+    _, v_new = load_run_variables(src)
+    for x, y in zip(_leaves(v_old), _leaves(v_new), strict=True):
+        np.testing.assert_array_equal(x, y)
+    r = train(SMALL, wd, resume=True, progress=False)
+    for x, y in zip(_leaves(reference["state"]), _leaves(r["state"]), strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert not (wd / "ckpt").exists() and RunDir(wd).format_version() == 3
+    assert RunDir(wd).epochs() == [1, 2]
 
 
 def test_one_trainer_per_folder(tmp_path):
@@ -317,24 +379,18 @@ def test_a_checkpoint_without_its_checksum_is_not_loaded(tmp_path):
     wd = tmp_path / "run"
     train(SMALL.replace(train={"epochs": 1}), wd, progress=False)
     shutil.rmtree(wd / "checksums")
-    with pytest.raises(CheckpointError, match=r"has no checksum file.*not loaded"):
+    with pytest.raises(CheckpointError, match=r"no checksum file.*not loaded"):
         load_run_variables(wd)
-    # A folder of the older format (no format.json) still loads as before.
-    (wd / "format.json").unlink()
-    load_run_variables(wd)
 
 
-@pytest.mark.parametrize("point", ["checksums"])  # epoch 0's checkpoints complete, no row
-def test_a_kill_before_epoch_0_is_committed_resumes_from_epoch_0(tmp_path, reference, point):
+def test_a_kill_before_epoch_0_is_committed_resumes_from_epoch_0(tmp_path, reference):
     wd = tmp_path / "run"
-    with pytest.raises(_Fault):
-        train(SMALL, wd, progress=False, hooks=_kill_at(point, 0))
+    _kill_at(wd, "saved", 0, wait=3.0)  # epoch 0's row and checkpoint written, uncommitted
     said = []
     r = train(SMALL, wd, resume=True, progress=False, report=said.append)
     assert any("starting from epoch 0 in this folder" in m for m in said)
-    chex_equal = [np.array_equal(x, y) for x, y in zip(_leaves(reference["state"]),
-                                                        _leaves(r["state"]), strict=True)]
-    assert all(chex_equal)
+    for x, y in zip(_leaves(reference["state"]), _leaves(r["state"]), strict=True):
+        np.testing.assert_array_equal(x, y)
     assert _strip(RunDir(wd).read_history()) == _strip(reference["history"])
 
 

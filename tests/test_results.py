@@ -37,7 +37,7 @@ def test_export_writes_the_small_files(exported):
     assert dest.name == "eth-base-a0-s0"
     for f in ("config.json", "metrics.jsonl", "best.json", "result.json", "best.npz"):
         assert (dest / f).is_file(), f
-    assert not (dest / "ckpt").exists()
+    assert not (dest / "ckpt").exists() and not (dest / "checkpoints").exists()
     r = json.loads((dest / "result.json").read_text())
     assert r["samples"] == 5 and r["seed"] == 3 and r["scene"] == "eth"
     for k in ("ade", "fde", "joint_ade", "joint_fde", "mean_ade", "mean_fde", "var_ade"):

@@ -62,7 +62,7 @@ def test_process_sweep_members_equal_solo_runs_and_resume(tmp_path):
     assert res["mode"] == "processes" and len(res["members"]) == 2
     mem = next(m for m in res["members"] if m["seed"] == 1)
     assert len(mem["history"]) == 2 and mem["best_epoch"] == solo["best_epoch"]
-    best_solo = RunDir(tmp_path / "solo").restore("best", solo["state"])[1]
+    best_solo = RunDir(tmp_path / "solo").restore(solo["state"], solo["best_epoch"])[1]
     for x, y in zip(_leaves(mem["best_state"]["params"]), _leaves(best_solo["params"]),
                     strict=True):
         np.testing.assert_allclose(x, y, atol=1e-6)
@@ -96,7 +96,7 @@ def test_nan_guard_keeps_last_good_checkpoint(tmp_path, monkeypatch):
         train(SMALL, tmp_path / "r", resume=True, progress=False)
     run = RunDir(tmp_path / "r")
     assert run.read_best() == best_before
-    assert run.latest_epoch("latest") == 0 and run.latest_epoch("best") == 0
+    assert run.epochs() == [0]  # epoch 0's save, in flight when epoch 1 diverged, committed
     _, v = load_run_variables(tmp_path / "r")
     assert all(np.all(np.isfinite(x)) for x in _leaves(v))
 

@@ -31,6 +31,8 @@ def parse_args(argv=None):
     p.add_argument("--model", default=None, choices=list(VARIANTS))
     p.add_argument("--alpha", type=float, default=None, help="MMD weight (paper: 0.3)")
     p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None,
+                   help="the SGD learning rate before train.lr_drop_epoch (paper: 0.01)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--data-seed", type=int, default=None, help="the shuffle's seed")
     p.add_argument("--max-train-windows", type=int, default=None,
@@ -70,6 +72,7 @@ def main(argv=None) -> int:
         cfg = load_config(a.config)
         over: dict = {"train": {}, "model": {}}
         for arg, sec, key in (("alpha", "train", "alpha"), ("epochs", "train", "epochs"),
+                              ("lr", "train", "lr"),
                               ("seed", "train", "seed"), ("data_seed", "train", "data_seed"),
                               ("max_train_windows", "train", "max_train_windows"),
                               ("model", "model", "variant")):

@@ -59,7 +59,7 @@ def train_command(workdir: Path, spec_file: Path, core: int | None) -> list[str]
     workdir, spec_file = Path(workdir).resolve(), Path(spec_file).resolve()
     cmd = [sys.executable, "-m", "kagt_jax.commands.train", "--config", str(spec_file),
            "--workdir", str(workdir), "--quiet"]
-    if (workdir / "ckpt" / "latest").is_dir():
+    if (workdir / "checkpoints").is_dir() or (workdir / "ckpt" / "latest").is_dir():
         cmd.append("--resume")
     elif workdir.exists():
         shutil.rmtree(workdir)  # started but never checkpointed: start over

@@ -172,9 +172,13 @@ def validate(programs: StepPrograms, variables, val: Split, dval: DeviceSplit, c
 
 
 def check_finite(losses: np.ndarray, epoch: int, steps: int, what: str = "",
-                 kept: str = "the checkpoints of the last good epoch are kept") -> None:
+                 kept: str | Callable[[], str] = "the checkpoints of the last good epoch are "
+                                                 "kept") -> None:
+    """Raise ``TrainingDiverged`` at the first non-finite loss; ``kept`` (or what it returns)
+    says what the stopped run keeps."""
     bad = ~np.isfinite(losses)
     if bad.any():
+        kept = kept() if callable(kept) else kept
         j = int(np.argwhere(bad)[0][0])
         raise TrainingDiverged(
             f"{what}non-finite loss ({losses[j].ravel()[0]}) at epoch {epoch}, step {j} "
@@ -217,15 +221,17 @@ class Progress:
             print(msg, file=sys.stderr, flush=True)
 
 
-# The writes of an epoch's commit, in order (``TrainHooks.after_write`` is called after each).
-WRITE_POINTS = ("saved_best", "saved_latest", "checksums", "best_json", "metrics_row")
+# The writes of an epoch, in order (``TrainHooks.after_write`` is called after each):
+# committing the previous epoch's checkpoint (its checksum), best.json when that checkpoint is
+# the best, this epoch's metrics row, and the start of this epoch's save.
+WRITE_POINTS = ("checksums", "best_json", "metrics_row", "saved")
 
 
 @dataclass(frozen=True)
 class TrainHooks:
-    """Callbacks of ``train``. ``after_write(point, epoch)``: after each write of an epoch's
-    commit (``WRITE_POINTS``; the crash-safety tests raise here to simulate a kill at each
-    point); ``on_epoch(row)``: after an epoch is committed, with its ``metrics.jsonl`` row."""
+    """Callbacks of ``train``. ``after_write(point, epoch)``: after each write of an epoch
+    (``WRITE_POINTS``; the crash-safety tests end the process there to simulate a kill at
+    each point); ``on_epoch(row)``: after an epoch's ``metrics.jsonl`` row is written."""
 
     after_write: Callable[[str, int], None] | None = None
     on_epoch: Callable[[dict], None] | None = None
@@ -293,6 +299,7 @@ def _train(cfg: Config, run: RunDir, opts: TrainOptions, events: EventLog) -> di
         _report_data(opts.report, train_s, val_s)
     start, state, history, best = open_run(cfg, run, init_state(cfg, n_steps), opts.resume,
                                            opts.resume_from, opts.report)
+    state = jax.tree_util.tree_map(jnp.asarray, state)  # restored host arrays to the device
     programs, dtrain, dval = ctx.programs, ctx.dtrain, ctx.dval
     loss_root = seed_keys(cfg.train.seed)[1]
     alpha = jnp.asarray(cfg.train.alpha, jnp.float32)
@@ -303,55 +310,54 @@ def _train(cfg: Config, run: RunDir, opts: TrainOptions, events: EventLog) -> di
     t_run = time.perf_counter()
     end = cfg.train.epochs if opts.stop_after is None else min(cfg.train.epochs,
                                                                start + opts.stop_after)
-    for epoch in range(start, end):
-        t0 = time.perf_counter()
-        state, losses, val, took = train_epoch(
-            ctx, state, epoch, alpha, loss_root,
-            lambda ls, e=epoch: check_finite(ls.loss, e, n_steps, kept=kept_message(run)))
-        variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
-        val_loss = float(val)
-        if not math.isfinite(val_loss):
-            raise TrainingDiverged(f"non-finite validation loss at epoch {epoch}; training "
-                                   f"stopped, {kept_message(run)}")
-        improved = val_loss < best["val_loss"]
-        if recompute:
-            v_re = {"params": state["params"],
-                    "batch_stats": programs.population_stats(variables, dtrain, ctx.stats_plan)}
-            val_re = float(validate(programs, v_re, val_s, dval, cfg))
-            if val_re < best_val_recompute:
-                best_val_recompute = val_re
-                save_variables_npz(run.path / "best_recompute.npz", v_re)
-        row = history_row(cfg, epoch, losses, val_loss, train_s.num_windows, took,
-                          time.perf_counter() - t0, improved)
-        if recompute:
-            row["val_loss_recompute"] = val_re
-        # The epoch's writes, in an order whose every prefix resume_run can repair:
-        # checkpoints (the latest one also whenever the best improves, so the best epoch
-        # is never newer than the latest checkpoint), checksums, best.json, then the
-        # metrics row that commits the epoch, then pruning of older checkpoints.
-        if improved:
-            best = {"epoch": epoch, "val_loss": val_loss}
-            run.save("best", epoch, state)
-        fault("saved_best", epoch)
-        due = (epoch + 1) % cfg.train.checkpoint_every == 0 or epoch + 1 == end
-        if due or improved:
-            run.save("latest", epoch, state)
-        fault("saved_latest", epoch)
-        run.wait()  # best.json must never point at an unfinished checkpoint
-        fault("checksums", epoch)
-        if improved:
+    try:
+        for epoch in range(start, end):
+            t0 = time.perf_counter()
+            check = (lambda ls, e=epoch:
+                     check_finite(ls.loss, e, n_steps, kept=lambda: kept_message(run)))
+            state, losses, val, took = train_epoch(ctx, state, epoch, alpha, loss_root, check)
+            variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
+            val_loss = float(val)
+            if not math.isfinite(val_loss):
+                raise TrainingDiverged(f"non-finite validation loss at epoch {epoch}; training "
+                                       f"stopped, {kept_message(run)}")
+            improved = val_loss < best["val_loss"]
+            if recompute:
+                stats = programs.population_stats(variables, dtrain, ctx.stats_plan)
+                v_re = {"params": state["params"], "batch_stats": stats}
+                val_re = float(validate(programs, v_re, val_s, dval, cfg))
+                if val_re < best_val_recompute:
+                    best_val_recompute = val_re
+                    save_variables_npz(run.path / "best_recompute.npz", v_re)
+            row = history_row(cfg, epoch, losses, val_loss, train_s.num_windows, took,
+                              time.perf_counter() - t0, improved)
+            if recompute:
+                row["val_loss_recompute"] = val_re
+            # The epoch's writes (docs/decisions.md, "Crash safety"): commit the previous
+            # epoch's save (done in the background while this epoch trained), best.json if it
+            # is the best, this epoch's row, then start this epoch's save (the latest one is
+            # saved whenever the best improves too, so the best epoch is never newer than the
+            # latest checkpoint). Orbax prunes by its policy once a save completes.
+            committed = run.commit()
+            fault("checksums", epoch)
+            if committed and committed[-1] == best["epoch"]:
+                run.write_best(best)
+            fault("best_json", epoch)
+            run.append_history(row)
+            events.write(row)
+            fault("metrics_row", epoch)
+            if improved:
+                best = {"epoch": epoch, "val_loss": val_loss}
+            if improved or (epoch + 1) % cfg.train.checkpoint_every == 0 or epoch + 1 == end:
+                run.save(epoch, state, val_loss)
+            fault("saved", epoch)
+            history.append(row)
+            bar.update(row)
+            if opts.hooks.on_epoch is not None:
+                opts.hooks.on_epoch(row)
+    finally:  # the save in flight is complete and valid: commit it, stopped or not
+        if run.commit() and best["epoch"] == run.latest_epoch():
             run.write_best(best)
-        fault("best_json", epoch)
-        run.append_history(row)
-        events.write(row)  # committed epochs only
-        fault("metrics_row", epoch)
-        run.prune("best", [best["epoch"]])
-        if due or improved:
-            run.prune("latest", [epoch])
-        history.append(row)
-        bar.update(row)
-        if opts.hooks.on_epoch is not None:
-            opts.hooks.on_epoch(row)
     return {"history": history, "best_epoch": best["epoch"], "best_val": best["val_loss"],
             "workdir": str(run.path), "wall_s": time.perf_counter() - t_run,
             "devices": len(ctx.devices), "state": state}

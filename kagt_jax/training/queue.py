@@ -70,7 +70,7 @@ def _epochs_done(workdir: Path) -> int:
 def run_finished(workdir: Path, cfg: Config) -> bool:
     """A run folder that holds every epoch of its schedule and a best checkpoint."""
     return (_epochs_done(workdir) >= cfg.train.epochs and (workdir / "best.json").is_file()
-            and (workdir / "ckpt" / "best").is_dir())
+            and ((workdir / "checkpoints").is_dir() or (workdir / "ckpt" / "best").is_dir()))
 
 
 def _qfile(runs_root: Path, name: str, kind: str, create: bool = True) -> Path:

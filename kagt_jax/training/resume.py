@@ -1,14 +1,16 @@
 """Opening a run folder for training: a fresh start, or a resume that repairs an interrupted
-run to its last committed epoch (docs/decisions.md, "Crash safety").
+run to its last committed checkpoint (docs/decisions.md, "Crash safety").
 
-An epoch is committed by its ``metrics.jsonl`` row (``kagt_jax.training.rundir``); what an
-interrupted run left after its last row (checkpoints, checksums, ``best.json``) is undone or
-made to agree here, so ``loop.train`` continues exactly as if it had never stopped.
+A checkpoint is committed by its checksum file (``kagt_jax.training.rundir``); rows of
+``metrics.jsonl`` after the newest committed checkpoint, and checkpoints an interrupted
+process left uncommitted, are undone here, so ``loop.train`` continues exactly as if it had
+never stopped.
 """
 
 from __future__ import annotations
 
 import math
+import shutil
 
 from kagt_jax.config import Config
 from kagt_jax.training.rundir import CheckpointError, RunDir
@@ -18,78 +20,91 @@ NO_BEST = {"epoch": -1, "val_loss": math.inf}
 
 def kept_message(run: RunDir) -> str:
     """What a stopped run keeps, for its error message."""
-    e = run.latest_epoch("latest")
+    e = max(run.epochs() + run.pending, default=None)  # a save in flight is committed on exit
     if e is None:
-        return "no checkpoint had been written yet"
-    return f"the checkpoints of the last good epoch ({e}) are kept in {run.path}/ckpt"
+        return "no checkpoint had been committed yet"
+    return (f"the checkpoint of the last good epoch ({e}) is kept in "
+            f"{run.path}/checkpoints/{e}")
 
 
-def _other(which: str) -> str:
-    return "best" if which == "latest" else "latest"
+def best_of(rows: list[dict]) -> dict:
+    """The training loop's rule over ``rows``: the first epoch of the lowest val loss."""
+    best = dict(NO_BEST)
+    for h in rows:
+        if h["val_loss"] < best["val_loss"]:
+            best = {"epoch": h["epoch"], "val_loss": h["val_loss"]}
+    return best
 
 
 def resume_run(run: RunDir, like, resume_from: str = "latest"):
     """Bring an interrupted run folder to a consistent state and restore it.
 
-    Derives everything from ``metrics.jsonl`` (an epoch is committed by its row) instead of
-    trusting the order of writes: checkpoints of uncommitted epochs are deleted, the state is
-    restored from the newest ``ckpt/<resume_from>`` checkpoint (verified), the history is cut
-    to that epoch, and the best epoch is recomputed from it, with ``ckpt/best`` and
-    ``best.json`` made to agree. Returns ``(epoch, state, history, best)``.
+    Uncommitted checkpoints are deleted; the state is restored from the newest committed
+    checkpoint (``resume_from="best"``: from the best one up to it, for a damaged newest
+    one), verified; the history is cut to that epoch and its best epoch recomputed, and
+    every other checkpoint is deleted (orbax's policy would prune them at the next save).
+    ``like``: the restore template. Returns ``(epoch, state, history, best)``.
     """
+    migrate_legacy(run, like)
     rows = run.read_history()
-    committed = rows[-1]["epoch"] if rows else -1
-    for which in ("latest", "best"):
-        for e in run.epochs(which):
-            if e > committed:
-                run.delete(which, e)  # killed after the save, before the metrics row
-    have = run.epochs(resume_from)
+    run.drop_uncommitted()  # saved by a process that died before committing them
+    have = run.epochs()
     if not have:
-        other = _other(resume_from)
-        hint = (f"continue from ckpt/{other}/{run.epochs(other)[-1]} with --resume "
-                f"--resume-from {other}" if run.epochs(other) else
-                "start again with a new --workdir (or delete this one)")
         raise CheckpointError(
-            f"cannot resume {run.path}: ckpt/{resume_from} holds no checkpoint (metrics.jsonl "
-            f"has {len(rows)} epoch(s)); {hint}")
-    last = have[-1]
+            f"cannot resume {run.path}: it holds no committed checkpoint (checkpoints/ is "
+            f"missing or empty; metrics.jsonl has {len(rows)} epoch(s)); start again with a "
+            "new --workdir (or delete this one)")
+    newest = have[-1]
+    best_up = best_of([h for h in rows if h["epoch"] <= newest])
+    target = newest if resume_from == "latest" else best_up["epoch"]
     try:
-        _, state = run.restore(resume_from, like, last)
+        _, state = run.restore(like, target)
     except CheckpointError as e:
-        raise CheckpointError(f"{e}{_intact_hint(run, _other(resume_from))}") from None
-    history = [h for h in rows if h["epoch"] <= last]
-    best = dict(NO_BEST)
-    for h in history:  # the training loop's rule: strictly better
-        if h["val_loss"] < best["val_loss"]:
-            best = {"epoch": h["epoch"], "val_loss": h["val_loss"]}
-    if best["epoch"] >= 0 and best["epoch"] not in run.epochs("best"):
-        if best["epoch"] != last:
-            raise CheckpointError(
-                f"cannot resume {run.path}: ckpt/best/{best['epoch']} (the best epoch in "
-                "metrics.jsonl) is missing; start again with a new --workdir")
-        run.save("best", last, state)  # the restored state is the best one
-        run.wait()
-    run.prune("best", [best["epoch"]])
-    for e in run.epochs("latest"):
-        if e > last:
-            run.delete("latest", e)
+        raise CheckpointError(f"{e}{_intact_hint(run, target, best_up['epoch'])}") from None
+    history = [h for h in rows if h["epoch"] <= target]
+    best = best_of(history)
+    if best["epoch"] >= 0 and best["epoch"] not in have:
+        raise CheckpointError(
+            f"cannot resume {run.path}: checkpoints/{best['epoch']} (the best epoch in "
+            "metrics.jsonl) is missing; start again with a new --workdir")
+    run.keep_only({target, best["epoch"]})
     run.write_history(history)
     if best["epoch"] >= 0:
         run.write_best(best)
-    elif (run.path / "best.json").is_file():
-        (run.path / "best.json").unlink()
-    return last, state, history, best
+    else:
+        (run.path / "best.json").unlink(missing_ok=True)
+    return target, state, history, best
 
 
-def _intact_hint(run: RunDir, other: str) -> str:
-    for alt in reversed(run.epochs(other)):
-        try:
-            run.verify(other, alt)
-        except CheckpointError:
-            continue
-        return (f"; ckpt/{other}/{alt} is intact: continue from epoch {alt} with "
-                f"--resume --resume-from {other}")
-    return ""
+def _intact_hint(run: RunDir, target: int, best: int) -> str:
+    if best == target or best < 0:
+        return ""
+    try:
+        run.verify(best)
+    except CheckpointError:
+        return ""
+    return (f"; checkpoints/{best} (the best epoch) is intact: continue from epoch {best} "
+            "with --resume --resume-from best")
+
+
+def migrate_legacy(run: RunDir, like) -> bool:
+    """Move a format-1/2 folder (``ckpt/latest``, ``ckpt/best``) into today's layout: its
+    newest latest and its best checkpoint are restored (verified) and saved again as
+    committed checkpoints, then ``ckpt/`` is removed. Rows after the latest are cut by
+    ``resume_run`` as usual. Returns whether there was anything to move."""
+    if not (run.path / "ckpt").is_dir() or run.all_epochs():
+        return False
+    rows = {h["epoch"]: h for h in run.read_history()}
+    for which in ("best", "latest"):
+        for e in run.legacy_epochs(which):
+            if e in rows and e not in run.epochs():
+                _, state = run.legacy_restore(which, like, e)
+                run.save(e, state, rows[e]["val_loss"])
+                run.commit()
+    cfg = run.read_config()
+    shutil.rmtree(run.path / "ckpt")
+    run.write_config(cfg)  # format.json: today's version
+    return True
 
 
 def _config_changes(saved: Config, cfg: Config) -> list[str]:
@@ -104,11 +119,13 @@ def open_run(cfg: Config, run: RunDir, state, resume: bool, resume_from: str = "
     """Start ``run`` for ``cfg`` or resume it: ``(start_epoch, state, history, best)``.
 
     A folder that already holds a run is refused without ``resume``, and with a config that
-    differs from its ``config.json``; a run killed before its first row starts again from
-    epoch 0 in the same folder (``report`` says so); otherwise ``resume_run``. ``state`` is
-    the fresh state (and the restore template)."""
+    differs from its ``config.json``; a run killed before its first checkpoint was committed
+    (at most epoch 0's row written) starts again from epoch 0 in the same folder (``report``
+    says so); otherwise ``resume_run``. ``state`` is the fresh state (and the restore
+    template)."""
     has_config = (run.path / "config.json").is_file()
-    started = has_config and (run.read_history() or run.epochs("latest") or run.epochs("best"))
+    legacy = (run.path / "ckpt").is_dir()
+    started = has_config and (run.read_history() or run.all_epochs() or legacy)
     if not (started or (resume and has_config)):
         run.write_config(cfg)
         run.write_history([])
@@ -120,18 +137,17 @@ def open_run(cfg: Config, run: RunDir, state, resume: bool, resume_from: str = "
     if saved.to_dict() != cfg.to_dict():
         raise ValueError(f"{run.path}: --resume with a config that differs from the run's "
                          f"config.json ({', '.join(_config_changes(saved, cfg))})")
-    if run.read_history():
+    if legacy or run.epochs() or len(run.read_history()) > 1:
         last, state, history, best = resume_run(run, state, resume_from)
         return last + 1, state, history, best
-    # Nothing was committed (killed before epoch 0's metrics row): whatever checkpoints
-    # exist are uncommitted; start from epoch 0 in the same folder.
-    for which in ("latest", "best"):
-        for e in run.epochs(which):
-            run.delete(which, e)
+    # Nothing was committed (killed before epoch 0's checkpoint was committed): whatever
+    # checkpoint exists is uncommitted; start from epoch 0 in the same folder.
+    run.keep_only(())
+    run.write_history([])
     (run.path / "best.json").unlink(missing_ok=True)
     if report is not None:
         report(f"{run.path}: no epoch was committed yet; starting from epoch 0 in this folder")
     return 0, state, [], dict(NO_BEST)
 
 
-__all__ = ["NO_BEST", "kept_message", "open_run", "resume_run"]
+__all__ = ["NO_BEST", "best_of", "kept_message", "migrate_legacy", "open_run", "resume_run"]

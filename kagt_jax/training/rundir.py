@@ -1,17 +1,21 @@
-"""Run folders and orbax checkpoints.
+"""Run folders and their orbax checkpoints.
 
-A run folder holds ``config.json`` (the full Config), ``metrics.jsonl`` (one line per epoch),
-``best.json`` (best epoch and validation loss) and ``ckpt/latest/<epoch>`` (for resuming) and
-``ckpt/best/<epoch>`` (for evaluation), each an orbax checkpoint of the train state
-``{"params", "batch_stats", "opt_state", "step"}``, with ``checksums/<which>-<epoch>.json``
-(the SHA-256 of every file of that checkpoint, written once the save has completed and
-verified on every restore: orbax itself keeps no checksum of the array bytes).
+A run folder holds ``config.json`` (the full Config), ``format.json`` (the folder's format and
+the config its checkpoints were trained with), ``metrics.jsonl`` (one row per epoch),
+``best.json`` (best epoch and validation loss) and ``checkpoints/<epoch>``: one orbax
+``CheckpointManager`` whose checkpoints hold two items, ``state`` (the train state
+``{"params", "batch_stats", "opt_state", "step"}``) and ``meta`` (JSON: epoch, validation
+loss), with the validation loss as orbax's metric. Orbax decides what is kept
+(``preservation_policy``: the two newest and the two best), saves in the background, and
+prunes once a save completes. ``checksums/<epoch>.json`` holds the SHA-256 of every file of a
+checkpoint (orbax keeps none of the array bytes); it is written once the save has completed,
+and **writing it commits the checkpoint**: only committed checkpoints are restored, and
+``resume`` deletes the ones an interrupted process left uncommitted (docs/decisions.md,
+"Crash safety"). ``lock()`` makes one trainer the folder's only writer.
 
-An epoch is committed when its ``metrics.jsonl`` row is written (after its checkpoints and
-``best.json``); older checkpoints are pruned only after that, so at any instant the folder
-holds a complete checkpoint of the last committed epoch and of the true best one
-(``kagt_jax.training.loop`` derives the rest on ``--resume``). ``lock()`` makes one trainer the
-folder's only writer.
+Folders of formats 1-2 (``ckpt/latest/<epoch>`` and ``ckpt/best/<epoch>``) are read
+(``legacy_restore``) and, on ``--resume``, moved into this layout
+(``kagt_jax.training.resume``).
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import os
 from pathlib import Path
 
 import jax
+import numpy as np
 import orbax.checkpoint as ocp
 
 from kagt_jax.config import Config, config_from_json, load_json_config
@@ -37,9 +42,11 @@ class RunLocked(FileExistsError):
     """Another live process holds the run folder's lock."""
 
 
-# format.json: 2 = every checkpoint has a checksum file and the trained config is recorded.
+# format.json: 2 = every checkpoint has a checksum file and the trained config is recorded;
+# 3 = one CheckpointManager (checkpoints/<epoch>, items state and meta).
 FORMAT_FILE = "format.json"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
+CKPT = "checkpoints"
 
 
 def _config_diff(old: dict, new: dict, prefix: str = "") -> list[str]:
@@ -69,16 +76,9 @@ def _digest(folder: Path) -> dict[str, str]:
 class RunDir:
     def __init__(self, path):
         self.path = Path(path).resolve()
-        self._mgr = {}
+        self._mgr: ocp.CheckpointManager | None = None
         self._lock = None
-        self._pending: list[tuple[str, int]] = []  # saves that wait() completes
-
-    def manager(self, which: str) -> ocp.CheckpointManager:
-        if which not in self._mgr:
-            # max_to_keep=None: pruning is ours, after the epoch is committed (prune()).
-            opts = ocp.CheckpointManagerOptions(max_to_keep=None, create=True)
-            self._mgr[which] = ocp.CheckpointManager(self.path / "ckpt" / which, options=opts)
-        return self._mgr[which]
+        self._pending: list[int] = []  # saves in flight, committed by commit()
 
     # -- the lock
     def lock(self) -> None:
@@ -171,63 +171,124 @@ class RunDir:
         tmp.write_text(json.dumps(info))
         tmp.replace(self.path / "best.json")
 
-    # -- checkpoints
-    def save(self, which: str, epoch: int, state) -> None:
-        """Start saving ``state`` as ``ckpt/<which>/<epoch>`` (replacing a leftover of that
-        epoch from an interrupted run); ``wait()`` completes it and writes its checksum."""
-        m = self.manager(which)
-        if epoch in self.epochs(which):
-            self.delete(which, epoch)
-        m.save(epoch, args=ocp.args.StandardSave(state), force=True)
-        self._pending.append((which, epoch))
+    # -- checkpoints (format 3: one orbax CheckpointManager, ``checkpoints/<epoch>``)
+    @property
+    def manager(self) -> ocp.CheckpointManager:
+        """The run's one ``CheckpointManager``: items ``state`` (the train state) and ``meta``
+        (JSON: epoch, validation loss); ``preservation_policy()`` decides what it keeps."""
+        if self._mgr is None:
+            self._mgr = ocp.CheckpointManager(
+                self.path / CKPT,
+                item_handlers={"state": ocp.StandardCheckpointHandler(),
+                               "meta": ocp.JsonCheckpointHandler()},
+                options=ocp.CheckpointManagerOptions(
+                    best_fn=rank, best_mode="min", preservation_policy=preservation_policy(),
+                    enable_async_checkpointing=True, create=True,
+                    cleanup_tmp_directories=True))
+        return self._mgr
 
-    def epochs(self, which: str) -> list[int]:
-        if not (self.path / "ckpt" / which).is_dir():
+    def save(self, epoch: int, state, val_loss: float) -> None:
+        """Start saving ``state`` as ``checkpoints/<epoch>`` in the background (orbax's
+        asynchronous save; a host copy is taken first, so the next update may reuse the
+        state's buffers). The save before it is committed first (``commit``)."""
+        self.commit()
+        if epoch in self.all_epochs():
+            self.delete(epoch)  # a leftover of an interrupted run
+        host = jax.tree_util.tree_map(np.array, state)
+        meta = {"epoch": int(epoch), "val_loss": float(val_loss), "format": FORMAT_VERSION}
+        self.manager.save(epoch, args=ocp.args.Composite(
+            state=ocp.args.StandardSave(host), meta=ocp.args.JsonSave(meta)),
+            metrics={"val_loss": float(val_loss), "epoch": int(epoch)})
+        self._pending.append(epoch)
+
+    def commit(self) -> list[int]:
+        """Complete the save in flight and write its checksum: from here on it counts
+        (``epochs``). Returns the epochs committed by this call."""
+        if not self._pending:
             return []
-        return sorted(self.manager(which).all_steps())
+        self.manager.wait_until_finished()
+        done = [e for e in self._pending if self._ckpt_dir(e).is_dir()]
+        for e in done:
+            self._write_checksum(e)
+        self._pending = []
+        on_disk = set(self.all_epochs())
+        for f in (self.path / "checksums").glob("*.json"):
+            if f.stem.isdigit() and int(f.stem) not in on_disk:
+                f.unlink()  # of a checkpoint orbax's policy has pruned
+        return done
 
-    def latest_epoch(self, which: str) -> int | None:
-        e = self.epochs(which)
+    @property
+    def pending(self) -> list[int]:
+        """The epochs whose save is in flight (committed by ``commit`` or ``close``)."""
+        return list(self._pending)
+
+    def all_epochs(self) -> list[int]:
+        """Every checkpoint on disk, committed or not."""
+        if not (self.path / CKPT).is_dir():
+            return []
+        self.manager.reload()
+        return sorted(self.manager.all_steps())
+
+    def epochs(self) -> list[int]:
+        """The committed checkpoints (those with a checksum file), oldest first."""
+        return [e for e in self.all_epochs() if self._sums_file(e).is_file()]
+
+    def latest_epoch(self) -> int | None:
+        e = self.epochs()
         return e[-1] if e else None
 
-    def delete(self, which: str, epoch: int) -> None:
-        self.manager(which).delete(epoch)
-        (self.path / "checksums" / f"{which}-{epoch}.json").unlink(missing_ok=True)
+    def delete(self, epoch: int) -> None:
+        self.manager.delete(epoch)
+        self._sums_file(epoch).unlink(missing_ok=True)
 
-    def prune(self, which: str, keep) -> None:
-        """Delete every ``which`` checkpoint whose epoch is not in ``keep``."""
-        for e in self.epochs(which):
+    def drop_uncommitted(self) -> list[int]:
+        """Delete the checkpoints an interrupted process left without a checksum (its save
+        had not been committed); returns their epochs."""
+        gone = [e for e in self.all_epochs() if not self._sums_file(e).is_file()]
+        for e in gone:
+            self.delete(e)
+        return gone
+
+    def keep_only(self, keep) -> None:
+        """Delete every checkpoint whose epoch is not in ``keep``."""
+        for e in self.all_epochs():
             if e not in set(keep):
-                self.delete(which, e)
+                self.delete(e)
 
-    def _ckpt_dir(self, which: str, epoch: int) -> Path:
-        return self.path / "ckpt" / which / str(epoch)
+    def _ckpt_dir(self, epoch: int, which: str | None = None) -> Path:
+        if which is not None:  # format 1-2: ckpt/<which>/<epoch>
+            return self.path / "ckpt" / which / str(epoch)
+        return self.path / CKPT / str(epoch)
 
-    def _write_checksum(self, which: str, epoch: int) -> None:
+    def _sums_file(self, epoch: int, which: str | None = None) -> Path:
+        name = f"{which}-{epoch}" if which is not None else str(epoch)
+        return self.path / "checksums" / f"{name}.json"
+
+    def _write_checksum(self, epoch: int) -> None:
         d = self.path / "checksums"
         d.mkdir(exist_ok=True)
-        tmp = d / f"{which}-{epoch}.json.tmp"
-        tmp.write_text(json.dumps(_digest(self._ckpt_dir(which, epoch)), indent=0))
-        tmp.replace(d / f"{which}-{epoch}.json")
+        tmp = d / f"{epoch}.json.tmp"
+        tmp.write_text(json.dumps(_digest(self._ckpt_dir(epoch)), indent=0))
+        tmp.replace(self._sums_file(epoch))
 
-    def verify(self, which: str, epoch: int) -> None:
-        """Raise ``CheckpointError`` if ``ckpt/<which>/<epoch>`` differs from its checksum
-        (a checkpoint saved without one, by an older version, is accepted as it is)."""
-        sums = self.path / "checksums" / f"{which}-{epoch}.json"
-        name = f"{self.path}/ckpt/{which}/{epoch}"
+    def verify(self, epoch: int, which: str | None = None) -> None:
+        """Raise ``CheckpointError`` if the checkpoint differs from its checksum (one saved
+        without any, by a format-1 folder, is accepted as it is)."""
+        sums, folder = self._sums_file(epoch, which), self._ckpt_dir(epoch, which)
+        name = str(folder)
         if not sums.is_file():
             if self.format_version() >= 2:
                 raise CheckpointError(
                     f"checkpoint {name} has no checksum file ({sums}), though this run "
                     "folder's version writes one with every checkpoint: it cannot be "
-                    "verified, so it is not loaded (retrain, or resume from the other "
+                    "verified, so it is not loaded (retrain, or resume from another "
                     "checkpoint with --resume-from)")
             return
         try:
             want = json.loads(sums.read_text())
         except ValueError:
             raise CheckpointError(f"{sums}: checksum file is damaged") from None
-        have = _digest(self._ckpt_dir(which, epoch))
+        have = _digest(folder)
         changed = sorted(k for k in want if have.get(k) != want[k])
         extra = sorted(set(have) - set(want))
         if changed or extra:
@@ -236,80 +297,154 @@ class RunDir:
                                   f"{'differs from' if changed else 'is not in'} its checksum "
                                   f"({len(changed)} changed, {len(extra)} unexpected file(s))")
 
-    def restore(self, which: str, like, epoch: int | None = None):
-        """``(epoch, state)`` of ``ckpt/<which>/<epoch>`` (default: the newest), verified
-        against its checksum and the structure of ``like``."""
-        epoch = self.latest_epoch(which) if epoch is None else epoch
+    def restore(self, like, epoch: int | None = None):
+        """``(epoch, state)`` of ``checkpoints/<epoch>`` (default: the newest committed),
+        verified against its checksum and against the structure of ``like`` (arrays or
+        ``jax.ShapeDtypeStruct``s: ``state_template``)."""
+        epoch = self.latest_epoch() if epoch is None else epoch
+        if epoch is None:
+            raise CheckpointError(f"{self.path}: no checkpoint ({CKPT}/ is missing or holds "
+                                  "no committed one)")
+        name = self._ckpt_dir(epoch)
+        if not name.is_dir():
+            raise CheckpointError(f"checkpoint {name} is missing (the run folder's "
+                                  f"{CKPT}/ holds {self.all_epochs() or 'none'})")
+        self.verify(epoch)
+        try:
+            stored = self.manager.item_metadata(epoch)["state"]
+        except Exception:  # noqa: BLE001  unreadable metadata: let the restore decide
+            stored = None
+        if stored is not None:
+            _check_fits(name, stored, like)
+        try:
+            out = self.manager.restore(epoch, args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(_abstract(like))))
+        except Exception as e:  # orbax/tensorstore: missing files, wrong shapes, bad bytes
+            raise CheckpointError(f"checkpoint {name} cannot be read for this model config: "
+                                  f"{_first_line(e)}") from e
+        return epoch, out["state"]
+
+    def read_meta(self, epoch: int) -> dict:
+        """The ``meta`` item of ``checkpoints/<epoch>`` (``{"epoch", "val_loss", ...}``)."""
+        out = self.manager.restore(epoch, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
+        return dict(out["meta"])
+
+    # -- format 1-2 folders (two checkpoint folders, ckpt/latest and ckpt/best): read only
+    def legacy_epochs(self, which: str) -> list[int]:
+        d = self.path / "ckpt" / which
+        return sorted(int(p.name) for p in d.iterdir() if p.name.isdigit()) if d.is_dir() else []
+
+    def legacy_restore(self, which: str, like, epoch: int | None = None):
+        """``(epoch, state)`` of a format-1/2 folder's ``ckpt/<which>/<epoch>``."""
+        have = self.legacy_epochs(which)
+        epoch = have[-1] if epoch is None and have else epoch
         if epoch is None:
             raise CheckpointError(f"{self.path}: no {which!r} checkpoint (ckpt/{which} is "
                                   "missing or empty)")
-        self.verify(which, epoch)
-        self._check_fits(which, epoch, like)
-        abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like)
+        self.verify(epoch, which)
+        name = self._ckpt_dir(epoch, which)
         try:
-            state = self.manager(which).restore(epoch, args=ocp.args.StandardRestore(abstract))
-        except Exception as e:  # orbax/tensorstore: missing files, wrong shapes, bad bytes
-            first = str(e).strip().splitlines()[0][:300] if str(e).strip() else type(e).__name__
-            raise CheckpointError(f"checkpoint {self.path}/ckpt/{which}/{epoch} cannot be read "
-                                  f"for this model config: {first}") from e
+            with ocp.StandardCheckpointer() as ck:
+                _check_fits(name, ck.metadata(name / "default").item_metadata, like)
+                state = ck.restore(name / "default", _abstract(like))
+        except CheckpointError:
+            raise
+        except Exception as e:  # noqa: BLE001
+            raise CheckpointError(f"checkpoint {name} cannot be read for this model config: "
+                                  f"{_first_line(e)}") from e
         return epoch, state
 
-    def _check_fits(self, which: str, epoch: int, like) -> None:
-        """Compare the checkpoint's stored array shapes (orbax's ``_METADATA``) with ``like``
-        before restoring: a model config that does not match its checkpoint is a clear error
-        (orbax's own failure leaves tracebacks from its background threads)."""
-        meta = self._ckpt_dir(which, epoch) / "default" / "_METADATA"
-        try:
-            tree = json.loads(meta.read_text())["tree_metadata"]
-            stored = {tuple(str(k["key"]) for k in v["key_metadata"]):
-                      tuple(v["value_metadata"].get("write_shape") or ())
-                      for v in tree.values()}
-        except (OSError, ValueError, KeyError, TypeError, AttributeError):
-            return  # no readable metadata: let orbax decide
-        key = lambda k: str(getattr(k, "key", getattr(k, "idx", getattr(k, "name", k))))
-        want = {tuple(key(k) for k in path):
-                tuple(getattr(leaf, "shape", ()))
-                for path, leaf in jax.tree_util.tree_leaves_with_path(like)}
-        name = f"{self.path}/ckpt/{which}/{epoch}"
-        missing = sorted(set(want) - set(stored))
-        if missing:
-            raise CheckpointError(f"checkpoint {name} does not match the run's model config: "
-                                  f"it has no {'/'.join(missing[0])} (config.json changed?)")
-        for k, shape in want.items():
-            if stored[k] != shape:
-                raise CheckpointError(
-                    f"checkpoint {name} does not match the run's model config: {'/'.join(k)} "
-                    f"is {list(stored[k])} in the checkpoint, {list(shape)} for the config "
-                    "(config.json changed?)")
-
-    def wait(self) -> None:
-        """Complete the pending saves and write their checksums."""
-        for m in self._mgr.values():
-            m.wait_until_finished()
-        for which, epoch in self._pending:
-            self._write_checksum(which, epoch)
-        self._pending = []
-
     def close(self) -> None:
-        self.wait()
-        for m in self._mgr.values():
-            m.close()
-        self._mgr = {}
-        self.unlock()
+        """Commit the save in flight, close the manager and release the lock."""
+        try:
+            self.commit()
+        finally:
+            if self._mgr is not None:
+                self._mgr.close()
+                self._mgr = None
+            self.unlock()
+
+
+def rank(metrics: dict) -> tuple:
+    """The order orbax ranks checkpoints by (``best_mode="min"``): the validation loss, the
+    earlier epoch first among equals (the training loop's rule: only a strictly better
+    epoch is a new best)."""
+    return (metrics["val_loss"], metrics["epoch"])
+
+
+def preservation_policy():
+    """What the manager keeps: the two newest checkpoints and the two best by validation
+    loss. Two of each because orbax prunes right after a save completes, before its
+    checksum is written (which is what commits it): should the process die in between, the
+    newest *committed* checkpoint and the best one up to it are still there
+    (docs/decisions.md, "Crash safety")."""
+    pp = ocp.checkpoint_managers
+    return pp.AnyPreservationPolicy([
+        pp.LatestN(n=2),
+        pp.BestN(get_metric_fn=rank, reverse=True, n=2, keep_checkpoints_without_metrics=False),
+    ])
+
+
+def state_template(cfg: Config, steps_per_epoch: int = 1):
+    """The train state's structure as ``jax.ShapeDtypeStruct``s (``jax.eval_shape``: no
+    initialisation is computed), the template a restore needs."""
+    return jax.eval_shape(lambda: init_state(cfg, steps_per_epoch))
+
+
+def _abstract(like):
+    dev = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    return jax.tree_util.tree_map(
+        lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=dev), like)
+
+
+def _first_line(e: Exception) -> str:
+    return str(e).strip().splitlines()[0][:300] if str(e).strip() else type(e).__name__
+
+
+def _check_fits(name, stored, like) -> None:
+    """Compare a checkpoint's stored array shapes (orbax's item metadata) with ``like``
+    before restoring: a model config that does not match its checkpoint is a clear error
+    (orbax's own failure leaves tracebacks from its background threads)."""
+    key = lambda k: str(getattr(k, "key", getattr(k, "idx", getattr(k, "name", k))))
+    have = {tuple(key(k) for k in path): tuple(getattr(leaf, "shape", None) or ())
+            for path, leaf in jax.tree_util.tree_leaves_with_path(stored)}
+    want = {tuple(key(k) for k in path): tuple(np.shape(leaf))
+            for path, leaf in jax.tree_util.tree_leaves_with_path(like)}
+    missing = sorted(set(want) - set(have))
+    if missing:
+        raise CheckpointError(f"checkpoint {name} does not match the run's model config: "
+                              f"it has no {'/'.join(missing[0])} (config.json changed?)")
+    for k, shape in want.items():
+        if have[k] != shape:
+            raise CheckpointError(
+                f"checkpoint {name} does not match the run's model config: {'/'.join(k)} "
+                f"is {list(have[k])} in the checkpoint, {list(shape)} for the config "
+                "(config.json changed?)")
 
 
 def load_run_variables(path) -> tuple[Config, dict]:
     """``(config, {'params', 'batch_stats'})`` of a run folder's best checkpoint.
 
     A committed results folder (``best.npz``, see ``kagt_repro.results``) needs no orbax
-    checkpoint; a training run folder is read from ``ckpt/best``.
+    checkpoint; a training run folder is read from its best committed checkpoint
+    (``best.json``; ``ckpt/best`` in a format-1/2 folder).
     """
     run = RunDir(path)
     cfg = run.read_config()
-    like = init_state(cfg, steps_per_epoch=1)
-    if (run.path / "best.npz").is_file() and not (run.path / "ckpt" / "best").is_dir():
+    like = state_template(cfg)
+    legacy = (run.path / "ckpt").is_dir() and not (run.path / CKPT).is_dir()
+    if (run.path / "best.npz").is_file() and not legacy and not (run.path / CKPT).is_dir():
         v = {"params": like["params"], "batch_stats": like["batch_stats"]}
         return cfg, load_variables_npz(run.path / "best.npz", v)
-    _, state = run.restore("best", like)
-    run.close()
+    try:
+        if legacy:
+            _, state = run.legacy_restore("best", like)
+        else:
+            best = run.read_best()
+            if best is None:
+                raise CheckpointError(f"{run.path}: no best checkpoint (best.json is missing: "
+                                      "no epoch was committed)")
+            _, state = run.restore(like, best["epoch"])
+    finally:
+        run.close()
     return cfg, {"params": state["params"], "batch_stats": state["batch_stats"]}

@@ -38,7 +38,7 @@ from kagt_jax.training.loop import (
     train_epoch,
 )
 from kagt_jax.training.queue import RunSpec, run_queue
-from kagt_jax.training.rundir import RunDir
+from kagt_jax.training.rundir import RunDir, state_template
 
 
 def member_config(cfg: Config, alpha: float, seed: int) -> Config:
@@ -153,7 +153,7 @@ def _sweep_processes(cfg, alphas, seeds, data_root, workers, root, log, progress
         run = RunDir(root / spec.name)
         best = run.read_best()
         # The structure is all restore needs (as load_run_variables does): no data loading.
-        _, state = run.restore("best", init_state(mcfg, steps_per_epoch=1))
+        _, state = run.restore(state_template(mcfg), best["epoch"])
         run.close()
         out.append({"alpha": mcfg.train.alpha, "seed": mcfg.train.seed, "config": mcfg,
                     "history": run.read_history(), "best_epoch": best["epoch"],
@@ -171,9 +171,8 @@ def write_runs(result: dict, root) -> list[Path]:
         run = RunDir(p)
         run.write_config(cfg)
         run.write_history(mem["history"])
-        run.save("best", mem["best_epoch"], jax.tree_util.tree_map(jnp.asarray,
-                                                                    mem["best_state"]))
-        run.close()
+        run.save(mem["best_epoch"], mem["best_state"], mem["best_val"])
+        run.close()  # commits the save
         run.write_best({"epoch": mem["best_epoch"], "val_loss": mem["best_val"]})
         paths.append(p)
     return paths

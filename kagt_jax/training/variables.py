@@ -9,12 +9,13 @@ import jax
 import numpy as np
 
 
-def flatten_variables(variables: dict) -> dict[str, np.ndarray]:
-    """``{'params': {...}, 'batch_stats': {...}}`` -> ``{'params/a/b': array}``."""
+def flatten_variables(variables: dict) -> dict:
+    """``{'params': {...}, 'batch_stats': {...}}`` -> ``{'params/a/b': array}`` (a
+    ``jax.ShapeDtypeStruct`` leaf, of a template, is kept as it is)."""
     out = {}
     for path, leaf in jax.tree_util.tree_leaves_with_path(variables):
         key = "/".join(str(getattr(p, "key", p)) for p in path)
-        out[key] = np.asarray(leaf)
+        out[key] = leaf if isinstance(leaf, jax.ShapeDtypeStruct) else np.asarray(leaf)
     return out
 
 

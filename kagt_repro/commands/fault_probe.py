@@ -51,8 +51,11 @@ EVAL = _command("eval")
 # The small run: configs/smoke.toml's shapes, which the test suite's runs share (one compile
 # each in the suite's compilation cache); flags alone where the probe runs without a checkout.
 SMOKE_TOML = REPO / "configs" / "smoke.toml"
-SMALL = ["--scene", "eth", "--quiet"] + (["--config", str(SMOKE_TOML)] if SMOKE_TOML.is_file()
-                                         else ["--epochs", "2", "--max-train-windows", "48"])
+# Three epochs at lr 0.05: the validation loss goes down, up (1.53, 0.97, 1.42 on ETH), so the
+# small run's best checkpoint (1) is not its newest (2).
+SMALL = (["--scene", "eth", "--quiet"] + (["--config", str(SMOKE_TOML)] if SMOKE_TOML.is_file()
+                                          else ["--max-train-windows", "48"])
+         + ["--epochs", "3", "--lr", "0.05"])
 
 
 @dataclass
@@ -127,7 +130,7 @@ def cases(tmp: Path) -> list[Case]:
                            ("--max-train-windows", "0", "max_train_windows must be"),
                            ("--max-train-windows", "-5", "max_train_windows must be"),
                            ("--devices", "0", "--devices must be")):
-        args = [a for a in SMALL if a not in ("--epochs", "2")] if flag == "--epochs" else SMALL
+        args = SMALL[:-4] + ["--lr", "0.05"] if flag == "--epochs" else SMALL
         if flag == "--max-train-windows":
             args = ["--scene", "eth", "--epochs", "1", "--quiet"]
         add(f"train {flag} {val}", TRAIN + args + [flag, val, "--workdir", str(tmp / "w")], 2,
@@ -160,22 +163,22 @@ def cases(tmp: Path) -> list[Case]:
                              (run / "config.json").read_text().replace('"feat": 5',
                                                                        '"feat": 7'))))
     flipped = tmp / "flipped"
-    add("eval --run: one bit flipped in ckpt/best", EVAL + ["--run", str(flipped), "--scene",
-                                                            "eth"], 2, r"is damaged",
-        setup=lambda t: (shutil.copytree(run, flipped), _flip_bit(flipped / "ckpt" / "best")),
+    add("eval --run: one bit flipped in the best checkpoint", EVAL + ["--run", str(flipped),
+                                                                      "--scene", "eth"], 2,
+        r"checkpoints/1 is damaged",
+        setup=lambda t: (shutil.copytree(run, flipped), _flip_bit(flipped / "checkpoints" / "1")),
         ci=True)
     nock = tmp / "nock"
-    add("eval --run: ckpt/ missing", EVAL + ["--run", str(nock), "--scene", "eth"], 2,
-        r"no 'best' checkpoint",
-        setup=lambda t: (shutil.copytree(run, nock), shutil.rmtree(nock / "ckpt")))
+    add("eval --run: checkpoints/ missing", EVAL + ["--run", str(nock), "--scene", "eth"], 2,
+        r"checkpoints/1 is missing",
+        setup=lambda t: (shutil.copytree(run, nock), shutil.rmtree(nock / "checkpoints")))
     add("train --resume: empty folder", TRAIN + SMALL + ["--workdir", str(tmp / "empty"),
                                                          "--resume"], 2, "holds no run")
-    nolatest = tmp / "nolatest"
-    add("train --resume: ckpt/latest missing", TRAIN + SMALL + ["--workdir", str(nolatest),
-                                                                "--resume"], 2,
-        "ckpt/latest holds no checkpoint",
-        setup=lambda t: (shutil.copytree(run, nolatest), shutil.rmtree(nolatest / "ckpt" /
-                                                                       "latest")))
+    nockpt = tmp / "nockpt"
+    add("train --resume: checkpoints/ missing", TRAIN + SMALL + ["--workdir", str(nockpt),
+                                                                 "--resume"], 2,
+        "holds no committed checkpoint",
+        setup=lambda t: (shutil.copytree(run, nockpt), shutil.rmtree(nockpt / "checkpoints")))
     add("train --resume: other config", TRAIN + SMALL + ["--workdir", str(run), "--resume",
                                                          "--alpha", "0.5"], 2,
         r"differs from the run's config.json \(train.alpha\)")
@@ -184,7 +187,7 @@ def cases(tmp: Path) -> list[Case]:
     dmg = tmp / "dmg"
     add("train --resume: damaged latest", TRAIN + SMALL + ["--workdir", str(dmg), "--resume"],
         2, r"is damaged.*--resume-from best",
-        setup=lambda t: (shutil.copytree(run, dmg), _flip_bit(dmg / "ckpt" / "latest")),
+        setup=lambda t: (shutil.copytree(run, dmg), _flip_bit(dmg / "checkpoints" / "2")),
         ci=True)
     add("train --resume --resume-from best", TRAIN + SMALL + ["--workdir", str(dmg), "--resume",
                                                               "--resume-from", "best"], 0,
@@ -213,7 +216,7 @@ def cases(tmp: Path) -> list[Case]:
     root = tmp / "data_far"
     add("eval: 1e30 m in a data file", EVAL + ["--scene", "eth", "--data-root", str(root),
                                              "--samples", "5"], 2,
-        r"\.txt:3: position beyond 100000 m",
+        r"\.txt:3: position beyond 1e\+07 m",
         setup=lambda t: _data_root(t, "data_far", _replace_line(3, b"9760 180.0 1e30 -6.7")))
     edited = tmp / "edited"
     add("eval --run: config.json edited (reshape)", EVAL + ["--run", str(edited), "--scene",
@@ -222,11 +225,11 @@ def cases(tmp: Path) -> list[Case]:
         setup=lambda t: (shutil.copytree(run, edited), (edited / "config.json").write_text(
             (run / "config.json").read_text().replace('"reference"', '"transpose"'))))
     nosums = tmp / "nosums"
-    add("eval --run: checksums/ deleted, ckpt/best flipped", EVAL + ["--run", str(nosums),
-                                                                    "--scene", "eth"], 2,
+    add("eval --run: checksums/ deleted, best flipped", EVAL + ["--run", str(nosums),
+                                                               "--scene", "eth"], 2,
         r"has no checksum file",
         setup=lambda t: (shutil.copytree(run, nosums), shutil.rmtree(nosums / "checksums"),
-                         _flip_bit(nosums / "ckpt" / "best")))
+                         _flip_bit(nosums / "checkpoints" / "1")))
     wdir3 = tmp / "weights3"
     add("eval --weights-dir: strings in an array", EVAL + ["--scene", "eth", "--weights-dir",
                                                           str(wdir3)], 2,
@@ -265,10 +268,13 @@ def _poison_cache(cmd: list, env: dict) -> None:
 
 
 def _uncommit(run: Path, dest: Path) -> None:
-    """A copy of ``run`` as a kill after epoch 0's checkpoints, before its metrics row."""
+    """A copy of ``run`` as a kill after epoch 0's row and the save of its checkpoint, before
+    the checkpoint was committed (its checksum written)."""
     shutil.copytree(run, dest)
-    (dest / "metrics.jsonl").write_text("")
+    rows = (dest / "metrics.jsonl").read_text().splitlines(keepends=True)
+    (dest / "metrics.jsonl").write_text(rows[0])
     (dest / "best.json").unlink()
+    shutil.rmtree(dest / "checksums")
     (dest / ".lock").unlink(missing_ok=True)
 
 
