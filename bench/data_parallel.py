@@ -27,7 +27,6 @@ from kagt_jax.training.loop import (  # noqa: E402
     StepPrograms,
     init_state,
     load_data,
-    make_optimizer,
     replicate,
     run_epoch,
     seed_keys,
@@ -47,7 +46,7 @@ def main() -> None:
                                         train={"alpha": a.alpha, "batching": "iid"})
     tr, _ = load_data(cfg)
     spe = steps_per_epoch(tr, cfg)
-    comp = StepPrograms(cfg, make_optimizer(cfg, spe))
+    comp = StepPrograms(cfg)
     alpha, root = jnp.float32(a.alpha), seed_keys(cfg.train.seed)[1]
     final = {}
     for name, data in (("1 device", to_device(tr, cfg.data.buckets)),
@@ -59,7 +58,7 @@ def main() -> None:
             st, losses = run_epoch(comp, st, tr, data, cfg, e, alpha, root)
             np.asarray(losses)
             times.append(time.perf_counter() - t)
-        final[name] = st["params"]
+        final[name] = st.params
         print(f"{name:<10} first epoch {times[0]:.2f} s, then {np.median(times[1:]):.3f} s "
               f"per epoch ({a.variant}, {a.scene}, alpha {a.alpha:g})", flush=True)
     diff = max(float(jnp.max(jnp.abs(x - jax.device_put(y, jax.local_devices()[0]))))

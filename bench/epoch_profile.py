@@ -87,20 +87,20 @@ def blocked_pass(comp, state, dtrain, plan, alpha, root):
 
 def profile(cfg: Config, reps: int) -> dict:
     su = setup(cfg)
-    train_s, val_s, spe, tx, dtrain, dval = su.train, su.val, su.steps, su.tx, su.dtrain, su.dval
+    train_s, val_s, spe, dtrain, dval = su.train, su.val, su.steps, su.dtrain, su.dval
     alpha = np.float32(cfg.train.alpha)
     root = seed_keys(cfg.train.seed)[1]
     plan = epoch_plan(train_s, cfg, 1)
     out = {"windows": train_s.num_windows, "updates": len(plan),
            "padding": plan_padding(train_s, plan)}
     with_mmd = cfg.train.alpha != 0
-    comps = {"nll": StepPrograms(cfg.replace(train={"alpha": 0.0}), tx)}
+    comps = {"nll": StepPrograms(cfg.replace(train={"alpha": 0.0}))}
     if with_mmd:
-        comps["nll+mmd"] = StepPrograms(cfg, tx)
+        comps["nll+mmd"] = StepPrograms(cfg)
     state0 = init_state(cfg, spe)
 
     def variables(st):
-        return {"params": st["params"], "batch_stats": st["batch_stats"]}
+        return st.variables
 
     for comp in comps.values():  # compile every shape
         st, _ = run_epoch(comp, jax.tree_util.tree_map(np.array, state0), train_s, dtrain,

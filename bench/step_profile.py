@@ -68,7 +68,7 @@ def main() -> None:
                     loss = loss + a.alpha * B * mmd
                 return loss, upd
 
-            args = (st["params"], st["batch_stats"], rel, mask)
+            args = (st.params, st.batch_stats, rel, mask)
             f = per_call_ms(jax.jit(fwd), *args)
             g = per_call_ms(jax.jit(jax.value_and_grad(fwd, has_aux=True)), *args)
             print(f"{v:<11}{shape:>9}{B * N:>7}{f:>9.2f}{g:>12.2f}", flush=True)

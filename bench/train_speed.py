@@ -59,7 +59,7 @@ def time_training(cfg, members=None, epochs=3):
         root = seed_keys(cfg.train.seed)[1]
 
     def variables(st):
-        return {"params": st["params"], "batch_stats": st["batch_stats"]}
+        return st.variables
 
     state, losses = run_epoch(comp, state, train_s, dtrain, cfg, 0, alpha, root)  # compile
     jax.block_until_ready(validate(comp, variables(state), val_s, dval, cfg))

@@ -132,10 +132,11 @@ def from_released(scene: str, epochs: int = 12, lr: float = 0.002) -> None:
     comp, dtr, dva = su.programs, su.dtrain, su.dval
     st = init_state(cfg, spe)
     v = jax.tree_util.tree_map(jnp.asarray, load_social_stgcnn(scene))
-    st.update(params=v["params"], batch_stats=v["batch_stats"], opt_state=tx.init(v["params"]))
+    st = st.replace(params=v["params"], batch_stats=v["batch_stats"],
+                    opt_state=tx.init(v["params"]))
 
     def val(s):
-        return float(validate(comp, {"params": s["params"], "batch_stats": s["batch_stats"]},
+        return float(validate(comp, s.variables,
                               va, dva, cfg))
 
     print(f"released {scene}: val {val(st):.3f}")

@@ -21,7 +21,7 @@ from kagt_jax.config import Config
 from kagt_jax.model.losses import nll_per_window
 from kagt_jax.model.network import TrajectoryModel
 from kagt_jax.model.weights import default_weights_dir, import_social_stgcnn
-from kagt_jax.training.loop import DeviceSplit, make_optimizer, make_step
+from kagt_jax.training.loop import DeviceSplit, TrainState, make_optimizer, make_step
 
 FIXTURE = default_weights_dir() / "reference_train_steps.npz"
 # The one ill-conditioned leaf: the first BatchNorm's bias (``st_gcns.0.tcn.0.bias``). In
@@ -79,7 +79,7 @@ def steps(arrays, data):
     model = TrajectoryModel(cfg.model)
     tx = make_optimizer(cfg, steps=1000)
     # alpha 0, as the trainer builds it for a Base run: no MMD term in the program
-    step = jax.jit(make_step(cfg, tx, mmd=False), static_argnums=5)
+    step = jax.jit(make_step(cfg, mmd=False), static_argnums=5)
 
     @jax.jit
     def grad_and_nll(variables, idx):
@@ -103,15 +103,16 @@ def steps(arrays, data):
         start = _state(arrays, "init/" if s == 0 else f"step{s - 1}/after/")
         if opt_state is None:  # plain SGD: the optimiser state holds only the schedule count
             opt_state = tx.init(start["params"])
-        state = {"params": start["params"], "batch_stats": start["batch_stats"],
-                 "opt_state": opt_state, "step": jnp.asarray(s, jnp.int32)}
+        state = TrainState(step=jnp.asarray(s, jnp.int32), apply_fn=model.apply,
+                           params=start["params"], tx=tx, opt_state=opt_state,
+                           batch_stats=start["batch_stats"])
         idx = jnp.arange(128 * s, 128 * (s + 1), dtype=jnp.int32)
-        g, wnll = grad_and_nll(state, idx)
+        g, wnll = grad_and_nll(state.variables, idx)
         state, m = step(state, data, idx, jnp.float32(0.0), jax.random.PRNGKey(0), 16)
-        opt_state = state["opt_state"]
+        opt_state = state.opt_state
         after = _state(arrays, f"step{s}/after/")
         ours = {"window_nll": np.asarray(wnll), "loss": float(m.loss), "grad": flat(g),
-                "after": _after(state)}
+                "after": _after(state.variables)}
         ref = {"window_nll": arrays[f"step{s}/window_nll"], "loss": float(arrays[f"step{s}/loss"]),
                "grad": flat(_grads(arrays, s)),
                "after": _after(after)}

@@ -13,7 +13,6 @@ from kagt_jax.training.loop import (
     RunDir,
     StepPrograms,
     init_state,
-    make_optimizer,
     to_device,
     train,
 )
@@ -63,8 +62,7 @@ def test_iid_ema_weights_are_the_sequential_update(hotel):
 def test_iid_step_equals_the_padded_batch_step(hotel, variant):
     cfg = Config(scene="hotel").replace(model={"variant": variant},
                                         train={"alpha": 0.0, "batching": "iid"})
-    tx = make_optimizer(cfg, 100)
-    comp = StepPrograms(cfg, tx)
+    comp = StepPrograms(cfg)
     # Two bucket sizes (two micro-batch shapes, so two compilations instead of eight): the
     # packing across shapes is what is compared, and a full 128-window batch spans both.
     buckets = (16, 64)
@@ -79,16 +77,16 @@ def test_iid_step_equals_the_padded_batch_step(hotel, variant):
     b, mb = comp.step(copy(st), d, jnp.asarray(batch, jnp.int32), jnp.float32(0), root, 64)
     np.testing.assert_allclose([ma.loss, ma.nll], [mb.loss, mb.nll], rtol=1e-5)
     for col in ("params", "batch_stats"):
-        for x, y in zip(jax.tree_util.tree_leaves(a[col]), jax.tree_util.tree_leaves(b[col]),
-                        strict=True):
+        for x, y in zip(jax.tree_util.tree_leaves(getattr(a, col)),
+                        jax.tree_util.tree_leaves(getattr(b, col)), strict=True):
             np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=2e-6)
 
 
 def test_population_stats_are_the_average_of_per_window_stats(hotel):
     cfg = Config(scene="hotel").replace(model={"variant": "base", "bn_scale_init": "uniform"})
-    comp = StepPrograms(cfg, make_optimizer(cfg, 10))
+    comp = StepPrograms(cfg)
     st = init_state(cfg, 10)
-    v = {"params": st["params"], "batch_stats": st["batch_stats"]}
+    v = st.variables
     d = to_device(hotel, BUCKETS)
     idx = np.array([0, 5, 17, 300, 1200, -1])
     got = comp.population_stats(v, d, [(idx[:3], 16), (idx[3:], 64)])
@@ -143,11 +141,11 @@ def test_bn_eval_recompute_validates_with_the_recomputed_stats(tmp_path):
     from kagt_jax.training.loop import bn_eval_plan, load_data, validate
 
     tr, va = load_data(cfg)
-    comp = StepPrograms(cfg, make_optimizer(cfg, 10))
+    comp = StepPrograms(cfg)
     st = r["state"]
-    v = {"params": st["params"], "batch_stats": st["batch_stats"]}
+    v = st.variables
     re = comp.population_stats(v, to_device(tr, cfg.data.buckets), bn_eval_plan(tr, cfg))
-    for x, y in zip(jax.tree_util.tree_leaves(re), jax.tree_util.tree_leaves(st["batch_stats"]),
+    for x, y in zip(jax.tree_util.tree_leaves(re), jax.tree_util.tree_leaves(st.batch_stats),
                     strict=True):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6)
     val = float(validate(comp, v, va, to_device(va, cfg.data.buckets), cfg))
@@ -164,8 +162,7 @@ def test_data_parallel_iid_step_equals_one_device(hotel):
         pytest.skip("needs XLA_FLAGS=--xla_force_host_platform_device_count=2 (conftest)")
     cfg = Config(scene="hotel").replace(model={"variant": "base"},
                                         train={"alpha": 0.3, "batching": "iid"})
-    tx = make_optimizer(cfg, 100)
-    comp = StepPrograms(cfg, tx)
+    comp = StepPrograms(cfg)
     root = jax.random.PRNGKey(1)
     # Micro-batches of one shape (one compilation per device), from the first batches.
     from kagt_jax.data import IIDStep
@@ -183,8 +180,8 @@ def test_data_parallel_iid_step_equals_one_device(hotel):
     np.testing.assert_allclose(np.asarray(ma), np.asarray(mb), rtol=1e-5)  # (loss, nll, mmd)
     moved = 0
     for col in ("params", "batch_stats"):
-        for x, y, x0 in zip(jax.tree_util.tree_leaves(a[col]), jax.tree_util.tree_leaves(b[col]),
-                            jax.tree_util.tree_leaves(st[col]), strict=True):
+        for x, y, x0 in zip(*(jax.tree_util.tree_leaves(getattr(t, col)) for t in (a, b, st)),
+                            strict=True):
             np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=2e-6)
             moved += int(np.any(np.asarray(x) != np.asarray(x0)))
     assert moved > 10  # the step did update (not a comparison of two unchanged states)
@@ -194,7 +191,6 @@ def test_alpha_zero_skips_the_mmd_but_not_the_gradient(hotel):
     """A solo alpha = 0 run leaves the MMD out: the same update as computing it times 0."""
     cfg = Config(scene="hotel").replace(model={"variant": "base"},
                                         train={"alpha": 0.0, "batching": "iid"})
-    tx = make_optimizer(cfg, 100)
     from kagt_jax.data import IIDStep
 
     full = iid_plan(hotel, 128, BUCKETS, 0, 0, 256)[0]
@@ -205,13 +201,13 @@ def test_alpha_zero_skips_the_mmd_but_not_the_gradient(hotel):
     root = jax.random.PRNGKey(1)
     st = init_state(cfg, 100)
     copy = lambda t: jax.tree_util.tree_map(jnp.array, t)
-    a, ma = StepPrograms(cfg, tx).iid_step(copy(st), d, step, jnp.float32(0), root)
+    a, ma = StepPrograms(cfg).iid_step(copy(st), d, step, jnp.float32(0), root)
     # members=True always computes the MMD (a sweep's alpha is traced): vmap over one member.
-    c, mc = StepPrograms(cfg, tx, members=True).iid_step(
+    c, mc = StepPrograms(cfg, members=True).iid_step(
         jax.tree_util.tree_map(lambda x: x[None], copy(st)), d, step, jnp.zeros(1),
         root[None])
     assert np.isnan(ma.mmd) and np.isfinite(mc.mmd[0])
     np.testing.assert_allclose([ma.loss, ma.nll], [mc.loss[0], mc.nll[0]], rtol=1e-6)
-    for x, y in zip(jax.tree_util.tree_leaves(a["params"]),
-                    jax.tree_util.tree_leaves(c["params"]), strict=True):
+    for x, y in zip(jax.tree_util.tree_leaves(a.params),
+                    jax.tree_util.tree_leaves(c.params), strict=True):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y)[0], atol=1e-6)

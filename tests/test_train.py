@@ -35,7 +35,7 @@ def test_sweep_member_equals_solo_run(tmp_path):
     res = train_sweep(cfg, alphas=[0.3, 0.0], seeds=[0, 1], mode="vmap")
     solo = train(cfg.replace(train={"alpha": 0.0, "seed": 1}), tmp_path / "solo", progress=False)
     mem = next(m for m in res["members"] if m["alpha"] == 0.0 and m["seed"] == 1)
-    for x, y in zip(_leaves(mem["best_state"]["params"]), _leaves(solo["state"]["params"]),
+    for x, y in zip(_leaves(mem["best_state"].params), _leaves(solo["state"].params),
                     strict=True):
         np.testing.assert_allclose(x, y, atol=2e-5)
     assert abs(mem["best_val"] - solo["best_val"]) < 1e-4
@@ -63,7 +63,7 @@ def test_process_sweep_members_equal_solo_runs_and_resume(tmp_path):
     mem = next(m for m in res["members"] if m["seed"] == 1)
     assert len(mem["history"]) == 2 and mem["best_epoch"] == solo["best_epoch"]
     best_solo = RunDir(tmp_path / "solo").restore(solo["state"], solo["best_epoch"])[1]
-    for x, y in zip(_leaves(mem["best_state"]["params"]), _leaves(best_solo["params"]),
+    for x, y in zip(_leaves(mem["best_state"].params), _leaves(best_solo.params),
                     strict=True):
         np.testing.assert_allclose(x, y, atol=1e-6)
     # Everything is done: a second call trains nothing and returns the same members.

@@ -1,8 +1,8 @@
 """The training loop: one epoch loop for solo runs, resume, validation, the run's history.
 
 Opening a run folder (a fresh start, or a resume repaired to its last committed epoch) is
-``kagt_jax.training.resume``. The state is a pytree ``{"params", "batch_stats", "opt_state",
-"step"}`` (``steps.init_state``).
+``kagt_jax.training.resume``. The state is a ``steps.TrainState`` (flax's ``TrainState``
+with ``batch_stats``; ``steps.init_state``).
 Batches are drawn from the split held on the device (``DeviceSplit``: ``pos, rel
 [W, 20, N_max, 2]``, ``mask [W, N_max]``) by index (``idx [B]``, ``-1`` = filler), so a step
 moves only ``B`` integers to the device. Everything random derives from ``(seed, step)`` and
@@ -36,6 +36,7 @@ from kagt_jax.training.steps import (  # noqa: F401  (re-exported: the trainer's
     DeviceSplit,
     StepMetrics,
     StepPrograms,
+    TrainState,
     epoch_plan,
     init_state,
     lr_at_epoch,
@@ -77,7 +78,7 @@ def setup(cfg: Config, data_root=None, devices=None, members: bool = False) -> S
     train_s, val_s = load_data(cfg, data_root)
     n_steps = steps_per_epoch(train_s, cfg)
     tx = make_optimizer(cfg, n_steps)
-    programs = StepPrograms(cfg, tx, members=members)
+    programs = StepPrograms(cfg, members=members)
     devs = train_devices(cfg, devices)
     if len(devs) > 1:
         dtrain_all = replicate(train_s, cfg.data.buckets, devs)
@@ -105,9 +106,9 @@ def train_epoch(s: Setup, state, epoch: int, alpha, loss_root, check):
     check(losses)
     # "recompute": the running averages are replaced by the average statistics of a
     # fixed set of training windows (training itself never reads them).
-    state["batch_stats"] = eval_batch_stats(s.programs, state, s.dtrain, s.stats_plan, s.cfg)
-    variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
-    val = validate(s.programs, variables, s.val, s.dval, s.cfg)
+    state = state.replace(batch_stats=eval_batch_stats(s.programs, state, s.dtrain, s.stats_plan,
+                                                       s.cfg))
+    val = validate(s.programs, state.variables, s.val, s.dval, s.cfg)
     return state, losses, val, took
 
 
@@ -159,9 +160,8 @@ def bn_eval_plan(train: Split, cfg: Config):
 def eval_batch_stats(programs: StepPrograms, state, dtrain: DeviceSplit, plan, cfg: Config):
     """The statistics validation and the saved checkpoints use (``train.bn_eval``)."""
     if cfg.train.bn_eval == "running":
-        return state["batch_stats"]
-    variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
-    return programs.population_stats(variables, dtrain, plan)
+        return state.batch_stats
+    return programs.population_stats(state.variables, dtrain, plan)
 
 
 def validate(programs: StepPrograms, variables, val: Split, dval: DeviceSplit, cfg: Config):
@@ -297,7 +297,8 @@ def _train(cfg: Config, run: RunDir, opts: TrainOptions, events: EventLog) -> di
     train_s, val_s, n_steps = ctx.train, ctx.val, ctx.steps
     if opts.report is not None:
         _report_data(opts.report, train_s, val_s)
-    start, state, history, best = open_run(cfg, run, init_state(cfg, n_steps), opts.resume,
+    start, state, history, best = open_run(cfg, run, init_state(cfg, n_steps, tx=ctx.tx),
+                                           opts.resume,
                                            opts.resume_from, opts.report)
     state = jax.tree_util.tree_map(jnp.asarray, state)  # restored host arrays to the device
     programs, dtrain, dval = ctx.programs, ctx.dtrain, ctx.dval
@@ -316,7 +317,7 @@ def _train(cfg: Config, run: RunDir, opts: TrainOptions, events: EventLog) -> di
             check = (lambda ls, e=epoch:
                      check_finite(ls.loss, e, n_steps, kept=lambda: kept_message(run)))
             state, losses, val, took = train_epoch(ctx, state, epoch, alpha, loss_root, check)
-            variables = {"params": state["params"], "batch_stats": state["batch_stats"]}
+            variables = state.variables
             val_loss = float(val)
             if not math.isfinite(val_loss):
                 raise TrainingDiverged(f"non-finite validation loss at epoch {epoch}; training "
@@ -324,7 +325,7 @@ def _train(cfg: Config, run: RunDir, opts: TrainOptions, events: EventLog) -> di
             improved = val_loss < best["val_loss"]
             if recompute:
                 stats = programs.population_stats(variables, dtrain, ctx.stats_plan)
-                v_re = {"params": state["params"], "batch_stats": stats}
+                v_re = {"params": state.params, "batch_stats": stats}
                 val_re = float(validate(programs, v_re, val_s, dval, cfg))
                 if val_re < best_val_recompute:
                     best_val_recompute = val_re
@@ -333,11 +334,12 @@ def _train(cfg: Config, run: RunDir, opts: TrainOptions, events: EventLog) -> di
                               time.perf_counter() - t0, improved)
             if recompute:
                 row["val_loss_recompute"] = val_re
-            # The epoch's writes (docs/decisions.md, "Crash safety"): commit the previous
-            # epoch's save (done in the background while this epoch trained), best.json if it
-            # is the best, this epoch's row, then start this epoch's save (the latest one is
-            # saved whenever the best improves too, so the best epoch is never newer than the
-            # latest checkpoint). Orbax prunes by its policy once a save completes.
+            # The epoch's writes (docs/decisions.md, "Checkpoints the way orbax documents
+            # them"): commit the previous epoch's save (done in the background while this
+            # epoch trained), best.json if it is the best, this epoch's row, then start this
+            # epoch's save (the latest one is saved whenever the best improves too, so the
+            # best epoch is never newer than the latest checkpoint). Orbax prunes by its
+            # policy once a save completes.
             committed = run.commit()
             fault("checksums", epoch)
             if committed and committed[-1] == best["epoch"]:

@@ -1,5 +1,6 @@
 """Opening a run folder for training: a fresh start, or a resume that repairs an interrupted
-run to its last committed checkpoint (docs/decisions.md, "Crash safety").
+run to its last committed checkpoint (docs/decisions.md, "Checkpoints the way orbax
+documents them").
 
 A checkpoint is committed by its checksum file (``kagt_jax.training.rundir``); rows of
 ``metrics.jsonl`` after the newest committed checkpoint, and checkpoints an interrupted

@@ -3,15 +3,16 @@
 A run folder holds ``config.json`` (the full Config), ``format.json`` (the folder's format and
 the config its checkpoints were trained with), ``metrics.jsonl`` (one row per epoch),
 ``best.json`` (best epoch and validation loss) and ``checkpoints/<epoch>``: one orbax
-``CheckpointManager`` whose checkpoints hold two items, ``state`` (the train state
-``{"params", "batch_stats", "opt_state", "step"}``) and ``meta`` (JSON: epoch, validation
-loss), with the validation loss as orbax's metric. Orbax decides what is kept
-(``preservation_policy``: the two newest and the two best), saves in the background, and
-prunes once a save completes. ``checksums/<epoch>.json`` holds the SHA-256 of every file of a
-checkpoint (orbax keeps none of the array bytes); it is written once the save has completed,
-and **writing it commits the checkpoint**: only committed checkpoints are restored, and
-``resume`` deletes the ones an interrupted process left uncommitted (docs/decisions.md,
-"Crash safety"). ``lock()`` makes one trainer the folder's only writer.
+``CheckpointManager`` whose checkpoints hold two items, ``state`` (the train state,
+``steps.TrainState``: ``step``, ``params``, ``opt_state``, ``batch_stats``) and ``meta``
+(JSON: epoch, validation loss), with the validation loss as orbax's metric. Orbax decides
+what is kept (``preservation_policy``: the two newest and the two best), saves in the
+background, and prunes once a save completes. ``checksums/<epoch>.json`` holds the SHA-256
+of every file of a checkpoint (orbax keeps none of the array bytes); it is written once the
+save has completed, and **writing it commits the checkpoint**: only committed checkpoints
+are restored, and ``resume`` deletes the ones an interrupted process left uncommitted
+(docs/decisions.md, "Checkpoints the way orbax documents them"). ``lock()`` makes one
+trainer the folder's only writer.
 
 Folders of formats 1-2 (``ckpt/latest/<epoch>`` and ``ckpt/best/<epoch>``) are read
 (``legacy_restore``) and, on ``--resume``, moved into this layout
@@ -377,7 +378,7 @@ def preservation_policy():
     loss. Two of each because orbax prunes right after a save completes, before its
     checksum is written (which is what commits it): should the process die in between, the
     newest *committed* checkpoint and the best one up to it are still there
-    (docs/decisions.md, "Crash safety")."""
+    (docs/decisions.md, "Checkpoints the way orbax documents them")."""
     pp = ocp.checkpoint_managers
     return pp.AnyPreservationPolicy([
         pp.LatestN(n=2),
@@ -434,7 +435,7 @@ def load_run_variables(path) -> tuple[Config, dict]:
     like = state_template(cfg)
     legacy = (run.path / "ckpt").is_dir() and not (run.path / CKPT).is_dir()
     if (run.path / "best.npz").is_file() and not legacy and not (run.path / CKPT).is_dir():
-        v = {"params": like["params"], "batch_stats": like["batch_stats"]}
+        v = like.variables
         return cfg, load_variables_npz(run.path / "best.npz", v)
     try:
         if legacy:
@@ -447,4 +448,4 @@ def load_run_variables(path) -> tuple[Config, dict]:
             _, state = run.restore(like, best["epoch"])
     finally:
         run.close()
-    return cfg, {"params": state["params"], "batch_stats": state["batch_stats"]}
+    return cfg, {"params": state.params, "batch_stats": state.batch_stats}

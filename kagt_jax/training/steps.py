@@ -1,6 +1,6 @@
 """Training steps: the train state, pure step factories over device-resident data, ``StepPrograms``.
 
-The state is a pytree ``{"params", "batch_stats", "opt_state", "step"}``. Batches are drawn
+The state is a ``TrainState`` (flax's, with ``batch_stats``). Batches are drawn
 from the split held on the device (``DeviceSplit``: ``pos, rel [W, 20, N_max, 2]``,
 ``mask [W, N_max]``) by index (``idx [B]``, ``-1`` = filler), so a step moves only ``B``
 integers to the device. Everything random derives from ``(seed, step)`` and the shuffle from
@@ -9,12 +9,13 @@ integers to the device. Everything random derives from ``(seed, step)`` and the 
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from flax.training import train_state
 
 from kagt_jax.config import Config
 from kagt_jax.data import Batch, Split, bucket_size, iid_plan, train_plan
@@ -110,13 +111,30 @@ def seed_keys(seed: int):
     return k[0], k[1]
 
 
-def init_state(cfg: Config, steps_per_epoch: int, seed: int | None = None) -> dict:
+class TrainState(train_state.TrainState):
+    """flax's ``TrainState`` with the BatchNorm running statistics: the leaves ``step`` (int32
+    scalar), ``params``, ``opt_state`` and ``batch_stats``; ``apply_fn`` (the model's
+    ``apply``) and ``tx`` (``make_optimizer``) are static. ``apply_gradients(grads=g,
+    batch_stats=bs)`` is one SGD update."""
+
+    batch_stats: Any
+
+    @property
+    def variables(self) -> dict:
+        """``{"params", "batch_stats"}``: what the model applies."""
+        return {"params": self.params, "batch_stats": self.batch_stats}
+
+
+def init_state(cfg: Config, steps_per_epoch: int, seed: int | None = None,
+               tx: optax.GradientTransformation | None = None) -> TrainState:
+    """The initial train state of ``cfg`` (``seed``: default ``cfg.train.seed``; ``tx``:
+    default ``make_optimizer(cfg, steps_per_epoch)``; states stacked for a sweep share one)."""
     seed = cfg.train.seed if seed is None else seed
     model = TrajectoryModel(cfg.model, cfg.data.pred_len)
     v = init_variables(model, seed_keys(seed)[0], obs_len=cfg.data.obs_len)
-    tx = make_optimizer(cfg, steps_per_epoch)
-    return {"params": v["params"], "batch_stats": v["batch_stats"],
-            "opt_state": tx.init(v["params"]), "step": jnp.zeros((), jnp.int32)}
+    tx = make_optimizer(cfg, steps_per_epoch) if tx is None else tx
+    return TrainState(step=jnp.zeros((), jnp.int32), apply_fn=model.apply, params=v["params"],
+                      tx=tx, opt_state=tx.init(v["params"]), batch_stats=v["batch_stats"])
 
 
 class StepMetrics(NamedTuple):
@@ -134,8 +152,9 @@ def stack_metrics(metrics: list[StepMetrics]) -> StepMetrics:
     return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *metrics)
 
 
-def make_step(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
-    """Pure ``step(state, data, idx, alpha, loss_root, n_pad) -> (state, StepMetrics)``.
+def make_step(cfg: Config, mmd: bool = True):
+    """Pure ``step(state, data, idx, alpha, loss_root, n_pad) -> (state, StepMetrics)``: one
+    SGD update of the ``TrainState`` (its own ``tx``, ``state.apply_gradients``).
 
     ``mmd=False`` (a solo run with ``alpha = 0``) leaves the MMD term out of the program: the
     same loss and gradient, without its cost; its metric is then NaN (logged as null).
@@ -145,12 +164,12 @@ def make_step(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
 
     def step(state, data, idx, alpha, loss_root, n_pad):
         pos, rel, mask, _ = gather(data, idx, n_pad)
-        key = jax.random.fold_in(loss_root, state["step"])
+        key = jax.random.fold_in(loss_root, state.step)
         pos, rel = augment(key, pos, rel, cfg.train.augment_rotate, cfg.train.augment_speed,
                            cfg.train.augment_flip)
 
         def loss_fn(params):
-            out, upd = forward(model, {"params": params, "batch_stats": state["batch_stats"]},
+            out, upd = forward(model, {"params": params, "batch_stats": state.batch_stats},
                                pos, rel, mask, obs_len, train=True, mutable=["batch_stats"])
             if not mmd:
                 nll = nll_loss(out, rel[:, obs_len:], mask)
@@ -159,16 +178,13 @@ def make_step(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
                                          cfg.train.mmd_max, cfg.train.mmd_form)
             return loss, (upd["batch_stats"], nll, mm)
 
-        (loss, (bs, nll, mm)), g = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
-        updates, opt = tx.update(g, state["opt_state"], state["params"])
-        new = {"params": optax.apply_updates(state["params"], updates), "batch_stats": bs,
-               "opt_state": opt, "step": state["step"] + 1}
-        return new, StepMetrics(loss, nll, mm)
+        (loss, (bs, nll, mm)), g = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+        return state.apply_gradients(grads=g, batch_stats=bs), StepMetrics(loss, nll, mm)
 
     return step
 
 
-def make_micro(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
+def make_micro(cfg: Config, mmd: bool = True):
     """The two pure halves of an ``iid`` update.
 
     ``chunk(acc, state, data, idx, ema_w, alpha, loss_root, ci, n_pad) -> acc``: adds one
@@ -185,13 +201,13 @@ def make_micro(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
 
     def chunk(acc, state, data, idx, ema_w, alpha, loss_root, ci, n_pad):
         pos, rel, mask, _ = gather(data, idx, n_pad)
-        key = jax.random.fold_in(jax.random.fold_in(loss_root, state["step"]), ci)
+        key = jax.random.fold_in(jax.random.fold_in(loss_root, state.step), ci)
         pos, rel = augment(key, pos, rel, cfg.train.augment_rotate, cfg.train.augment_speed,
                            cfg.train.augment_flip)
         real = jnp.sum((jnp.sum(mask, axis=-1) > 0).astype(jnp.float32))
 
         def loss_fn(params):
-            out, upd = forward(model, {"params": params, "batch_stats": state["batch_stats"]},
+            out, upd = forward(model, {"params": params, "batch_stats": state.batch_stats},
                                pos, rel, mask, obs_len, train=True, mutable=["batch_stats"],
                                bn_weights=ema_w)
             nll = jnp.sum(nll_per_window(out, rel[:, obs_len:], mask))
@@ -201,23 +217,21 @@ def make_micro(cfg: Config, tx: optax.GradientTransformation, mmd: bool = True):
                           cfg.train.mmd_form) * real
             return nll + alpha * mm, (upd["batch_stats"], nll, mm)
 
-        (loss, (bs, nll, mm)), g = jax.value_and_grad(loss_fn, has_aux=True)(state["params"])
+        (loss, (bs, nll, mm)), g = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
         new = {"grad": g, "batch_stats": bs, "metrics": StepMetrics(loss, nll, mm)}
         return jax.tree_util.tree_map(jnp.add, acc, new)
 
     def update(state, acc, keep, n_real):
         g = jax.tree_util.tree_map(lambda x: x / n_real, acc["grad"])
-        updates, opt = tx.update(g, state["opt_state"], state["params"])
-        bs = jax.tree_util.tree_map(lambda old, c: keep * old + c, state["batch_stats"],
+        bs = jax.tree_util.tree_map(lambda old, c: keep * old + c, state.batch_stats,
                                     acc["batch_stats"])
-        new = {"params": optax.apply_updates(state["params"], updates), "batch_stats": bs,
-               "opt_state": opt, "step": state["step"] + 1}
-        return new, jax.tree_util.tree_map(lambda m: m / n_real, acc["metrics"])
+        return (state.apply_gradients(grads=g, batch_stats=bs),
+                jax.tree_util.tree_map(lambda m: m / n_real, acc["metrics"]))
 
     def zeros(state):
         z = lambda t: jax.tree_util.tree_map(jnp.zeros_like, t)
-        return {"grad": z(state["params"]), "batch_stats": z(state["batch_stats"]),
-                "metrics": StepMetrics(*(jnp.zeros(jnp.shape(state["step"]), jnp.float32)
+        return {"grad": z(state.params), "batch_stats": z(state.batch_stats),
+                "metrics": StepMetrics(*(jnp.zeros(jnp.shape(state.step), jnp.float32)
                                          for _ in StepMetrics._fields))}
 
     return chunk, update, zeros
@@ -262,10 +276,10 @@ class StepPrograms:
     devices run concurrently because dispatch is asynchronous.
     """
 
-    def __init__(self, cfg: Config, tx, members: bool = False):
+    def __init__(self, cfg: Config, members: bool = False):
         mmd = members or cfg.train.alpha != 0  # a sweep's alpha is traced: always computed
-        step, val = make_step(cfg, tx, mmd), make_val(cfg)
-        chunk, update, zeros = make_micro(cfg, tx, mmd)
+        step, val = make_step(cfg, mmd), make_val(cfg)
+        chunk, update, zeros = make_micro(cfg, mmd)
         stats = make_population_stats(cfg)
         if members:
             step = jax.vmap(step, in_axes=(0, None, None, 0, 0, None))
@@ -303,8 +317,7 @@ class StepPrograms:
     def _iid_step_parallel(self, state, data, plan_step, alpha, loss_root):
         devs = [next(iter(d.pos.devices())) for d in data]
         consts = self._on(devs, alpha, loss_root)
-        rep = {k: state[k] for k in ("params", "batch_stats", "step")}
-        reps = [state] + [jax.device_put(rep, d) for d in devs[1:]]
+        reps = [state] + [jax.device_put(state, d) for d in devs[1:]]
         accs = [self._zeros(r) for r in reps]
         load = [0] * len(devs)
         for ci, (idx, n_pad, w) in enumerate(plan_step.chunks):

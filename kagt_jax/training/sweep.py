@@ -33,6 +33,7 @@ from kagt_jax.training.loop import (
     check_finite,
     history_row,
     init_state,
+    make_optimizer,
     seed_keys,
     setup,
     train_epoch,
@@ -47,7 +48,10 @@ def member_config(cfg: Config, alpha: float, seed: int) -> Config:
 
 def stack_members(cfg: Config, members, steps: int):
     """``(state, alpha [M], loss_roots [M, 2])`` for ``members = [(alpha, seed), ...]``."""
-    states = [init_state(cfg, steps, seed=s) for _, s in members]
+    # The static fields (optimizer, apply_fn) must be equal for the states to stack: one each.
+    tx = make_optimizer(cfg, steps)
+    states = [init_state(cfg, steps, seed=s, tx=tx) for _, s in members]
+    states = [st.replace(apply_fn=states[0].apply_fn) for st in states]
     state = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states)
     alpha = jnp.asarray([a for a, _ in members], jnp.float32)
     roots = jnp.stack([seed_keys(s)[1] for _, s in members])
