@@ -104,6 +104,13 @@ def test_bin_scripts_are_thin_wrappers():
             assert "sys.path.insert" not in p.read_text(), p
 
 
+def test_no_module_is_over_400_lines():
+    """Issue 33 item 7: a module that grows past 400 lines is split by concept."""
+    long = {str(p.relative_to(REPO)): n for d in (PKG, REPRO) for p in sorted(d.rglob("*.py"))
+            if (n := len(p.read_text().splitlines())) > 400}
+    assert not long, long
+
+
 def test_run_names_format_and_parse():
     for rn in (RunName("eth", "st_graph", 0.3, 2), RunName("zara1", "base", 0.0, 0),
                RunName("hotel", "s_graph", 0.1, 1, "ra"), RunName("my-scene", "t_graph", 0.5, 3)):

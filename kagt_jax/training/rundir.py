@@ -31,12 +31,16 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from kagt_jax.config import Config, config_from_json, load_json_config
-from kagt_jax.training.steps import init_state
+from kagt_jax.training.checkpoint_spec import (  # noqa: F401 (state_template: the API)
+    CheckpointError,
+    abstract,
+    check_fits,
+    first_line,
+    preservation_policy,
+    rank,
+    state_template,
+)
 from kagt_jax.training.variables import load_variables_npz
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that is missing, damaged or does not fit the model; names the checkpoint."""
 
 
 class RunLocked(FileExistsError):
@@ -316,13 +320,13 @@ class RunDir:
         except Exception:  # noqa: BLE001  unreadable metadata: let the restore decide
             stored = None
         if stored is not None:
-            _check_fits(name, stored, like)
+            check_fits(name, stored, like)
         try:
             out = self.manager.restore(epoch, args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(_abstract(like))))
+                state=ocp.args.StandardRestore(abstract(like))))
         except Exception as e:  # orbax/tensorstore: missing files, wrong shapes, bad bytes
             raise CheckpointError(f"checkpoint {name} cannot be read for this model config: "
-                                  f"{_first_line(e)}") from e
+                                  f"{first_line(e)}") from e
         return epoch, out["state"]
 
     def read_meta(self, epoch: int) -> dict:
@@ -346,13 +350,13 @@ class RunDir:
         name = self._ckpt_dir(epoch, which)
         try:
             with ocp.StandardCheckpointer() as ck:
-                _check_fits(name, ck.metadata(name / "default").item_metadata, like)
-                state = ck.restore(name / "default", _abstract(like))
+                check_fits(name, ck.metadata(name / "default").item_metadata, like)
+                state = ck.restore(name / "default", abstract(like))
         except CheckpointError:
             raise
         except Exception as e:  # noqa: BLE001
             raise CheckpointError(f"checkpoint {name} cannot be read for this model config: "
-                                  f"{_first_line(e)}") from e
+                                  f"{first_line(e)}") from e
         return epoch, state
 
     def close(self) -> None:
@@ -364,63 +368,6 @@ class RunDir:
                 self._mgr.close()
                 self._mgr = None
             self.unlock()
-
-
-def rank(metrics: dict) -> tuple:
-    """The order orbax ranks checkpoints by (``best_mode="min"``): the validation loss, the
-    earlier epoch first among equals (the training loop's rule: only a strictly better
-    epoch is a new best)."""
-    return (metrics["val_loss"], metrics["epoch"])
-
-
-def preservation_policy():
-    """What the manager keeps: the two newest checkpoints and the two best by validation
-    loss. Two of each because orbax prunes right after a save completes, before its
-    checksum is written (which is what commits it): should the process die in between, the
-    newest *committed* checkpoint and the best one up to it are still there
-    (docs/decisions.md, "Checkpoints the way orbax documents them")."""
-    pp = ocp.checkpoint_managers
-    return pp.AnyPreservationPolicy([
-        pp.LatestN(n=2),
-        pp.BestN(get_metric_fn=rank, reverse=True, n=2, keep_checkpoints_without_metrics=False),
-    ])
-
-
-def state_template(cfg: Config, steps_per_epoch: int = 1):
-    """The train state's structure as ``jax.ShapeDtypeStruct``s (``jax.eval_shape``: no
-    initialisation is computed), the template a restore needs."""
-    return jax.eval_shape(lambda: init_state(cfg, steps_per_epoch))
-
-
-def _abstract(like):
-    dev = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-    return jax.tree_util.tree_map(
-        lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=dev), like)
-
-
-def _first_line(e: Exception) -> str:
-    return str(e).strip().splitlines()[0][:300] if str(e).strip() else type(e).__name__
-
-
-def _check_fits(name, stored, like) -> None:
-    """Compare a checkpoint's stored array shapes (orbax's item metadata) with ``like``
-    before restoring: a model config that does not match its checkpoint is a clear error
-    (orbax's own failure leaves tracebacks from its background threads)."""
-    key = lambda k: str(getattr(k, "key", getattr(k, "idx", getattr(k, "name", k))))
-    have = {tuple(key(k) for k in path): tuple(getattr(leaf, "shape", None) or ())
-            for path, leaf in jax.tree_util.tree_leaves_with_path(stored)}
-    want = {tuple(key(k) for k in path): tuple(np.shape(leaf))
-            for path, leaf in jax.tree_util.tree_leaves_with_path(like)}
-    missing = sorted(set(want) - set(have))
-    if missing:
-        raise CheckpointError(f"checkpoint {name} does not match the run's model config: "
-                              f"it has no {'/'.join(missing[0])} (config.json changed?)")
-    for k, shape in want.items():
-        if have[k] != shape:
-            raise CheckpointError(
-                f"checkpoint {name} does not match the run's model config: {'/'.join(k)} "
-                f"is {list(have[k])} in the checkpoint, {list(shape)} for the config "
-                "(config.json changed?)")
 
 
 def load_run_variables(path) -> tuple[Config, dict]:

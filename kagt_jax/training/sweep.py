@@ -28,6 +28,7 @@ import numpy as np
 
 from kagt_jax.config import Config
 from kagt_jax.names import RunName
+from kagt_jax.training.checkpoint_spec import state_template
 from kagt_jax.training.loop import (
     TrainingDiverged,
     check_finite,
@@ -39,7 +40,7 @@ from kagt_jax.training.loop import (
     train_epoch,
 )
 from kagt_jax.training.queue import RunSpec, run_queue
-from kagt_jax.training.rundir import RunDir, state_template
+from kagt_jax.training.rundir import RunDir
 
 
 def member_config(cfg: Config, alpha: float, seed: int) -> Config:
