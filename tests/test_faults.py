@@ -47,7 +47,10 @@ _KILL = """
 import os, sys, time
 sys.path.insert(0, {tests!r})
 from smoke_config import SMOKE
+from kagt_jax.runtime import enable_compile_cache
 from kagt_jax.training.loop import TrainHooks, train
+
+enable_compile_cache()  # the suite's cache ($KAGT_COMPILE_CACHE, tests/conftest.py), as a CLI
 
 def hook(point, epoch):
     if point == {point!r} and epoch == {epoch}:
