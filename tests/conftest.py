@@ -38,7 +38,8 @@ def _cache(tmp_path_factory):
 # module fixtures are built once, except in these files, whose tests are independent and
 # long enough to be worth spreading over both workers.
 SPREAD = {"test_train.py", "test_pretrained.py", "test_base.py", "test_golden.py", "test_kagt.py",
-          "test_readme.py", "test_forecaster.py", "test_faults.py"}
+          "test_readme.py", "test_forecaster.py", "test_faults.py",
+          "test_iid.py"}
 
 
 def pytest_collection_modifyitems(config, items):

@@ -64,13 +64,14 @@ def test_iid_step_equals_the_padded_batch_step(hotel, variant):
                                         train={"alpha": 0.0, "batching": "iid"})
     comp = StepPrograms(cfg)
     # Two bucket sizes (two micro-batch shapes, so two compilations instead of eight): the
-    # packing across shapes is what is compared, and a full 128-window batch spans both.
+    # packing across shapes is what is compared, and a full batch of smoke.toml's 64 windows
+    # spans both (its micro-batch shapes are the suite's small runs', compiled once).
     buckets = (16, 64)
     d = to_device(hotel, buckets)
     root = jax.random.PRNGKey(1)
-    step = iid_plan(hotel, 128, buckets, 0, 0, 256)[0]
-    assert len({c[1] for c in step.chunks}) == 2
-    batch = train_plan(hotel, 128, buckets, 0, 0, "mixed")[0][0]
+    step = iid_plan(hotel, 64, buckets, 0, 0, 256)[0]
+    assert len({c[1] for c in step.chunks}) == 2 and step.n_real == 64
+    batch = train_plan(hotel, 64, buckets, 0, 0, "mixed")[0][0]
     copy = lambda t: jax.tree_util.tree_map(jnp.array, t)
     st = init_state(cfg, 100)
     a, ma = comp.iid_step(copy(st), d, step, jnp.float32(0), root)
@@ -115,9 +116,12 @@ def test_bn_scale_init():
         np.testing.assert_array_equal(uni["params"][name]["bias"], 0.0)
 
 
+# The programs of tests/test_results.py's recompute run (base, alpha 0, 32 windows for the
+# statistics; smoke.toml's shapes): one compilation serves both files (the scale init and
+# the epoch count change no program).
 SMALL = SMOKE.replace(
     model={"variant": "base", "bn_scale_init": "uniform"},
-    train={"batching": "iid", "micro_nodes": 512, "also_recompute": True, "bn_eval_windows": 64},
+    train={"batching": "iid", "alpha": 0.0, "also_recompute": True, "bn_eval_windows": 32},
 )
 
 
