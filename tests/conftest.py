@@ -42,7 +42,15 @@ SPREAD = {"test_train.py", "test_pretrained.py", "test_base.py", "test_golden.py
           "test_iid.py"}
 
 
+# The longest files kept in one worker go first: xdist hands out work in collection order, and
+# a long group dealt last leaves the other worker idle at the end (the Ray file's module
+# fixtures alone are over a minute).
+FIRST = ("test_ray_backend.py", "test_results.py", "test_own_data.py", "test_runtime.py")
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.path.name not in SPREAD:
             item.add_marker(pytest.mark.xdist_group(item.path.stem))
+    rank = {name: i for i, name in enumerate(FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(FIRST)))  # stable: else as found

@@ -171,7 +171,7 @@ def test_eval_any_scene_and_files_with_one_released_model(own_root, tmp_path, ca
 def test_train_on_an_own_scene(own_root, tmp_path, capsys):
     rc = _cli("train").main(["--data-root", str(own_root), "--scene", "mall_2", "--model",
                              "base", "--config", str(REPO / "configs" / "smoke.toml"),
-                             "--epochs", "1",
+                             "--epochs", "1", "--alpha", "0",
                              "--workdir", str(tmp_path / "run"), "--quiet"])
     assert rc == 0
     err = capsys.readouterr().err

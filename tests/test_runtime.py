@@ -14,6 +14,10 @@ from kagt_jax.training.queue import RunSpec, run_queue, status, status_table
 
 from smoke_config import SMOKE
 
+# The queue is tested, not the model: the suite's cheapest programs (the Base without the
+# MMD on smoke.toml's shapes, as tests/test_results.py), one epoch.
+QUEUE_RUN = SMOKE.replace(model={"variant": "base"}, train={"epochs": 1, "alpha": 0.0})
+
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -69,7 +73,7 @@ def test_warm_eval_process_uses_the_compile_cache(tmp_path):
 
 
 def test_run_queue_records_failures_and_status(tmp_path):
-    good = SMOKE.replace(train={"epochs": 1})
+    good = QUEUE_RUN
     bad = good.replace(train={"lr": float("nan")})  # refused by bin/train.py's validation
     specs = [RunSpec(good, seed=0), RunSpec(bad, seed=1)]
     assert set(status(specs, tmp_path).values()) == {"queued"}
@@ -100,7 +104,7 @@ def test_run_queue_records_failures_and_status(tmp_path):
 def test_run_queue_skips_a_run_another_queue_is_training(tmp_path):
     """A run whose pid file names a live process (here: this test's) is left alone; the
     other run is trained."""
-    good = SMOKE.replace(train={"epochs": 1})
+    good = QUEUE_RUN
     busy, free = RunSpec(good, seed=4), RunSpec(good, seed=5)
     (tmp_path / ".queue").mkdir()
     (tmp_path / ".queue" / f"{busy.name}.pid").write_text(str(os.getpid()))

@@ -33,8 +33,10 @@ def _leaves(tree):
 def test_sweep_member_equals_solo_run(tmp_path):
     cfg = SMALL.replace(train={"epochs": 1})
     res = train_sweep(cfg, alphas=[0.3, 0.0], seeds=[0, 1], mode="vmap")
-    solo = train(cfg.replace(train={"alpha": 0.0, "seed": 1}), tmp_path / "solo", progress=False)
-    mem = next(m for m in res["members"] if m["alpha"] == 0.0 and m["seed"] == 1)
+    # The member with the MMD (its keys per member) against a solo run of the same alpha and
+    # seed: smoke's programs, compiled once for the suite's small runs.
+    solo = train(cfg.replace(train={"alpha": 0.3, "seed": 1}), tmp_path / "solo", progress=False)
+    mem = next(m for m in res["members"] if m["alpha"] == 0.3 and m["seed"] == 1)
     for x, y in zip(_leaves(mem["best_state"].params), _leaves(solo["state"].params),
                     strict=True):
         np.testing.assert_allclose(x, y, atol=2e-5)
