@@ -18,18 +18,13 @@ import sys
 import zipfile
 from collections.abc import Callable
 
-from kagt_jax.errors import DataError, TrainingDiverged, WeightsError
+from kagt_jax.errors import DataError, TrainingDiverged, WeightsError, first_line
 
 USER_ERRORS: tuple[type[BaseException], ...] = (
     ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError,
     PermissionError, zipfile.BadZipFile, json.JSONDecodeError, UnicodeError, EOFError,
     MemoryError,
 )
-
-
-def _first_line(e: BaseException) -> str:
-    text = str(e).strip()
-    return text.splitlines()[0][:400] if text else type(e).__name__
 
 
 def describe(e: BaseException) -> tuple[str, int]:
@@ -41,18 +36,18 @@ def describe(e: BaseException) -> tuple[str, int]:
     if isinstance(e, WeightsError):
         return str(e), 2
     if isinstance(e, zipfile.BadZipFile):
-        return f"not a readable .npz/zip file: {_first_line(e)}", 2
+        return f"not a readable .npz/zip file: {first_line(e)}", 2
     if isinstance(e, MemoryError):
         return "out of memory; use fewer --samples or a smaller batch", 2
     if isinstance(e, USER_ERRORS):
-        msg = str(e).strip() if isinstance(e, ValueError) else _first_line(e)
+        msg = str(e).strip() if isinstance(e, ValueError) else first_line(e)
         if isinstance(e, OSError) and getattr(e, "filename", None):
-            msg = f"{e.filename}: {e.strerror or _first_line(e)}"
+            msg = f"{e.filename}: {e.strerror or first_line(e)}"
         return msg, 2
     mod = type(e).__module__ or ""
     if "orbax" in mod or "tensorstore" in mod:
-        return f"checkpoint cannot be read: {_first_line(e)}", 2
-    return (f"internal error ({type(e).__name__}: {_first_line(e)}); rerun with --debug for "
+        return f"checkpoint cannot be read: {first_line(e)}", 2
+    return (f"internal error ({type(e).__name__}: {first_line(e)}); rerun with --debug for "
             "the traceback and please report it"), 1
 
 

@@ -16,3 +16,10 @@ class WeightsError(ValueError):
 
 class TrainingDiverged(RuntimeError):
     """A non-finite loss; the message names the epoch and step."""
+
+
+def first_line(e: BaseException, limit: int = 400) -> str:
+    """The first line of an exception's message, at most ``limit`` characters (its type's
+    name when the message is empty): how a user-facing error quotes the library below."""
+    text = str(e).strip()
+    return text.splitlines()[0][:limit] if text else type(e).__name__

@@ -136,8 +136,7 @@ def from_released(scene: str, epochs: int = 12, lr: float = 0.002) -> None:
                     opt_state=tx.init(v["params"]))
 
     def val(s):
-        return float(validate(comp, s.variables,
-                              va, dva, cfg))
+        return float(validate(comp, s.variables, va, dva, cfg))
 
     print(f"released {scene}: val {val(st):.3f}")
     for e in range(epochs):

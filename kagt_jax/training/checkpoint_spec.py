@@ -10,6 +10,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from kagt_jax import errors
 from kagt_jax.config import Config
 from kagt_jax.training.steps import init_state
 
@@ -51,7 +52,8 @@ def abstract(like):
 
 
 def first_line(e: Exception) -> str:
-    return str(e).strip().splitlines()[0][:300] if str(e).strip() else type(e).__name__
+    """How a checkpoint error quotes orbax: its first line, at most 300 characters."""
+    return errors.first_line(e, limit=300)
 
 
 def check_fits(name, stored, like) -> None:
