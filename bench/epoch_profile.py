@@ -4,13 +4,15 @@
     python bench/epoch_profile.py [--scene hotel] [--variants base,st_graph] [--alpha 0.3]
                                   [--reps 3] [--json PATH]
     python bench/epoch_profile.py --plan-only [--buckets 4,6,8,12,16] [--micro-nodes 128]
+                                  [--packing rows|buckets]
 
 For each variant, one ``iid`` epoch plan (epoch 1) is run three ways with the compiled
 programs ``kagt_jax.training.loop.StepPrograms`` trains with, after a warm-up pass that
 compiles them:
 
 - ``blocked``: every micro-batch (``chunk``) and every update waits for its result, so each
-  part's time is its own: the micro-batches summed per shape ``B x N``, the updates, and the
+  part's time is its own: the micro-batches summed per shape (``B x N`` bucketed, ``R x S x K``
+  packed: ``kagt_jax.data.packing``), the updates, and the
   validation pass. A KAGT variant is run twice, without and with the MMD term, so the MMD's
   share is the difference (the Base trains without it).
 - ``epoch``: ``kagt_jax.training.loop.run_epoch`` as the trainer calls it (asynchronous dispatch),
@@ -37,7 +39,7 @@ from pathlib import Path
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from kagt_jax.config import Config  # noqa: E402
+from kagt_jax.config import Config, pack_widths  # noqa: E402
 from kagt_jax.runtime import available_cores  # noqa: E402
 from kagt_jax.training.loop import (  # noqa: E402
     StepPrograms,
@@ -51,11 +53,22 @@ from kagt_jax.training.loop import (  # noqa: E402
 )
 
 
+def _shape(ch) -> tuple:
+    """A micro-batch's compiled shape: ``(B, N)`` bucketed, ``(R, S, K)`` packed."""
+    return ch.shape if hasattr(ch, "slot_w") else (len(ch[0]), ch[1])
+
+
 def plan_padding(train, plan) -> dict:
-    """Slots of the epoch's micro-batches: real pedestrians, filler windows, padding."""
+    """Slots of the epoch's micro-batches: real pedestrians, filler windows, padding (a
+    packed plan's empty slots all count as padding)."""
     slots = real = filler = 0
     for step in plan:
-        for idx, n_pad, _ in step.chunks:
+        for ch in step.chunks:
+            if hasattr(ch, "slot_w"):  # a PackedChunk
+                slots += ch.slot_w.size
+                real += int((ch.slot_w >= 0).sum())
+                continue
+            idx, n_pad, _ = ch
             idx = np.asarray(idx)
             slots += len(idx) * n_pad
             filler += int((idx < 0).sum()) * n_pad
@@ -71,12 +84,17 @@ def blocked_pass(comp, state, dtrain, plan, alpha, root):
     t_upd = 0.0
     for step in plan:
         acc = jax.block_until_ready(comp._zeros(state))
-        for ci, (idx, n_pad, w) in enumerate(step.chunks):
+        for ci, ch in enumerate(step.chunks):
             t0 = time.perf_counter()
-            acc = jax.block_until_ready(comp._chunk(
-                acc, state, dtrain, np.asarray(idx, np.int32), np.asarray(w, np.float32),
-                alpha, root, np.int32(ci), n_pad))
-            k = (len(idx), n_pad)
+            if hasattr(ch, "slot_w"):  # a PackedChunk
+                acc = jax.block_until_ready(comp._pchunk(acc, state, dtrain, ch, alpha, root,
+                                                         np.int32(ci)))
+            else:
+                idx, n_pad, w = ch
+                acc = jax.block_until_ready(comp._chunk(
+                    acc, state, dtrain, np.asarray(idx, np.int32), np.asarray(w, np.float32),
+                    alpha, root, np.int32(ci), n_pad))
+            k = _shape(ch)
             per_shape[k] = per_shape.get(k, 0.0) + time.perf_counter() - t0
         t0 = time.perf_counter()
         state, _ = jax.block_until_ready(comp._update(
@@ -106,7 +124,7 @@ def profile(cfg: Config, reps: int) -> dict:
         st, _ = run_epoch(comp, jax.tree_util.tree_map(np.array, state0), train_s, dtrain,
                           cfg, 1, alpha, root)
         jax.block_until_ready(validate(comp, variables(st), val_s, dval, cfg))
-    counts = Counter((len(i), n) for step in plan for i, n, _ in step.chunks)
+    counts = Counter(_shape(c) for step in plan for c in step.chunks)
     res: dict = {}
     for name, comp in comps.items():
         shapes, upd, val, ep = [], [], [], []
@@ -126,9 +144,9 @@ def profile(cfg: Config, reps: int) -> dict:
             ep.append(time.perf_counter() - t0)
         keys = sorted(shapes[0], key=lambda k: k[1])
         res[name] = {
-            "chunks_s": {f"{b}x{n}": float(np.median([s[(b, n)] for s in shapes]))
-                         for b, n in keys},
-            "chunk_counts": {f"{b}x{n}": counts[(b, n)] for b, n in keys},
+            "chunks_s": {"x".join(map(str, k)): float(np.median([s[k] for s in shapes]))
+                         for k in keys},
+            "chunk_counts": {"x".join(map(str, k)): counts[k] for k in keys},
             "updates_s": float(np.median(upd)), "val_s": float(np.median(val)),
             "epoch_val_s": float(np.median(ep)),
         }
@@ -176,6 +194,8 @@ def main() -> None:
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--buckets", default=None, help="data.buckets, e.g. 4,8,16,32,64")
     p.add_argument("--micro-nodes", type=int, default=None, help="train.micro_nodes")
+    p.add_argument("--packing", choices=("rows", "buckets"), default=None,
+                   help="train.packing (default: the config's, rows)")
     p.add_argument("--plan-only", action="store_true", help="the padding only, no timing")
     p.add_argument("--json", default=None, metavar="PATH")
     a = p.parse_args()
@@ -184,15 +204,21 @@ def main() -> None:
         base = base.replace(data={"buckets": tuple(int(x) for x in a.buckets.split(","))})
     if a.micro_nodes:
         base = base.replace(train={"micro_nodes": a.micro_nodes})
+    if a.packing:
+        base = base.replace(train={"packing": a.packing})
     if a.plan_only:
         train_s = load_data(base)[0]
-        plan = epoch_plan(train_s, base, 1)
-        p = plan_padding(train_s, plan)
-        shapes = {(len(i), n) for st in plan for i, n, _ in st.chunks}
-        print(f"{a.scene}: buckets {base.data.buckets}, micro_nodes {base.train.micro_nodes}: "
-              f"{p['micro_batches']} micro-batches of {len(shapes)} shapes, {p['slots']} "
-              f"padded slots: {p['real']:.0%} real, {p['filler_windows']:.0%} filler windows, "
-              f"{p['window_padding']:.0%} padding inside windows")
+        for v in a.variants.split(","):
+            cfg = base.replace(model={"variant": v})
+            plan = epoch_plan(train_s, cfg, 1)
+            p = plan_padding(train_s, plan)
+            shapes = {_shape(c) for st in plan for c in st.chunks}
+            rows = f" {pack_widths(cfg)}" if cfg.train.packing == "rows" else ""
+            print(f"{a.scene} {v}: packing {cfg.train.packing}{rows}, buckets "
+                  f"{cfg.data.buckets}, micro_nodes {cfg.train.micro_nodes}: "
+                  f"{p['micro_batches']} micro-batches of {len(shapes)} shapes, {p['slots']} "
+                  f"padded slots: {p['real']:.0%} real, {p['filler_windows']:.0%} filler "
+                  f"windows, {p['window_padding']:.0%} padding inside windows or rows")
         return
     out = {"machine": f"{platform.machine()}, {jax.devices()[0].platform}, "
                       f"{available_cores()} core(s)", "jax": jax.__version__,

@@ -61,7 +61,8 @@ def main() -> None:
 
             def fwd(params, stats, rel, mask, model=model, B=B, cfg=cfg):
                 out, upd = model.apply({"params": params, "batch_stats": stats}, rel[:, :8],
-                                       mask, train=True, mutable=["batch_stats"])
+                                       mask, train=True, mutable=["batch_stats"],
+                                       obs_pos=jnp.cumsum(rel[:, :8], axis=1))
                 loss = jnp.sum(nll_per_window(out, rel[:, 8:], mask))
                 if a.alpha:  # the training step's MMD term (kagt_jax.training.loop.make_micro)
                     mmd = mmd_loss(jax.random.PRNGKey(1), out, rel[:, 8:], mask, cfg.train.mmd_max)

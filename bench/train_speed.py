@@ -3,7 +3,7 @@
 
     python bench/train_speed.py [--scene hotel] [--variants base,st_graph] [--epochs 3]
                                 [--sweep 4x3] [--sweep-mode processes|vmap] [--batching iid]
-                                [--alpha A] [--json PATH]
+                                [--alpha A] [--packing buckets|rows] [--json PATH]
 
 Compilation is excluded (a first epoch warms every shape up). FLOPs come from XLA's cost
 analysis of each compiled step, summed over the steps of an epoch (``n/a`` for ``iid``
@@ -116,16 +116,29 @@ def main():
     p.add_argument("--alpha", type=float, default=None,
                    help="the KAGT variants' MMD weight (default: the config's, 0.3; 0 leaves "
                         "the MMD out of the step)")
+    p.add_argument("--packing", default=None, choices=["buckets", "rows"],
+                   help="train.packing of iid micro-batches (default: the config's)")
+    p.add_argument("--pack-widths", default=None, help="train.pack_widths, e.g. 32,64")
+    p.add_argument("--micro-nodes", type=int, default=None, help="train.micro_nodes")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the numbers here")
     a = p.parse_args()
     base = Config(scene=a.scene)
+    if a.packing:
+        base = base.replace(train={"packing": a.packing})
+    if a.pack_widths:
+        base = base.replace(train={"pack_widths": tuple(int(x) for x in a.pack_widths.split(","))})
+    if a.micro_nodes:
+        base = base.replace(train={"micro_nodes": a.micro_nodes})
     batching = a.batching or base.train.batching
     out = {"machine": f"{platform.machine()}, {jax.devices()[0].platform} "
                       f"x{len(jax.devices())}, {available_cores()} core(s)",
            "jax": jax.__version__, "scene": a.scene, "batching": batching,
+           "packing": base.train.packing,
+           "pack_widths": list(base.train.pack_widths), "micro_nodes": base.train.micro_nodes,
            "epochs_timed": a.epochs, "solo": {}}
     print(f"machine: {out['machine']}, jax {jax.__version__}; scene {a.scene}; batching "
-          f"{batching}; median of {a.epochs} epochs after compile")
+          f"{batching}, packing {base.train.packing} {base.train.pack_widths}, micro_nodes "
+          f"{base.train.micro_nodes}; median of {a.epochs} epochs after compile")
     head = (f"{'variant':<10}{'windows/s':>11}{'train s/ep':>12}{'val s/ep':>10}"
             f"{'epoch+val s':>13}{'GFLOP/ep':>10}{'GFLOP/s':>9}{'vs ref 9.25s':>14}")
     print(head)

@@ -89,6 +89,14 @@ class TrainConfig:
     # about the bucketed cost).
     batching: str = "iid"
     micro_nodes: int = 256
+    # How an "iid" micro-batch lays out its windows (the other batchings ignore it): "rows"
+    # (several windows side by side in rows of ``pack_widths`` slots, kagt_jax/data/packing.py:
+    # fewer empty slots, the same per-window losses and statistics; docs/decisions.md, "Packed
+    # rows") or "buckets" (a row of its bucket's width per window: the trainer of every run
+    # before 2026-12-22).
+    # ``pack_widths``: None = the variant's (kagt_jax.variants; ``pack_widths(cfg)``).
+    packing: str = "rows"
+    pack_widths: tuple[int, ...] | None = None
     mmd_max: int = 256  # fixed size of the MMD pedestrian subset
     # BatchNorm statistics for validation and the saved checkpoints: "running" (the
     # reference's running averages, set by the epoch's last windows) or "recompute" (the
@@ -127,6 +135,8 @@ DEFAULT_READING = "rb"
 # A config.json written before the readings were options lacks their fields: it was trained
 # with this reading.
 LEGACY_READING = "study"
+# ... and one written before packed rows (2026-12-22) trained with these.
+LEGACY_TRAIN = {"packing": "buckets"}
 
 
 @dataclass(frozen=True)
@@ -216,12 +226,15 @@ def load_json_config(path: str | os.PathLike) -> Config:
 
 def config_from_json(table: dict, where: str = "config") -> Config:
     """A config as ``Config.to_dict`` wrote it, at any version: a table written before the
-    KAGT readings existed gets the study's reading (``LEGACY_READING``), and fields added
-    since (e.g. ``data.frame_step``) take their defaults."""
+    KAGT readings existed gets the study's reading (``LEGACY_READING``), one written before
+    packed rows trained with ``train.packing = "buckets"`` (``LEGACY_TRAIN``), and fields
+    added since (e.g. ``data.frame_step``) take their defaults."""
     table = dict(table)
     for sec, fields in READINGS[LEGACY_READING].items():  # written before the readings
         if isinstance(table.get(sec), dict):
             table[sec] = {**fields, **table[sec]}
+    if isinstance(table.get("train"), dict):
+        table["train"] = {**LEGACY_TRAIN, **table["train"]}
     return config_from_dict(table, where)
 
 
@@ -321,10 +334,22 @@ def validate(cfg: Config) -> None:
         raise ValueError("train.micro_nodes and train.bn_eval_windows must be >= 1")
     if t.batching == "iid" and m.bn_stats != "window":
         raise ValueError("train.batching = 'iid' needs model.bn_stats = 'window'")
+    if t.packing not in ("buckets", "rows"):
+        raise ValueError(f"train.packing must be 'buckets' or 'rows', got {t.packing!r}")
+    w = list(pack_widths(cfg))
+    if not w or w != sorted(set(w)) or w[0] < 1 or w[-1] > t.micro_nodes:
+        raise ValueError("train.pack_widths must be positive, strictly increasing and at most "
+                         f"train.micro_nodes (got {w})")
     for name in ("buckets", "eval_buckets"):
         v = list(getattr(cfg.data, name))
         if not v or v != sorted(set(v)) or v[0] < 1:
             raise ValueError(f"data.{name} must be positive and strictly increasing (got {v})")
+
+
+def pack_widths(cfg: Config) -> tuple[int, ...]:
+    """The row widths of packed micro-batches: ``train.pack_widths``, or the variant's."""
+    w = cfg.train.pack_widths
+    return tuple(VARIANTS[cfg.model.variant].pack_widths) if w is None else tuple(w)
 
 
 def run_data_config(cfg: Config) -> DataConfig:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from kagt_jax.config import DEFAULT_READING, SCENES
+from kagt_jax.config import DEFAULT_READING, LEGACY_TRAIN, SCENES
 from kagt_jax.names import RunName, tables_tag
 from kagt_jax.training.queue import RunSpec
 
@@ -86,6 +86,10 @@ STUDY = {
     "s_graph-a0.3": ("configs/ablation_s_graph.toml", 0.3),
     "t_graph-a0.3": ("configs/ablation_t_graph.toml", 0.3),
 }
+# The trainer of every committed table run (before packed rows, 2026-12-22): the study's
+# specs keep it, so that a run trained to fill a table is its neighbours' kind
+# (docs/decisions.md, "Packed rows"); a new table from scratch may drop it.
+TABLES_TRAIN = tuple(LEGACY_TRAIN.items())
 TABLES = {1: ("base", "st_graph-a0.3"), 3: ("st_graph-a0.1", "st_graph-a0.5", "st_graph-a0"),
           4: ("s_graph-a0.3", "t_graph-a0.3")}
 LABELS = {"base": "Base (ours)", "st_graph-a0.3": "KAGT a=0.3 (ours)",
@@ -157,7 +161,7 @@ def study_specs(tables: Sequence[int] = (1, 3, 4), seeds: Sequence[int] = (0, 1,
     for c, s in order:
         path, alpha = STUDY[c]
         for sc in scenes:
-            spec = RunSpec(path, sc, s, tag, alpha, reading)
+            spec = RunSpec(path, sc, s, tag, alpha, reading, TABLES_TRAIN)
             if spec.name not in seen:
                 seen.add(spec.name)
                 out.append(spec)

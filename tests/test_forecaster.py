@@ -227,7 +227,9 @@ def test_the_bases_screened_augmentations_train_the_base_with_kagts_options():
         c, k = spec.cfg(), load_config(REPO / "configs" / f"screen_{kagt}.toml")
         assert c.model == base.model and c.scene == "eth" and c.train.seed == 1
         aug = ("augment_rotate", "augment_speed", "augment_flip")
-        assert dataclasses.replace(c.train, **{a: getattr(base.train, a) for a in aug}) == \
-            dataclasses.replace(base.train, seed=1)
+        # and the trainer of the committed runs, which their configs keep ("buckets")
+        same = {a: getattr(base.train, a) for a in (*aug, "packing")}
+        assert c.train.packing == k.train.packing == "buckets"
+        assert dataclasses.replace(c.train, **same) == dataclasses.replace(base.train, seed=1)
         assert all(getattr(c.train, a) == getattr(k.train, a) for a in aug)
         assert fc.folder_of(bb, "eth", 1).name == spec.name

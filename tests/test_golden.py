@@ -39,7 +39,7 @@ CROSS_ISA_RTOL = 5e-6  # 7.5x the largest measured, 6.6e-7 (results/isa_spread.j
 # small runs use, so all of them share one compilation.
 SMOKE = Config(scene="eth").replace(
     data={"buckets": (16, 64)},
-    train={"epochs": 2, "max_train_windows": 192, "batch_size": 64},
+    train={"epochs": 2, "max_train_windows": 192, "batch_size": 64, "pack_widths": (64,)},
 )
 STUDY = READINGS["study"]  # the committed study's reading: its runs stay reproducible
 CASES = {
@@ -100,7 +100,8 @@ def test_smoke_shapes_are_the_golden_shapes():
     from smoke_config import SMOKE as SUITE
 
     def shapes(c):
-        return (c.data.buckets, c.train.batch_size, c.train.max_train_windows, c.train.epochs)
+        return (c.data.buckets, c.train.batch_size, c.train.max_train_windows, c.train.epochs,
+                c.train.pack_widths)
 
     assert shapes(SUITE) == shapes(SMOKE)
     assert SUITE.replace(scene=SMOKE.scene) == SMOKE

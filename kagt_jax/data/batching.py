@@ -11,6 +11,8 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from kagt_jax.data.packing import pack_windows
+
 if TYPE_CHECKING:
     from kagt_jax.data.split import Split
 
@@ -106,7 +108,8 @@ class IIDStep(NamedTuple):
 
 
 def iid_plan(split: Split, batch_size: int, buckets: tuple[int, ...], seed: int, epoch: int,
-             micro_nodes: int, momentum: float = 0.1) -> list[IIDStep]:
+             micro_nodes: int, momentum: float = 0.1, packing: str = "buckets",
+             widths: tuple[int, ...] = (32, 64)) -> list[IIDStep]:
     """One epoch of the reference's batches at bucketed cost (``batching = "iid"``).
 
     The windows of the epoch are the same random permutation as ``mode="mixed"`` cut into
@@ -115,7 +118,13 @@ def iid_plan(split: Split, batch_size: int, buckets: tuple[int, ...], seed: int,
     of at most ``micro_nodes`` padded pedestrian slots: a micro-batch padded to bucket ``b``
     holds ``max(1, micro_nodes // b)`` windows (fillers make up the rest), so its shape is one
     of one per bucket and a batch of mostly small windows no longer pays for its largest.
+
+    ``packing = "rows"``: the same batches and weights, packed instead into rows of
+    ``widths`` slots, several windows to a row (``kagt_jax.data.packing``): ``chunks`` are
+    then ``PackedChunk`` s.
     """
+    if packing not in ("buckets", "rows"):
+        raise ValueError(f"unknown packing {packing!r} (expected 'buckets' or 'rows')")
     rng = np.random.default_rng([seed, epoch])
     perm = rng.permutation(split.num_windows)
     sizes = bucket_sizes(split.n, buckets)
@@ -126,6 +135,10 @@ def iid_plan(split: Split, batch_size: int, buckets: tuple[int, ...], seed: int,
         n = len(batch)
         later = n - 1 - np.arange(n)
         w = momentum * (1.0 - momentum) ** later
+        if packing == "rows":
+            chunks = pack_windows(split.n[batch], w, batch, widths, micro_nodes)
+            steps.append(IIDStep(chunks, float((1.0 - momentum) ** n), n))
+            continue
         order = np.argsort(split.n[batch], kind="stable")
         bs = sizes[batch[order]]
         chunks = []

@@ -6,7 +6,8 @@ Head ``i``: ``S_i = softmax(Q_i K_i^T / sqrt(d_k) + B_i)`` over the real keys, s
 one activation per graph layer then being the block's). ``B_i`` is an optional logit bias
 ``[G, H, M, M]``: the spatial graph's distance term ``-w_i ||p_m - p_n||``
 (``distance_bias``), zero otherwise. Groups ``G`` are frames (spatial graph, nodes =
-pedestrians) or pedestrians (temporal graph, nodes = frames).
+pedestrians) or pedestrians (temporal graph, nodes = frames). ``seg [G, M]`` (optional, packed
+rows: the window of each node) restricts every softmax and degree to the node's own window.
 """
 
 from __future__ import annotations
@@ -23,25 +24,29 @@ NEG = -1e9
 INIT = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
 
 
-def attention_scores(q, k, mask, bias=None):
+def attention_scores(q, k, mask, bias=None, seg=None):
     """Masked softmax ``S [G, H, M, M]`` (rows: queries); padded rows and columns are zero.
 
-    ``bias [G, H, M, M]`` (optional) is added to the logits before the softmax."""
+    ``bias [G, H, M, M]`` (optional) is added to the logits before the softmax; with
+    ``seg [G, M]`` a query's keys are the real nodes of its own window."""
     d = q.shape[-1]
     logits = jnp.einsum("gmhd,gnhd->ghmn", q, k) / jnp.sqrt(jnp.asarray(d, q.dtype))
     if bias is not None:
         logits = logits + bias
-    logits = jnp.where(mask[:, None, None, :] > 0, logits, NEG)
-    return jax.nn.softmax(logits, axis=-1) * pair_mask(mask)[:, None]
+    if seg is None:
+        logits = jnp.where(mask[:, None, None, :] > 0, logits, NEG)
+        return jax.nn.softmax(logits, axis=-1) * pair_mask(mask)[:, None]
+    pm = pair_mask(mask, seg)[:, None]
+    return jax.nn.softmax(jnp.where(pm > 0, logits, NEG), axis=-1) * pm
 
 
-def attention_adjacency(q, k, mask, bias=None):
+def attention_adjacency(q, k, mask, bias=None, seg=None):
     """Symmetric, degree-normalised attention graphs, explicitly.
 
     ``q, k [G, M, H, d]``, ``mask [G, M]`` -> ``[G, H, M, M]``. Padded keys get zero weight,
     padded queries zero rows, and padded nodes zero rows and columns in the result.
     """
-    s = attention_scores(q, k, mask, bias)
+    s = attention_scores(q, k, mask, bias, seg)
     s = 0.5 * (s + jnp.swapaxes(s, -1, -2))
     return normalized_adjacency(s, mask[:, None, :])
 
@@ -50,7 +55,7 @@ def attention_adjacency(q, k, mask, bias=None):
 SMALL_GROUP = 8
 
 
-def attention_aggregate(q, k, v, mask, bias=None):
+def attention_aggregate(q, k, v, mask, bias=None, seg=None):
     """``attention_adjacency(q, k, mask) @ v`` without building the normalised matrix.
 
     ``v [G, M, H, C]`` -> ``[G, M, H, C]``. Uses ``deg = 1 + (rowsum(S) + colsum(S)) / 2``
@@ -59,11 +64,11 @@ def attention_aggregate(q, k, v, mask, bias=None):
     Groups of ``M <= SMALL_GROUP`` nodes (the temporal graph, small spatial buckets) use
     ``_aggregate_small``: the same numbers, faster on the CPU (docs/decisions.md). A logit
     ``bias`` always takes the batched route (autodiff; ``_aggregate_small``'s hand-written
-    backward pass has no bias term).
+    backward pass has no bias term), and so do packed rows (``seg``).
     """
-    if bias is None and q.shape[1] <= SMALL_GROUP:
+    if bias is None and seg is None and q.shape[1] <= SMALL_GROUP:
         return _aggregate_small(q, k, v, mask)
-    return _aggregate_batched(q, k, v, mask, bias)
+    return _aggregate_batched(q, k, v, mask, bias, seg)
 
 
 def distance_bias(pos, mask, weight):
@@ -82,9 +87,9 @@ def distance_bias(pos, mask, weight):
     return -weight[None, :, None, None] * dist[:, None]
 
 
-def _aggregate_batched(q, k, v, mask, bias=None):
+def _aggregate_batched(q, k, v, mask, bias=None, seg=None):
     """``attention_aggregate`` as batched matmuls over ``(G, H)``: the route for larger groups."""
-    s = attention_scores(q, k, mask, bias)
+    s = attention_scores(q, k, mask, bias, seg)
     m = mask[:, None, :]  # [G, 1, M]
     deg = 1.0 + 0.5 * (m + jnp.sum(s, axis=-2))  # [G, H, M]
     dinv = jnp.where(m > 0, 1.0 / jnp.sqrt(deg), 0.0)
@@ -182,7 +187,8 @@ class AttentionGraphConv(nn.Module):
     the forward pass uses ``attention_aggregate``. ``activation``: the PReLU on the output
     (``model.attn_act = "inner"``); without it the layer is linear in its values.
     ``pos [G, M, 2]`` (with ``distance``): node positions for the distance term, whose
-    per-head weight ``softplus(dist_w)`` is learned (init 1 per metre).
+    per-head weight ``softplus(dist_w)`` is learned (init 1 per metre). ``seg [G, M]``:
+    the window of each node of a packed row (``None``: one window per group).
     """
 
     heads: int = 4
@@ -191,7 +197,7 @@ class AttentionGraphConv(nn.Module):
     distance: bool = False
 
     @nn.compact
-    def __call__(self, x, mask, return_graph: bool = False, pos=None):
+    def __call__(self, x, mask, return_graph: bool = False, pos=None, seg=None):
         G, M, C = x.shape
         H, d = self.heads, self.d_k
         q = nn.Dense(H * d, use_bias=False, kernel_init=INIT, name="query")(x).reshape(G, M, H, d)
@@ -203,9 +209,9 @@ class AttentionGraphConv(nn.Module):
                 raise ValueError("a distance-aware attention needs the nodes' positions (pos)")
             w = jax.nn.softplus(self.param("dist_w", nn.initializers.constant(DIST_INIT), (H,)))
             bias = distance_bias(pos, mask, w)
-        heads = attention_aggregate(q, k, v, mask, bias).reshape(G, M, H * C)
+        heads = attention_aggregate(q, k, v, mask, bias, seg).reshape(G, M, H * C)
         out = nn.Dense(C, use_bias=False, kernel_init=INIT, name="out")(heads)
         if self.activation:
             out = PReLU(name="prelu")(out)
-        adj = attention_adjacency(q, k, mask, bias) if return_graph else None
+        adj = attention_adjacency(q, k, mask, bias, seg) if return_graph else None
         return out * mask[..., None], adj

@@ -2,6 +2,11 @@
 
 Shapes: ``x [..., N, C]`` node features, ``mask [..., N]`` 1.0 for real nodes, adjacencies
 ``[..., N, N]``. Padded nodes get all-zero rows and columns in every adjacency returned here.
+
+Packed rows (``train.packing = "rows"``): one row of ``N`` slots may hold several windows;
+``seg [..., N]`` (int, the slot's window) then keeps every pair mask, and so every graph,
+block-diagonal: two nodes are connected only when both are real and ``seg`` agrees.
+``seg = None`` is one window per row.
 """
 
 from __future__ import annotations
@@ -9,15 +14,20 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 
-def pair_mask(mask):
-    """``[..., N] -> [..., N, N]``: 1.0 where both nodes are real."""
-    return mask[..., :, None] * mask[..., None, :]
+def pair_mask(mask, seg=None):
+    """``[..., N] -> [..., N, N]``: 1.0 where both nodes are real (and, with ``seg [..., N]``,
+    of the same window)."""
+    pm = mask[..., :, None] * mask[..., None, :]
+    if seg is None:
+        return pm
+    return pm * (seg[..., :, None] == seg[..., None, :]).astype(pm.dtype)
 
 
-def base_kernel(rel, mask):
+def base_kernel(rel, mask, seg=None):
     """Social-STGCNN's kernel on displacements: ``1/||rel_i - rel_j||`` (0 if equal), diag 1.
 
-    ``rel [..., N, 2]``, ``mask [..., N]`` -> ``[..., N, N]`` (padded rows/cols zero).
+    ``rel [..., N, 2]``, ``mask [..., N]`` (``seg [..., N]``) -> ``[..., N, N]`` (padded
+    rows/cols zero, and pairs of different windows).
     """
     d = rel[..., :, None, :] - rel[..., None, :, :]
     d2 = jnp.sum(d * d, axis=-1)
@@ -26,31 +36,33 @@ def base_kernel(rel, mask):
     n = rel.shape[-2]
     eye = jnp.eye(n, dtype=rel.dtype)
     k = k * (1.0 - eye) + eye
-    return k * pair_mask(mask)
+    return k * pair_mask(mask, seg)
 
 
-def sym_normalize(a_hat, mask):
+def sym_normalize(a_hat, mask, seg=None):
     """``D^-1/2 A_hat D^-1/2`` with ``D`` the row sums of ``A_hat``; padded rows/cols zero.
 
     ``A_hat`` must already include any self loops; its real rows must have positive sums.
     """
-    a_hat = a_hat * pair_mask(mask)
+    a_hat = a_hat * pair_mask(mask, seg)
     deg = jnp.sum(a_hat, axis=-1)
     inv = jnp.where(deg > 0, 1.0 / jnp.sqrt(jnp.where(deg > 0, deg, 1.0)), 0.0)
     return inv[..., :, None] * a_hat * inv[..., None, :]
 
 
-def base_adjacency(rel, mask):
+def base_adjacency(rel, mask, seg=None):
     """The reference's graph input: normalised Laplacian ``I - D^-1/2 A D^-1/2`` of ``base_kernel``.
 
-    ``rel [B, T, N, 2]`` observed displacements, ``mask [B, N]`` -> ``[B, T, N, N]``.
+    ``rel [B, T, N, 2]`` observed displacements, ``mask [B, N]`` (``seg [B, N]``: packed
+    rows) -> ``[B, T, N, N]``.
     Frame 0 (all displacements zero) gives the zero matrix, as in the reference.
     """
     m = jnp.broadcast_to(mask[:, None, :], rel.shape[:-1])
-    a = base_kernel(rel, m)
+    sg = None if seg is None else jnp.broadcast_to(seg[:, None, :], rel.shape[:-1])
+    a = base_kernel(rel, m, sg)
     n = rel.shape[-2]
     eye = jnp.eye(n, dtype=rel.dtype) * pair_mask(m)
-    return eye - sym_normalize(a, m)
+    return eye - sym_normalize(a, m, sg)
 
 
 def normalized_adjacency(a, mask):

@@ -61,9 +61,16 @@ def gaussian_nll(out, target):
     return -jnp.maximum(log_pdf, LOG_PDF_FLOOR)
 
 
-def nll_per_window(out, target, mask):
-    """Mean NLL over the steps and real pedestrians of each window: ``[B]`` (0 for fillers)."""
+def nll_per_window(out, target, mask, seg=None, n_windows: int | None = None):
+    """Mean NLL over the steps and real pedestrians of each window: ``[B]`` (0 for fillers).
+
+    Packed rows (``seg [B, N]``, each slot's window ``0 .. n_windows-1``, ``-1`` empty):
+    ``[n_windows]``, the windows' means wherever their slots are."""
     pt = gaussian_nll(out, target) * mask[:, None, :]
+    if seg is not None:
+        oh = jax.nn.one_hot(seg, n_windows, dtype=out.dtype) * mask[..., None]  # [B, N, K]
+        cnt = jnp.sum(oh, axis=(0, 1)) * out.shape[1]
+        return jnp.einsum("bn,bnk->k", jnp.sum(pt, axis=1), oh) / jnp.maximum(cnt, 1.0)
     cnt = jnp.sum(mask, axis=-1) * out.shape[1]
     return jnp.sum(pt, axis=(1, 2)) / jnp.maximum(cnt, 1.0)
 

@@ -66,6 +66,11 @@ class MaskedBatchNorm(nn.Module):
     that the caller completes. This lets a batch be processed in micro-batches (the caller adds
     the contributions and the decayed old value) and gives population averages
     (``ema_weights = 1 / K``).
+
+    ``seg [B, N]`` (window mode, training, with ``ema_weights [K]``): packed rows, the slot's
+    window ``0 .. K-1`` (``-1``: empty). The statistics are then those of each window's slots
+    (one-hot sums, ``[K, C]``), whichever rows they sit in: the same numbers as the window
+    alone in its own row.
     """
 
     momentum: float = 0.1
@@ -74,7 +79,7 @@ class MaskedBatchNorm(nn.Module):
     scale_init: str = "ones"  # "ones" (PyTorch >= 1.2) or "uniform" (U(0, 1), PyTorch <= 1.1)
 
     @nn.compact
-    def __call__(self, x, mask, train: bool, ema_weights=None):
+    def __call__(self, x, mask, train: bool, ema_weights=None, seg=None):
         C = x.shape[-1]
         init = nn.initializers.ones if self.scale_init == "ones" else nn.initializers.uniform(1.0)
         scale = self.param("scale", init, (C,))
@@ -85,6 +90,8 @@ class MaskedBatchNorm(nn.Module):
         if not train:
             y = (x - ra_mean.value) / jnp.sqrt(ra_var.value + self.eps)
             return (y * scale + bias) * m
+        if seg is not None:
+            return self._packed(x, m, mask, seg, ema_weights, scale, bias, ra_mean, ra_var)
         axes = (1, 2) if self.mode == "window" else (0, 1, 2)
         cnt = jnp.sum(m, axis=axes, keepdims=True)
         safe = jnp.maximum(cnt, 1.0)
@@ -112,6 +119,23 @@ class MaskedBatchNorm(nn.Module):
                 ra_var.value = (1 - mom) * ra_var.value + mom * unbiased.reshape(C)
         return out
 
+    def _packed(self, x, m, mask, seg, ema_weights, scale, bias, ra_mean, ra_var):
+        """Window statistics of packed rows: ``onehot [B, N, K]`` sums over frames and slots."""
+        if self.mode != "window" or ema_weights is None:
+            raise ValueError("packed rows (seg) need mode='window' and ema_weights [K]")
+        K, T = ema_weights.shape[0], x.shape[1]
+        oh = jax.nn.one_hot(seg, K, dtype=x.dtype) * mask[..., None]  # [B, N, K]
+        cnt = T * jnp.sum(oh, axis=(0, 1))[:, None]  # [K, 1]
+        safe = jnp.maximum(cnt, 1.0)
+        mean = jnp.einsum("btnc,bnk->kc", x, oh) / safe
+        d = x - jnp.einsum("bnk,kc->bnc", oh, mean)[:, None]
+        var = jnp.einsum("btnc,bnk->kc", jnp.square(d), oh) / safe
+        y = d / jnp.sqrt(jnp.einsum("bnk,kc->bnc", oh, var)[:, None] + self.eps)
+        if not self.is_initializing():
+            ra_mean.value = ema_weights @ mean
+            ra_var.value = ema_weights @ (var * cnt / jnp.maximum(cnt - 1.0, 1.0))
+        return (y * scale + bias) * m
+
 
 def _to_txp(x, reshape):
     """``[B, T, N, C]`` -> TXP-CNN input ``[B, C', N, T']`` (NHWC with time as channels)."""
@@ -131,6 +155,39 @@ def _from_txp(y, reshape):
     return y.transpose(0, 3, 2, 1)
 
 
+class PedConv(nn.Module):
+    """A 3x3 convolution over the (feature, pedestrian) plane of ``x [B, C', N, Cin]``, zero
+    padded, with the parameters of ``nn.Conv(features, (3, 3), padding=1)`` (``kernel [3, 3,
+    Cin, Cout]``, ``bias``; PyTorch's initialisation).
+
+    ``seg [B, N]`` (packed rows): a slot's left and right neighbours enter only when they are
+    of its window, as the zero padding of a window alone would give. The three pedestrian
+    taps are then stacked as channels, one ``(3, 1)`` convolution with the same kernel.
+    """
+
+    features: int
+    fan_in: int
+
+    @nn.compact
+    def __call__(self, x, seg=None):
+        cin = x.shape[-1]
+        k = self.param("kernel", TORCH_KERNEL, (3, 3, cin, self.features))
+        b = self.param("bias", _torch_bias(self.fan_in), (self.features,))
+        dn = ("NHWC", "HWIO", "NHWC")
+        if seg is None:
+            y = jax.lax.conv_general_dilated(x, k, (1, 1), ((1, 1), (1, 1)),
+                                             dimension_numbers=dn)
+            return y + b
+        same = (seg[:, 1:] == seg[:, :-1]).astype(x.dtype)[:, None, :, None]  # [B, 1, N-1, 1]
+        zero = jnp.zeros_like(x[:, :, :1])
+        left = jnp.concatenate([zero, x[:, :, :-1] * same], axis=2)  # x[n - 1]
+        right = jnp.concatenate([x[:, :, 1:] * same, zero], axis=2)  # x[n + 1]
+        xs = jnp.concatenate([left, x, right], axis=-1)  # channels (tap, cin)
+        y = jax.lax.conv_general_dilated(xs, k.reshape(3, 1, 3 * cin, self.features), (1, 1),
+                                         ((1, 1), (0, 0)), dimension_numbers=dn)
+        return y + b
+
+
 class TXPCNN(nn.Module):
     """Time-extrapolator CNN: 3x3 convs over the (feature, pedestrian) plane, time as channels.
 
@@ -144,11 +201,12 @@ class TXPCNN(nn.Module):
     store_unused: bool = False
 
     @nn.compact
-    def __call__(self, x, mask):
+    def __call__(self, x, mask, seg=None):
         m = mask[:, None, :, None]
 
         def c3(name, cin):
-            return conv(self.pred_len, (3, 3), 1, cin * 9, name)
+            conv3 = PedConv(self.pred_len, cin * 9, name=name)
+            return lambda v: conv3(v, seg)
 
         x = PReLU(name="prelu_0")(c3("conv_0", x.shape[-1])(x * m)) * m
         for k in range(1, self.n_txpcnn - 1):
@@ -170,9 +228,12 @@ class TrajectoryModel(nn.Module):
 
     @nn.compact
     def __call__(self, obs_rel, mask, train: bool = False, return_graphs: bool = False,
-                 bn_weights=None, obs_pos=None):
+                 bn_weights=None, obs_pos=None, seg=None):
         """``obs_pos [B, T, N, 2]``: observed positions, needed by ``cfg.attn_distance``
-        (only their differences enter the model, so any common origin gives the same)."""
+        (only their differences enter the model, so any common origin gives the same).
+        ``seg [B, N]`` (int): packed rows, each slot's window (``-1`` empty), numbered
+        ``0 .. K-1`` with ``bn_weights [K]`` in training; every graph, BatchNorm statistic
+        and TXP-CNN neighbour then stays inside its window (``None``: a window per row)."""
         c = self.cfg
         chex.assert_rank(obs_rel, 4)
         B, T, N, _ = obs_rel.shape
@@ -184,7 +245,8 @@ class TrajectoryModel(nn.Module):
         m4 = mask[:, None, :, None]
 
         def bn(name):
-            return MaskedBatchNorm(c.bn_momentum, c.bn_eps, c.bn_stats, c.bn_scale_init, name=name)
+            norm = MaskedBatchNorm(c.bn_momentum, c.bn_eps, c.bn_stats, c.bn_scale_init, name=name)
+            return lambda v, mask, train, w: norm(v, mask, train, w, seg if train else None)
 
         graphs = {}
         x_in = obs_rel * m4
@@ -194,20 +256,22 @@ class TrajectoryModel(nn.Module):
         # Spatial graph over the pedestrians of each frame.
         variant = VARIANTS[c.variant]
         if variant.spatial == "kernel":
-            a = base_adjacency(x_in, mask)  # [B, T, N, N] normalised Laplacian
+            a = base_adjacency(x_in, mask, seg)  # [B, T, N, N] normalised Laplacian
             x = graph_conv(a, x)
             graphs["spatial"] = a
         elif variant.spatial == "attention":
             xs = x.reshape(B * T, N, c.feat)
             ms = jnp.broadcast_to(mask[:, None, :], (B, T, N)).reshape(B * T, N)
-            ps = None
+            ps = ss = None
+            if seg is not None:
+                ss = jnp.broadcast_to(seg[:, None, :], (B, T, N)).reshape(B * T, N)
             if c.attn_distance:
                 if obs_pos is None:
                     raise ValueError("model.attn_distance needs the observed positions: "
                                      "call the model with obs_pos [B, T, N, 2]")
                 ps = obs_pos.reshape(B * T, N, 2)
             xs, a = AttentionGraphConv(c.heads, c.d_k, inner, c.attn_distance,
-                                       name="spatial_attn")(xs, ms, return_graphs, ps)
+                                       name="spatial_attn")(xs, ms, return_graphs, ps, ss)
             xs = xs.reshape(B, T, N, c.feat)
             x = x + xs if c.spatial_norm == "residual" else xs
             if return_graphs:
@@ -234,7 +298,7 @@ class TrajectoryModel(nn.Module):
         x = PReLU(name="prelu")(x + res) * m4
         v = _to_txp(x, c.reshape)
         v = TXPCNN(self.pred_len, c.n_txpcnn, store_unused=variant.spatial == "kernel",
-                   name="txpcnn")(v, mask)
+                   name="txpcnn")(v, mask, seg)
         out = _from_txp(v, c.reshape) * m4
         return (out, graphs) if return_graphs else out
 

@@ -18,13 +18,16 @@ import jax.numpy as jnp
 AUGMENT_STREAM = 0x41554721
 
 
-def augment(key, pos, rel, rotate: bool, speed: float, flip: bool = False):
+def augment(key, pos, rel, rotate: bool, speed: float, flip: bool = False, seg=None,
+            n_windows: int | None = None):
     """``(pos, rel)`` transformed per window (see the module docstring); a no-op without
     ``rotate`` and ``flip`` and with ``speed == 1``. The flip draws from a stream of its own,
-    so the rotations and scales of a run without it are the ones they always were."""
+    so the rotations and scales of a run without it are the ones they always were.
+    Packed rows (``seg [B, N]``, the slot's window ``0 .. n_windows-1``): one transform per
+    window, applied to its slots."""
     if not rotate and speed <= 1.0 and not flip:
         return pos, rel
-    B = rel.shape[0]
+    B = rel.shape[0] if seg is None else n_windows
     stream = jax.random.fold_in(key, AUGMENT_STREAM)
     ka, ks = jax.random.split(stream)
     theta = jax.random.uniform(ka, (B,), rel.dtype, 0.0, 2.0 * jnp.pi) if rotate \
@@ -41,5 +44,9 @@ def augment(key, pos, rel, rotate: bool, speed: float, flip: bool = False):
         f = f.astype(rel.dtype)
     # x @ m: y mirrored by f, then rotated and scaled ([B, 2, 2])
     m = jnp.stack([jnp.stack([c, s], -1), jnp.stack([-s * f, c * f], -1)], -2)
-    f = lambda x: jnp.einsum("btnk,bkl->btnl", x, m)
+    if seg is None:
+        f = lambda x: jnp.einsum("btnk,bkl->btnl", x, m)
+    else:
+        ms = m[jnp.maximum(seg, 0)]  # [B, N, 2, 2]
+        f = lambda x: jnp.einsum("btnk,bnkl->btnl", x, ms)
     return f(pos), f(rel)

@@ -47,12 +47,17 @@ class RunSpec:
     tag: str | None = None
     alpha: float | None = None
     reading: str | None = None  # a name of config.READINGS, set over the config's fields
+    # further ``train`` fields set over the config's, as ``(name, value)`` pairs (hashable),
+    # e.g. the trainer a table's committed runs had: ``(("packing", "buckets"),)``
+    train: tuple = ()
 
     def cfg(self) -> Config:
         c = self.config if isinstance(self.config, Config) else load_config(self.config)
         if self.reading is not None:
             c = c.replace(**READINGS[self.reading])
-        train = {k: v for k, v in (("seed", self.seed), ("alpha", self.alpha)) if v is not None}
+        train = dict(self.train)
+        train.update({k: v for k, v in (("seed", self.seed), ("alpha", self.alpha))
+                      if v is not None})
         return c.replace(**({"scene": self.scene} if self.scene else {}), train=train)
 
     @property

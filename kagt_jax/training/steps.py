@@ -17,11 +17,13 @@ import numpy as np
 import optax
 from flax.training import train_state
 
-from kagt_jax.config import Config
+from kagt_jax.config import Config, pack_widths
 from kagt_jax.data import Batch, Split, bucket_size, iid_plan, train_plan
 from kagt_jax.model.losses import mmd_loss, nll_loss, nll_per_window, total_loss
 from kagt_jax.model.network import TrajectoryModel, forward, init_variables
 from kagt_jax.training.augment import augment
+from kagt_jax.training.packed import make_packed_chunk
+from kagt_jax.training.step_metrics import StepMetrics, stack_metrics  # noqa: F401
 
 
 class DeviceSplit(NamedTuple):
@@ -85,7 +87,7 @@ def epoch_plan(split: Split, cfg: Config, epoch: int):
     t = cfg.train
     if t.batching == "iid":
         return iid_plan(split, t.batch_size, cfg.data.buckets, t.data_seed, epoch,
-                        t.micro_nodes, cfg.model.bn_momentum)
+                        t.micro_nodes, cfg.model.bn_momentum, t.packing, pack_widths(cfg))
     return train_plan(split, t.batch_size, cfg.data.buckets, t.data_seed, epoch, t.batching)
 
 
@@ -135,21 +137,6 @@ def init_state(cfg: Config, steps_per_epoch: int, seed: int | None = None,
     tx = make_optimizer(cfg, steps_per_epoch) if tx is None else tx
     return TrainState(step=jnp.zeros((), jnp.int32), apply_fn=model.apply, params=v["params"],
                       tx=tx, opt_state=tx.init(v["params"]), batch_stats=v["batch_stats"])
-
-
-class StepMetrics(NamedTuple):
-    """What one update reports, by name (each a scalar; ``[steps, ...]`` once an epoch's
-    are stacked, ``[..., members]`` in a sweep): the loss minimised, its NLL term and its MMD
-    term (NaN where the program leaves the MMD out)."""
-
-    loss: jax.Array
-    nll: jax.Array
-    mmd: jax.Array
-
-
-def stack_metrics(metrics: list[StepMetrics]) -> StepMetrics:
-    """An epoch's per-update ``StepMetrics`` as one with a leading ``[steps]`` axis."""
-    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *metrics)
 
 
 def make_step(cfg: Config, mmd: bool = True):
@@ -297,6 +284,11 @@ class StepPrograms:
         self._add = jax.jit(lambda a, b: jax.tree_util.tree_map(jnp.add, a, b),
                             donate_argnums=0)
         self._consts: dict = {}
+        if cfg.train.packing == "rows":
+            pchunk = make_packed_chunk(cfg, mmd)
+            if members:
+                pchunk = jax.vmap(pchunk, in_axes=(0, 0, None, None, 0, 0, None))
+            self._pchunk = jax.jit(pchunk, donate_argnums=0)
 
     def step(self, state, data, idx, alpha, loss_root, n_pad):
         return self._step(state, data, idx, alpha, loss_root, n_pad)
@@ -314,20 +306,35 @@ class StepPrograms:
             self._consts[key] = hit
         return hit[2]
 
+    def _packed_step(self, state, data, plan_step, alpha, loss_root):
+        """A packed update: one call per micro-batch, then the SGD step. (One call for the
+        whole update, ``training.packed.make_packed_update``, measured slower on the CPU:
+        ``bench/fused_update.py``.)"""
+        acc = self._zeros(state)
+        for ci, ch in enumerate(plan_step.chunks):
+            acc = self._pchunk(acc, state, data, ch, alpha, loss_root, np.int32(ci))
+        return self._update(state, acc, np.float32(plan_step.keep), np.float32(plan_step.n_real))
+
     def _iid_step_parallel(self, state, data, plan_step, alpha, loss_root):
         devs = [next(iter(d.pos.devices())) for d in data]
         consts = self._on(devs, alpha, loss_root)
         reps = [state] + [jax.device_put(state, d) for d in devs[1:]]
         accs = [self._zeros(r) for r in reps]
         load = [0] * len(devs)
-        for ci, (idx, n_pad, w) in enumerate(plan_step.chunks):
+        for ci, ch in enumerate(plan_step.chunks):
             k = load.index(min(load))
-            load[k] += len(idx) * n_pad
             d = devs[k]
-            accs[k] = self._chunk(accs[k], reps[k], data[k],
-                                  jax.device_put(np.asarray(idx, np.int32), d),
-                                  jax.device_put(np.asarray(w, np.float32), d), consts[k][0],
-                                  consts[k][1], jax.device_put(np.int32(ci), d), n_pad)
+            put = lambda a, d=d: jax.device_put(a, d)
+            if hasattr(ch, "slot_w"):  # a PackedChunk
+                load[k] += ch.slot_w.size
+                accs[k] = self._pchunk(accs[k], reps[k], data[k], type(ch)(*map(put, ch)),
+                                       consts[k][0], consts[k][1], put(np.int32(ci)))
+                continue
+            idx, n_pad, w = ch
+            load[k] += len(idx) * n_pad
+            accs[k] = self._chunk(accs[k], reps[k], data[k], put(np.asarray(idx, np.int32)),
+                                  put(np.asarray(w, np.float32)), consts[k][0], consts[k][1],
+                                  put(np.int32(ci)), n_pad)
         acc = accs[0]
         for k in range(1, len(devs)):
             acc = self._add(acc, jax.device_put(accs[k], devs[0]))
@@ -339,6 +346,8 @@ class StepPrograms:
             if len(data) > 1:
                 return self._iid_step_parallel(state, data, plan_step, alpha, loss_root)
             data = data[0]
+        if plan_step.chunks and hasattr(plan_step.chunks[0], "slot_w"):
+            return self._packed_step(state, data, plan_step, alpha, loss_root)
         acc = self._zeros(state)
         for ci, (idx, n_pad, w) in enumerate(plan_step.chunks):
             # numpy operands, not jnp ones: jnp.asarray/jnp.float32 of host values run eager
