@@ -46,6 +46,21 @@ def rows(res: dict) -> list[tuple[str, str, str, str, str]]:
                         "epoch / one member solo",
                         f"{sw['epoch_s']:.1f} s / {sw['solo_epoch_s']:.2f} s = "
                         f"{sw['ratio']:.1f}x", "5x (issue 34)", cmd, _machine(ts)))
+    sv = (res.get("sweep_vmap") or {}).get("sweep")
+    if sv:
+        out.append((f"{sv['members']}-member {sv['variant']} sweep ({sv['mode']}), per epoch / "
+                    "one member solo", f"{sv['epoch_s']:.1f} s / {sv['solo_epoch_s']:.2f} s = "
+                    f"{sv['ratio']:.1f}x", "5x (issue 34)",
+                    "`python bench/train_speed.py --epochs 3 --variants st_graph --sweep 4x3 "
+                    "--sweep-mode vmap`", _machine(res["sweep_vmap"])))
+    pa = res.get("packing_ab")
+    if pa:
+        for v, r in pa["variants"].items():
+            out.append((f"{v} hotel epoch with validation, bucketed -> packed rows, epochs "
+                        "alternating in one process",
+                        f"{r['buckets_s']:.2f} -> {r['rows_s']:.2f} s "
+                        f"({r['ratio_rows_over_buckets']:.2f}x)", "-",
+                        "`python bench/packing_ab.py`", _machine(pa)))
     ep = res.get("epoch_profile")
     if ep and "st_graph" in ep.get("variants", {}):
         v = ep["variants"]["st_graph"]

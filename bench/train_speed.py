@@ -27,8 +27,9 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from kagt_jax.config import Config  # noqa: E402
+from kagt_jax.config import Config, pack_widths  # noqa: E402
 from kagt_jax.data import train_plan  # noqa: E402
+from kagt_jax.provenance import cpu_model  # noqa: E402
 from kagt_jax.runtime import available_cores  # noqa: E402
 from kagt_jax.training.loop import init_state, run_epoch, seed_keys, setup, validate  # noqa: E402
 from kagt_jax.training.sweep import stack_members  # noqa: E402
@@ -47,7 +48,8 @@ def flops_of_epoch(comp, state, dtrain, plan, alpha, root):
 
 
 def time_training(cfg, members=None, epochs=3):
-    """Returns (train s/epoch, val s/epoch, windows, flops/epoch)."""
+    """Returns (train s/epoch, val s/epoch, windows, flops/epoch, CPU s/epoch): the last the
+    process's CPU time over the timed epochs (all threads: cores used = CPU s / wall s)."""
     su = setup(cfg, members=bool(members))
     train_s, val_s, spe, comp = su.train, su.val, su.steps, su.programs
     dtrain, dval = su.dtrain, su.dval
@@ -64,6 +66,7 @@ def time_training(cfg, members=None, epochs=3):
     state, losses = run_epoch(comp, state, train_s, dtrain, cfg, 0, alpha, root)  # compile
     jax.block_until_ready(validate(comp, variables(state), val_s, dval, cfg))
     tt, tv = [], []
+    c0 = time.process_time()
     for e in range(1, epochs + 1):
         t0 = time.perf_counter()
         state, losses = run_epoch(comp, state, train_s, dtrain, cfg, e, alpha, root)
@@ -72,13 +75,14 @@ def time_training(cfg, members=None, epochs=3):
         np.asarray(validate(comp, variables(state), val_s, dval, cfg))
         tt.append(t1 - t0)
         tv.append(time.perf_counter() - t1)
+    cpu = (time.process_time() - c0) / epochs  # every thread's CPU time, per epoch
     if cfg.train.batching == "iid":  # several programs per step: no single cost analysis
         fl = float("nan")
     else:
         plan = train_plan(train_s, cfg.train.batch_size, cfg.data.buckets,
                           cfg.train.data_seed, 0, cfg.train.batching)
         fl = flops_of_epoch(comp, state, dtrain, plan, alpha, root)
-    return float(np.median(tt)), float(np.median(tv)), train_s.num_windows, fl
+    return float(np.median(tt)), float(np.median(tv)), train_s.num_windows, fl, cpu
 
 
 def sweep_processes(cfg, members, epochs, workers, root):
@@ -133,14 +137,15 @@ def main():
     out = {"machine": f"{platform.machine()}, {jax.devices()[0].platform} "
                       f"x{len(jax.devices())}, {available_cores()} core(s)",
            "jax": jax.__version__, "scene": a.scene, "batching": batching,
-           "packing": base.train.packing,
-           "pack_widths": list(base.train.pack_widths), "micro_nodes": base.train.micro_nodes,
+           "cpu": cpu_model(), "packing": base.train.packing,
+           "micro_nodes": base.train.micro_nodes,
            "epochs_timed": a.epochs, "solo": {}}
     print(f"machine: {out['machine']}, jax {jax.__version__}; scene {a.scene}; batching "
-          f"{batching}, packing {base.train.packing} {base.train.pack_widths}, micro_nodes "
+          f"{batching}, packing {base.train.packing}, micro_nodes "
           f"{base.train.micro_nodes}; median of {a.epochs} epochs after compile")
     head = (f"{'variant':<10}{'windows/s':>11}{'train s/ep':>12}{'val s/ep':>10}"
-            f"{'epoch+val s':>13}{'GFLOP/ep':>10}{'GFLOP/s':>9}{'vs ref 9.25s':>14}")
+            f"{'epoch+val s':>13}{'CPU s/ep':>10}{'GFLOP/ep':>10}{'GFLOP/s':>9}"
+            f"{'vs ref 9.25s':>14}")
     print(head)
     print("-" * len(head))
     for v in a.variants.split(","):
@@ -149,12 +154,12 @@ def main():
             cfg = cfg.replace(train={"alpha": 0.0})  # the Base trains on the NLL alone
         elif a.alpha is not None:
             cfg = cfg.replace(train={"alpha": a.alpha})
-        tt, tv, w, fl = time_training(cfg, epochs=a.epochs)
-        out["solo"][v] = {"epoch_val_s": tt + tv, "train_s": tt, "val_s": tv,
-                          "windows_per_s": w / tt}
+        tt, tv, w, fl, cpu = time_training(cfg, epochs=a.epochs)
+        out["solo"][v] = {"epoch_val_s": tt + tv, "train_s": tt, "val_s": tv, "cpu_s": cpu,
+                          "windows_per_s": w / tt, "pack_widths": list(pack_widths(cfg))}
         gf = "n/a" if np.isnan(fl) else f"{fl / 1e9:.2f}"  # iid: no single program per step
         gfs = "n/a" if np.isnan(fl) else f"{fl / 1e9 / tt:.2f}"
-        print(f"{v:<10}{w / tt:>11.0f}{tt:>12.3f}{tv:>10.3f}{tt + tv:>13.3f}{gf:>10}"
+        print(f"{v:<10}{w / tt:>11.0f}{tt:>12.3f}{tv:>10.3f}{tt + tv:>13.3f}{cpu:>10.2f}{gf:>10}"
               f"{gfs:>9}{9.25 / (tt + tv):>13.1f}x")
     print("reference: 540 windows/s, 9.25 s per hotel epoch with validation")
     if a.sweep != "none":
@@ -163,10 +168,10 @@ def main():
         members = [(al, s) for al in alphas for s in range(ns)]
         v = a.variants.split(",")[-1]
         cfg = base.replace(model={"variant": v}, train={"batching": batching})
-        t1, v1, w, _ = time_training(cfg, epochs=a.epochs)
+        t1, v1, w, _, _ = time_training(cfg, epochs=a.epochs)
         solo = t1 + v1
         if a.sweep_mode == "vmap":
-            tm, vm, _, _ = time_training(cfg, members=members, epochs=a.epochs)
+            tm, vm, _, _, _ = time_training(cfg, members=members, epochs=a.epochs)
             ep, per = tm + vm, None
         else:
             workers = a.workers or available_cores()

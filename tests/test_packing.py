@@ -91,7 +91,7 @@ def test_packed_update_is_the_bucketed_update(variant):
     got = {}
     for packing in ("buckets", "rows"):
         cfg = SMOKE.replace(model={"variant": variant},
-                            train={"alpha": 0.0, "packing": packing, "pack_widths": (32, 64)})
+                            train={"alpha": 0.0, "packing": packing})  # smoke: rows of 64
         s = setup(cfg)
         plan = epoch_plan(s.train, cfg, 0)
         got[packing] = s.programs.iid_step(init_state(cfg, s.steps), s.dtrain, plan[0],

@@ -159,7 +159,8 @@ def test_an_unreachable_head_address_fails_fast_with_the_fix(tmp_path):
     r = subprocess.run([sys.executable, str(REPO / "bin" / "sweep.py"), "--scene", "hotel",
                         "--alphas", "0.3", "--seeds", "0", "--backend", "ray", "--address",
                         f"127.0.0.1:{port}", "--root", str(tmp_path / "r")],
-                       capture_output=True, text=True, timeout=120)
+                       capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "KAGT_RAY_CONNECT_TIMEOUT_S": "2"})
     assert r.returncode != 0
     assert f"cannot reach the Ray cluster at 127.0.0.1:{port}" in r.stderr
-    assert "Traceback" not in r.stderr
+    assert "Traceback" not in r.stderr and "within 2 s" in r.stderr

@@ -234,15 +234,25 @@ def start_local_ray(num_cpus: int | None = None):
 
 
 CONNECT_TIMEOUT_S = 20.0  # how long a head address may stay silent before we give up
+CONNECT_TIMEOUT_ENV = "KAGT_RAY_CONNECT_TIMEOUT_S"  # overrides it (e.g. a slow VPN: 60)
 
 
-def check_reachable(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
-    """A ``BackendError`` within ``timeout`` seconds unless something listens at a Ray head
-    address ``host:port`` (or ``ray://host:port``): ``ray.init`` itself retries an
-    unreachable head for minutes. ``auto`` and names without a port are left to Ray (it
-    answers at once when there is no local cluster)."""
+def check_reachable(address: str, timeout: float | None = None) -> None:
+    """A ``BackendError`` within ``timeout`` seconds (None: ``$KAGT_RAY_CONNECT_TIMEOUT_S``,
+    else ``CONNECT_TIMEOUT_S``) unless something listens at a Ray head address
+    ``host:port`` (or ``ray://host:port``): ``ray.init`` itself retries an unreachable head
+    for minutes. ``auto`` and names without a port are left to Ray (it answers at once when
+    there is no local cluster)."""
     import socket
     import time
+
+    if timeout is None:
+        env = os.environ.get(CONNECT_TIMEOUT_ENV, "").strip()
+        try:
+            timeout = float(env) if env else CONNECT_TIMEOUT_S
+        except ValueError:
+            raise BackendError(f"${CONNECT_TIMEOUT_ENV} must be a number of seconds, got "
+                               f"{env!r}") from None
 
     host, sep, port = address.removeprefix("ray://").rpartition(":")
     if not sep or not port.isdigit() or not host:
