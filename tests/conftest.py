@@ -39,7 +39,7 @@ def _cache(tmp_path_factory):
 # long enough to be worth spreading over both workers.
 SPREAD = {"test_train.py", "test_pretrained.py", "test_base.py", "test_golden.py", "test_kagt.py",
           "test_readme.py", "test_forecaster.py", "test_faults.py",
-          "test_iid.py"}
+          "test_iid.py", "test_packing.py"}
 
 
 # The longest files kept in one worker go first: xdist hands out work in collection order, and

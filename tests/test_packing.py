@@ -66,15 +66,21 @@ def test_packed_forward_is_each_window_alone(variant):
             key=lambda c: int((c.idx >= 0).sum()))
     cj = type(c)(*map(jnp.asarray, c))
     pos, rel, mask, seg = gather_packed(s.dtrain, cj)
-    out, upd = forward(model, st.variables, pos, rel, mask, 8, train=True,
-                       mutable=["batch_stats"], bn_weights=cj.ema_w, seg=seg)
+    out, upd = jax.jit(lambda *a: forward(model, st.variables, *a, 8, train=True,
+                                          mutable=["batch_stats"], bn_weights=cj.ema_w,
+                                          seg=seg))(pos, rel, mask)
     want_stats = None
     assert (c.idx >= 0).sum() > c.shape[0], "some row holds several windows"
+
+    @jax.jit  # one compiled program for every window (eager, the loop took most of the test)
+    def alone(i, w):
+        b = gather(s.dtrain, i, 64)
+        return forward(model, st.variables, b.pos, b.rel, b.mask, 8, train=True,
+                       mutable=["batch_stats"], bn_weights=w)
+
     for k in np.flatnonzero(c.idx >= 0):
         rows, cols = np.nonzero(c.slot_w == k)
-        b = gather(s.dtrain, jnp.asarray([c.idx[k]]), 64)
-        o1, u1 = forward(model, st.variables, b.pos, b.rel, b.mask, 8, train=True,
-                         mutable=["batch_stats"], bn_weights=jnp.asarray([c.ema_w[k]]))
+        o1, u1 = alone(jnp.asarray([c.idx[k]]), jnp.asarray([c.ema_w[k]]))
         np.testing.assert_allclose(np.asarray(out)[rows[0]][:, cols],
                                    np.asarray(o1)[0][:, :len(cols)], atol=2e-5)
         want_stats = u1 if want_stats is None else jax.tree_util.tree_map(jnp.add, want_stats,
