@@ -40,6 +40,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from kagt_jax.config import Config, pack_widths  # noqa: E402
+from kagt_jax.data.packing import PackedChunk  # noqa: E402
 from kagt_jax.provenance import cpu_model  # noqa: E402
 from kagt_jax.runtime import available_cores  # noqa: E402
 from kagt_jax.training.loop import (  # noqa: E402
@@ -56,7 +57,7 @@ from kagt_jax.training.loop import (  # noqa: E402
 
 def _shape(ch) -> tuple:
     """A micro-batch's compiled shape: ``(B, N)`` bucketed, ``(R, S, K)`` packed."""
-    return ch.shape if hasattr(ch, "slot_w") else (len(ch[0]), ch[1])
+    return ch.shape if isinstance(ch, PackedChunk) else (len(ch[0]), ch[1])
 
 
 def plan_padding(train, plan) -> dict:
@@ -65,7 +66,7 @@ def plan_padding(train, plan) -> dict:
     slots = real = filler = 0
     for step in plan:
         for ch in step.chunks:
-            if hasattr(ch, "slot_w"):  # a PackedChunk
+            if isinstance(ch, PackedChunk):
                 slots += ch.slot_w.size
                 real += int((ch.slot_w >= 0).sum())
                 continue
@@ -87,7 +88,7 @@ def blocked_pass(comp, state, dtrain, plan, alpha, root):
         acc = jax.block_until_ready(comp._zeros(state))
         for ci, ch in enumerate(step.chunks):
             t0 = time.perf_counter()
-            if hasattr(ch, "slot_w"):  # a PackedChunk
+            if isinstance(ch, PackedChunk):
                 acc = jax.block_until_ready(comp._pchunk(acc, state, dtrain, ch, alpha, root,
                                                          np.int32(ci)))
             else:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from epoch_profile import plan_padding  # bench/, this script's folder
 
 from kagt_jax.config import Config
 from kagt_jax.provenance import cpu_model
@@ -30,21 +31,6 @@ from kagt_jax.runtime import available_cores
 from kagt_jax.training.loop import epoch_plan, init_state, run_epoch, seed_keys, setup, validate
 
 PACKINGS = ("buckets", "rows")
-
-
-def real_share(split, plan) -> float:
-    slots = real = 0
-    for step in plan:
-        for ch in step.chunks:
-            if hasattr(ch, "slot_w"):
-                slots += ch.slot_w.size
-                real += int((ch.slot_w >= 0).sum())
-            else:
-                idx, n_pad, _ = ch
-                idx = np.asarray(idx)
-                slots += len(idx) * n_pad
-                real += int(split.n[idx[idx >= 0]].sum())
-    return real / slots
 
 
 def ab(cfg: Config, epochs: int) -> dict:
@@ -58,7 +44,7 @@ def ab(cfg: Config, epochs: int) -> dict:
         st, _ = run_epoch(su.programs, st, su.train, su.dtrain, c, 0, alpha, root)  # compile
         jax.block_until_ready(validate(su.programs, st.variables, su.val, su.dval, c))
         runs[pk] = {"cfg": c, "su": su, "state": st, "times": [],
-                    "real": real_share(su.train, epoch_plan(su.train, c, 1))}
+                    "real": plan_padding(su.train, epoch_plan(su.train, c, 1))["real"]}
     for e in range(1, epochs + 1):
         for pk in PACKINGS if e % 2 else PACKINGS[::-1]:  # alternate who goes first
             r = runs[pk]

@@ -33,10 +33,7 @@ def attention_scores(q, k, mask, bias=None, seg=None):
     logits = jnp.einsum("gmhd,gnhd->ghmn", q, k) / jnp.sqrt(jnp.asarray(d, q.dtype))
     if bias is not None:
         logits = logits + bias
-    if seg is None:
-        logits = jnp.where(mask[:, None, None, :] > 0, logits, NEG)
-        return jax.nn.softmax(logits, axis=-1) * pair_mask(mask)[:, None]
-    pm = pair_mask(mask, seg)[:, None]
+    pm = pair_mask(mask, seg)[:, None]  # a real query's keys: the real nodes (of its window)
     return jax.nn.softmax(jnp.where(pm > 0, logits, NEG), axis=-1) * pm
 
 

@@ -19,6 +19,7 @@ from flax.training import train_state
 
 from kagt_jax.config import Config, pack_widths
 from kagt_jax.data import Batch, Split, bucket_size, iid_plan, train_plan
+from kagt_jax.data.packing import PackedChunk
 from kagt_jax.model.losses import mmd_loss, nll_loss, nll_per_window, total_loss
 from kagt_jax.model.network import TrajectoryModel, forward, init_variables
 from kagt_jax.training.augment import augment
@@ -325,7 +326,7 @@ class StepPrograms:
             k = load.index(min(load))
             d = devs[k]
             put = lambda a, d=d: jax.device_put(a, d)
-            if hasattr(ch, "slot_w"):  # a PackedChunk
+            if isinstance(ch, PackedChunk):
                 load[k] += ch.slot_w.size
                 accs[k] = self._pchunk(accs[k], reps[k], data[k], type(ch)(*map(put, ch)),
                                        consts[k][0], consts[k][1], put(np.int32(ci)))
@@ -346,7 +347,7 @@ class StepPrograms:
             if len(data) > 1:
                 return self._iid_step_parallel(state, data, plan_step, alpha, loss_root)
             data = data[0]
-        if plan_step.chunks and hasattr(plan_step.chunks[0], "slot_w"):
+        if plan_step.chunks and isinstance(plan_step.chunks[0], PackedChunk):
             return self._packed_step(state, data, plan_step, alpha, loss_root)
         acc = self._zeros(state)
         for ci, (idx, n_pad, w) in enumerate(plan_step.chunks):
