@@ -44,9 +44,11 @@ def test_base_adjacency_matches_numpy_and_ignores_padding():
     np.testing.assert_allclose(a, np.swapaxes(a, -1, -2), atol=1e-6)
 
 
+_APPLY = jax.jit(TrajectoryModel(BASE).apply)  # one program per shape, not one per op
+
+
 def _forward(variables, b):
-    model = TrajectoryModel(BASE)
-    return np.asarray(model.apply(variables, jnp.asarray(b.rel[:, :8]), jnp.asarray(b.mask)))
+    return np.asarray(_APPLY(variables, jnp.asarray(b.rel[:, :8]), jnp.asarray(b.mask)))
 
 
 def test_base_padding_invariance():

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from model_apply import apply
 
 from kagt_jax.config import ModelConfig
 from kagt_jax.data import load_split, make_batch
@@ -34,9 +35,9 @@ def test_padding_invariance_every_variant(variant, reshape, windows):
         small = make_batch(s, idx, nmax)
         big = make_batch(s, idx, 64)
         kw = {"mutable": ["batch_stats"]} if train else {}
-        a = model.apply(v, small.rel[:, :8], small.mask, train=train,
-                        obs_pos=small.pos[:, :8], **kw)
-        b = model.apply(v, big.rel[:, :8], big.mask, train=train, obs_pos=big.pos[:, :8], **kw)
+        a = apply(model, v, small.rel[:, :8], small.mask, train=train,
+                  obs_pos=small.pos[:, :8], **kw)
+        b = apply(model, v, big.rel[:, :8], big.mask, train=train, obs_pos=big.pos[:, :8], **kw)
         if train:
             (a, sa), (b, sb) = a, b
             for x, y in zip(jax.tree_util.tree_leaves(sa), jax.tree_util.tree_leaves(sb),
@@ -78,7 +79,7 @@ def test_attention_graphs_from_model_are_symmetric(windows):
     model = TrajectoryModel(ModelConfig(variant="st_graph"))
     v = init_variables(model, jax.random.PRNGKey(0))
     b = make_batch(s, idx, 16)
-    _, g = model.apply(v, b.rel[:, :8], b.mask, return_graphs=True, obs_pos=b.pos[:, :8])
+    _, g = apply(model, v, b.rel[:, :8], b.mask, return_graphs=True, obs_pos=b.pos[:, :8])
     for a in g.values():
         a = np.asarray(a)
         np.testing.assert_allclose(a, np.swapaxes(a, -1, -2), atol=1e-6)

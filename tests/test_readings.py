@@ -6,13 +6,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from model_apply import apply
 
 from kagt_jax.config import READINGS as CONFIG_READINGS
 from kagt_jax.config import Config, ModelConfig, config_from_dict
 from kagt_jax.data import load_split, make_batch
 from kagt_jax.model.attention import attention_scores, distance_bias
 from kagt_jax.model.losses import mmd_loss
-from kagt_jax.model.network import TrajectoryModel
+from kagt_jax.model.network import TrajectoryModel, init_variables
 from kagt_jax.training.augment import augment
 
 STUDY = ModelConfig(**CONFIG_READINGS["study"]["model"])  # each reading changed from it
@@ -35,8 +36,7 @@ def windows():
 def _init(cfg):
     model = TrajectoryModel(cfg)
     x = jnp.zeros((1, 8, 4, 2))
-    v = model.init(jax.random.PRNGKey(1), x, jnp.ones((1, 4)), obs_pos=x)
-    v = dict(v)
+    v = dict(model.init(jax.random.PRNGKey(1), x, jnp.ones((1, 4)), obs_pos=x))
     v["batch_stats"] = jax.tree_util.tree_map(lambda a: a + 0.3, v["batch_stats"])
     return model, v
 
@@ -49,10 +49,10 @@ def test_padding_and_translation_invariance(name, windows):
     small, big = make_batch(s, idx, nmax), make_batch(s, idx, nmax + 5)
     for train in (False, True):
         kw = {"mutable": ["batch_stats"]} if train else {}
-        a = model.apply(v, small.rel[:, :8], small.mask, train=train,
-                        obs_pos=small.pos[:, :8], **kw)
-        b = model.apply(v, big.rel[:, :8], big.mask, train=train,
-                        obs_pos=big.pos[:, :8] + 37.0, **kw)  # another origin, more padding
+        a = apply(model, v, small.rel[:, :8], small.mask, train=train,
+                  obs_pos=small.pos[:, :8], **kw)
+        b = apply(model, v, big.rel[:, :8], big.mask, train=train,
+                  obs_pos=big.pos[:, :8] + 37.0, **kw)  # another origin, more padding
         if train:
             a, b = a[0], b[0]
         a, b = np.asarray(a), np.asarray(b)
@@ -230,3 +230,15 @@ def test_the_defaults_are_the_chosen_reading_and_old_configs_the_study_reading(t
     # A complete config.json keeps what it says.
     (tmp_path / "new.json").write_text(json.dumps(c.to_dict()))
     assert load_json_config(tmp_path / "new.json") == c
+
+
+def test_the_jitted_init_is_the_eager_init():
+    """``network.init_variables`` (one jitted program, fast to compile) gives the variables
+    of flax's eager ``model.init``, bit for bit: the reading with the most parameters."""
+    model, eager = _init(READINGS["all"])
+    got = init_variables(model, jax.random.PRNGKey(1))
+    got["batch_stats"] = jax.tree_util.tree_map(lambda a: a + 0.3, got["batch_stats"])
+    assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(eager)
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(eager),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -3,7 +3,8 @@
 Modules: ``graph`` (degree-normalised graph ops), ``attention`` (masked multi-head attention
 graphs), ``network`` (``TrajectoryModel``: Social-STGCNN and the KAGT variants), ``sampling``
 (trajectories from the predicted Gaussians; the ``SAMPLERS`` registry), ``losses`` (NLL,
-MMD), ``weights`` (the released Social-STGCNN importer). Imports ``kagt_jax.config`` only.
+MMD), ``weights`` (the released Social-STGCNN importer), ``rng`` (random draws and the
+PyTorch-style initialisers, fast to compile). Imports ``kagt_jax.config`` only.
 """
 
 from kagt_jax.model.losses import gaussian_nll, mmd_loss, nll_loss, total_loss

@@ -18,10 +18,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from kagt_jax.model.graph import normalized_adjacency, pair_mask
+from kagt_jax.model.rng import torch_kernel_init
 
 NEG = -1e9
 # PyTorch nn.Linear default (kaiming_uniform, a = sqrt(5)), as for the model's convs.
-INIT = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
+INIT = torch_kernel_init
 
 
 def attention_scores(q, k, mask, bias=None, seg=None):

@@ -20,6 +20,8 @@ node instead of that BN, no running statistics).
 
 from __future__ import annotations
 
+import functools
+
 import chex
 import flax.linen as nn
 import jax
@@ -28,28 +30,19 @@ import jax.numpy as jnp
 from kagt_jax.config import ModelConfig
 from kagt_jax.model.attention import AttentionGraphConv, PReLU
 from kagt_jax.model.graph import base_adjacency, graph_conv
+from kagt_jax.model.rng import torch_bias_init, torch_kernel_init
 from kagt_jax.variants import VARIANTS
-
-
-def _torch_bias(fan_in: int):
-    bound = 1.0 / fan_in**0.5
-    return lambda key, shape, dtype=jnp.float32: jax.random.uniform(key, shape, dtype, -bound,
-                                                                    bound)
-
-
-# PyTorch's default Conv2d initialisation (kaiming_uniform with a = sqrt(5), i.e.
-# U(+-1/sqrt(fan_in)) for weights and biases): the reference trains from it.
-TORCH_KERNEL = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
 
 
 def dense(features: int, fan_in: int, name: str):
     """A 1x1 convolution over the last axis, initialised as PyTorch would."""
-    return nn.Dense(features, kernel_init=TORCH_KERNEL, bias_init=_torch_bias(fan_in), name=name)
+    return nn.Dense(features, kernel_init=torch_kernel_init, bias_init=torch_bias_init(fan_in),
+                    name=name)
 
 
 def conv(features: int, kernel, padding, fan_in: int, name: str):
-    return nn.Conv(features, kernel, padding=padding, kernel_init=TORCH_KERNEL,
-                   bias_init=_torch_bias(fan_in), name=name)
+    return nn.Conv(features, kernel, padding=padding, kernel_init=torch_kernel_init,
+                   bias_init=torch_bias_init(fan_in), name=name)
 
 
 class MaskedBatchNorm(nn.Module):
@@ -171,8 +164,8 @@ class PedConv(nn.Module):
     @nn.compact
     def __call__(self, x, seg=None):
         cin = x.shape[-1]
-        k = self.param("kernel", TORCH_KERNEL, (3, 3, cin, self.features))
-        b = self.param("bias", _torch_bias(self.fan_in), (self.features,))
+        k = self.param("kernel", torch_kernel_init, (3, 3, cin, self.features))
+        b = self.param("bias", torch_bias_init(self.fan_in), (self.features,))
         dn = ("NHWC", "HWIO", "NHWC")
         if seg is None:
             y = jax.lax.conv_general_dilated(x, k, (1, 1), ((1, 1), (1, 1)),
@@ -321,7 +314,23 @@ def forward(model: TrajectoryModel, variables, pos, rel, mask, obs_len: int, *,
                        obs_pos=pos[:, :obs_len], **apply_kw)
 
 
+@functools.lru_cache(maxsize=64)
+def _init_program(model: TrajectoryModel, n: int, obs_len: int):
+    """``model.init`` on a dummy input as one jitted program (per model and shape, kept).
+
+    Run eagerly, flax's init compiles each of its primitives on its own, every new process
+    again unless the compile cache holds them; one program compiles once and gives the same
+    variables bit for bit (``tests/test_readings.py``). With ``kagt_jax.model.rng``'s flat
+    draws: 2.6 s against 7.6 s eagerly in a process with an empty cache, 0.7 s against 1.9 s
+    with a warm one (docs/decisions.md, "Start-up")."""
+
+    def init(key):
+        x = jnp.zeros((1, obs_len, n, 2), jnp.float32)
+        return model.init(key, x, jnp.ones((1, n), jnp.float32), train=False, obs_pos=x)
+
+    return jax.jit(init)
+
+
 def init_variables(model: TrajectoryModel, key, n: int = 4, obs_len: int = 8):
     """Initialise ``{'params', 'batch_stats'}`` with a dummy ``[1, obs_len, n, 2]`` input."""
-    x = jnp.zeros((1, obs_len, n, 2), jnp.float32)
-    return dict(model.init(key, x, jnp.ones((1, n), jnp.float32), train=False, obs_pos=x))
+    return dict(_init_program(model, n, obs_len)(key))

@@ -16,6 +16,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from kagt_jax.model import rng
 from kagt_jax.model.network import gaussian_params
 from kagt_jax.registry import Registry
 
@@ -25,8 +26,7 @@ def pedestrian_noise(key, ids, n: int, k: int, steps: int):
     indices), one independent stream per (window, pedestrian slot)."""
 
     def one(w, j):
-        return jax.random.normal(jax.random.fold_in(jax.random.fold_in(key, w), j),
-                                 (k, steps, 2))
+        return rng.normal(jax.random.fold_in(jax.random.fold_in(key, w), j), (k, steps, 2))
 
     z = jax.vmap(lambda w: jax.vmap(lambda j: one(w, j))(jnp.arange(n)))(ids)  # [B, n, k, T, 2]
     return z.transpose(2, 0, 3, 1, 4)
@@ -40,7 +40,7 @@ def sample_displacements(key, out, k: int, noise=None, tau=1.0):
     Gaussians, the paper's protocol; chosen per run on validation by ``calibrate``)."""
     mu, sigma, rho = gaussian_params(out)
     sigma = sigma * tau
-    z = jax.random.normal(key, (k,) + mu.shape, mu.dtype) if noise is None else noise
+    z = rng.normal(key, (k,) + mu.shape, mu.dtype) if noise is None else noise
     dx = sigma[..., 0] * z[..., 0]
     dy = sigma[..., 1] * (rho * z[..., 0] + jnp.sqrt(jnp.maximum(1.0 - rho * rho, 0.0)) * z[..., 1])
     return mu + jnp.stack([dx, dy], axis=-1)

@@ -1,0 +1,52 @@
+"""Random draws that compile fast on the CPU, and the PyTorch-style initialisers built on them.
+
+XLA's CPU compiler spends seconds on jax's threefry generator over a shape of several axes:
+``jax.random.uniform(key, (3, 3, 12, 12))`` compiled in 2.8 s on the dev box, the same
+1,296 numbers drawn flat in 0.34 s; a ``[20, 4, 12, 16, 2]`` normal 2.0 s against 0.40 s
+(docs/decisions.md, "Start-up"). jax's numbers of shape ``S`` are those of ``prod(S)``
+drawn flat and reshaped (``tests/test_rng.py`` checks it bit for bit for every shape the
+package draws), so these functions draw flat and reshape: the same values, a fraction of
+the compilation. Every first call of a model init, an evaluation or a sampler pays it, in
+each new process whose compile cache does not hold the program yet.
+
+- ``uniform(key, shape, dtype, minval, maxval)`` and ``normal(key, shape, dtype)``:
+  ``jax.random``'s, scalar bounds only;
+- ``torch_kernel_init``: flax's ``variance_scaling(1/3, "fan_in", "uniform")``, PyTorch's
+  default for ``nn.Conv2d`` / ``nn.Linear`` weights (kaiming_uniform with ``a = sqrt(5)``:
+  ``U(+-1/sqrt(fan_in))``), ``fan_in = shape[-2] * prod(shape[:-2])``;
+- ``torch_bias_init(fan_in)``: PyTorch's bias default, ``U(+-1/sqrt(fan_in))``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+
+def uniform(key, shape, dtype=jnp.float32, minval=0.0, maxval=1.0):
+    """``jax.random.uniform(key, shape, dtype, minval, maxval)`` drawn flat (scalar bounds)."""
+    shape = tuple(shape)
+    return jax.random.uniform(key, (math.prod(shape),), dtype, minval, maxval).reshape(shape)
+
+
+def normal(key, shape, dtype=jnp.float32):
+    """``jax.random.normal(key, shape, dtype)`` drawn flat."""
+    shape = tuple(shape)
+    return jax.random.normal(key, (math.prod(shape),), dtype).reshape(shape)
+
+
+def torch_kernel_init(key, shape, dtype=jnp.float32):
+    """``nn.initializers.variance_scaling(1/3, "fan_in", "uniform")(key, shape, dtype)``,
+    the same operations on a flat draw (features last, inputs second to last)."""
+    shape = tuple(shape)
+    fan_in = shape[-2] * (math.prod(shape) / shape[-2] / shape[-1])
+    variance = jnp.array((1.0 / 3.0) / fan_in, dtype=dtype)
+    return uniform(key, shape, dtype, -1) * jnp.sqrt(3 * variance)
+
+
+def torch_bias_init(fan_in: int):
+    """``init(key, shape, dtype) -> U(+-1/sqrt(fan_in))``, PyTorch's default bias."""
+    bound = 1.0 / fan_in**0.5
+    return lambda key, shape, dtype=jnp.float32: uniform(key, shape, dtype, -bound, bound)
