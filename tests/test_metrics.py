@@ -93,3 +93,36 @@ def test_evaluation_does_not_depend_on_batching():
     for k in ("ade", "fde", "joint_ade", "joint_fde", "mean_ade", "var_ade"):
         assert abs(a[k] - b[k]) < 1e-6, k
     assert abs(a["ade"] - c["ade"]) > 1e-5  # the seed does matter
+
+
+def test_models_share_one_scoring_program_per_batch_shape():
+    """Two models of different configs evaluated on one batch shape: each compiles its own
+    forward pass, the sampling and metrics compile once (kagt_jax.evaluation.programs), and
+    the errors are those of the model's own output scored by that program."""
+    import jax
+
+    from kagt_jax.config import ModelConfig
+    from kagt_jax.data import load_split, make_batch
+    from kagt_jax.evaluation import programs
+    from kagt_jax.model.network import TrajectoryModel, forward, init_variables
+    from kagt_jax.model.weights import load_social_stgcnn
+
+    split = load_split("zara1", "test")
+    b = make_batch(split, np.arange(4), 16)
+    key, ids = jax.random.PRNGKey(3), np.arange(4, dtype=np.int32)
+    base = np.zeros((5, 24), np.float32)
+    other = ModelConfig(variant="base")  # the default reshape: another program
+    sources = [(ModelConfig(variant="base", reshape="reference"), load_social_stgcnn("zara1")),
+               (other, init_variables(TrajectoryModel(other), jax.random.PRNGKey(0)))]
+    programs._score_program.cache_clear()
+    errs = []
+    for cfg, v in sources:
+        step = programs._model_step(cfg, 5, 8, metrics=())
+        errs.append(step(v, b.pos, b.rel, b.mask, key, ids, base, np.float32(1.0)))
+    score = programs._score_program(5, 8, "mc", 1.0, ())
+    assert score._cache_size() == 1  # one compilation for both models
+    assert not np.allclose(errs[0]["ade"], errs[1]["ade"])  # two different models
+    cfg, v = sources[1]
+    out = forward(TrajectoryModel(cfg), v, b.pos, b.rel, b.mask, 8)
+    again = score(out, b.pos, b.rel, b.mask, key, ids, base, np.float32(1.0))
+    np.testing.assert_allclose(np.asarray(again["ade"]), np.asarray(errs[1]["ade"]), rtol=1e-6)

@@ -61,7 +61,8 @@ def test_warm_eval_process_uses_the_compile_cache(tmp_path):
     first = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     assert first.returncode == 0, first.stderr
     files = sorted(p.name for p in (tmp_path / "xla").iterdir())
-    assert any("model_step" in f or "step" in f for f in files), files
+    for program in ("jit_fwd-", "jit_score-"):  # the model's forward pass and its scoring
+        assert any(f.startswith(program) for f in files), files
     second = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     assert second.returncode == 0
     assert sorted(p.name for p in (tmp_path / "xla").iterdir()) == files  # nothing new

@@ -63,7 +63,8 @@ def tune_sampled_cv(split: Split, samples: int = 20, seed: int = 0, data_cfg=Non
     grid = []
     for h in headings:
         for sp in speeds:
-            a = evaluate_split(SampledCV((h, sp)), split, samples, key, data_cfg)
+            # ADE and FDE only: the choice needs no other metric (a smaller, faster program)
+            a = evaluate_split(SampledCV((h, sp)), split, samples, key, data_cfg, metrics=())
             grid.append([h, sp, float(a["ade"].mean()), float(a["fde"].mean())])
     best = min(grid, key=lambda r: r[2])
     return {"heading_sd": best[0], "speed_sd": best[1], "ade": best[2], "fde": best[3],

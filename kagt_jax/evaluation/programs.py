@@ -100,14 +100,31 @@ def source_program(source, opts: ProgramOptions) -> Program:
     return Program(errors, kde)
 
 
+# A model's evaluation is two programs: its forward pass (one per model config and batch
+# shape) and the scoring of its Gaussians (sampling, metrics, NLL: one per batch shape and
+# scoring options, whichever model made them). The scoring is most of the compilation and
+# is shared by every model of an evaluation (docs/decisions.md, "Evaluation programs").
+
 @functools.lru_cache(maxsize=32)
-def _model_step(model_cfg: ModelConfig, samples: int, obs_len: int, sampler: str = "mc",
-                coherence: float = 1.0, metrics: tuple = tuple(METRICS)):
+def _forward_program(model_cfg: ModelConfig, obs_len: int):
+    """``fwd(variables, pos [B, T, N, 2], rel, mask [B, N]) -> out [B, 12, N, 5]``."""
     model = TrajectoryModel(model_cfg)
 
     @jax.jit
-    def step(variables, pos, rel, mask, key, ids, base, tau):
-        out = forward(model, variables, pos, rel, mask, obs_len)
+    def fwd(variables, pos, rel, mask):
+        return forward(model, variables, pos, rel, mask, obs_len)
+
+    return fwd
+
+
+@functools.lru_cache(maxsize=32)
+def _score_program(samples: int, obs_len: int, sampler: str = "mc", coherence: float = 1.0,
+                   metrics: tuple = tuple(METRICS)):
+    """``score(out, pos, rel, mask, key, ids, base, tau) -> errors``: best-of-``samples``
+    and K = 1 errors, ``metrics`` and the test NLL of a model's output ``out``."""
+
+    @jax.jit
+    def score(out, pos, rel, mask, key, ids, base, tau):
         last = pos[:, obs_len - 1]
         smp = sample_trajectories(key, out, last, samples, ids, sampler, base, coherence, tau)
         errs = _errors(smp, mean_trajectory(out, last), pos, mask, obs_len, metrics)
@@ -116,22 +133,38 @@ def _model_step(model_cfg: ModelConfig, samples: int, obs_len: int, sampler: str
         errs["nll"] = jnp.mean(gaussian_nll(out, rel[:, obs_len:]), axis=1) * mask
         return errs
 
-    return step
+    return score
 
 
 @functools.lru_cache(maxsize=8)
-def _kde_model_step(model_cfg: ModelConfig, kde_samples: int, obs_len: int, sampler: str,
-                    coherence: float):
-    model = TrajectoryModel(model_cfg)
+def _kde_score_program(kde_samples: int, obs_len: int, sampler: str, coherence: float):
+    """``score(out, pos, mask, key, ids, base, tau) -> {"kde_nll": [B, N]}``."""
 
     @jax.jit
-    def step(variables, pos, rel, mask, key, ids, base, tau):
-        out = forward(model, variables, pos, rel, mask, obs_len)
+    def score(out, pos, mask, key, ids, base, tau):
         smp = sample_trajectories(key, out, pos[:, obs_len - 1], kde_samples, ids, sampler,
                                   base, coherence, tau)
         return {"kde_nll": kde_nll_per_ped(smp, pos[:, obs_len:], mask)}
 
-    return step
+    return score
+
+
+def _model_step(model_cfg: ModelConfig, samples: int, obs_len: int, sampler: str = "mc",
+                coherence: float = 1.0, metrics: tuple = tuple(METRICS)):
+    """``step(variables, pos, rel, mask, key, ids, base, tau) -> errors``: the forward pass,
+    then the scoring."""
+    fwd = _forward_program(model_cfg, obs_len)
+    score = _score_program(samples, obs_len, sampler, coherence, metrics)
+    return lambda variables, pos, rel, mask, key, ids, base, tau: score(
+        fwd(variables, pos, rel, mask), pos, rel, mask, key, ids, base, tau)
+
+
+def _kde_model_step(model_cfg: ModelConfig, kde_samples: int, obs_len: int, sampler: str,
+                    coherence: float):
+    fwd = _forward_program(model_cfg, obs_len)
+    score = _kde_score_program(kde_samples, obs_len, sampler, coherence)
+    return lambda variables, pos, rel, mask, key, ids, base, tau: score(
+        fwd(variables, pos, rel, mask), pos, mask, key, ids, base, tau)
 
 
 # ----------------------------------------------------------------------------- baselines

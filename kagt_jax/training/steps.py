@@ -319,8 +319,12 @@ class StepPrograms:
     def _iid_step_parallel(self, state, data, plan_step, alpha, loss_root):
         devs = [next(iter(d.pos.devices())) for d in data]
         consts = self._on(devs, alpha, loss_root)
-        reps = [state] + [jax.device_put(state, d) for d in devs[1:]]
-        accs = [self._zeros(r) for r in reps]
+        # Every operand committed to its device: a call with an uncommitted operand (the
+        # state, or the zeros made from it, which jit leaves uncommitted) compiles apart from
+        # the calls after it, whose accumulator is a committed output (two programs per shape
+        # and device instead of one).
+        reps = [jax.device_put(state, d) for d in devs]
+        accs = [jax.device_put(self._zeros(r), d) for r, d in zip(reps, devs, strict=True)]
         load = [0] * len(devs)
         for ci, ch in enumerate(plan_step.chunks):
             k = load.index(min(load))
