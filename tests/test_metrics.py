@@ -115,10 +115,8 @@ def test_models_share_one_scoring_program_per_batch_shape():
     sources = [(ModelConfig(variant="base", reshape="reference"), load_social_stgcnn("zara1")),
                (other, init_variables(TrajectoryModel(other), jax.random.PRNGKey(0)))]
     programs._score_program.cache_clear()
-    errs = []
-    for cfg, v in sources:
-        step = programs._model_step(cfg, 5, 8, metrics=())
-        errs.append(step(v, b.pos, b.rel, b.mask, key, ids, base, np.float32(1.0)))
+    opts = programs.ProgramOptions(5, 8, 12, key, key, metrics=())
+    errs = [programs.source_program(src, opts).errors(b, ids) for src in sources]
     score = programs._score_program(5, 8, "mc", 1.0, ())
     assert score._cache_size() == 1  # one compilation for both models
     assert not np.allclose(errs[0]["ade"], errs[1]["ade"])  # two different models

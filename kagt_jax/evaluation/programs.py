@@ -86,24 +86,30 @@ def source_program(source, opts: ProgramOptions) -> Program:
     """A model: ``(ModelConfig, variables)`` or ``scene -> (ModelConfig, variables)``."""
     model_cfg, variables = source(opts.scene) if callable(source) else source
     o = opts
-    step = _model_step(model_cfg, o.samples, o.obs_len, o.sampler, float(o.coherence),
-                       o.metrics)
+    fwd = _forward_program(model_cfg, o.obs_len)
+    score = _score_program(o.samples, o.obs_len, o.sampler, float(o.coherence), o.metrics)
     base = _base(o.sampler, o.samples, 2 * o.pred_len, o.sampler_seed)
     t = jnp.float32(o.tau)
-    errors = lambda b, ids: step(variables, b.pos, b.rel, b.mask, o.key, ids, base, t)
-    kde = None
+    kde_score = None
     if o.kde_samples:
-        kstep = _kde_model_step(model_cfg, o.kde_samples, o.obs_len, o.sampler,
-                                float(o.coherence))
+        kde_score = _kde_score_program(o.kde_samples, o.obs_len, o.sampler, float(o.coherence))
         kbase = _base(o.sampler, o.kde_samples, 2 * o.pred_len, o.sampler_seed)
-        kde = lambda b, ids: kstep(variables, b.pos, b.rel, b.mask, o.kde_key, ids, kbase, t)
-    return Program(errors, kde)
+
+    def errors(b, ids):
+        out = fwd(variables, b.pos, b.rel, b.mask)
+        errs = score(out, b.pos, b.rel, b.mask, o.key, ids, base, t)
+        if kde_score is not None:  # KDE-NLL from its own draw, of the same forward pass
+            errs = {**errs, **kde_score(out, b.pos, b.mask, o.kde_key, ids, kbase, t)}
+        return errs
+
+    return Program(errors, None)
 
 
 # A model's evaluation is two programs: its forward pass (one per model config and batch
 # shape) and the scoring of its Gaussians (sampling, metrics, NLL: one per batch shape and
 # scoring options, whichever model made them). The scoring is most of the compilation and
-# is shared by every model of an evaluation (docs/decisions.md, "Evaluation programs").
+# is shared by every model of an evaluation (docs/decisions.md, "Evaluation programs and
+# committed operands").
 
 @functools.lru_cache(maxsize=32)
 def _forward_program(model_cfg: ModelConfig, obs_len: int):
@@ -147,24 +153,6 @@ def _kde_score_program(kde_samples: int, obs_len: int, sampler: str, coherence: 
         return {"kde_nll": kde_nll_per_ped(smp, pos[:, obs_len:], mask)}
 
     return score
-
-
-def _model_step(model_cfg: ModelConfig, samples: int, obs_len: int, sampler: str = "mc",
-                coherence: float = 1.0, metrics: tuple = tuple(METRICS)):
-    """``step(variables, pos, rel, mask, key, ids, base, tau) -> errors``: the forward pass,
-    then the scoring."""
-    fwd = _forward_program(model_cfg, obs_len)
-    score = _score_program(samples, obs_len, sampler, coherence, metrics)
-    return lambda variables, pos, rel, mask, key, ids, base, tau: score(
-        fwd(variables, pos, rel, mask), pos, rel, mask, key, ids, base, tau)
-
-
-def _kde_model_step(model_cfg: ModelConfig, kde_samples: int, obs_len: int, sampler: str,
-                    coherence: float):
-    fwd = _forward_program(model_cfg, obs_len)
-    score = _kde_score_program(kde_samples, obs_len, sampler, coherence)
-    return lambda variables, pos, rel, mask, key, ids, base, tau: score(
-        fwd(variables, pos, rel, mask), pos, mask, key, ids, base, tau)
 
 
 # ----------------------------------------------------------------------------- baselines
