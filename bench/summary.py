@@ -61,6 +61,13 @@ def rows(res: dict) -> list[tuple[str, str, str, str, str]]:
                         f"{r['buckets_s']:.2f} -> {r['rows_s']:.2f} s "
                         f"({r['ratio_rows_over_buckets']:.2f}x)", "-",
                         "`python bench/packing_ab.py`", _machine(pa)))
+    ca = res.get("code_ab")
+    if ca:
+        for v, r in ca["variants"].items():
+            out.append((f"{v} hotel epoch with validation, {ca['a']} -> {ca['b']}, epochs "
+                        "alternating in one process",
+                        f"{r['a_s']:.2f} -> {r['b_s']:.2f} s ({r['ratio_b_over_a']:.2f}x)", "-",
+                        f"`python bench/code_ab.py {ca['a']} {ca['b']}`", _machine(ca)))
     ep = res.get("epoch_profile")
     if ep and "st_graph" in ep.get("variants", {}):
         v = ep["variants"]["st_graph"]

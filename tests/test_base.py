@@ -8,7 +8,7 @@ import pytest
 from kagt_jax.config import SCENES, ModelConfig
 from kagt_jax.data import load_split, make_batch
 from kagt_jax.evaluation.evaluate import evaluate_split, scene_summary
-from kagt_jax.model.graph import base_adjacency
+from kagt_jax.model.graph import base_adjacency, pair_sqdist
 from kagt_jax.model.network import TrajectoryModel
 from kagt_jax.model.weights import WeightsError, import_social_stgcnn, load_social_stgcnn
 
@@ -42,6 +42,14 @@ def test_base_adjacency_matches_numpy_and_ignores_padding():
     assert np.all(a[:, n:, :] == 0) and np.all(a[:, :, n:] == 0)
     assert np.all(a[0] == 0)  # frame 0: all displacements zero -> zero matrix
     np.testing.assert_allclose(a, np.swapaxes(a, -1, -2), atol=1e-6)
+
+
+def test_pair_sqdist_is_the_squared_distance_of_every_pair():
+    p = np.random.default_rng(0).normal(size=(3, 7, 2)).astype(np.float32) * 5.0
+    d = np.asarray(jax.jit(pair_sqdist)(jnp.asarray(p)))
+    ref = np.sum((p[:, :, None].astype(np.float64) - p[:, None].astype(np.float64)) ** 2, -1)
+    np.testing.assert_allclose(d, ref, rtol=1e-6, atol=1e-6)
+    assert np.all(d == np.swapaxes(d, -1, -2)) and np.all(np.diagonal(d, 0, 1, 2) == 0)
 
 
 _APPLY = jax.jit(TrajectoryModel(BASE).apply)  # one program per shape, not one per op

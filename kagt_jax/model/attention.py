@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kagt_jax.model.graph import normalized_adjacency, pair_mask
+from kagt_jax.model.graph import normalized_adjacency, pair_mask, pair_sqdist
 from kagt_jax.model.rng import torch_kernel_init
 
 NEG = -1e9
@@ -77,8 +77,7 @@ def distance_bias(pos, mask, weight):
     coefficients", the paper's spatial graph). Padded nodes get 0 (they are masked anyway).
     The distance's gradient at ``m == n`` (zero distance) is defined as 0.
     """
-    d = pos[:, :, None, :] - pos[:, None, :, :]
-    d2 = jnp.sum(d * d, axis=-1)
+    d2 = pair_sqdist(pos)
     pos_d = d2 > 0
     dist = jnp.where(pos_d, jnp.sqrt(jnp.where(pos_d, d2, 1.0)), 0.0)
     dist = dist * mask[:, :, None] * mask[:, None, :]

@@ -23,14 +23,25 @@ def pair_mask(mask, seg=None):
     return pm * (seg[..., :, None] == seg[..., None, :]).astype(pm.dtype)
 
 
+def pair_sqdist(p):
+    """``[..., N, 2] -> [..., N, N]``: squared distances ``dx^2 + dy^2`` of all node pairs.
+
+    Written out per coordinate rather than as a sum over a trailing axis of 2: XLA's CPU
+    backend ran that reduction as a slow fusion of its own (0.95 of a packed Base
+    micro-batch's 5.3 ms), whose float32 rounding this sum does not share in every last bit
+    (docs/decisions.md, "Pairwise distances")."""
+    dx = p[..., :, None, 0] - p[..., None, :, 0]
+    dy = p[..., :, None, 1] - p[..., None, :, 1]
+    return dx * dx + dy * dy
+
+
 def base_kernel(rel, mask, seg=None):
     """Social-STGCNN's kernel on displacements: ``1/||rel_i - rel_j||`` (0 if equal), diag 1.
 
     ``rel [..., N, 2]``, ``mask [..., N]`` (``seg [..., N]``) -> ``[..., N, N]`` (padded
     rows/cols zero, and pairs of different windows).
     """
-    d = rel[..., :, None, :] - rel[..., None, :, :]
-    d2 = jnp.sum(d * d, axis=-1)
+    d2 = pair_sqdist(rel)
     pos = d2 > 0
     k = jnp.where(pos, 1.0 / jnp.sqrt(jnp.where(pos, d2, 1.0)), 0.0)
     n = rel.shape[-2]
