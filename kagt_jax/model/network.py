@@ -40,11 +40,6 @@ def dense(features: int, fan_in: int, name: str):
                     name=name)
 
 
-def conv(features: int, kernel, padding, fan_in: int, name: str):
-    return nn.Conv(features, kernel, padding=padding, kernel_init=torch_kernel_init,
-                   bias_init=torch_bias_init(fan_in), name=name)
-
-
 class MaskedBatchNorm(nn.Module):
     """BatchNorm over ``x [B, T, N, C]`` (features last) that sees only real pedestrians.
 
@@ -128,6 +123,28 @@ class MaskedBatchNorm(nn.Module):
             ra_mean.value = ema_weights @ mean
             ra_var.value = ema_weights @ (var * cnt / jnp.maximum(cnt - 1.0, 1.0))
         return (y * scale + bias) * m
+
+
+class TimeConv(nn.Module):
+    """The block's temporal convolution, ``x [B, T, N, C] -> [B, T, N, features]``: kernel 3
+    over the frames, zero padded, with the parameters of ``nn.Conv(features, (3, 1),
+    padding=((1, 1), (0, 0)))`` (``kernel [3, 1, C, features]``, ``bias``; PyTorch's
+    initialisation). Computed as one matmul of each node's three frames ``[x[t-1], x[t],
+    x[t+1]]`` with the kernel laid out ``[3 * C, features]``: XLA's CPU convolution of 5
+    channels cost 0.3 ms of a 6 ms Base micro-batch, its backward as much
+    (docs/decisions.md, "The temporal convolution as one matmul")."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, x):
+        C = x.shape[-1]
+        k = self.param("kernel", torch_kernel_init, (3, 1, C, self.features))
+        b = self.param("bias", torch_bias_init(3 * C), (self.features,))
+        z = jnp.zeros_like(x[:, :1])
+        taps = jnp.concatenate([jnp.concatenate([z, x[:, :-1]], 1), x,
+                                jnp.concatenate([x[:, 1:], z], 1)], axis=-1)
+        return taps @ k.reshape(3 * C, self.features) + b
 
 
 def _to_txp(x, reshape):
@@ -275,7 +292,7 @@ class TrajectoryModel(nn.Module):
         else:
             x = bn("tcn_bn1")(x, mask, train, bn_weights)
         x = PReLU(name="tcn_prelu")(x)
-        x = conv(c.feat, (3, 1), ((1, 1), (0, 0)), c.feat * 3, "tcn_conv")(x) * m4
+        x = TimeConv(c.feat, name="tcn_conv")(x) * m4
         x = bn("tcn_bn2")(x, mask, train, bn_weights)
 
         # Temporal graph over the frames of each pedestrian.
