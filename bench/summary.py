@@ -67,7 +67,8 @@ def rows(res: dict) -> list[tuple[str, str, str, str, str]]:
             out.append((f"{v} hotel epoch with validation, {ca['a']} -> {ca['b']}, epochs "
                         "alternating in one process",
                         f"{r['a_s']:.2f} -> {r['b_s']:.2f} s ({r['ratio_b_over_a']:.2f}x)", "-",
-                        f"`python bench/code_ab.py {ca['a']} {ca['b']}`", _machine(ca)))
+                        f"`python bench/code_ab.py {ca['a']} {ca['b']} --epochs {ca['epochs']}`",
+                        _machine(ca)))
     ep = res.get("epoch_profile")
     if ep and "st_graph" in ep.get("variants", {}):
         v = ep["variants"]["st_graph"]
