@@ -141,9 +141,8 @@ class TimeConv(nn.Module):
         C = x.shape[-1]
         k = self.param("kernel", torch_kernel_init, (3, 1, C, self.features))
         b = self.param("bias", torch_bias_init(3 * C), (self.features,))
-        z = jnp.zeros_like(x[:, :1])
-        taps = jnp.concatenate([jnp.concatenate([z, x[:, :-1]], 1), x,
-                                jnp.concatenate([x[:, 1:], z], 1)], axis=-1)
+        xp = jnp.pad(x, ((0, 0), (1, 1), (0, 0), (0, 0)))  # zero frames at both ends
+        taps = jnp.concatenate([xp[:, :-2], xp[:, 1:-1], xp[:, 2:]], axis=-1)
         return taps @ k.reshape(3 * C, self.features) + b
 
 
