@@ -198,29 +198,50 @@ def test_window_batchnorm_running_stats_equal_sequential_updates():
     np.testing.assert_allclose(upd["batch_stats"]["var"], var, atol=1e-5)
 
 
-@pytest.mark.parametrize("M", [7, 12])
+@pytest.mark.parametrize("M", [6, 12])
 def test_fast_aggregation_equals_explicit_adjacency(M):
-    """Both routes of ``attention_aggregate`` (small groups, M <= 8; batched) against the
-    explicit adjacency, and their gradients against each other."""
+    """Both routes of ``attention_aggregate`` (small groups, M <= 7; batched, with and
+    without a logit bias and packed windows) against the explicit adjacency, values and
+    hand-written gradients against autodiff of the explicit adjacency."""
     from kagt_jax.model.attention import _aggregate_batched, _aggregate_small, attention_aggregate
 
     rng = np.random.default_rng(5)
     G, H, d, C = 4, 3, 5, 6
     q, k = (rng.normal(size=(G, M, H, d)).astype(np.float32) for _ in range(2))
     v = rng.normal(size=(G, M, H, C)).astype(np.float32)
+    bias = -np.abs(rng.normal(size=(G, H, M, M))).astype(np.float32)
     mask = np.ones((G, M), np.float32)
     mask[1, 4:] = 0
     mask[3, 1:] = 0
     mask[2] = 0  # a group of padding only
-    a = attention_adjacency(q, k, mask)
-    want = np.einsum("ghmn,gnhc->gmhc", np.asarray(a), v)
-    np.testing.assert_allclose(np.asarray(attention_aggregate(q, k, v, mask)), want, atol=1e-5)
-    np.testing.assert_allclose(np.asarray(_aggregate_small(q, k, v, mask)), want, atol=1e-5)
+    seg = np.zeros((G, M), np.int32)
+    seg[0, 3:] = 1  # group 0: two windows side by side
+    seg[0, 5:] = 2
     w = rng.normal(size=(G, M, H, C)).astype(np.float32)
 
-    def grads(f):
-        return jax.grad(lambda *x: jnp.sum(w * f(*x, mask)), argnums=(0, 1, 2))(q, k, v)
+    def explicit(q, k, v, mask, b=None, sg=None):
+        return jnp.einsum("ghmn,gnhc->gmhc", attention_adjacency(q, k, mask, b, sg), v)
 
-    for gs, gb in zip(grads(_aggregate_small), grads(_aggregate_batched), strict=True):
-        assert np.abs(np.asarray(gs)).max() > 0
-        np.testing.assert_allclose(np.asarray(gs), np.asarray(gb), atol=1e-5)
+    def grads(f, *extra):  # extra: (bias, [seg]); the bias's gradient too
+        def loss(q, k, v, *b):
+            return jnp.sum(w * f(q, k, v, mask, *b, *extra[1:]))
+        return jax.grad(loss, argnums=tuple(range(3 + (len(extra) > 0))))(q, k, v, *extra[:1])
+
+    want = np.asarray(explicit(q, k, v, mask))
+    np.testing.assert_allclose(np.asarray(attention_aggregate(q, k, v, mask)), want, atol=1e-5)
+    for f in (_aggregate_small, _aggregate_batched):
+        np.testing.assert_allclose(np.asarray(f(q, k, v, mask)), want, atol=1e-5)
+        for gs, ge in zip(grads(f), grads(explicit), strict=True):
+            assert np.abs(np.asarray(ge)).max() > 0
+            np.testing.assert_allclose(np.asarray(gs), np.asarray(ge), atol=1e-5)
+    # The batched route with a logit bias and with packed windows: the bias's gradient too.
+    for extra in ((bias,), (bias, seg)):
+        np.testing.assert_allclose(np.asarray(_aggregate_batched(q, k, v, mask, *extra)),
+                                   np.asarray(explicit(q, k, v, mask, *extra)), atol=1e-5)
+        for gb, ge in zip(grads(_aggregate_batched, *extra), grads(explicit, *extra),
+                          strict=True):
+            assert np.abs(np.asarray(ge)).max() > 0
+            np.testing.assert_allclose(np.asarray(gb), np.asarray(ge), atol=1e-5)
+    got = np.asarray(_aggregate_batched(q, k, v, mask, None, seg))
+    np.testing.assert_allclose(got, np.asarray(explicit(q, k, v, mask, None, seg)), atol=1e-5)
+    assert np.abs(got - want).max() > 1e-3  # the windows do change group 0

@@ -50,19 +50,22 @@ def attention_adjacency(q, k, mask, bias=None, seg=None):
 
 
 # Groups of at most this many nodes take the block-diagonal route (``_aggregate_small``).
-SMALL_GROUP = 8
+# Groups of 8 (the temporal graph's frames) are faster on the batched route since its
+# backward pass is written out, groups of 4-6 on this one (docs/decisions.md, "The batched
+# attention's backward pass").
+SMALL_GROUP = 7
 
 
 def attention_aggregate(q, k, v, mask, bias=None, seg=None):
     """``attention_adjacency(q, k, mask) @ v`` without building the normalised matrix.
 
     ``v [G, M, H, C]`` -> ``[G, M, H, C]``. Uses ``deg = 1 + (rowsum(S) + colsum(S)) / 2``
-    with ``rowsum(S) = 1`` on real rows, and ``(S + S^T) u = S u + S^T u``: two batched
-    matmuls with ``S`` instead of several elementwise passes over ``[G, H, M, M]``.
-    Groups of ``M <= SMALL_GROUP`` nodes (the temporal graph, small spatial buckets) use
-    ``_aggregate_small``: the same numbers, faster on the CPU (docs/decisions.md). A logit
-    ``bias`` always takes the batched route (autodiff; ``_aggregate_small``'s hand-written
-    backward pass has no bias term), and so do packed rows (``seg``).
+    with ``rowsum(S) = 1`` on real rows, and ``(S + S^T) u`` as one matmul with the
+    symmetrised ``S`` instead of several elementwise passes over ``[G, H, M, M]``.
+    Groups of ``M <= SMALL_GROUP`` nodes (small spatial buckets) use ``_aggregate_small``:
+    the same numbers to rounding, faster on the CPU (docs/decisions.md). A logit
+    ``bias`` always takes the batched route (``_aggregate_small``'s hand-written backward
+    pass has no bias term), and so do packed rows (``seg``).
     """
     if bias is None and seg is None and q.shape[1] <= SMALL_GROUP:
         return _aggregate_small(q, k, v, mask)
@@ -85,15 +88,96 @@ def distance_bias(pos, mask, weight):
 
 
 def _aggregate_batched(q, k, v, mask, bias=None, seg=None):
-    """``attention_aggregate`` as batched matmuls over ``(G, H)``: the route for larger groups."""
-    s = attention_scores(q, k, mask, bias, seg)
+    """``attention_aggregate`` as batched matmuls over ``(G, H)``: the route for larger groups.
+
+    ``(S + S^T) u`` as one matmul with the symmetrised ``S``, and a hand-written backward
+    pass (``_batched_backward``) that uses its symmetry: autodiff of ``S u + S^T u`` costs
+    six matmuls over ``[G, H, M, M]`` and several passes over it more (docs/decisions.md,
+    "The batched attention's backward pass"). The tests check both against autodiff of the
+    explicit adjacency.
+    """
+    pm = pair_mask(mask, seg)[:, None]  # [G, 1, M, M]: a real query's keys (of its window)
+    if bias is None:
+        return _batched_plain(q, k, v, mask, pm)
+    G, M, H, _ = q.shape
+    return _batched_bias(q, k, v, mask, pm, jnp.broadcast_to(bias, (G, H, M, M)))
+
+
+def _batched_forward(q, k, v, mask, pm, bias):
+    """The forward pass of ``_aggregate_batched`` and what its backward pass needs."""
+    d = q.shape[-1]
+    logits = jnp.einsum("gmhd,gnhd->ghmn", q, k) / jnp.sqrt(jnp.asarray(d, q.dtype))
+    if bias is not None:
+        logits = logits + bias
+    p = jax.nn.softmax(jnp.where(pm > 0, logits, NEG), axis=-1)
+    s = p * pm
     m = mask[:, None, :]  # [G, 1, M]
-    deg = 1.0 + 0.5 * (m + jnp.sum(s, axis=-2))  # [G, H, M]
-    dinv = jnp.where(m > 0, 1.0 / jnp.sqrt(deg), 0.0)
-    u = jnp.swapaxes(v, 1, 2) * dinv[..., None]  # [G, H, M, C]
-    su = jnp.einsum("ghmn,ghnc->ghmc", s, u) + jnp.einsum("ghnm,ghnc->ghmc", s, u)
-    out = dinv[..., None] * (0.5 * su + u)
-    return jnp.swapaxes(out, 1, 2)
+    r = jnp.where(m > 0, jax.lax.rsqrt(1.0 + 0.5 * (m + jnp.sum(s, axis=-2))), 0.0)  # [G, H, M]
+    vh = jnp.swapaxes(v, 1, 2)  # [G, H, M, C]
+    u = vh * r[..., None]
+    ssym = s + jnp.swapaxes(s, -1, -2)
+    z = 0.5 * jnp.einsum("ghmn,ghnc->ghmc", ssym, u) + u
+    out = jnp.swapaxes(r[..., None] * z, 1, 2)
+    return out, (q, k, vh, p, pm, ssym, r, u, z)
+
+
+def _batched_backward(res, g):
+    """As ``_small_backward``, in the ``[G, H, M, N]`` layout; ``ssym`` is symmetric, so
+    ``ssym^T a = ssym a``. Returns the cotangents of ``q, k, v`` and of the logits (the
+    ``bias``'s)."""
+    q, k, vh, p, pm, ssym, r, u, z = res
+    d = q.shape[-1]
+    a = r[..., None] * jnp.swapaxes(g, 1, 2)  # [G, H, M, C]
+    du = 0.5 * jnp.einsum("ghmn,ghnc->ghmc", ssym, a) + a
+    dc = -0.25 * r * r * r * jnp.sum(jnp.swapaxes(g, 1, 2) * z + du * vh, axis=-1)  # [G, H, N]
+    x = jnp.einsum("ghmc,ghnc->ghmn", a, u)  # x[m, n] = a_m . u_n
+    ds = (0.5 * (x + jnp.swapaxes(x, -1, -2)) + dc[:, :, None, :]) * pm
+    dl = p * (ds - jnp.sum(ds * p, axis=-1, keepdims=True))  # the logits' cotangent
+    dls = dl / jnp.sqrt(jnp.asarray(d, q.dtype))
+    dq = jnp.einsum("ghmn,gnhd->gmhd", dls, k)
+    dk = jnp.einsum("ghmn,gmhd->gnhd", dls, q)
+    dv = jnp.swapaxes(r[..., None] * du, 1, 2)
+    return dq, dk, dv, dl
+
+
+@jax.custom_vjp
+def _batched_plain(q, k, v, mask, pm):
+    """``_aggregate_batched`` without a logit bias (``pm``: the pair mask ``[G, 1, M, M]``)."""
+    return _batched_forward(q, k, v, mask, pm, None)[0]
+
+
+def _plain_fwd(q, k, v, mask, pm):
+    out, res = _batched_forward(q, k, v, mask, pm, None)
+    return out, (res, mask)
+
+
+def _plain_bwd(saved, g):
+    res, mask = saved
+    dq, dk, dv, _ = _batched_backward(res, g)
+    return dq, dk, dv, jnp.zeros_like(mask), jnp.zeros_like(res[4])
+
+
+_batched_plain.defvjp(_plain_fwd, _plain_bwd)
+
+
+@jax.custom_vjp
+def _batched_bias(q, k, v, mask, pm, bias):
+    """``_aggregate_batched`` with a logit bias ``[G, H, M, M]`` (which gets its cotangent)."""
+    return _batched_forward(q, k, v, mask, pm, bias)[0]
+
+
+def _bias_fwd(q, k, v, mask, pm, bias):
+    out, res = _batched_forward(q, k, v, mask, pm, bias)
+    return out, (res, mask)
+
+
+def _bias_bwd(saved, g):
+    res, mask = saved
+    dq, dk, dv, dl = _batched_backward(res, g)
+    return dq, dk, dv, jnp.zeros_like(mask), jnp.zeros_like(res[4]), dl
+
+
+_batched_bias.defvjp(_bias_fwd, _bias_bwd)
 
 
 def _block_heads(x):
