@@ -38,7 +38,8 @@ def rows(res: dict) -> list[tuple[str, str, str, str, str]]:
         cmd = "`python bench/train_speed.py --epochs 3 --sweep 4x3`"
         for v, goal in (("st_graph", "1.5 s (issue 34)"), ("base", "0.45 s (issue 34)")):
             if v in ts.get("solo", {}):
-                out.append((f"{v} hotel epoch with validation, one process",
+                at = f", at {ts['commit']}" if ts.get("commit") else ""
+                out.append((f"{v} hotel epoch with validation, one process{at}",
                             f"{ts['solo'][v]['epoch_val_s']:.2f} s", goal, cmd, _machine(ts)))
         sw = ts.get("sweep")
         if sw:

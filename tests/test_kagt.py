@@ -222,26 +222,31 @@ def test_fast_aggregation_equals_explicit_adjacency(M):
     def explicit(q, k, v, mask, b=None, sg=None):
         return jnp.einsum("ghmn,gnhc->gmhc", attention_adjacency(q, k, mask, b, sg), v)
 
+    def value(f, *extra):  # each as one program: compiled once, not op by op
+        return np.asarray(jax.jit(f)(q, k, v, mask, *extra))
+
     def grads(f, *extra):  # extra: (bias, [seg]); the bias's gradient too
         def loss(q, k, v, *b):
             return jnp.sum(w * f(q, k, v, mask, *b, *extra[1:]))
-        return jax.grad(loss, argnums=tuple(range(3 + (len(extra) > 0))))(q, k, v, *extra[:1])
+        argnums = tuple(range(3 + (len(extra) > 0)))
+        return jax.jit(jax.grad(loss, argnums=argnums))(q, k, v, *extra[:1])
 
-    want = np.asarray(explicit(q, k, v, mask))
-    np.testing.assert_allclose(np.asarray(attention_aggregate(q, k, v, mask)), want, atol=1e-5)
+    want = value(explicit)
+    np.testing.assert_allclose(value(attention_aggregate), want, atol=1e-5)
+    g_want = grads(explicit)
     for f in (_aggregate_small, _aggregate_batched):
-        np.testing.assert_allclose(np.asarray(f(q, k, v, mask)), want, atol=1e-5)
-        for gs, ge in zip(grads(f), grads(explicit), strict=True):
+        np.testing.assert_allclose(value(f), want, atol=1e-5)
+        for gs, ge in zip(grads(f), g_want, strict=True):
             assert np.abs(np.asarray(ge)).max() > 0
             np.testing.assert_allclose(np.asarray(gs), np.asarray(ge), atol=1e-5)
     # The batched route with a logit bias and with packed windows: the bias's gradient too.
     for extra in ((bias,), (bias, seg)):
-        np.testing.assert_allclose(np.asarray(_aggregate_batched(q, k, v, mask, *extra)),
-                                   np.asarray(explicit(q, k, v, mask, *extra)), atol=1e-5)
+        np.testing.assert_allclose(value(_aggregate_batched, *extra), value(explicit, *extra),
+                                   atol=1e-5)
         for gb, ge in zip(grads(_aggregate_batched, *extra), grads(explicit, *extra),
                           strict=True):
             assert np.abs(np.asarray(ge)).max() > 0
             np.testing.assert_allclose(np.asarray(gb), np.asarray(ge), atol=1e-5)
-    got = np.asarray(_aggregate_batched(q, k, v, mask, None, seg))
-    np.testing.assert_allclose(got, np.asarray(explicit(q, k, v, mask, None, seg)), atol=1e-5)
+    got = value(_aggregate_batched, None, seg)
+    np.testing.assert_allclose(got, value(explicit, None, seg), atol=1e-5)
     assert np.abs(got - want).max() > 1e-3  # the windows do change group 0
