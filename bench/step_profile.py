@@ -9,7 +9,7 @@ pass in training mode and of forward+backward with the window NLL, after compila
 ``base-2txp`` row applies two TXP-CNN convolutions instead of five (their share of the
 step). ``--alpha A`` adds the MMD term of training with alpha > 0.
 ``--small-group 0`` sends every attention group through the batched-matmul route
-(the code before the block-diagonal route for groups of <= 8 nodes). Pin it to one core
+(the code before the block-diagonal route for small groups). Pin it to one core
 (``taskset -c 0``) for the per-core figures in docs/decisions.md.
 """
 
