@@ -94,7 +94,8 @@ def _aggregate_batched(q, k, v, mask, bias=None, seg=None):
     pass (``_batched_backward``) that uses its symmetry: autodiff of ``S u + S^T u`` costs
     six matmuls over ``[G, H, M, M]`` and several passes over it more (docs/decisions.md,
     "The batched attention's backward pass"). The tests check both against autodiff of the
-    explicit adjacency.
+    explicit adjacency. The mask and the pair mask get zero cotangents; as for any
+    ``custom_vjp``, forward-mode differentiation (``jax.jvp``) is not defined through it.
     """
     pm = pair_mask(mask, seg)[:, None]  # [G, 1, M, M]: a real query's keys (of its window)
     if bias is None:
