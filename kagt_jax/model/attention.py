@@ -30,11 +30,15 @@ def attention_scores(q, k, mask, bias=None, seg=None):
 
     ``bias [G, H, M, M]`` (optional) is added to the logits before the softmax; with
     ``seg [G, M]`` a query's keys are the real nodes of its own window."""
+    return _scores(q, k, pair_mask(mask, seg)[:, None], bias)
+
+
+def _scores(q, k, pm, bias=None):
+    """``attention_scores`` given the pair mask ``pm [G, 1, M, M]`` (a real query's keys)."""
     d = q.shape[-1]
     logits = jnp.einsum("gmhd,gnhd->ghmn", q, k) / jnp.sqrt(jnp.asarray(d, q.dtype))
     if bias is not None:
         logits = logits + bias
-    pm = pair_mask(mask, seg)[:, None]  # a real query's keys: the real nodes (of its window)
     return jax.nn.softmax(jnp.where(pm > 0, logits, NEG), axis=-1) * pm
 
 
@@ -98,20 +102,15 @@ def _aggregate_batched(q, k, v, mask, bias=None, seg=None):
     ``custom_vjp``, forward-mode differentiation (``jax.jvp``) is not defined through it.
     """
     pm = pair_mask(mask, seg)[:, None]  # [G, 1, M, M]: a real query's keys (of its window)
-    if bias is None:
-        return _batched_plain(q, k, v, mask, pm)
-    G, M, H, _ = q.shape
-    return _batched_bias(q, k, v, mask, pm, jnp.broadcast_to(bias, (G, H, M, M)))
+    if bias is not None:
+        G, M, H, _ = q.shape
+        bias = jnp.broadcast_to(bias, (G, H, M, M))
+    return _batched(q, k, v, mask, pm, bias)
 
 
 def _batched_forward(q, k, v, mask, pm, bias):
     """The forward pass of ``_aggregate_batched`` and what its backward pass needs."""
-    d = q.shape[-1]
-    logits = jnp.einsum("gmhd,gnhd->ghmn", q, k) / jnp.sqrt(jnp.asarray(d, q.dtype))
-    if bias is not None:
-        logits = logits + bias
-    p = jax.nn.softmax(jnp.where(pm > 0, logits, NEG), axis=-1)
-    s = p * pm
+    s = _scores(q, k, pm, bias)
     m = mask[:, None, :]  # [G, 1, M]
     r = jnp.where(m > 0, jax.lax.rsqrt(1.0 + 0.5 * (m + jnp.sum(s, axis=-2))), 0.0)  # [G, H, M]
     vh = jnp.swapaxes(v, 1, 2)  # [G, H, M, C]
@@ -119,66 +118,38 @@ def _batched_forward(q, k, v, mask, pm, bias):
     ssym = s + jnp.swapaxes(s, -1, -2)
     z = 0.5 * jnp.einsum("ghmn,ghnc->ghmc", ssym, u) + u
     out = jnp.swapaxes(r[..., None] * z, 1, 2)
-    return out, (q, k, vh, p, pm, ssym, r, u, z)
+    return out, (q, k, vh, s, pm, ssym, r, u, z, mask, bias)
 
 
 def _batched_backward(res, g):
     """As ``_small_backward``, in the ``[G, H, M, N]`` layout; ``ssym`` is symmetric, so
-    ``ssym^T a = ssym a``. Returns the cotangents of ``q, k, v`` and of the logits (the
-    ``bias``'s)."""
-    q, k, vh, p, pm, ssym, r, u, z = res
+    ``ssym^T a = ssym a``. The softmax's backward takes ``S`` for the probabilities: they
+    are equal on every real query's row, and a padded row's cotangent is zero either way.
+    The bias (``None`` or ``[G, H, M, M]``) gets the logits' cotangent."""
+    q, k, vh, s, pm, ssym, r, u, z, mask, bias = res
     d = q.shape[-1]
     a = r[..., None] * jnp.swapaxes(g, 1, 2)  # [G, H, M, C]
     du = 0.5 * jnp.einsum("ghmn,ghnc->ghmc", ssym, a) + a
     dc = -0.25 * r * r * r * jnp.sum(jnp.swapaxes(g, 1, 2) * z + du * vh, axis=-1)  # [G, H, N]
     x = jnp.einsum("ghmc,ghnc->ghmn", a, u)  # x[m, n] = a_m . u_n
     ds = (0.5 * (x + jnp.swapaxes(x, -1, -2)) + dc[:, :, None, :]) * pm
-    dl = p * (ds - jnp.sum(ds * p, axis=-1, keepdims=True))  # the logits' cotangent
+    dl = s * (ds - jnp.sum(ds * s, axis=-1, keepdims=True))  # the logits' cotangent
     dls = dl / jnp.sqrt(jnp.asarray(d, q.dtype))
     dq = jnp.einsum("ghmn,gnhd->gmhd", dls, k)
     dk = jnp.einsum("ghmn,gmhd->gnhd", dls, q)
     dv = jnp.swapaxes(r[..., None] * du, 1, 2)
-    return dq, dk, dv, dl
+    return (dq, dk, dv, jnp.zeros_like(mask), jnp.zeros_like(pm),
+            None if bias is None else dl)
 
 
 @jax.custom_vjp
-def _batched_plain(q, k, v, mask, pm):
-    """``_aggregate_batched`` without a logit bias (``pm``: the pair mask ``[G, 1, M, M]``)."""
-    return _batched_forward(q, k, v, mask, pm, None)[0]
-
-
-def _plain_fwd(q, k, v, mask, pm):
-    out, res = _batched_forward(q, k, v, mask, pm, None)
-    return out, (res, mask)
-
-
-def _plain_bwd(saved, g):
-    res, mask = saved
-    dq, dk, dv, _ = _batched_backward(res, g)
-    return dq, dk, dv, jnp.zeros_like(mask), jnp.zeros_like(res[4])
-
-
-_batched_plain.defvjp(_plain_fwd, _plain_bwd)
-
-
-@jax.custom_vjp
-def _batched_bias(q, k, v, mask, pm, bias):
-    """``_aggregate_batched`` with a logit bias ``[G, H, M, M]`` (which gets its cotangent)."""
+def _batched(q, k, v, mask, pm, bias):
+    """``_aggregate_batched`` given the pair mask ``pm [G, 1, M, M]`` and the logit bias
+    (``None`` or ``[G, H, M, M]``)."""
     return _batched_forward(q, k, v, mask, pm, bias)[0]
 
 
-def _bias_fwd(q, k, v, mask, pm, bias):
-    out, res = _batched_forward(q, k, v, mask, pm, bias)
-    return out, (res, mask)
-
-
-def _bias_bwd(saved, g):
-    res, mask = saved
-    dq, dk, dv, dl = _batched_backward(res, g)
-    return dq, dk, dv, jnp.zeros_like(mask), jnp.zeros_like(res[4]), dl
-
-
-_batched_bias.defvjp(_bias_fwd, _bias_bwd)
+_batched.defvjp(_batched_forward, _batched_backward)
 
 
 def _block_heads(x):
