@@ -1,70 +1,89 @@
 #!/usr/bin/env python
-"""One ``iid`` training run on one CPU device against the same run on two (both cores).
+"""One training device against two (both cores), epoch by epoch in one process.
 
-    python bench/data_parallel.py [--variant base] [--alpha 0] [--scene hotel] [--epochs 2]
+    python bench/data_parallel.py [--variants base,st_graph] [--scene hotel] [--epochs 8]
+                                  [--json PATH]
 
-Sets ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` itself. Per setting: the first
-epoch (compiles) and the median of the next ``--epochs`` epochs, and the largest parameter
-difference between the two after the same epochs (float32 rounding only). Later epochs can
-still compile: a shape sent to a device for the first time compiles for that device.
+Sets ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` itself. Per variant (the
+config's defaults; the Base with ``alpha = 0``), both trainers (``train(devices=1)`` and
+``train(devices=2)``) are compiled first (an epoch each, its time printed: a shape compiles
+once per device), then their epochs alternate, each followed by its validation pass, so this
+box's drift reaches both alike (as ``bench/packing_ab.py``). Printed: the median epoch with
+validation of each, the median of the per-pair ratios, and the largest parameter difference
+and the validation NLLs after the same epochs (float32 rounding compounded over the
+updates).
 """
 
 from __future__ import annotations
 
-import argparse
+import json
 import time
+from pathlib import Path
 
 from kagt_jax.runtime import set_cpu_devices  # noqa: E402
 
 set_cpu_devices(2)
 
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from packing_ab import ab_args, ab_header, variant_configs  # noqa: E402  (bench/)
 
 from kagt_jax.config import Config  # noqa: E402
-from kagt_jax.training.loop import (  # noqa: E402
-    StepPrograms,
-    init_state,
-    load_data,
-    replicate,
-    run_epoch,
-    seed_keys,
-    steps_per_epoch,
-    to_device,
-)
+from kagt_jax.provenance import loaded_commit  # noqa: E402
+from kagt_jax.training.loop import init_state, run_epoch, seed_keys, setup, validate  # noqa: E402
+
+SETTINGS = (1, 2)
+
+
+def ab(cfg: Config, epochs: int) -> dict:
+    alpha = np.float32(cfg.train.alpha)
+    root = seed_keys(cfg.train.seed)[1]
+    runs = {}
+    for k in SETTINGS:
+        su = setup(cfg, devices=k)
+        st = init_state(cfg, su.steps)
+        t0 = time.perf_counter()
+        st, _ = run_epoch(su.programs, st, su.train, su.dtrain_all, cfg, 0, alpha, root)
+        jax.block_until_ready(validate(su.programs, st.variables, su.val, su.dval, cfg))
+        runs[k] = {"su": su, "state": st, "first_s": time.perf_counter() - t0, "times": []}
+    for e in range(1, epochs + 1):
+        for k in SETTINGS if e % 2 else SETTINGS[::-1]:  # alternate who goes first
+            r, su = runs[k], runs[k]["su"]
+            t0 = time.perf_counter()
+            r["state"], losses = run_epoch(su.programs, r["state"], su.train, su.dtrain_all,
+                                           cfg, e, alpha, root)
+            np.asarray(losses)
+            r["val"] = float(validate(su.programs, r["state"].variables, su.val, su.dval, cfg))
+            r["times"].append(time.perf_counter() - t0)
+    one, two = (np.asarray(runs[k]["times"]) for k in SETTINGS)
+    d0 = jax.local_devices()[0]
+    diff = max(float(np.max(np.abs(np.asarray(x) - np.asarray(jax.device_put(y, d0)))))
+               for x, y in zip(jax.tree_util.tree_leaves(runs[1]["state"].params),
+                               jax.tree_util.tree_leaves(runs[2]["state"].params), strict=True))
+    return {"one_device_s": float(np.median(one)), "two_devices_s": float(np.median(two)),
+            "ratio_two_over_one": float(np.median(two / one)),
+            "first_epoch_s": {str(k): runs[k]["first_s"] for k in SETTINGS},
+            "max_param_diff": diff, "updates": runs[1]["su"].steps * (epochs + 1),
+            "val_nll": {str(k): runs[k]["val"] for k in SETTINGS},
+            "one_device_epochs_s": one.tolist(), "two_devices_epochs_s": two.tolist()}
 
 
 def main() -> None:
-    p = argparse.ArgumentParser()
-    p.add_argument("--variant", default="base")
-    p.add_argument("--alpha", type=float, default=0.0)
-    p.add_argument("--scene", default="hotel")
-    p.add_argument("--epochs", type=int, default=2)
-    a = p.parse_args()
-    cfg = Config(scene=a.scene).replace(model={"variant": a.variant},
-                                        train={"alpha": a.alpha, "batching": "iid"})
-    tr, _ = load_data(cfg)
-    spe = steps_per_epoch(tr, cfg)
-    comp = StepPrograms(cfg)
-    alpha, root = jnp.float32(a.alpha), seed_keys(cfg.train.seed)[1]
-    final = {}
-    for name, data in (("1 device", to_device(tr, cfg.data.buckets)),
-                       ("2 devices", replicate(tr, cfg.data.buckets, jax.local_devices()[:2]))):
-        st = init_state(cfg, spe)
-        times = []
-        for e in range(a.epochs + 1):
-            t = time.perf_counter()
-            st, losses = run_epoch(comp, st, tr, data, cfg, e, alpha, root)
-            np.asarray(losses)
-            times.append(time.perf_counter() - t)
-        final[name] = st.params
-        print(f"{name:<10} first epoch {times[0]:.2f} s, then {np.median(times[1:]):.3f} s "
-              f"per epoch ({a.variant}, {a.scene}, alpha {a.alpha:g})", flush=True)
-    diff = max(float(jnp.max(jnp.abs(x - jax.device_put(y, jax.local_devices()[0]))))
-               for x, y in zip(jax.tree_util.tree_leaves(final["1 device"]),
-                               jax.tree_util.tree_leaves(final["2 devices"]), strict=True))
-    print(f"largest parameter difference after {a.epochs + 1} epochs: {diff:.1e}")
+    a = ab_args(__doc__)
+    out = ab_header(a, commit=loaded_commit() or "unknown")
+    print(f"{'variant':<10}{'1 device s':>12}{'2 devices s':>13}{'2/1':>8}"
+          f"{'first epoch 1 / 2 s':>22}{'param diff':>12}{'val NLL 1 / 2':>20}")
+    for v, cfg in variant_configs(a):
+        r = ab(cfg, a.epochs)
+        out["variants"][v] = r
+        f = r["first_epoch_s"]
+        print(f"{v:<10}{r['one_device_s']:>12.3f}{r['two_devices_s']:>13.3f}"
+              f"{r['ratio_two_over_one']:>8.3f}{f['1']:>13.1f} / {f['2']:<6.1f}"
+              f"{r['max_param_diff']:>12.1e}"
+              f"{r['val_nll']['1']:>11.4f} / {r['val_nll']['2']:.4f}", flush=True)
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(out, indent=2) + "\n")
 
 
 if __name__ == "__main__":

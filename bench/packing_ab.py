@@ -62,25 +62,40 @@ def ab(cfg: Config, epochs: int) -> dict:
             "buckets_epochs_s": tb.tolist(), "rows_epochs_s": tr.tolist()}
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
+def ab_args(doc: str, epochs: int = 8):
+    """The command line the in-process A/B scripts share (this one, bench/data_parallel.py)."""
+    p = argparse.ArgumentParser(description=doc,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scene", default="hotel")
     p.add_argument("--variants", default="base,st_graph")
-    p.add_argument("--epochs", type=int, default=8)
+    p.add_argument("--epochs", type=int, default=epochs)
     p.add_argument("--json", default=None, metavar="PATH")
-    a = p.parse_args()
+    return p.parse_args()
+
+
+def ab_header(a, **extra) -> dict:
+    """The JSON's head (machine, CPU, jax, scene, epochs), printed as one line."""
     out = {"machine": f"{platform.machine()}, {jax.devices()[0].platform}, "
                       f"{available_cores()} core(s)", "cpu": cpu_model(), "jax": jax.__version__,
-           "scene": a.scene, "epochs": a.epochs, "variants": {}}
+           **extra, "scene": a.scene, "epochs": a.epochs, "variants": {}}
     print(f"machine: {out['cpu']}, {out['machine']}, jax {jax.__version__}; scene {a.scene}; "
           f"{a.epochs} alternating epochs each, after compile")
-    print(f"{'variant':<10}{'buckets s':>11}{'rows s':>9}{'rows/buckets':>14}"
-          f"{'real slots':>18}")
+    return out
+
+
+def variant_configs(a):
+    """``(variant, cfg)`` per ``--variants``: the defaults, the Base on the NLL alone."""
     for v in a.variants.split(","):
         cfg = Config(scene=a.scene).replace(model={"variant": v})
-        if v == "base":
-            cfg = cfg.replace(train={"alpha": 0.0})
+        yield v, cfg.replace(train={"alpha": 0.0}) if v == "base" else cfg
+
+
+def main() -> None:
+    a = ab_args(__doc__)
+    out = ab_header(a)
+    print(f"{'variant':<10}{'buckets s':>11}{'rows s':>9}{'rows/buckets':>14}"
+          f"{'real slots':>18}")
+    for v, cfg in variant_configs(a):
         r = ab(cfg, a.epochs)
         out["variants"][v] = r
         print(f"{v:<10}{r['buckets_s']:>11.3f}{r['rows_s']:>9.3f}"

@@ -39,12 +39,14 @@ def rows(res: dict) -> list[tuple[str, str, str, str, str]]:
         for v, goal in (("st_graph", "1.5 s (issue 34)"), ("base", "0.45 s (issue 34)")):
             if v in ts.get("solo", {}):
                 at = f", at {ts['commit']}" if ts.get("commit") else ""
-                out.append((f"{v} hotel epoch with validation, one process{at}",
+                nd = ts["solo"][v].get("devices", 1)
+                dev = "one device" if nd == 1 else f"{nd} devices"
+                out.append((f"{v} hotel epoch with validation, one process, {dev}{at}",
                             f"{ts['solo'][v]['epoch_val_s']:.2f} s", goal, cmd, _machine(ts)))
         sw = ts.get("sweep")
         if sw:
             out.append((f"{sw['members']}-member {sw['variant']} sweep ({sw['mode']}), wall per "
-                        "epoch / one member solo",
+                        "epoch / one member solo on one device",
                         f"{sw['epoch_s']:.1f} s / {sw['solo_epoch_s']:.2f} s = "
                         f"{sw['ratio']:.1f}x", "5x (issue 34)", cmd, _machine(ts)))
     sv = (res.get("sweep_vmap") or {}).get("sweep")
@@ -54,22 +56,21 @@ def rows(res: dict) -> list[tuple[str, str, str, str, str]]:
                     f"{sv['ratio']:.1f}x", "5x (issue 34)",
                     "`python bench/train_speed.py --epochs 3 --variants st_graph --sweep 4x3 "
                     "--sweep-mode vmap`", _machine(res["sweep_vmap"])))
-    pa = res.get("packing_ab")
-    if pa:
-        for v, r in pa["variants"].items():
-            out.append((f"{v} hotel epoch with validation, bucketed -> packed rows, epochs "
-                        "alternating in one process",
-                        f"{r['buckets_s']:.2f} -> {r['rows_s']:.2f} s "
-                        f"({r['ratio_rows_over_buckets']:.2f}x)", "-",
-                        "`python bench/packing_ab.py`", _machine(pa)))
-    ca = res.get("code_ab")
-    if ca:
-        for v, r in ca["variants"].items():
-            out.append((f"{v} hotel epoch with validation, {ca['a']} -> {ca['b']}, epochs "
-                        "alternating in one process",
-                        f"{r['a_s']:.2f} -> {r['b_s']:.2f} s ({r['ratio_b_over_a']:.2f}x)", "-",
-                        f"`python bench/code_ab.py {ca['a']} {ca['b']} --epochs {ca['epochs']}`",
-                        _machine(ca)))
+    ca = res.get("code_ab", {})
+    for name, what, keys, cmd in (
+            ("packing_ab", "bucketed -> packed rows",
+             ("buckets_s", "rows_s", "ratio_rows_over_buckets"), "`python bench/packing_ab.py`"),
+            ("data_parallel", "one -> two CPU devices",
+             ("one_device_s", "two_devices_s", "ratio_two_over_one"),
+             "`python bench/data_parallel.py`"),
+            ("code_ab", f"{ca.get('a')} -> {ca.get('b')}", ("a_s", "b_s", "ratio_b_over_a"),
+             f"`python bench/code_ab.py {ca.get('a')} {ca.get('b')} --epochs {ca.get('epochs')}`")):
+        ab = res.get(name)
+        for v, r in (ab or {}).get("variants", {}).items():
+            a_s, b_s, ratio = (r[k] for k in keys)
+            out.append((f"{v} hotel epoch with validation, {what}, epochs alternating in one "
+                        "process", f"{a_s:.2f} -> {b_s:.2f} s ({ratio:.2f}x)", "-", cmd,
+                        _machine(ab)))
     ep = res.get("epoch_profile")
     if ep and "st_graph" in ep.get("variants", {}):
         v = ep["variants"]["st_graph"]

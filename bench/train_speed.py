@@ -3,14 +3,18 @@
 
     python bench/train_speed.py [--scene hotel] [--variants base,st_graph] [--epochs 3]
                                 [--sweep 4x3] [--sweep-mode processes|vmap] [--batching iid]
-                                [--alpha A] [--packing buckets|rows] [--json PATH]
+                                [--alpha A] [--packing buckets|rows] [--devices auto|K]
+                                [--json PATH]
 
 Compilation is excluded (a first epoch warms every shape up). FLOPs come from XLA's cost
 analysis of each compiled step, summed over the steps of an epoch (``n/a`` for ``iid``
 batching, the default, whose steps are several programs). ``--sweep AxS`` also times
 an A-alpha x S-seed sweep against one member trained alone: ``processes`` (the default on
 the CPU, ``bin/sweep.py``: per-epoch wall = the members' median epochs summed over the
-workers) or ``vmap`` (one program, this process). The
+workers) or ``vmap`` (one program, this process); the member trained alone for
+that comparison runs on one device, as a sweep's members do. The solo rows train on
+``--devices`` (default ``auto``, what ``bin/train.py`` does: two CPU devices on two cores;
+``1`` for the one-device Python API default). The
 reference trains ~540 windows/s and takes ~9.25 s per hotel epoch with validation on the
 2-core dev machine (READING section 2).
 """
@@ -20,8 +24,23 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import sys
 import time
 from pathlib import Path
+
+from kagt_jax.runtime import configure  # noqa: E402
+
+
+def _devices_arg(argv) -> str | int:
+    """``--devices`` read before JAX starts (it sets the CPU device count)."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--devices", default="auto")
+    d = pre.parse_known_args(argv)[0].devices
+    return d if d == "auto" else int(d)
+
+
+DEVICES = _devices_arg(sys.argv[1:])
+configure(devices=DEVICES if DEVICES == "auto" or DEVICES > 1 else None, cache=False)
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -47,12 +66,13 @@ def flops_of_epoch(comp, state, dtrain, plan, alpha, root):
     return sum(per[n] for _, n in plan)
 
 
-def time_training(cfg, members=None, epochs=3):
-    """Returns (train s/epoch, val s/epoch, windows, flops/epoch, CPU s/epoch): the last the
-    process's CPU time over the timed epochs (all threads: cores used = CPU s / wall s)."""
-    su = setup(cfg, members=bool(members))
+def time_training(cfg, members=None, epochs=3, devices=None):
+    """Returns (train s/epoch, val s/epoch, windows, flops/epoch, CPU s/epoch, devices): the
+    CPU time is the process's over the timed epochs (all threads: cores used = CPU s / wall
+    s); ``devices`` as ``train(devices=...)`` (a sweep: one)."""
+    su = setup(cfg, members=bool(members), devices=None if members else devices)
     train_s, val_s, spe, comp = su.train, su.val, su.steps, su.programs
-    dtrain, dval = su.dtrain, su.dval
+    dtrain, dval = su.dtrain_all, su.dval
     if members:
         state, alpha, root = stack_members(cfg, members, spe)
     else:
@@ -81,8 +101,9 @@ def time_training(cfg, members=None, epochs=3):
     else:
         plan = train_plan(train_s, cfg.train.batch_size, cfg.data.buckets,
                           cfg.train.data_seed, 0, cfg.train.batching)
-        fl = flops_of_epoch(comp, state, dtrain, plan, alpha, root)
-    return float(np.median(tt)), float(np.median(tv)), train_s.num_windows, fl, cpu
+        fl = flops_of_epoch(comp, state, su.dtrain, plan, alpha, root)
+    return (float(np.median(tt)), float(np.median(tv)), train_s.num_windows, fl, cpu,
+            len(su.devices))
 
 
 def sweep_processes(cfg, members, epochs, workers, root):
@@ -124,6 +145,8 @@ def main():
                    help="train.packing of iid micro-batches (default: the config's)")
     p.add_argument("--pack-widths", default=None, help="train.pack_widths, e.g. 32,64")
     p.add_argument("--micro-nodes", type=int, default=None, help="train.micro_nodes")
+    p.add_argument("--devices", default="auto",
+                   help="the solo rows' training devices: auto (bin/train.py's default) or K")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the numbers here")
     a = p.parse_args()
     base = Config(scene=a.scene)
@@ -144,7 +167,7 @@ def main():
     print(f"machine: {out['machine']}, jax {jax.__version__}; scene {a.scene}; batching "
           f"{batching}, packing {base.train.packing}, micro_nodes "
           f"{base.train.micro_nodes}; median of {a.epochs} epochs after compile")
-    head = (f"{'variant':<10}{'windows/s':>11}{'train s/ep':>12}{'val s/ep':>10}"
+    head = (f"{'variant':<10}{'devices':>8}{'windows/s':>11}{'train s/ep':>12}{'val s/ep':>10}"
             f"{'epoch+val s':>13}{'CPU s/ep':>10}{'GFLOP/ep':>10}{'GFLOP/s':>9}"
             f"{'vs ref 9.25s':>14}")
     print(head)
@@ -155,13 +178,14 @@ def main():
             cfg = cfg.replace(train={"alpha": 0.0})  # the Base trains on the NLL alone
         elif a.alpha is not None:
             cfg = cfg.replace(train={"alpha": a.alpha})
-        tt, tv, w, fl, cpu = time_training(cfg, epochs=a.epochs)
+        tt, tv, w, fl, cpu, nd = time_training(cfg, epochs=a.epochs, devices=DEVICES)
         out["solo"][v] = {"epoch_val_s": tt + tv, "train_s": tt, "val_s": tv, "cpu_s": cpu,
-                          "windows_per_s": w / tt, "pack_widths": list(pack_widths(cfg))}
+                          "windows_per_s": w / tt, "pack_widths": list(pack_widths(cfg)),
+                          "devices": nd}
         gf = "n/a" if np.isnan(fl) else f"{fl / 1e9:.2f}"  # iid: no single program per step
         gfs = "n/a" if np.isnan(fl) else f"{fl / 1e9 / tt:.2f}"
-        print(f"{v:<10}{w / tt:>11.0f}{tt:>12.3f}{tv:>10.3f}{tt + tv:>13.3f}{cpu:>10.2f}{gf:>10}"
-              f"{gfs:>9}{9.25 / (tt + tv):>13.1f}x")
+        print(f"{v:<10}{nd:>8}{w / tt:>11.0f}{tt:>12.3f}{tv:>10.3f}{tt + tv:>13.3f}"
+              f"{cpu:>10.2f}{gf:>10}{gfs:>9}{9.25 / (tt + tv):>13.1f}x")
     print("reference: 540 windows/s, 9.25 s per hotel epoch with validation")
     if a.sweep != "none":
         na, ns = (int(x) for x in a.sweep.split("x"))
@@ -169,10 +193,10 @@ def main():
         members = [(al, s) for al in alphas for s in range(ns)]
         v = a.variants.split(",")[-1]
         cfg = base.replace(model={"variant": v}, train={"batching": batching})
-        t1, v1, w, _, _ = time_training(cfg, epochs=a.epochs)
+        t1, v1, w, _, _, _ = time_training(cfg, epochs=a.epochs)  # one device
         solo = t1 + v1
         if a.sweep_mode == "vmap":
-            tm, vm, _, _, _ = time_training(cfg, members=members, epochs=a.epochs)
+            tm, vm, _, _, _, _ = time_training(cfg, members=members, epochs=a.epochs)
             ep, per = tm + vm, None
         else:
             workers = a.workers or available_cores()

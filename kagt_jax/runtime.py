@@ -5,8 +5,11 @@ Two things are decided here, once per process:
 - **CPU devices.** XLA sees one CPU device per process unless
   ``XLA_FLAGS=--xla_force_host_platform_device_count=K`` is set before the backend starts.
   ``configure(devices=K)`` sets it (keeping any other XLA flags), so one ``iid`` training run
-  can split its micro-batches over the cores (``kagt_jax.training.loop.train_devices``). The default
-  ``devices=None`` leaves the flag alone (one device, or what the user set).
+  can split its micro-batches over the cores (``kagt_jax.training.loop.train_devices``).
+  ``devices="auto"`` (``bin/train.py``'s default) sets ``auto_cpu_devices()``, two where the
+  process may use two cores or more, unless the flag is set already or the backend has
+  started. The default ``devices=None`` leaves the flag alone (one device, or what the user
+  set).
 - **The persistent compilation cache.** Compiled programs are stored on disk and reused by
   later processes (a warm ``bin/eval.py`` skips its compilation). Location:
   ``$KAGT_COMPILE_CACHE`` if set (``off``, ``0`` or ``none`` turns it off), else
@@ -30,6 +33,16 @@ def available_cores() -> int:
         return len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
         return os.cpu_count() or 1
+
+
+AUTO_MAX_DEVICES = 2  # measured on two cores only (docs/decisions.md, "Two devices")
+
+
+def auto_cpu_devices() -> int:
+    """The CPU devices ``"auto"`` gives a training run: ``min(2, available_cores())``. Two
+    devices (one per core) train a hotel epoch in 0.77x (Base) and 0.79x (st_graph) of one
+    device's time on the 2-core dev box (``bench/data_parallel.py``); more were not measured."""
+    return max(1, min(AUTO_MAX_DEVICES, available_cores()))
 
 
 def backend_started() -> bool:
@@ -86,11 +99,16 @@ def enable_compile_cache(setting: str | os.PathLike | None = None) -> Path | Non
     return path
 
 
-def configure(devices: int | None = None, compile_cache: str | os.PathLike | None = None,
+def configure(devices: int | str | None = None,
+              compile_cache: str | os.PathLike | None = None,
               cache: bool = True) -> Path | None:
-    """What every CLI calls first: ``devices`` CPU devices (None: unchanged) and the
-    compilation cache (``cache=False`` or ``compile_cache="off"``: none). Returns the cache
-    folder in use."""
-    if devices is not None:
-        set_cpu_devices(devices)
+    """What every CLI calls first: ``devices`` CPU devices (None: unchanged; ``"auto"``:
+    ``auto_cpu_devices()`` unless XLA_FLAGS names a count already or the backend has started)
+    and the compilation cache (``cache=False`` or ``compile_cache="off"``: none). Returns the
+    cache folder in use."""
+    if devices == "auto":
+        if not backend_started() and DEVICE_FLAG not in os.environ.get("XLA_FLAGS", ""):
+            set_cpu_devices(auto_cpu_devices())
+    elif devices is not None:
+        set_cpu_devices(int(devices))
     return enable_compile_cache(compile_cache) if cache else None

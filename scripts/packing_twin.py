@@ -2,6 +2,7 @@
 """One full KAGT run with packed rows against its committed twin (issue 34, item 5).
 
     python scripts/packing_twin.py [--runs-root runs] [--out results/packing_twin]
+    python scripts/packing_twin.py --devices 2 --out results/devices_twin
     python scripts/packing_twin.py --summary-only
 
 The twin is ``results/runs/hotel-st_graph-a0.3-s0-rb_tables`` (Table 1's KAGT, hotel, seed
@@ -16,6 +17,10 @@ committed seeds 0-4 of the same configuration: best validation NLL, its epoch, t
 FDE (best of 20), median epoch time (with validation; the machine differs from the twin's).
 Resumable: finished runs are skipped, an interrupted one resumes from its checkpoint.
 Run it from a ``git worktree`` at a fixed commit so that nothing changes under the runs.
+
+``--devices 2``: instead, one packed run on two CPU devices (``bin/train.py``'s default
+on two cores, tag ``rb_rows_dev2``), trained in this process on both cores, exported and
+summarised the same way.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from pathlib import Path
 
 from kagt_jax.config import load_json_config
 from kagt_jax.provenance import cpu_model, provenance
+from kagt_jax.runtime import configure
 from kagt_jax.training.queue import RunSpec, run_queue
 from kagt_repro.results import export_run
 
@@ -36,9 +42,23 @@ SEEDS = [f"hotel-st_graph-a0.3-s{s}-rb_tables" for s in range(5)]
 TAGS = {"rows": "rb_rows", "buckets": "rb_buckets"}
 
 
-def specs(results: Path) -> list[RunSpec]:
+def specs(results: Path, devices: int = 1) -> list[RunSpec]:
     cfg = load_json_config(results / TWIN / "config.json")
+    if devices > 1:
+        return [RunSpec(cfg.replace(train={"packing": "rows"}), tag=f"rb_rows_dev{devices}")]
     return [RunSpec(cfg.replace(train={"packing": p}), tag=t) for p, t in TAGS.items()]
+
+
+def train_on_devices(spec: RunSpec, runs_root: Path, out: Path, devices: int) -> None:
+    """One run on ``devices`` CPU devices in this process (resumed if started), exported."""
+    from kagt_jax.training.loop import train
+
+    if (out / spec.name / "result.json").is_file():
+        return
+    work = Path(runs_root) / spec.name
+    resume = (work / "checkpoints").is_dir()
+    train(spec.cfg, work, resume=resume, devices=devices)
+    export_run(work, out, spec.tag)
 
 
 def row(folder: Path) -> dict:
@@ -50,11 +70,11 @@ def row(folder: Path) -> dict:
             "epoch_s": statistics.median(h["epoch_s"] for h in hist[1:])}
 
 
-def summary(results: Path, out: Path) -> dict:
+def summary(results: Path, out: Path, devices: int = 1) -> dict:
     s = {"twin": {TWIN: row(results / TWIN)},
          "seeds": {n: row(results / n) for n in SEEDS if (results / n).is_dir()},
          "new": {}}
-    for sp in specs(results):
+    for sp in specs(results, devices):
         if (out / sp.name / "result.json").is_file():
             s["new"][sp.name] = row(out / sp.name)
     seeds = list(s["seeds"].values())
@@ -86,14 +106,20 @@ def main() -> None:
     p.add_argument("--runs-root", default="runs")
     p.add_argument("--out", default=str(REPO / "results" / "packing_twin"))
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--devices", type=int, default=1,
+                   help="2: one packed run on two CPU devices instead (this process)")
     p.add_argument("--summary-only", action="store_true")
     a = p.parse_args()
     results, out = Path(a.results), Path(a.out)
-    if not a.summary_only:
+    if a.devices > 1 and not a.summary_only:
+        configure(devices=a.devices)
+        for sp in specs(results, a.devices):
+            train_on_devices(sp, Path(a.runs_root), out, a.devices)
+    elif not a.summary_only:
         st = run_queue(specs(results), a.runs_root, out, a.workers, export=export_run)
         if any(v != "done" for v in st.values()):
             raise SystemExit(f"not every run finished: {st}")
-    s = summary(results, out)
+    s = summary(results, out, a.devices)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(s, indent=2) + "\n")
     show(s)

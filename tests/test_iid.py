@@ -178,7 +178,10 @@ def test_data_parallel_iid_step_equals_one_device(hotel):
     step = IIDStep(chunks, 0.9**n_real, n_real)
     copy = lambda t: jax.tree_util.tree_map(jnp.array, t)
     st = init_state(cfg, 100)
-    a, ma = comp.iid_step(copy(st), to_device(hotel, BUCKETS), step, jnp.float32(0.3), root)
+    # The one-device reference on a split placed on device 0: its programs are device 0's
+    # share of the two-device step (compiled once for both).
+    a, ma = comp.iid_step(copy(st), to_device(hotel, BUCKETS, devs[0]), step, jnp.float32(0.3),
+                          root)
     b, mb = comp.iid_step(copy(st), replicate(hotel, BUCKETS, devs[:2]), step,
                           jnp.float32(0.3), root)
     np.testing.assert_allclose(np.asarray(ma), np.asarray(mb), rtol=1e-5)  # (loss, nll, mmd)

@@ -178,6 +178,11 @@ def test_train_on_an_own_scene(own_root, tmp_path, capsys):
     assert "data mall_2/train: 7 files" in err and "data mall_2/val" in err
     cfg = json.loads((tmp_path / "run" / "config.json").read_text())
     assert cfg["scene"] == "mall_2" and cfg["data"]["data_root"] == str(own_root.resolve())
+    # bin/train.py's default --devices auto: two CPU devices on two cores (conftest has two).
+    from kagt_jax.runtime import available_cores
+
+    row = json.loads((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()[0])
+    assert row["devices"] == min(2, available_cores(), len(jax.local_devices()))
     # The run evaluates on another own scene (not an ETH/UCY one: no leave-one-out pairing).
     out = tmp_path / "e.json"
     assert _cli("eval").main(["--data-root", str(own_root), "--scene", "pets", "--run",

@@ -142,3 +142,35 @@ def test_configs_from_before_packing_train_bucketed():
     with pytest.raises(ValueError, match="pack_widths"):
         from kagt_jax.config import validate
         validate(Config().replace(train={"pack_widths": (64, 32)}))
+
+
+def test_packed_update_on_two_devices_is_the_one_device_update():
+    """``train(devices=2)``, what ``bin/train.py`` does on two cores: an update's packed
+    micro-batches dealt to two CPU devices (conftest exposes two) give the one-device update
+    up to float32 rounding, the MMD term included (its draws follow the micro-batch's index,
+    not its device)."""
+    if len(jax.local_devices()) < 2:
+        pytest.skip("needs XLA_FLAGS=--xla_force_host_platform_device_count=2 (conftest)")
+    cfg = SMOKE.replace(model={"variant": "base"}, train={"alpha": 0.3})
+    s = setup(cfg, devices=2)
+    assert len(s.devices) == 2
+    plan = epoch_plan(s.train, cfg, 0)
+    assert len(plan[0].chunks) >= 2  # something to deal
+    copy = lambda t: jax.tree_util.tree_map(jnp.array, t)
+    st = init_state(cfg, s.steps)
+    # One StepPrograms for both, and the reference's split placed on device 0 (s.dtrain):
+    # the one-device call and device 0's share are then one program, compiled once.
+    assert s.dtrain.pos.committed
+    a, ma = s.programs.iid_step(copy(st), s.dtrain, plan[0], jnp.float32(0.3), seed_keys(0)[1])
+    b, mb = s.programs.iid_step(copy(st), s.dtrain_all, plan[0], jnp.float32(0.3),
+                                seed_keys(0)[1])
+    np.testing.assert_allclose(np.asarray(ma), np.asarray(mb), rtol=1e-5)  # loss, nll, mmd
+    assert np.isfinite(float(ma.mmd)) and float(ma.mmd) != 0.0
+    init = init_state(cfg, 1)
+    moved = 0
+    for col in ("params", "batch_stats"):
+        for x, y, x0 in zip(*(jax.tree_util.tree_leaves(getattr(t, col)) for t in (a, b, init)),
+                            strict=True):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=2e-6)
+            moved += int(np.any(np.asarray(x) != np.asarray(x0)))
+    assert moved > 10  # the update did move the state

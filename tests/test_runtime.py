@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -51,6 +52,48 @@ def test_cpu_devices_flag_is_merged_and_refused_late(monkeypatch):
     assert flags.split() == ["--xla_cpu_use_thunk_runtime=true",
                              "--xla_force_host_platform_device_count=2"]
     assert n == "2"
+
+
+def test_auto_devices_follow_the_cores_the_process_may_use(monkeypatch):
+    """``"auto"`` (bin/train.py's default): two CPU devices where the process may use two
+    cores, one under ``taskset -c 0``, one for batching other than iid; a user's count is kept."""
+    import jax
+
+    from kagt_jax.training import steps
+
+    monkeypatch.setattr(steps, "auto_cpu_devices", lambda: 2)
+    assert len(steps.train_devices(Config(), "auto")) == min(2, len(jax.local_devices()))
+    assert len(steps.train_devices(Config().replace(train={"batching": "epoch"}), "auto")) == 1
+    assert len(steps.train_devices(Config())) == 1  # the Python API's default
+    monkeypatch.setattr(steps, "auto_cpu_devices", lambda: 1)
+    assert len(steps.train_devices(Config(), "auto")) == 1
+    with pytest.raises(ValueError, match="'auto'"):
+        steps.train_devices(Config(), "two")
+    monkeypatch.setattr(runtime, "available_cores", lambda: 1)
+    assert runtime.auto_cpu_devices() == 1
+    monkeypatch.setattr(runtime, "available_cores", lambda: 16)
+    assert runtime.auto_cpu_devices() == 2  # measured on two cores only
+    code = ("import os; from kagt_jax import runtime; runtime.configure(devices='auto', "
+            "cache=False); print(os.environ.get('XLA_FLAGS', ''))")
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    run = lambda pre, e: subprocess.run(pre + [sys.executable, "-c", code], capture_output=True,
+                                        text=True, env=e, cwd=REPO, timeout=120).stdout.strip()
+    want = f"{runtime.DEVICE_FLAG}={min(2, runtime.available_cores())}"
+    assert run([], env) == want
+    if shutil.which("taskset"):
+        assert run(["taskset", "-c", "0"], env) == f"{runtime.DEVICE_FLAG}=1"
+    kept = dict(env, XLA_FLAGS=f"{runtime.DEVICE_FLAG}=3")
+    assert run([], kept) == f"{runtime.DEVICE_FLAG}=3"
+
+
+def test_train_cli_devices_argument():
+    from kagt_jax.commands.train import parse_args
+
+    assert parse_args([]).devices == "auto"
+    assert parse_args(["--devices", "2"]).devices == 2
+    for bad in ("0", "two"):
+        with pytest.raises(SystemExit):
+            parse_args(["--devices", bad])
 
 
 def test_warm_eval_process_uses_the_compile_cache(tmp_path):

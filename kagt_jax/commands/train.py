@@ -22,6 +22,20 @@ from kagt_jax.commands.options import add_conversion, conversion
 from kagt_jax.variants import VARIANTS
 
 
+def _devices(text: str):
+    """``--devices``: ``auto`` or a count of at least 1."""
+    if text == "auto":
+        return text
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be 'auto' or a whole number (got {text!r})") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1 (got {n})")
+    return n
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--config", default=None, help="a configs/*.toml file (default: the paper's)")
@@ -50,9 +64,11 @@ def parse_args(argv=None):
                     help="write TensorBoard event files under WORKDIR/tb (default: when "
                          "tensorboardX is installed, pip install -e \".[tensorboard]\")")
     tb.add_argument("--no-tensorboard", dest="tensorboard", action="store_false")
-    p.add_argument("--devices", type=int, default=None,
+    p.add_argument("--devices", type=_devices, default="auto",
                    help="split each update's micro-batches over this many CPU devices (cores); "
-                        "default 1 (docs/decisions.md, Throughput)")
+                        "default auto: 2 where this process may use 2 cores or more, else 1 "
+                        "(docs/decisions.md, \"Two devices by default in bin/train.py\"); "
+                        "the count is recorded in metrics.jsonl")
     p.add_argument("--no-compile-cache", action="store_true",
                    help="do not use the persistent compilation cache (kagt_jax.runtime)")
     return p.parse_args(argv)
@@ -60,9 +76,6 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     a = parse_args(argv)
-    if a.devices is not None and a.devices < 1:
-        print(f"error: --devices must be >= 1 (got {a.devices})", file=sys.stderr)
-        return 2
     # The config and the data folders are checked before JAX is imported (a refused command
     # line answers at once); the files themselves are read and checked by train().
     from kagt_jax.config import load_config
@@ -93,7 +106,7 @@ def main(argv=None) -> int:
         return 2
     from kagt_jax.runtime import configure
 
-    configure(devices=a.devices if a.devices and a.devices > 1 else None,
+    configure(devices=a.devices if a.devices == "auto" or a.devices > 1 else None,
               cache=not a.no_compile_cache)
     from kagt_jax.errors import TrainingDiverged
     from kagt_jax.training.loop import default_workdir, train

@@ -53,12 +53,15 @@ STALE_S = 60.0  # ... and one older than this names a task that is gone
 
 def train_command(workdir: Path, spec_file: Path, core: int | None) -> list[str]:
     """The training command of one run (``python -m kagt_jax.commands.train``, what
-    ``bin/train.py`` and ``kagt-train`` run, so an installed package needs no checkout):
+    ``bin/train.py`` and ``kagt-train`` run, so an installed package needs no checkout) on
+    one device, whatever the worker's cores, so a run's rounding does not depend on the
+    queue's size (the queue's workers fill the cores instead; "auto" would give an unpinned
+    single worker two devices):
     ``--resume`` where the folder has a latest checkpoint; a folder that never got one is
     removed (the run starts over). Paths are made absolute (the child may run elsewhere)."""
     workdir, spec_file = Path(workdir).resolve(), Path(spec_file).resolve()
     cmd = [sys.executable, "-m", "kagt_jax.commands.train", "--config", str(spec_file),
-           "--workdir", str(workdir), "--quiet"]
+           "--workdir", str(workdir), "--quiet", "--devices", "1"]
     if (workdir / "checkpoints").is_dir() or (workdir / "ckpt" / "latest").is_dir():
         cmd.append("--resume")
     elif workdir.exists():

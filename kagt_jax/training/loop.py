@@ -192,12 +192,14 @@ def _finite_or_none(x: np.ndarray):
 
 
 def history_row(cfg: Config, epoch: int, losses: np.ndarray, val_loss: float, windows: int,
-                train_s: float, epoch_s: float, best: bool) -> dict:
-    """One ``metrics.jsonl`` line from the epoch's ``StepMetrics`` (``[steps]`` arrays)."""
+                train_s: float, epoch_s: float, best: bool, devices: int = 1) -> dict:
+    """One ``metrics.jsonl`` line from the epoch's ``StepMetrics`` (``[steps]`` arrays);
+    ``devices``: how many the epoch was trained on (its float32 rounding follows it)."""
     return {"epoch": epoch, "train_loss": float(losses.loss.mean()),
             "train_nll": float(losses.nll.mean()), "train_mmd": _finite_or_none(losses.mmd),
             "val_loss": val_loss, "lr": lr_at_epoch(cfg, epoch),
-            "windows_per_s": windows / train_s, "epoch_s": epoch_s, "best": best}
+            "windows_per_s": windows / train_s, "epoch_s": epoch_s, "best": best,
+            "devices": devices}
 
 
 class Progress:
@@ -259,9 +261,11 @@ def train(cfg: Config, workdir, resume: bool = False, data_root=None, progress: 
 
     ``resume``: continue from the latest checkpoint. Without it, a folder that already holds
     checkpoints is refused. ``stop_after``: stop (as if interrupted) after that many epochs
-    of this call. ``devices``: see ``train_devices`` (default one; several give the same
-    result up to float32 rounding). ``resume_from``: ``"latest"`` or ``"best"`` (when the
-    latest checkpoint is damaged). The folder is locked for the duration (``RunDir.lock``).
+    of this call. ``devices``: see ``train_devices`` (default one; ``"auto"``, what
+    ``bin/train.py`` passes, two on a CPU with two cores; several give the same result up to
+    float32 rounding, and each ``metrics.jsonl`` row records the count). ``resume_from``:
+    ``"latest"`` or ``"best"`` (when the latest checkpoint is damaged). The folder is
+    locked for the duration (``RunDir.lock``).
     ``report(line)``: called with the one-line data summary of the train and validation
     splits and each data warning (``kagt_jax.data.report``). ``tensorboard``: also write
     TensorBoard event files under ``workdir/tb`` (``training.events``; None: when
@@ -331,7 +335,7 @@ def _train(cfg: Config, run: RunDir, opts: TrainOptions, events: EventLog) -> di
                     best_val_recompute = val_re
                     save_variables_npz(run.path / "best_recompute.npz", v_re)
             row = history_row(cfg, epoch, losses, val_loss, train_s.num_windows, took,
-                              time.perf_counter() - t0, improved)
+                              time.perf_counter() - t0, improved, len(ctx.devices))
             if recompute:
                 row["val_loss_recompute"] = val_re
             # The epoch's writes (docs/decisions.md, "Checkpoints the way orbax documents

@@ -22,6 +22,7 @@ from kagt_jax.data import Batch, Split, bucket_size, iid_plan, train_plan
 from kagt_jax.data.packing import PackedChunk
 from kagt_jax.model.losses import mmd_loss, nll_loss, nll_per_window, total_loss
 from kagt_jax.model.network import TrajectoryModel, forward, init_variables
+from kagt_jax.runtime import auto_cpu_devices
 from kagt_jax.training.augment import augment
 from kagt_jax.training.packed import make_packed_chunk
 from kagt_jax.training.step_metrics import StepMetrics, stack_metrics  # noqa: F401
@@ -50,20 +51,32 @@ def replicate(split: Split, buckets, devices) -> tuple[DeviceSplit, ...]:
 
 
 def train_devices(cfg: Config, devices=None) -> list:
-    """The devices one run trains on: the first local device, or ``devices`` (an int: the
-    first that many local devices; a list: those), between which an ``iid`` run deals its
-    micro-batches. With ``XLA_FLAGS=--xla_force_host_platform_device_count=2``
-    (``kagt_jax.runtime.set_cpu_devices``) the two cores of this machine are two CPU devices.
-    One device is the default: on this CPU the split saves little per epoch and compiles
-    every shape once per device (docs/decisions.md, "Throughput")."""
+    """The devices one run trains on, between which an ``iid`` run deals its micro-batches:
+    the first local device (``None``, the Python API's default), ``devices`` (an int: the
+    first that many local devices; a list: those) or ``"auto"`` (``bin/train.py``'s
+    default): on the CPU with ``iid`` batching, ``min(2, cores this process may use, CPU
+    devices it has)``, else one.
+
+    With ``XLA_FLAGS=--xla_force_host_platform_device_count=2``
+    (``kagt_jax.runtime.set_cpu_devices``, which ``bin/train.py`` sets) the two cores of a
+    machine are two CPU devices. Two devices give the one-device run up to float32 rounding
+    (tested) in 0.77x (Base) and 0.79x (st_graph) of its epoch time on the 2-core dev box,
+    but compile every shape once per device (a cold first epoch 73 -> 96 s for st_graph):
+    docs/decisions.md, "Two devices by default in bin/train.py"."""
     local = list(jax.local_devices())
     if devices is None:
         devs = local[:1]
+    elif devices == "auto":
+        iid_cpu = cfg.train.batching == "iid" and local[0].platform == "cpu"
+        devs = local[:min(auto_cpu_devices(), len(local))] if iid_cpu else local[:1]
     elif isinstance(devices, int):
         if not 1 <= devices <= len(local):
             raise ValueError(f"devices={devices}, but this process has {len(local)} device(s) "
                              "(set XLA_FLAGS=--xla_force_host_platform_device_count=N first)")
         devs = local[:devices]
+    elif isinstance(devices, str):
+        raise ValueError(f"devices must be a count, a list of devices or 'auto' "
+                         f"(got {devices!r})")
     else:
         devs = list(devices)
     if len(devs) > 1 and cfg.train.batching != "iid":
@@ -343,14 +356,19 @@ class StepPrograms:
         acc = accs[0]
         for k in range(1, len(devs)):
             acc = self._add(acc, jax.device_put(accs[k], devs[0]))
-        return self._update(state, acc, jnp.float32(plan_step.keep),
-                            jnp.float32(plan_step.n_real))
+        return self._update(state, acc, np.float32(plan_step.keep), np.float32(plan_step.n_real))
 
     def iid_step(self, state, data, plan_step, alpha, loss_root):
-        if isinstance(data, tuple) and not isinstance(data, DeviceSplit):
-            if len(data) > 1:
-                return self._iid_step_parallel(state, data, plan_step, alpha, loss_root)
-            data = data[0]
+        if isinstance(data, DeviceSplit):
+            data = (data,)
+        if len(data) > 1 or getattr(data[0].pos, "committed", False):
+            # Several devices, or data placed on one (``to_device(split, buckets, device)``):
+            # every operand committed to its device. A committed split with the one-device
+            # loop's uncommitted state compiled each chunk program twice (the first
+            # accumulator uncommitted, the later ones not); this way a device's programs are
+            # the same whether it trains alone or beside others.
+            return self._iid_step_parallel(state, data, plan_step, alpha, loss_root)
+        data = data[0]
         if plan_step.chunks and isinstance(plan_step.chunks[0], PackedChunk):
             return self._packed_step(state, data, plan_step, alpha, loss_root)
         acc = self._zeros(state)

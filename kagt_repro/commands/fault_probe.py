@@ -53,8 +53,11 @@ EVAL = _command("eval")
 SMOKE_TOML = REPO / "configs" / "smoke.toml"
 # Three epochs at lr 0.05: the validation loss goes down, up (1.53, 0.97, 1.42 on ETH), so the
 # small run's best checkpoint (1) is not its newest (2).
-SMALL = (["--scene", "eth", "--quiet"] + (["--config", str(SMOKE_TOML)] if SMOKE_TOML.is_file()
-                                          else ["--max-train-windows", "48"])
+# One device: the probe is about bad input and interrupted runs, and two devices compile every
+# program twice (bin/train.py's default, two on two cores, runs in tests/test_own_data.py).
+SMALL = (["--scene", "eth", "--quiet", "--devices", "1"]
+         + (["--config", str(SMOKE_TOML)] if SMOKE_TOML.is_file()
+            else ["--max-train-windows", "48"])
          + ["--epochs", "3", "--lr", "0.05"])
 
 
@@ -129,7 +132,7 @@ def cases(tmp: Path) -> list[Case]:
                            ("--alpha", "nan", "train.alpha must be"),
                            ("--max-train-windows", "0", "max_train_windows must be"),
                            ("--max-train-windows", "-5", "max_train_windows must be"),
-                           ("--devices", "0", "--devices must be")):
+                           ("--devices", "0", "--devices: must be")):
         args = SMALL[:-4] + ["--lr", "0.05"] if flag == "--epochs" else SMALL
         if flag == "--max-train-windows":
             args = ["--scene", "eth", "--epochs", "1", "--quiet"]
