@@ -57,7 +57,7 @@ def train_on_devices(spec: RunSpec, runs_root: Path, out: Path, devices: int) ->
         return
     work = Path(runs_root) / spec.name
     resume = (work / "checkpoints").is_dir()
-    train(spec.cfg, work, resume=resume, devices=devices)
+    train(spec.cfg(), work, resume=resume, devices=devices)
     export_run(work, out, spec.tag)
 
 
