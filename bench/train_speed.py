@@ -28,18 +28,13 @@ import sys
 import time
 from pathlib import Path
 
+from kagt_jax.commands.train import devices_arg  # noqa: E402
 from kagt_jax.runtime import configure  # noqa: E402
 
-
-def _devices_arg(argv) -> str | int:
-    """``--devices`` read before JAX starts (it sets the CPU device count)."""
-    pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--devices", default="auto")
-    d = pre.parse_known_args(argv)[0].devices
-    return d if d == "auto" else int(d)
-
-
-DEVICES = _devices_arg(sys.argv[1:])
+# --devices is read before JAX starts: it sets the CPU device count.
+_pre = argparse.ArgumentParser(add_help=False)
+_pre.add_argument("--devices", type=devices_arg, default="auto")
+DEVICES = _pre.parse_known_args(sys.argv[1:])[0].devices
 configure(devices=DEVICES if DEVICES == "auto" or DEVICES > 1 else None, cache=False)
 
 import jax  # noqa: E402
@@ -145,7 +140,7 @@ def main():
                    help="train.packing of iid micro-batches (default: the config's)")
     p.add_argument("--pack-widths", default=None, help="train.pack_widths, e.g. 32,64")
     p.add_argument("--micro-nodes", type=int, default=None, help="train.micro_nodes")
-    p.add_argument("--devices", default="auto",
+    p.add_argument("--devices", type=devices_arg, default="auto",
                    help="the solo rows' training devices: auto (bin/train.py's default) or K")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the numbers here")
     a = p.parse_args()

@@ -22,8 +22,9 @@ from kagt_jax.commands.options import add_conversion, conversion
 from kagt_jax.variants import VARIANTS
 
 
-def _devices(text: str):
-    """``--devices``: ``auto`` or a count of at least 1."""
+def devices_arg(text: str):
+    """``--devices``: ``auto`` or a count of at least 1 (an argparse ``type``; the benchmarks
+    read the same option)."""
     if text == "auto":
         return text
     try:
@@ -64,7 +65,7 @@ def parse_args(argv=None):
                     help="write TensorBoard event files under WORKDIR/tb (default: when "
                          "tensorboardX is installed, pip install -e \".[tensorboard]\")")
     tb.add_argument("--no-tensorboard", dest="tensorboard", action="store_false")
-    p.add_argument("--devices", type=_devices, default="auto",
+    p.add_argument("--devices", type=devices_arg, default="auto",
                    help="split each update's micro-batches over this many CPU devices (cores); "
                         "default auto: 2 where this process may use 2 cores or more, else 1 "
                         "(docs/decisions.md, \"Two devices by default in bin/train.py\"); "
