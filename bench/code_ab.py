@@ -84,10 +84,12 @@ def trainer(name: str, scene: str, variant: str) -> dict:
     run = {"state": L.init_state(cfg, su.steps), "times": [], "losses": []}
 
     def epoch(e: int) -> None:
-        run["state"], losses = L.run_epoch(su.programs, run["state"], su.train, su.dtrain,
-                                           cfg, e, alpha, root)
-        val = np.asarray(L.validate(su.programs, run["state"].variables, su.val, su.dval, cfg))
-        run["losses"].append((np.asarray(losses).tobytes(), val.tobytes()))
+        # train_epoch: the trainer's own epoch (updates, statistics, validation), with the
+        # same signature at every revision since c78b701 (2026-12-18, before issue 34).
+        run["state"], losses, val, _ = L.train_epoch(su, run["state"], e, alpha, root,
+                                                     lambda _: None)
+        leaves = jax.tree_util.tree_leaves((losses, val))
+        run["losses"].append(b"".join(np.asarray(x).tobytes() for x in leaves))
 
     run["epoch"] = epoch
     return run
@@ -124,11 +126,11 @@ def main() -> None:
         commits = [export(r, n, tmp) for r, n in zip((a.rev_a, a.rev_b), NAMES, strict=True)]
         for n in NAMES:
             load_package(n, tmp / n)
-        from kagt_jax.provenance import cpu_model
+        from kagt_jax.provenance import cpu_label
         from kagt_jax.runtime import available_cores
 
         out = {"machine": f"{platform.machine()}, {jax.devices()[0].platform}, "
-                          f"{available_cores()} core(s)", "cpu": cpu_model(),
+                          f"{available_cores()} core(s)", "cpu": cpu_label(),
                "jax": jax.__version__, "scene": a.scene, "epochs": a.epochs,
                "a": commits[0], "b": commits[1], "variants": {}}
         print(f"machine: {out['cpu']}, {out['machine']}, jax {jax.__version__}; scene "

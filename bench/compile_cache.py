@@ -98,9 +98,9 @@ def main(argv=None) -> int:
         print(f"{r['case']:<12} {r['wall_s']:10.1f} {r['import_s']:9.1f} {r['train_s']:10.1f} "
               f"{sum(r['epoch_s']):9.1f}  {change or '-'}{'' if r['cache'] else ' (cache off)'}")
     if a.json:
-        from kagt_jax.provenance import cpu_model
+        from kagt_jax.provenance import cpu_label
 
-        Path(a.json).write_text(json.dumps({"machine": platform.machine(), "cpu": cpu_model(),
+        Path(a.json).write_text(json.dumps({"machine": platform.machine(), "cpu": cpu_label(),
                                             "node": platform.node(), "rows": rows},
                                            indent=1) + "\n")
     return 0

@@ -41,7 +41,7 @@ import numpy as np  # noqa: E402
 
 from kagt_jax.config import Config, pack_widths  # noqa: E402
 from kagt_jax.data.packing import PackedChunk  # noqa: E402
-from kagt_jax.provenance import cpu_model  # noqa: E402
+from kagt_jax.provenance import cpu_label  # noqa: E402
 from kagt_jax.runtime import available_cores  # noqa: E402
 from kagt_jax.training.loop import (  # noqa: E402
     StepPrograms,
@@ -223,7 +223,7 @@ def main() -> None:
                   f"windows, {p['window_padding']:.0%} padding inside windows or rows")
         return
     out = {"machine": f"{platform.machine()}, {jax.devices()[0].platform}, "
-                      f"{available_cores()} core(s)", "cpu": cpu_model(), "jax": jax.__version__,
+                      f"{available_cores()} core(s)", "cpu": cpu_label(), "jax": jax.__version__,
            "packing": base.train.packing,
            "scene": a.scene, "variants": {}}
     print(f"machine: {out['machine']}, jax {jax.__version__}; scene {a.scene}; "

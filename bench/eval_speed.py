@@ -31,7 +31,7 @@ from kagt_jax.data import load_split  # noqa: E402
 from kagt_jax.evaluation.evaluate import evaluate_split, scene_summary  # noqa: E402
 from kagt_jax.evaluation.metrics import default_metrics  # noqa: E402
 from kagt_jax.model.weights import load_social_stgcnn  # noqa: E402
-from kagt_jax.provenance import cpu_model  # noqa: E402
+from kagt_jax.provenance import cpu_label  # noqa: E402
 
 
 def main():
@@ -93,7 +93,7 @@ def main():
     print(f"{'total':<25}{min(totals):>26.3f}   (median {sorted(totals)[len(totals)//2]:.3f}; "
           f"reference 95 s; goal <= 5 s)")
     out = {"machine": f"{platform.machine()}, {jax.devices()[0].platform} x{len(jax.devices())}",
-           "cpu": cpu_model(), "jax": jax.__version__, "samples": a.samples,
+           "cpu": cpu_label(), "jax": jax.__version__, "samples": a.samples,
            "metrics": "bin/eval.py's default metrics", "in_process_s": min(totals),
            "first_pass_s": first}
     if not a.no_process:

@@ -26,7 +26,7 @@ import numpy as np
 from epoch_profile import plan_padding  # bench/, this script's folder
 
 from kagt_jax.config import Config
-from kagt_jax.provenance import cpu_model
+from kagt_jax.provenance import cpu_label
 from kagt_jax.runtime import available_cores
 from kagt_jax.training.loop import epoch_plan, init_state, run_epoch, seed_keys, setup, validate
 
@@ -76,7 +76,7 @@ def ab_args(doc: str, epochs: int = 8):
 def ab_header(a, **extra) -> dict:
     """The JSON's head (machine, CPU, jax, scene, epochs), printed as one line."""
     out = {"machine": f"{platform.machine()}, {jax.devices()[0].platform}, "
-                      f"{available_cores()} core(s)", "cpu": cpu_model(), "jax": jax.__version__,
+                      f"{available_cores()} core(s)", "cpu": cpu_label(), "jax": jax.__version__,
            **extra, "scene": a.scene, "epochs": a.epochs, "variants": {}}
     print(f"machine: {out['cpu']}, {out['machine']}, jax {jax.__version__}; scene {a.scene}; "
           f"{a.epochs} alternating epochs each, after compile")

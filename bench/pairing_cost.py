@@ -22,7 +22,7 @@ from kagt_jax.data import load_split
 from kagt_jax.evaluation.evaluate import SampleSetSource, evaluate_split, scene_key
 from kagt_jax.evaluation.metrics import default_metrics
 from kagt_jax.evaluation.sources import pretrained_run, pretrained_sample_set
-from kagt_jax.provenance import cpu_model
+from kagt_jax.provenance import cpu_label
 from kagt_jax.training.rundir import load_run_variables
 
 
@@ -62,7 +62,7 @@ def main():
               f"{r['ratio']:6.2f}", flush=True)
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"machine": cpu_model(), "runs": a.runs, "rows": rows}, f, indent=1)
+            json.dump({"machine": cpu_label(), "runs": a.runs, "rows": rows}, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -114,7 +114,12 @@ def render(res: dict) -> str:
              "hand. Each figure is the last committed run of its command, on the machine named "
              "beside it: rerun the command with `--json bench/results/<name>.json` and then "
              "`python bench/summary.py` to replace it. Tests never assert wall time; these "
-             "scripts are how the speed goals are checked.", "",
+             "scripts are how the speed goals are checked. Figures on different machines do "
+             "not compare: a machine named \"AMD EPYC\" alone is from a file written before "
+             "2026-12-24, when the benchmarks recorded the model name only, and this project "
+             "has had at least two boxes of that name, a Zen 3 with AVX2 only (CPU family 25) "
+             "and a Zen 5 with AVX-512 (family 26); newer files name the family, model and "
+             "ISA.", "",
              "| figure | value | goal | command | machine |", "|---|---|---|---|---|"]
     for r in rows(res):
         lines.append("| " + " | ".join(r) + " |")

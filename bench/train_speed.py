@@ -43,7 +43,7 @@ import numpy as np  # noqa: E402
 
 from kagt_jax.config import Config, pack_widths  # noqa: E402
 from kagt_jax.data import train_plan  # noqa: E402
-from kagt_jax.provenance import cpu_model, loaded_commit  # noqa: E402
+from kagt_jax.provenance import cpu_label, loaded_commit  # noqa: E402
 from kagt_jax.runtime import available_cores  # noqa: E402
 from kagt_jax.training.loop import init_state, run_epoch, seed_keys, setup, validate  # noqa: E402
 from kagt_jax.training.sweep import stack_members  # noqa: E402
@@ -155,7 +155,7 @@ def main():
     out = {"machine": f"{platform.machine()}, {jax.devices()[0].platform} "
                       f"x{len(jax.devices())}, {available_cores()} core(s)",
            "jax": jax.__version__, "scene": a.scene, "batching": batching,
-           "cpu": cpu_model(), "commit": loaded_commit() or "unknown",
+           "cpu": cpu_label(), "commit": loaded_commit() or "unknown",
            "packing": base.train.packing,
            "micro_nodes": base.train.micro_nodes,
            "epochs_timed": a.epochs, "solo": {}}

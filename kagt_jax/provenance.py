@@ -59,6 +59,19 @@ def cpu_model() -> str:
     return _cpuinfo().get("model name") or platform.processor() or "unknown"
 
 
+def cpu_label() -> str:
+    """``cpu_model`` with the CPU family, model number and the instruction set XLA targets
+    (``xla_isa``), e.g. ``"AMD EPYC (family 26, model 2, AVX512)"``: one model name covers
+    machines of other generations (this project's "AMD EPYC" boxes include a Zen 3 with AVX2
+    only and a Zen 5 with AVX-512), whose timings do not compare. What the benchmarks record
+    as ``"cpu"``."""
+    info = _cpuinfo()
+    if "cpu family" not in info:
+        return cpu_model()
+    return (f"{cpu_model()} (family {info['cpu family']}, model {info.get('model', '?')}, "
+            f"{xla_isa()})")
+
+
 # XLA's CPU instruction sets, oldest first (the values ``--xla_cpu_max_isa`` takes), each with
 # the /proc/cpuinfo flag that says a CPU has it.
 _ISAS = (("SSE4_2", "sse4_2"), ("AVX", "avx"), ("AVX2", "avx2"), ("AVX512", "avx512f"))

@@ -31,7 +31,7 @@ import statistics
 from pathlib import Path
 
 from kagt_jax.config import load_json_config
-from kagt_jax.provenance import cpu_model, provenance
+from kagt_jax.provenance import cpu_label, provenance
 from kagt_jax.runtime import configure
 from kagt_jax.training.queue import RunSpec, run_queue
 from kagt_repro.results import export_run
@@ -82,7 +82,7 @@ def summary(results: Path, out: Path, devices: int = 1) -> dict:
                             "mean": statistics.mean(r[k] for r in seeds),
                             "sd": statistics.stdev(r[k] for r in seeds)}
                         for k in ("best_val", "ade", "fde")}
-    s["cpu"] = cpu_model()
+    s["cpu"] = cpu_label()
     s["provenance"] = provenance()
     return s
 

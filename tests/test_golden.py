@@ -118,3 +118,17 @@ def test_xla_isa_reads_the_cap_and_never_raises_above_the_cpu():
     for cap in names:
         want = cap if names.index(cap) < names.index(native) else native
         assert xla_isa(f"--xla_foo=1 --xla_cpu_max_isa={cap}") == want
+
+
+def test_benchmarks_label_the_cpu_with_its_generation_and_isa(monkeypatch):
+    """A benchmark's ``"cpu"`` names the model, family, model number and targeted ISA, so
+    that two boxes sold under one model name (a Zen 3 with AVX2, a Zen 5 with AVX-512) are
+    told apart in docs/benchmarks.md, and a capped run says so."""
+    from kagt_jax.provenance import cpu_label, cpu_model, cpu_signature
+
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=SSE4_2")
+    sig = cpu_signature()
+    label = cpu_label()
+    assert label.startswith(cpu_model())
+    if sig["family"] != "?":
+        assert f"family {sig['family']}, model {sig['model']}, SSE4_2)" in label
