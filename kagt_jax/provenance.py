@@ -65,11 +65,10 @@ def cpu_label() -> str:
     machines of other generations (this project's "AMD EPYC" boxes include a Zen 3 with AVX2
     only and a Zen 5 with AVX-512), whose timings do not compare. What the benchmarks record
     as ``"cpu"``."""
-    info = _cpuinfo()
-    if "cpu family" not in info:
-        return cpu_model()
-    return (f"{cpu_model()} (family {info['cpu family']}, model {info.get('model', '?')}, "
-            f"{xla_isa()})")
+    sig = cpu_signature()
+    if sig["family"] == "?":
+        return sig["cpu"]
+    return f"{sig['cpu']} (family {sig['family']}, model {sig['model']}, {sig['isa']})"
 
 
 # XLA's CPU instruction sets, oldest first (the values ``--xla_cpu_max_isa`` takes), each with
