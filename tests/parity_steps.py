@@ -1,4 +1,5 @@
-"""The four reference SGD steps of ``reference_train_steps.npz``, one step at a time.
+"""The four reference SGD steps of ``reference_train_steps.npz``, one step at a time, by the
+trainer's own step (``make_step``; its gradient read back with ``keep_gradient``).
 
 Shared by ``tests/test_parity.py`` (which asserts the tolerances) and
 ``scripts/isa_spread.py`` (which measures how far each quantity moves between instruction
@@ -13,9 +14,12 @@ stays within a few 1e-6).
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from kagt_jax.config import Config
 from kagt_jax.model.losses import nll_per_window
@@ -71,32 +75,33 @@ def _after(state) -> dict:
     return {c + k: x for c in ("params", "batch_stats") for k, x in flat(state[c]).items()}
 
 
+def keep_gradient() -> optax.GradientTransformation:
+    """An optax transformation that passes the gradient on unchanged and keeps it as its
+    state: chained before the optimiser, the step's own gradient is read back from
+    ``opt_state[0]`` after the update, so no second forward and backward program is
+    compiled to get it (each took 8-9 s to compile on the CPU)."""
+    return optax.GradientTransformation(lambda p: jax.tree_util.tree_map(jnp.zeros_like, p),
+                                        lambda g, state, params=None: (g, g))
+
+
 def steps(arrays, data):
     """Yield, for each step ``s``, ``(s, ours, reference)``: dicts with ``window_nll``,
     ``loss``, ``grad`` (flat leaves), ``after`` (flat params and batch statistics) and, for
     the last step, ``eval_nll`` (eval mode on the first 64 windows after the step)."""
     cfg = Config(scene="zara2").replace(model={"variant": "base"}, train={"alpha": 0.0})
     model = TrajectoryModel(cfg.model)
-    tx = make_optimizer(cfg, steps=1000)
+    tx = optax.chain(keep_gradient(), make_optimizer(cfg, steps=1000))
     # alpha 0, as the trainer builds it for a Base run: no MMD term in the program
     step = jax.jit(make_step(cfg, mmd=False), static_argnums=5)
 
-    @jax.jit
-    def grad_and_nll(variables, idx):
+    # forward passes only (the gradient is the step's own, keep_gradient): train mode before
+    # each step, eval mode after the last
+    @functools.partial(jax.jit, static_argnames="train")
+    def window_nll(variables, idx, train):
         rel, mask = data.rel[idx], data.mask[idx]
-
-        def loss(p):
-            out, _ = model.apply({"params": p, "batch_stats": variables["batch_stats"]},
-                                 rel[:, :8], mask, train=True, mutable=["batch_stats"])
-            w = nll_per_window(out, rel[:, 8:], mask)
-            return jnp.mean(w), w
-
-        return jax.grad(loss, has_aux=True)(variables["params"])
-
-    @jax.jit  # compiled: op by op, this one forward pass cost more than its compilation
-    def eval_nll(variables):
-        out = model.apply(variables, data.rel[:64, :8], data.mask[:64], train=False)
-        return nll_per_window(out, data.rel[:64, 8:], data.mask[:64])
+        out = model.apply(variables, rel[:, :8], mask, train=train,
+                          mutable=["batch_stats"] if train else False)
+        return nll_per_window(out[0] if train else out, rel[:, 8:], mask)
 
     opt_state = None
     for s in range(4):
@@ -107,18 +112,18 @@ def steps(arrays, data):
                            params=start["params"], tx=tx, opt_state=opt_state,
                            batch_stats=start["batch_stats"])
         idx = jnp.arange(128 * s, 128 * (s + 1), dtype=jnp.int32)
-        g, wnll = grad_and_nll(state.variables, idx)
+        wnll = window_nll(state.variables, idx, train=True)
         state, m = step(state, data, idx, jnp.float32(0.0), jax.random.PRNGKey(0), 16)
         opt_state = state.opt_state
         after = _state(arrays, f"step{s}/after/")
-        ours = {"window_nll": np.asarray(wnll), "loss": float(m.loss), "grad": flat(g),
-                "after": _after(state.variables)}
+        ours = {"window_nll": np.asarray(wnll), "loss": float(m.loss),
+                "grad": flat(state.opt_state[0]), "after": _after(state.variables)}
         ref = {"window_nll": arrays[f"step{s}/window_nll"], "loss": float(arrays[f"step{s}/loss"]),
                "grad": flat(_grads(arrays, s)),
                "after": _after(after)}
         if s == 3:  # eval mode with the reference's state after step 3
             v = {"params": after["params"], "batch_stats": after["batch_stats"]}
-            ours["eval_nll"] = np.asarray(eval_nll(v))
+            ours["eval_nll"] = np.asarray(window_nll(v, jnp.arange(64), train=False))
             ref["eval_nll"] = arrays["eval/window_nll_first64"]
         yield s, ours, ref
 
