@@ -4,10 +4,11 @@
         sys.exit(run_cli(main))
 
 ``run_cli`` takes ``--debug`` off the argument list (then errors raise with their traceback)
-and maps the errors a user can cause (the project's own, and those its libraries raise for
-damaged or wrong files: npz/zip, orbax/tensorstore, JSON, text encoding, the file system) to
-``error: ...`` on stderr with exit code 2. A training run that diverges exits 3; anything
-else is an internal error: exit 1, with a one-line summary and the hint to rerun with
+and maps the errors a user can cause (the project's own ``UserError`` and its subclasses,
+and those its libraries raise for damaged or wrong files: npz/zip, orbax/tensorstore, JSON,
+text encoding, the file system) to ``error: ...`` on stderr with exit code 2. A training run
+that diverges exits 3; anything else is an internal error (a plain ``ValueError`` too, as
+jax and numpy raise them): exit 1, with a one-line summary and the hint to rerun with
 ``--debug``.
 """
 
@@ -18,10 +19,10 @@ import sys
 import zipfile
 from collections.abc import Callable
 
-from kagt_jax.errors import DataError, TrainingDiverged, WeightsError, first_line
+from kagt_jax.errors import DataError, TrainingDiverged, UserError, WeightsError, first_line
 
 USER_ERRORS: tuple[type[BaseException], ...] = (
-    ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError,
+    UserError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError,
     PermissionError, zipfile.BadZipFile, json.JSONDecodeError, UnicodeError, EOFError,
     MemoryError,
 )
@@ -40,7 +41,7 @@ def describe(e: BaseException) -> tuple[str, int]:
     if isinstance(e, MemoryError):
         return "out of memory; use fewer --samples or a smaller batch", 2
     if isinstance(e, USER_ERRORS):
-        msg = str(e).strip() if isinstance(e, ValueError) else first_line(e)
+        msg = str(e).strip() if isinstance(e, UserError) else first_line(e)
         if isinstance(e, OSError) and getattr(e, "filename", None):
             msg = f"{e.filename}: {e.strerror or first_line(e)}"
         return msg, 2
@@ -59,10 +60,15 @@ def run_cli(main: Callable[[list[str]], int], argv: list[str] | None = None) -> 
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
     argv = [a for a in argv if a != "--debug"]
-    if not debug:  # the project's warnings as one line each (data files, ...)
-        import warnings
+    import warnings
 
-        warnings.showwarning = _show_warning
+    with warnings.catch_warnings():  # restored on return: a caller's own handler survives
+        if not debug:  # the project's warnings as one line each (data files, ...)
+            warnings.showwarning = _show_warning
+        return _run(main, argv, debug)
+
+
+def _run(main: Callable[[list[str]], int], argv: list[str], debug: bool) -> int:
     try:
         return main(argv)
     except KeyboardInterrupt:

@@ -16,6 +16,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from kagt_jax.errors import UserError
 from kagt_jax.variants import VARIANTS  # noqa: F401  (re-exported)
 
 SCENES = ("eth", "hotel", "univ", "zara1", "zara2")  # ETH/UCY, the standard data root
@@ -168,7 +169,7 @@ def check_type(value, annotation: str, where: str):
     if value is None:
         if "None" in ann.split("|"):
             return None
-        raise ValueError(f"{where}: must be set (got nothing)")
+        raise UserError(f"{where}: must be set (got nothing)")
     base = ann.split("|")[0]
     ok = {"int": lambda v: isinstance(v, int) and not isinstance(v, bool),
           "float": lambda v: isinstance(v, int | float) and not isinstance(v, bool),
@@ -176,11 +177,11 @@ def check_type(value, annotation: str, where: str):
     if base.startswith("tuple"):
         if isinstance(value, list | tuple) and all(ok["int"](v) for v in value):
             return tuple(value)
-        raise ValueError(f"{where}: must be a list of whole numbers (got {value!r})")
+        raise UserError(f"{where}: must be a list of whole numbers (got {value!r})")
     if base in ok and not ok[base](value):
         kind = {"int": "a whole number", "float": "a number", "str": "a string",
                 "bool": "true or false"}[base]
-        raise ValueError(f"{where}: must be {kind} (got {value!r})")
+        raise UserError(f"{where}: must be {kind} (got {value!r})")
     return float(value) if base == "float" else value
 
 
@@ -188,10 +189,10 @@ def _build(cls, table: dict, where: str):
     names = {f.name: f for f in dataclasses.fields(cls)}
     kwargs = {}
     if not isinstance(table, dict):
-        raise ValueError(f"{where}: must be a table of keys (got {table!r})")
+        raise UserError(f"{where}: must be a table of keys (got {table!r})")
     for key, value in table.items():
         if key not in names:
-            raise ValueError(f"{where}: unknown key {key!r} (known: {', '.join(names)})")
+            raise UserError(f"{where}: unknown key {key!r} (known: {', '.join(names)})")
         kwargs[key] = check_type(value, str(names[key].type), f"{where} {key}")
     return cls(**kwargs)
 
@@ -206,7 +207,7 @@ def config_from_dict(d: dict, where: str = "<dict>") -> Config:
     if "scene" in d:
         kwargs["scene"] = d.pop("scene")
     if d:
-        raise ValueError(f"{where}: unknown top-level key(s) {sorted(d)}")
+        raise UserError(f"{where}: unknown top-level key(s) {sorted(d)}")
     cfg = Config(**kwargs)
     validate(cfg)
     return cfg
@@ -218,9 +219,9 @@ def load_json_config(path: str | os.PathLike) -> Config:
     try:
         table = json.loads(path.read_text())
     except (ValueError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from None
+        raise UserError(f"{path}: not valid JSON ({e})") from None
     if not isinstance(table, dict):
-        raise ValueError(f"{path}: a config must be a JSON object")
+        raise UserError(f"{path}: a config must be a JSON object")
     return config_from_json(table, str(path))
 
 
@@ -252,7 +253,7 @@ def load_config(path: str | os.PathLike | None = None) -> Config:
         try:
             table = tomllib.load(f)
         except tomllib.TOMLDecodeError as e:
-            raise ValueError(f"{path}: invalid TOML: {e}") from e
+            raise UserError(f"{path}: invalid TOML: {e}") from e
     return config_from_dict(table, str(path))
 
 
@@ -267,13 +268,13 @@ def _range(where: str, value, lo=None, hi=None, lo_open=False, none_ok=False) ->
     if bad:
         rng = (f"{'>' if lo_open else '>='} {lo:g}" if lo is not None else "") + \
               (f" and <= {hi:g}" if hi is not None else "")
-        raise ValueError(f"{where} must be a finite number {rng.strip()} (got {value!r})")
+        raise UserError(f"{where} must be a finite number {rng.strip()} (got {value!r})")
 
 
 def validate_types(cfg: Config) -> None:
     """Every field of every section has its declared type (``check_type``)."""
     if not isinstance(cfg.scene, str):
-        raise ValueError(f"scene must be a string (got {cfg.scene!r})")
+        raise UserError(f"scene must be a string (got {cfg.scene!r})")
     for sec in ("data", "model", "train"):
         obj = getattr(cfg, sec)
         for f in dataclasses.fields(obj):
@@ -300,50 +301,50 @@ def validate(cfg: Config) -> None:
     _range("data.frame_step", d.frame_step, 1)
     _range("data.scale", d.scale, 0, lo_open=True, none_ok=True)
     if d.homography is not None and d.scale is not None:
-        raise ValueError("data.homography and data.scale both convert pixels: give one")
+        raise UserError("data.homography and data.scale both convert pixels: give one")
     if not SCENE_NAME.fullmatch(cfg.scene):
-        raise ValueError(f"scene {cfg.scene!r} is not a folder name (letters, digits, '_', '-', "
+        raise UserError(f"scene {cfg.scene!r} is not a folder name (letters, digits, '_', '-', "
                          f"'.'; the ETH/UCY scenes: {', '.join(SCENES)})")
     m, t = cfg.model, cfg.train
     if m.variant not in VARIANTS:
-        raise ValueError(f"unknown model variant {m.variant!r}; expected one of "
+        raise UserError(f"unknown model variant {m.variant!r}; expected one of "
                          f"{tuple(VARIANTS)}")
     if m.reshape not in ("reference", "transpose"):
-        raise ValueError(f"model.reshape must be 'reference' or 'transpose', got {m.reshape!r}")
+        raise UserError(f"model.reshape must be 'reference' or 'transpose', got {m.reshape!r}")
     if m.bn_stats not in ("window", "batch"):
-        raise ValueError(f"model.bn_stats must be 'window' or 'batch', got {m.bn_stats!r}")
+        raise UserError(f"model.bn_stats must be 'window' or 'batch', got {m.bn_stats!r}")
     if m.bn_scale_init not in ("ones", "uniform"):
-        raise ValueError("model.bn_scale_init must be 'ones' or 'uniform', got "
+        raise UserError("model.bn_scale_init must be 'ones' or 'uniform', got "
                          f"{m.bn_scale_init!r}")
     if m.attn_act not in ("inner", "block"):
-        raise ValueError(f"model.attn_act must be 'inner' or 'block', got {m.attn_act!r}")
+        raise UserError(f"model.attn_act must be 'inner' or 'block', got {m.attn_act!r}")
     if m.spatial_norm not in ("bn", "residual", "layer"):
-        raise ValueError("model.spatial_norm must be 'bn', 'residual' or 'layer', got "
+        raise UserError("model.spatial_norm must be 'bn', 'residual' or 'layer', got "
                          f"{m.spatial_norm!r}")
     if t.mmd_form not in ("squared", "unsquared"):
-        raise ValueError(f"train.mmd_form must be 'squared' or 'unsquared', got {t.mmd_form!r}")
+        raise UserError(f"train.mmd_form must be 'squared' or 'unsquared', got {t.mmd_form!r}")
     _range("train.augment_speed", t.augment_speed, 1.0)
     if t.batching not in ("bucketed", "mixed", "iid"):
-        raise ValueError("train.batching must be 'bucketed', 'mixed' or 'iid', got "
+        raise UserError("train.batching must be 'bucketed', 'mixed' or 'iid', got "
                          f"{t.batching!r}")
     if t.bn_eval not in ("running", "recompute"):
-        raise ValueError(f"train.bn_eval must be 'running' or 'recompute', got {t.bn_eval!r}")
+        raise UserError(f"train.bn_eval must be 'running' or 'recompute', got {t.bn_eval!r}")
     if (t.bn_eval == "recompute" or t.also_recompute) and m.bn_stats != "window":
-        raise ValueError("train.bn_eval = 'recompute' needs model.bn_stats = 'window'")
+        raise UserError("train.bn_eval = 'recompute' needs model.bn_stats = 'window'")
     if t.micro_nodes < 1 or t.bn_eval_windows < 1:
-        raise ValueError("train.micro_nodes and train.bn_eval_windows must be >= 1")
+        raise UserError("train.micro_nodes and train.bn_eval_windows must be >= 1")
     if t.batching == "iid" and m.bn_stats != "window":
-        raise ValueError("train.batching = 'iid' needs model.bn_stats = 'window'")
+        raise UserError("train.batching = 'iid' needs model.bn_stats = 'window'")
     if t.packing not in ("buckets", "rows"):
-        raise ValueError(f"train.packing must be 'buckets' or 'rows', got {t.packing!r}")
+        raise UserError(f"train.packing must be 'buckets' or 'rows', got {t.packing!r}")
     w = list(pack_widths(cfg))
     if not w or w != sorted(set(w)) or w[0] < 1 or w[-1] > t.micro_nodes:
-        raise ValueError("train.pack_widths must be positive, strictly increasing and at most "
+        raise UserError("train.pack_widths must be positive, strictly increasing and at most "
                          f"train.micro_nodes (got {w})")
     for name in ("buckets", "eval_buckets"):
         v = list(getattr(cfg.data, name))
         if not v or v != sorted(set(v)) or v[0] < 1:
-            raise ValueError(f"data.{name} must be positive and strictly increasing (got {v})")
+            raise UserError(f"data.{name} must be positive and strictly increasing (got {v})")
 
 
 def pack_widths(cfg: Config) -> tuple[int, ...]:

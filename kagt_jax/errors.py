@@ -6,11 +6,17 @@ also reachable where it is raised (``kagt_jax.data.DataError``,
 """
 
 
-class DataError(ValueError):
+class UserError(ValueError):
+    """Input the user can fix: a config value, an argument, an array of the wrong shape. The
+    CLIs report it as one line with exit code 2; a plain ``ValueError`` from below (jax,
+    numpy) is an internal error (exit 1, with the ``--debug`` hint)."""
+
+
+class DataError(UserError):
     """Bad or missing trajectory data; the message names the file, line or split."""
 
 
-class WeightsError(ValueError):
+class WeightsError(UserError):
     """Weights (a .npz, a run folder, a named model) that cannot be used."""
 
 

@@ -23,6 +23,8 @@ import os
 import sys
 from pathlib import Path
 
+from kagt_jax.errors import UserError
+
 DEVICE_FLAG = "--xla_force_host_platform_device_count"
 OFF = {"off", "0", "none", "false", "no"}
 
@@ -47,14 +49,18 @@ def auto_cpu_devices() -> int:
 
 def backend_started() -> bool:
     """Whether JAX has already created its backends (then XLA flags come too late)."""
+    if "jax" not in sys.modules:  # not imported: nothing started
+        return False
+    # jax has no public question for this; its own function (no private attribute read)
     xb = sys.modules.get("jax._src.xla_bridge")
-    return bool(xb is not None and getattr(xb, "_backends", None))
+    check = getattr(xb, "backends_are_initialized", None)
+    return bool(check()) if check is not None else True  # unknown: assume too late
 
 
 def set_cpu_devices(k: int) -> None:
     """Expose ``k`` host CPU devices (replaces an earlier device-count flag in XLA_FLAGS)."""
     if k < 1:
-        raise ValueError(f"devices must be >= 1 (got {k})")
+        raise UserError(f"devices must be >= 1 (got {k})")
     if backend_started():
         raise RuntimeError("set_cpu_devices must run before JAX starts its backend")
     flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(DEVICE_FLAG)]

@@ -40,6 +40,7 @@ from kagt_jax.evaluation.evaluate import (
 )
 from kagt_jax.evaluation.health import run_health
 from kagt_jax.evaluation.metrics import METRICS
+from kagt_jax.model.rng import STREAMS_VERSION
 from kagt_jax.model.sampling import SAMPLERS
 from kagt_jax.model.weights import released_source
 from kagt_jax.names import RunName
@@ -78,7 +79,8 @@ def score_on_test(cfg: Config, variables: dict, samples: int = 20, seed: int = 0
     s = res["models"]["run"]["scenes"][cfg.scene]
     out = {k: float(s[k]) for k in RESULT_KEYS}
     out.update(_field(res, cfg.scene))
-    out.update({"scene": cfg.scene, "samples": samples, "seed": seed, "split": "test",
+    out.update({"scene": cfg.scene, "samples": samples, "seed": seed,
+                "streams": STREAMS_VERSION, "split": "test",
                 "n_peds": int(s["n_peds"]), "sampler": "mc", "samplers": {}})
     for name, kw in OTHER_SAMPLERS.items():
         r = evaluate(src, samples=samples, seed=seed, data_cfg=data_cfg, splits=splits,
@@ -111,7 +113,7 @@ def add_field_metrics(folder, samples: int = 20, seed: int = 0, data_root=None) 
     splits = {cfg.scene: load_split(cfg.scene, "test", data_cfg, data_root)}
     res = evaluate({"run": lambda scene: (cfg.model, variables)}, samples=samples, seed=seed,
                    data_cfg=data_cfg, splits=splits, kde_samples=DEFAULT_KDE_SAMPLES,
-                   by_category=True)
+                   by_category=True, streams=result.get("streams", 1))
     got = res["models"]["run"]["scenes"][cfg.scene]
     _check_reproduces(folder, {k: got[k] for k in ("ade", "fde")}, result, "re-evaluates to")
     added = _field(res, cfg.scene)
@@ -142,7 +144,8 @@ def add_per_ped(folder, data_root=None) -> dict:
     data_cfg = run_data_config(cfg)
     split = load_split(cfg.scene, "test", data_cfg, data_root)
     out = evaluate_split((cfg.model, variables), split, result.get("samples", 20),
-                         scene_key(result.get("seed", 0), cfg.scene), data_cfg,
+                         scene_key(result.get("seed", 0), cfg.scene,
+                                   result.get("streams", 1)), data_cfg,
                          scene=cfg.scene, metrics=())
     got = {k: out[k].astype(np.float32) for k in ("ade", "fde")}
     _check_reproduces(folder, {k: float(out[k].mean()) for k in ("ade", "fde")}, result,

@@ -84,7 +84,8 @@ def run_stress(folder, res: dict, cache: dict, samples: int = 20, seed: int = 0)
     known = known_stress(folder.name, res, cache)
     if known is None:
         cfg, variables = load_run_variables(folder)
-        known = cache[folder.name] = run_health(cfg, variables, samples=samples, seed=seed)
+        known = cache[folder.name] = run_health(cfg, variables, samples=samples, seed=seed,
+                                                streams=res.get("streams", 1))
     return known
 
 

@@ -83,6 +83,31 @@ def test_a_sampler_is_one_declaration(hotel):
         SAMPLERS.unregister(name)
 
 
+def test_a_sampler_declared_anew_gets_a_program_of_its_own(hotel):
+    """The compiled programs are cached by their arguments, the sampler's name among them;
+    one declared again under the same name must not run the old one's program (issue 50,
+    defect 6)."""
+    model = (ModelConfig(variant="base", reshape="reference"), load_social_stgcnn("hotel"))
+
+    def scaled(c):
+        def noise(key, ids, n, k, steps, base=None, coherence=1.0):
+            return c * pedestrian_noise(key, ids, n, k, steps)
+        return noise
+
+    got = []
+    for c in (0.0, 1.0):  # 0: every sample is the mean
+        name = _declared(SAMPLERS, "scaled", scaled(c), label="scaled", result_kwargs=None,
+                         needs_base=False, learned=False)
+        try:
+            got.append(evaluate_split(model, hotel, 20, KEY, metrics=(), sampler=name))
+        finally:
+            SAMPLERS.unregister(name)
+    np.testing.assert_allclose(got[0]["ade"], got[0]["mean_ade"], rtol=1e-5)
+    # the second declaration's own noise: a stale program would repeat the first's numbers
+    assert not np.allclose(got[1]["ade"], got[0]["ade"])
+    assert got[1]["ade"].mean() < got[0]["ade"].mean()
+
+
 def test_a_variant_is_one_declaration():
     """The kernel graph with the temporal attention graph, declared in VARIANTS: the model
     builds it from the entry's fields and runs."""

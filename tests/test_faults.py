@@ -19,8 +19,10 @@ from smoke_config import SMOKE
 
 REPO = Path(__file__).resolve().parent.parent
 # configs/smoke.toml's shapes (tests/smoke_config.py); at this rate the validation loss goes
-# 1.53, 0.97, 1.42: the best epoch (1) is not the last, so the best checkpoint is not the
-# newest and orbax's policy has both to keep.
+# 1.63, 1.24, 1.87: the best epoch (1) is not the last, so the best checkpoint is not the
+# newest and orbax's policy has both to keep, and the second best (0) is older than the two
+# newest, so the policy keeps all three (a resume that kept only the best and the newest
+# lost it).
 SMALL = SMOKE.replace(train={"epochs": 3, "lr": 0.05})
 POINTS = list(WRITE_POINTS)
 assert POINTS == ["checksums", "best_json", "metrics_row", "saved"]
@@ -31,6 +33,8 @@ def reference(tmp_path_factory):
     """The uninterrupted run every interrupted one must end equal to."""
     r = train(SMALL, tmp_path_factory.mktemp("ref") / "run", progress=False)
     assert r["best_epoch"] == 1, "the premise: the best epoch is not the last"
+    val = [h["val_loss"] for h in r["history"]]
+    assert val[0] < val[2], "the premise: the second best is older than the two newest"
     return r
 
 
@@ -89,8 +93,9 @@ def test_a_kill_at_any_write_resumes_to_the_uninterrupted_run(tmp_path, referenc
     assert _strip(run.read_history()) == _strip(reference["history"])  # no lost row
     best = run.read_best()
     assert best["epoch"] == reference["best_epoch"]
-    assert run.epochs() == RunDir(reference["workdir"]).epochs() == [1, 2]
-    assert sorted(p.name for p in (wd / "checksums").iterdir()) == ["1.json", "2.json"]
+    assert run.epochs() == RunDir(reference["workdir"]).epochs() == [0, 1, 2]
+    assert sorted(p.name for p in (wd / "checksums").iterdir()) == ["0.json", "1.json",
+                                                                      "2.json"]
 
 
 def test_damaged_checkpoint_is_refused_by_name_and_the_best_is_offered(tmp_path):

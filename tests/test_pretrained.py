@@ -147,8 +147,10 @@ def test_unknown_scene_is_a_clear_error_and_fixed_scene_serves_any_data(tmp_path
 def test_eval_cli_weights_name_matches_the_run_folder(tmp_path):
     run = pretrained_run("t_graph", "hotel")
     outs = {}
-    for key, args in (("named", ["--weights", "t_graph,social-stgcnn", "--baselines", "scv"]),
-                      ("run", ["--run", str(run), "--no-baselines"])):
+    # --streams 1: the committed baselines' evaluation predates the named random streams
+    for key, args in (("named", ["--weights", "t_graph,social-stgcnn", "--baselines", "scv",
+                                 "--streams", "1"]),
+                      ("run", ["--run", str(run), "--no-baselines", "--streams", "1"])):
         r = subprocess.run([sys.executable, str(REPO / "bin" / "eval.py"), *args, "--scene",
                             "hotel", "--samples", "20", "--json",
                             str(tmp_path / f"{key}.json")], capture_output=True, text=True,

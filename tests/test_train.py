@@ -1,6 +1,7 @@
 """Training loop: resume equivalence, sweeps, the NaN guard, the CLIs (small real subsets)."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -145,3 +146,18 @@ def test_run_rows_group_by_scene_and_keep_duplicates_apart(tmp_path):
         RunDir(tmp_path / name).write_config(SMALL.replace(scene=scene))
     rows = run_sources([tmp_path / "a", tmp_path / "b", tmp_path / "c"])
     assert set(rows) == {"st_graph-a0.3-s0", "c"}
+
+
+def test_an_unwritable_cache_folder_does_not_stop_training(tmp_path):
+    """KAGT_CACHE_DIR where nothing can be written (issue 50, defect 7): the run trains with
+    the bundled data laid out in a temporary folder, and says so once, naming the folder
+    and the variable (the compilation cache stays the suite's own)."""
+    env = {**os.environ, "KAGT_CACHE_DIR": "/proc/kagt-jax-cache"}
+    cmd = [sys.executable, str(REPO / "bin" / "train.py"), "--config",
+           str(REPO / "configs" / "smoke.toml"), "--scene", "eth", "--epochs", "1",
+           "--devices", "1", "--quiet", "--workdir", str(tmp_path / "run")]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = [x for x in r.stderr.splitlines() if "/proc/kagt-jax-cache cannot be written" in x]
+    assert len(lines) == 1 and "KAGT_CACHE_DIR" in lines[0], r.stderr[-2000:]
+    assert (tmp_path / "run" / "best.json").is_file()

@@ -22,8 +22,10 @@ import time
 from pathlib import Path
 
 from kagt_jax.commands.options import add_conversion, conversion
+from kagt_jax.errors import UserError
 from kagt_jax.evaluation.baselines import BASELINES
 from kagt_jax.evaluation.metrics import METRICS, default_metrics
+from kagt_jax.model.rng import STREAMS_VERSION
 from kagt_jax.model.sampling import NOISE_SAMPLERS
 
 
@@ -59,6 +61,10 @@ def parse_args(argv=None):
     p.add_argument("--samples", type=int, default=20, help="K for best-of-K (default 20)")
     p.add_argument("--protocol", choices=["per-agent", "joint", "both"], default="per-agent")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--streams", type=int, choices=[1, STREAMS_VERSION], default=STREAMS_VERSION,
+                   help=f"random-stream version of the sampling keys (default "
+                        f"{STREAMS_VERSION}; 1 reproduces results recorded before the named "
+                        "streams, e.g. results/baselines/mc.json)")
     p.add_argument("--sampler", choices=list(NOISE_SAMPLERS), default="mc",
                    help="how the K samples are drawn: mc (independent per step, the "
                         "reference's), qmc (randomised Sobol over the 24-d future), coherent "
@@ -73,8 +79,10 @@ def parse_args(argv=None):
                    help="average over this many sampling seeds (seed, seed+1, ...)")
     p.add_argument("--no-baselines", action="store_true", help="omit the baseline rows")
     p.add_argument("--baselines", default="linear,cv",
-                   help="baseline rows, a comma list of linear, cv and scv (sampled constant "
+                   help="baseline rows, a comma list of linear, cv, scv (sampled constant "
                         "velocity, its heading and speed spreads chosen on each scene's val "
+                        "split) and fan (a fixed fan of K constant-velocity tracks, 5 "
+                        "headings x K/5 speeds, their spreads chosen on each scene's val "
                         "split); default linear,cv")
     p.add_argument("--scv-spreads", default=None, metavar="H,S|tune",
                    help="fix the scv spreads (heading sd in radians, relative speed sd); "
@@ -82,6 +90,10 @@ def parse_args(argv=None):
                         "spreads chosen on the val splits and stored in "
                         "results/baselines/mc.json (bin/study.py --baselines), where --samples "
                         "and --seed match them; else tune")
+    p.add_argument("--fan-spreads", default=None, metavar="H,S",
+                   help="fix the fan's spreads (largest heading offset in radians, speed "
+                        "step: factors 1-2S, 1-S, 1, 1+S); default: chosen on each scene's "
+                        "val split")
     p.add_argument("--metrics", default="default", metavar="LIST",
                    help="the metric tables beyond ADE/FDE, K = 1, NLL and Var: a comma list of "
                         f"{', '.join(METRICS)}, kde_nll; 'default' (all but kde_nll and the "
@@ -135,6 +147,13 @@ def check_args(args) -> str | None:
             assert h >= 0 and sp >= 0
         except (ValueError, AssertionError):
             return f"--scv-spreads must be two numbers >= 0, H,S (got {args.scv_spreads!r})"
+    if args.fan_spreads is not None:
+        try:
+            h, sp = (float(x) for x in args.fan_spreads.split(","))
+            assert h >= 0 and 0 <= sp < 0.5
+        except (ValueError, AssertionError):
+            return (f"--fan-spreads must be H,S with H >= 0 and 0 <= S < 0.5 "
+                    f"(got {args.fan_spreads!r})")
     try:
         metric_names(args)
     except ValueError as e:
@@ -219,7 +238,10 @@ def main(argv=None) -> int:
             sources.update(run_sources(args.run, scenes=list(splits)))
         if not args.no_baselines:
             for b in [x.strip() for x in args.baselines.split(",") if x.strip()]:
-                if BASELINES[b].sampled:
+                if b == "fan":
+                    sources["fan"] = fan_source(args, splits, data_cfg,
+                                                None if args.files else root)
+                elif BASELINES[b].sampled:
                     sources["scv"] = scv_source(args, splits, data_cfg,
                                                 None if args.files else root)
                 else:
@@ -229,7 +251,7 @@ def main(argv=None) -> int:
                        repeats=args.repeats, splits=splits, sampler=args.sampler,
                        coherence=args.coherence, metrics=metrics,
                        kde_samples=(args.kde_samples or DEFAULT_KDE_SAMPLES) if kde else 0,
-                       by_category=args.by_category)
+                       by_category=args.by_category, streams=args.streams)
     except (DataError, WeightsError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -237,6 +259,10 @@ def main(argv=None) -> int:
         written = plot_models(sources, splits, args, data_cfg)
         print(f"{len(written)} picture(s) in {args.plot_dir}", file=sys.stderr)
     res["wall_s"] = time.perf_counter() - t0
+    if "fan" in sources:  # the spreads each scene's val split chose (or --fan-spreads)
+        sp = sources["fan"].spreads
+        res["fan_spreads"] = ({k: list(v) for k, v in sp.items()} if isinstance(sp, dict)
+                              else list(sp))
     protocols = ["per-agent", "joint"] if args.protocol == "both" else [args.protocol]
     print(format_tables(res, protocols))
     if args.by_category:
@@ -263,14 +289,13 @@ def metric_names(args) -> tuple[list[str], bool]:
         elif m in METRICS:
             names.append(m)
         elif m != "none":
-            raise ValueError(f"--metrics: unknown {m!r} (expected {', '.join(METRICS)}, "
+            raise UserError(f"--metrics: unknown {m!r} (expected {', '.join(METRICS)}, "
                              "kde_nll, default, all or none)")
     return list(dict.fromkeys(names)), kde
 
 
 def health_main(args) -> int:
     """``--health`` / ``--stress``: per run, its BatchNorm health and its val stress test."""
-    from kagt_jax.data import DataError
     from kagt_jax.evaluation.health import (
         bn_health,
         format_health,
@@ -292,9 +317,10 @@ def health_main(args) -> int:
             if args.stress:
                 out[name]["stress"] = st = stress_test(cfg, variables,
                                                        stress_split(cfg, args.data_root),
-                                                       samples=args.samples, seed=args.seed)
+                                                       samples=args.samples, seed=args.seed,
+                                                       streams=args.streams)
                 print(format_stress(name, st))
-    except (DataError, FileNotFoundError, ValueError) as e:
+    except (UserError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if args.json:
@@ -319,6 +345,17 @@ def scv_source(args, splits, data_cfg, root):
             log("scv: the spreads chosen on the val splits, as stored in "
                 "results/baselines/mc.json (--scv-spreads tune chooses them again)")
     return sampled_cv_source(splits, args.samples, args.seed, data_cfg, root, spreads, log=log)
+
+
+def fan_source(args, splits, data_cfg, root):
+    """The CV-fan row: fixed ``--fan-spreads``, or per scene the best on its val split."""
+    from kagt_jax.evaluation.sources import cv_fan_source
+
+    spreads = None
+    if args.fan_spreads is not None:
+        spreads = tuple(float(x) for x in args.fan_spreads.split(","))
+    return cv_fan_source(splits, args.samples, data_cfg, root, spreads,
+                         log=lambda m: print(m, file=sys.stderr))
 
 
 def files_name(paths) -> str:
@@ -354,7 +391,7 @@ def plot_models(sources, splits, args, data_cfg) -> list:
                              pred_len=data_cfg.pred_len)
             k = min(args.plot_windows, split.num_windows)
             windows = np.unique(np.linspace(0, split.num_windows - 1, k).round().astype(int))
-            key = scene_key(args.seed, scene)
+            key = scene_key(args.seed, scene, args.streams)
             safe = name.replace(":", "-").replace("/", "-")
             written += plot_windows(pred, split, windows, args.plot_dir, args.samples, key,
                                     prefix=f"{safe}-")

@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from kagt_jax.errors import UserError
+
 
 def floats(s: str) -> list[float]:
     """An argparse ``type``: ``"0.1,0.3"`` -> ``[0.1, 0.3]``."""
@@ -45,11 +47,11 @@ def conversion(a) -> dict:
         out["homography"] = str(Path(a.homography).resolve())
     if a.scale is not None:
         if not a.scale > 0:
-            raise ValueError(f"--scale must be > 0 metres per pixel (got {a.scale})")
+            raise UserError(f"--scale must be > 0 metres per pixel (got {a.scale})")
         out["scale"] = float(a.scale)
     if a.frame_step is not None:
         if a.frame_step < 1:
-            raise ValueError(f"--frame-step must be >= 1 (got {a.frame_step})")
+            raise UserError(f"--frame-step must be >= 1 (got {a.frame_step})")
         out["frame_step"] = int(a.frame_step)
     if a.fps is not None:
         out["frame_step"] = frame_step_for(a.fps)
@@ -73,5 +75,5 @@ def add_backend(p: argparse.ArgumentParser) -> None:
 
 def backend_kw(a) -> dict:
     if a.address is not None and a.backend != "ray":
-        raise ValueError("--address needs --backend ray")
+        raise UserError("--address needs --backend ray")
     return {"backend": a.backend, "address": a.address}

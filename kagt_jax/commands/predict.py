@@ -62,9 +62,9 @@ def main(argv=None) -> int:
     import jax
     import numpy as np
 
-    from kagt_jax.data import DataError, read_trajectory_file
+    from kagt_jax.data import read_trajectory_file
+    from kagt_jax.errors import UserError
     from kagt_jax.evaluation.predict import Predictor, scene_moment
-    from kagt_jax.model.weights import WeightsError
 
     if a.trajnet_out:
         from kagt_jax.data.trajnet import prediction_records
@@ -75,7 +75,7 @@ def main(argv=None) -> int:
             lines = prediction_records(
                 a.file, lambda obs, k: pred.predict(obs, a.samples, key, window_id=k).samples,
                 pred.obs_len, pred.pred_len, report=lambda m: print(m, file=sys.stderr))
-        except (DataError, WeightsError, FileNotFoundError, ValueError) as e:
+        except (UserError, FileNotFoundError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
         Path(a.trajnet_out).parent.mkdir(parents=True, exist_ok=True)
@@ -87,7 +87,7 @@ def main(argv=None) -> int:
         pred = Predictor.from_spec(a.weights or a.run, a.weights_dir)
         rows = read_trajectory_file(a.file)
         m = scene_moment(rows, a.frame, pred.obs_len, pred.pred_len, name=a.file)
-    except (DataError, WeightsError, FileNotFoundError, ValueError) as e:
+    except (UserError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     steps = np.unique(np.diff(m.obs_frames))

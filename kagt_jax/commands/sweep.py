@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 from kagt_jax.commands.options import add_backend, backend_kw, floats, ints
+from kagt_jax.errors import UserError
 from kagt_jax.variants import VARIANTS
 
 
@@ -43,7 +44,7 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     try:
         a = parse_args(argv)
-    except ValueError as e:
+    except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     from kagt_jax.config import load_config, validate
@@ -62,14 +63,14 @@ def main(argv=None) -> int:
         cfg = cfg.replace(**over, **({"scene": a.scene} if a.scene else {}))
         validate(cfg)
         if any(x < 0 for x in a.alphas):
-            raise ValueError(f"alphas must be >= 0 (got {a.alphas})")
+            raise UserError(f"alphas must be >= 0 (got {a.alphas})")
         if a.workers is not None and a.workers < 1:
-            raise ValueError(f"--workers must be >= 1 (got {a.workers})")
+            raise UserError(f"--workers must be >= 1 (got {a.workers})")
         kw = backend_kw(a)
         specs = sweep_specs(cfg, a.alphas, a.seeds)
         for spec in specs:  # every member's config, before any worker starts
             validate(spec.cfg())
-    except (ValueError, FileNotFoundError) as e:
+    except (UserError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     root = Path(a.root or f"runs/sweep-{cfg.scene}")

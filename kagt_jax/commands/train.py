@@ -80,7 +80,8 @@ def main(argv=None) -> int:
     # The config and the data folders are checked before JAX is imported (a refused command
     # line answers at once); the files themselves are read and checked by train().
     from kagt_jax.config import load_config
-    from kagt_jax.data import DataError, resolve_data_root, split_files
+    from kagt_jax.data import resolve_data_root, split_files
+    from kagt_jax.errors import UserError
 
     try:
         cfg = load_config(a.config)
@@ -102,7 +103,7 @@ def main(argv=None) -> int:
         root = resolve_data_root(cfg.data.data_root)  # --data-root is in cfg by now
         for split in ("train", "val"):
             split_files(root, cfg.scene, split)
-    except (ValueError, FileNotFoundError) as e:  # DataError is a ValueError
+    except (UserError, FileNotFoundError) as e:  # DataError is a UserError
         print(f"error: {e}", file=sys.stderr)
         return 2
     from kagt_jax.runtime import configure
@@ -119,7 +120,7 @@ def main(argv=None) -> int:
         r = train(cfg, workdir, resume=a.resume, data_root=a.data_root, progress=not a.quiet,
                   devices=a.devices, resume_from=a.resume_from,
                   report=lambda line: print(line, file=sys.stderr), tensorboard=a.tensorboard)
-    except (DataError, FileExistsError, ValueError) as e:
+    except (UserError, FileExistsError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except TrainingDiverged as e:

@@ -11,7 +11,8 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from kagt_jax.data.packing import pack_windows
+from kagt_jax.data.packing import overflow_size, pack_windows
+from kagt_jax.errors import UserError
 
 if TYPE_CHECKING:
     from kagt_jax.data.split import Split
@@ -27,19 +28,22 @@ class Batch(NamedTuple):
 
 
 def bucket_size(n: int, buckets: tuple[int, ...]) -> int:
-    """Smallest bucket >= n (n itself when it exceeds every bucket)."""
+    """Smallest bucket >= n; beyond every bucket, ``overflow_size(n)`` (a power of two)."""
     for b in buckets:
         if n <= b:
             return b
-    return int(n)
+    return overflow_size(n, max(buckets))
 
 
 def bucket_sizes(n: np.ndarray, buckets: tuple[int, ...]) -> np.ndarray:
     """``bucket_size`` for every entry of ``n`` at once."""
     n = np.asarray(n)
-    b = np.asarray(buckets)
+    b = np.asarray(sorted(buckets))
     i = np.searchsorted(b, n)
-    return np.where(i < len(b), b[np.minimum(i, len(b) - 1)], n)
+    out = b[np.minimum(i, len(b) - 1)]
+    for x in np.unique(n[i >= len(b)]):
+        out = np.where(n == x, overflow_size(int(x), int(b[-1])), out)
+    return out
 
 
 def make_batch(split: Split, idx: np.ndarray, n_pad: int) -> Batch:
@@ -124,7 +128,7 @@ def iid_plan(split: Split, batch_size: int, buckets: tuple[int, ...], seed: int,
     then ``PackedChunk`` s.
     """
     if packing not in ("buckets", "rows"):
-        raise ValueError(f"unknown packing {packing!r} (expected 'buckets' or 'rows')")
+        raise UserError(f"unknown packing {packing!r} (expected 'buckets' or 'rows')")
     rng = np.random.default_rng([seed, epoch])
     perm = rng.permutation(split.num_windows)
     sizes = bucket_sizes(split.n, buckets)
@@ -187,7 +191,7 @@ def train_plan(
             plan.append((np.pad(chunk, (0, batch_size - len(chunk)), constant_values=-1), n_pad))
         return plan
     if mode != "bucketed":
-        raise ValueError(f"unknown batching mode {mode!r}")
+        raise UserError(f"unknown batching mode {mode!r}")
     carry = np.zeros(0, dtype=perm.dtype)
     levels = sorted(set(sizes.tolist()))
     for b in levels:

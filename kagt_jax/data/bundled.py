@@ -15,6 +15,7 @@ import hashlib
 import os
 import shutil
 import tempfile
+import warnings
 from pathlib import Path
 
 from kagt_jax.errors import DataError
@@ -52,8 +53,33 @@ def bundled_root(cache_dir: str | os.PathLike | None = None) -> Path:
     root = base / f"eth_ucy-{tag}"
     if (root / ".complete").is_file():
         return root
-    base.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".eth_ucy-{tag}-", dir=base))
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".eth_ucy-{tag}-", dir=base))
+    except OSError as e:  # the cache is an optimisation: lay the data out elsewhere
+        fallback = Path(tempfile.gettempdir()) / f"kagt-jax-{os.getuid()}"
+        if cache_dir is not None or base == fallback:
+            raise DataError(f"cannot lay out the bundled ETH/UCY data in {base} "
+                            f"({e.strerror or e}); set KAGT_CACHE_DIR to a writable folder, "
+                            "or KAGT_DATA_ROOT / --data-root to a data root") from None
+        _warn_once(f"the cache folder {base} cannot be written ({e.strerror or e}): the "
+                   f"bundled data is laid out in {fallback} instead (set KAGT_CACHE_DIR to "
+                   "a writable folder)")
+        return bundled_root(fallback)
+    return _lay_out(tmp, root, tag)
+
+
+_WARNED: set[str] = set()
+
+
+def _warn_once(message: str) -> None:
+    if message not in _WARNED:
+        _WARNED.add(message)
+        warnings.warn(message, stacklevel=3)
+
+
+def _lay_out(tmp: Path, root: Path, tag: str) -> Path:
+    """Copy and check the bundled files into ``tmp``, then rename it to ``root``."""
     try:
         checked: dict[str, str] = {}
         for digest, rel in manifest():

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from kagt_jax.data.readers import MAX_POSITION_M, DataError
+from kagt_jax.errors import UserError
 
 STEP_S = 0.4  # seconds between the frames the models were trained on (ETH/UCY at 2.5 fps)
 
@@ -63,7 +64,7 @@ def frame_step_for(fps: float) -> int:
     """The ``frame_step`` that turns ``fps`` into 0.4 s steps; a ``ValueError`` unless whole."""
     k = fps * STEP_S
     if fps <= 0 or abs(k - round(k)) > 1e-6 or round(k) < 1:
-        raise ValueError(f"--fps {fps:g}: 0.4 s is not a whole number of frames at this rate "
+        raise UserError(f"--fps {fps:g}: 0.4 s is not a whole number of frames at this rate "
                          f"({k:g}); resample the file to a multiple of 2.5 fps first")
     return int(round(k))
 

@@ -17,6 +17,7 @@ The model keeps every graph, BatchNorm statistic and TXP-CNN neighbour inside it
 
 from __future__ import annotations
 
+import logging
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
@@ -24,6 +25,7 @@ import numpy as np
 if TYPE_CHECKING:
     from kagt_jax.data.split import Split
 
+log = logging.getLogger(__name__)
 
 class PackedChunk(NamedTuple):
     """One packed micro-batch (see the module docstring)."""
@@ -44,12 +46,30 @@ def windows_per_chunk(micro_nodes: int) -> int:
     return max(1, micro_nodes // 4)
 
 
+_OVERFLOWS: set[int] = set()  # the padded sizes beyond the largest bucket logged so far
+
+
+def overflow_size(n: int, largest: int) -> int:
+    """The padded size of a window of ``n > largest`` pedestrians, over the largest bucket or
+    row width: the next power of two, so a crowded scene compiles one program per power of
+    two (not one per crowd size). Logged once per size, naming the setting that avoids it."""
+    size = 1 << (int(n) - 1).bit_length()
+    if size not in _OVERFLOWS:
+        _OVERFLOWS.add(size)
+        log.warning("windows of %d to %d pedestrians are beyond the largest bucket (%d): "
+                    "padded to %d, a program of their own (data.buckets / "
+                    "data.eval_buckets / train.pack_widths add larger ones)",
+                    max(size // 2, largest) + 1, size, largest, size)
+    return size
+
+
 def row_width(n: int, widths: tuple[int, ...]) -> int:
-    """The narrowest row width of ``widths`` that holds a window of ``n`` (``n`` beyond all)."""
+    """The narrowest row width of ``widths`` that holds a window of ``n`` (beyond all:
+    ``overflow_size``)."""
     for w in sorted(widths):
         if n <= w:
             return int(w)
-    return int(n)
+    return overflow_size(n, max(widths))
 
 
 def pack_windows(sizes, weights, ids, widths: tuple[int, ...], micro_nodes: int) -> list:

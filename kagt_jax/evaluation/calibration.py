@@ -20,9 +20,8 @@ Calibrated rows are labelled so and never mixed into the paper's tables.
 
 from __future__ import annotations
 
-import jax
-
 from kagt_jax.evaluation.evaluate import Calibrated, evaluate_split
+from kagt_jax.model.rng import stream
 
 __all__ = ["COHERENCE_GRID", "COHERENT_TAU_GRID", "Calibrated", "TAU_GRID", "calibrate"]
 
@@ -31,8 +30,6 @@ TAU_GRID = (0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.15, 1.3, 1.5, 1.75, 2.0)
 # its noise out along the track): a smaller grid, 18 points (each a val evaluation).
 COHERENCE_GRID = (0.7, 0.85, 1.0)
 COHERENT_TAU_GRID = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
-# Folded into the sampling key for the choice on validation (the test draw has its own).
-CALIBRATION_FOLD = 0x43414C
 
 
 def calibrate(model_cfg, variables, val_split, data_cfg=None, samples: int = 20, seed: int = 0,
@@ -43,7 +40,7 @@ def calibrate(model_cfg, variables, val_split, data_cfg=None, samples: int = 20,
     [[tau, coherence, ade, fde], ...]}}``: for ``mc`` the best ``tau`` of ``TAU_GRID``; for
     ``coherent`` the best pair of ``COHERENT_TAU_GRID`` x ``COHERENCE_GRID``; by per-agent
     best-of-``samples`` ADE (ties: the first)."""
-    key = jax.random.fold_in(jax.random.PRNGKey(seed), CALIBRATION_FOLD)
+    key = stream(seed, "calibration")  # the test draw has a stream of its own
     out = {}
     for sampler in samplers:
         pairs = ([(t, 1.0) for t in TAU_GRID] if sampler != "coherent"

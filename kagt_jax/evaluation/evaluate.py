@@ -18,7 +18,13 @@ import numpy as np
 
 from kagt_jax.config import SCENES, DataConfig, ModelConfig, run_data_config  # noqa: F401
 from kagt_jax.data import Split, eval_plan, load_split, make_batch
-from kagt_jax.evaluation.baselines import SCV_HEADING_GRID, SCV_SPEED_GRID
+from kagt_jax.errors import UserError
+from kagt_jax.evaluation.baselines import (
+    FAN_HEADING_GRID,
+    FAN_SPEED_GRID,
+    SCV_HEADING_GRID,
+    SCV_SPEED_GRID,
+)
 from kagt_jax.evaluation.categories import CATEGORIES
 from kagt_jax.evaluation.metrics import (
     METRICS,
@@ -29,12 +35,14 @@ from kagt_jax.evaluation.metrics import (
 )
 from kagt_jax.evaluation.programs import (  # noqa: F401  (re-exported: the sources)
     Calibrated,
+    CVFan,
     ModelWrapper,
     ProgramOptions,
     SampledCV,
     SampleSetSource,
     source_program,
 )
+from kagt_jax.model.rng import STREAMS_VERSION, stream
 
 EVAL_NODES_PER_BATCH = 1024  # pedestrian slots per evaluation batch (bin/eval.py's memory check)
 KDE_FOLD = 0x4B4445  # folded into the scene key for KDE-NLL's own draw ("KDE")
@@ -49,9 +57,16 @@ def scene_index(scene: str) -> int:
     return 1000 + zlib.crc32(scene.encode()) % (1 << 20)
 
 
-def scene_key(seed: int, scene: str):
-    """The evaluation's sampling key of ``scene`` for sampling seed ``seed``."""
-    return jax.random.fold_in(jax.random.PRNGKey(seed), scene_index(scene))
+def scene_key(seed: int, scene: str, streams: int = STREAMS_VERSION):
+    """The evaluation's sampling key of ``scene`` for sampling seed ``seed``: the
+    ``evaluation`` stream's root (``kagt_jax.model.rng.stream``) folded with the scene.
+    ``streams=1`` gives the key of results recorded before the named streams (their
+    ``result.json`` has no ``streams``): ``fold_in(PRNGKey(seed), scene index)``."""
+    if streams == 1:
+        return jax.random.fold_in(jax.random.PRNGKey(seed), scene_index(scene))
+    if streams != STREAMS_VERSION:
+        raise UserError(f"unknown random-stream version {streams} (1 or {STREAMS_VERSION})")
+    return jax.random.fold_in(stream(seed, "evaluation"), scene_index(scene))
 
 
 def tune_sampled_cv(split: Split, samples: int = 20, seed: int = 0, data_cfg=None,
@@ -59,7 +74,7 @@ def tune_sampled_cv(split: Split, samples: int = 20, seed: int = 0, data_cfg=Non
     """Choose the sampled-CV spreads on ``split`` (a validation split, never a test split):
     the grid point with the lowest per-agent best-of-``samples`` ADE. Returns ``{"heading_sd",
     "speed_sd", "ade", "fde", "grid": [[h, s, ade, fde], ...]}``."""
-    key = jax.random.PRNGKey(seed)
+    key = stream(seed, "calibration")
     grid = []
     for h in headings:
         for sp in speeds:
@@ -68,6 +83,21 @@ def tune_sampled_cv(split: Split, samples: int = 20, seed: int = 0, data_cfg=Non
             grid.append([h, sp, float(a["ade"].mean()), float(a["fde"].mean())])
     best = min(grid, key=lambda r: r[2])
     return {"heading_sd": best[0], "speed_sd": best[1], "ade": best[2], "fde": best[3],
+            "grid": grid}
+
+
+def tune_cv_fan(split: Split, samples: int = 20, data_cfg=None, headings=FAN_HEADING_GRID,
+                speeds=FAN_SPEED_GRID) -> dict:
+    """Choose a fan of ``samples`` constant-velocity tracks on ``split`` (a validation split,
+    never a test split): the grid point of lowest per-agent best-of-``samples`` ADE + FDE.
+    Returns ``{"heading_max", "speed_step", "ade", "fde", "grid": [[h, s, ade, fde]]}``."""
+    grid = []
+    for h in headings:
+        for sp in speeds:
+            a = evaluate_split(CVFan((h, sp)), split, samples, None, data_cfg, metrics=())
+            grid.append([h, sp, float(a["ade"].mean()), float(a["fde"].mean())])
+    best = min(grid, key=lambda r: r[2] + r[3])
+    return {"heading_max": best[0], "speed_step": best[1], "ade": best[2], "fde": best[3],
             "grid": grid}
 
 
@@ -89,7 +119,7 @@ def evaluate_split(source, split: Split, samples: int = 20, key=None, data_cfg=N
     data_cfg = data_cfg or DataConfig()
     obs_len, pred_len = data_cfg.obs_len, data_cfg.pred_len
     metrics = tuple(METRICS) if metrics is None else tuple(metrics)
-    key = jax.random.PRNGKey(0) if key is None else key
+    key = stream(0, "evaluation") if key is None else key
     opts = ProgramOptions(samples, obs_len, pred_len, key, jax.random.fold_in(key, KDE_FOLD),
                           metrics, kde_samples, scene, sampler, sampler_seed, coherence, tau)
     prog = source_program(source, opts)
@@ -111,7 +141,7 @@ def evaluate_split(source, split: Split, samples: int = 20, key=None, data_cfg=N
             for k, v in acc.items()}
 
 
-class NonFiniteMetric(ValueError):
+class NonFiniteMetric(UserError):
     """A metric came out inf or NaN; the message names the scene, file and window."""
 
 
@@ -146,7 +176,7 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
              progress: Callable[[str], None] | None = None,
              splits: dict[str, Split] | None = None, sampler: str = "mc",
              coherence: float = 1.0, metrics=None, kde_samples: int = 0,
-             by_category: bool = False) -> dict:
+             by_category: bool = False, streams: int = STREAMS_VERSION) -> dict:
     """Evaluate every source on every scene's ``split``; returns the results dict.
 
     ``splits``: ``{name: Split}`` already loaded (any data, e.g. ``load_files``); then
@@ -157,14 +187,16 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
     samples are drawn (``evaluate_split``). ``metrics``: names of ``METRICS`` (default all);
     ``kde_samples > 0`` adds ``kde_nll`` from that many draws. ``by_category``: each model
     also gets ``"categories": {scene or "all": {category: summary}}`` (TrajNet++'s types,
-    ``categories.CATEGORIES``; "all" pools the scenes' pedestrians).
+    ``categories.CATEGORIES``; "all" pools the scenes' pedestrians). ``streams``: the
+    random-stream version of the scene keys (``scene_key``; 1 re-evaluates older results).
     """
     metrics = tuple(METRICS) if metrics is None else tuple(metrics)
     data_cfg = data_cfg or DataConfig()
     if splits is None:
         splits = {s: load_split(s, split, data_cfg, data_root) for s in scenes}
     scenes = list(splits)
-    res = {"samples": samples, "seed": seed, "repeats": repeats, "split": split,
+    res = {"samples": samples, "seed": seed, "streams": streams, "repeats": repeats,
+           "split": split,
            "sampler": sampler, "scenes": list(scenes), "metrics": list(metrics), "models": {}}
     if kde_samples:
         res["kde_samples"] = kde_samples
@@ -185,7 +217,7 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
         for r in range(n_rep):
             raw = []
             for scene in covered:
-                key = scene_key(seed + r, scene)
+                key = scene_key(seed + r, scene, streams)
                 arrs = evaluate_split(source, splits[scene], samples, key, data_cfg, scene=scene,
                                       sampler=sampler, sampler_seed=seed + r,
                                       coherence=coherence, metrics=metrics,

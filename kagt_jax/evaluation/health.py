@@ -24,6 +24,7 @@ import numpy as np
 from kagt_jax.config import Config
 from kagt_jax.data import Split, load_split
 from kagt_jax.evaluation.evaluate import evaluate_split, run_data_config, scene_key
+from kagt_jax.model.rng import STREAMS_VERSION
 from kagt_jax.training.loop import run_val_split
 from kagt_jax.variants import VARIANTS
 
@@ -66,13 +67,15 @@ def scale_split(split: Split, s: float) -> Split:
 
 
 def stress_test(cfg: Config, variables: dict, split: Split, scales=STRESS_SCALES,
-                samples: int = 20, seed: int = 0, source=None) -> dict:
+                samples: int = 20, seed: int = 0, source=None,
+                streams: int = STREAMS_VERSION) -> dict:
     """``{"split", "samples", "seed", "scales": {"2": {"ade", "fde", "nll", "cv_ade",
     "cv_fde"}, ...}}`` for one model on one (validation) split; ``source``: what is scored
     instead of the run's own sampler (e.g. its learned sample set, whose NLL is the
-    backbone's Gaussian's)."""
+    backbone's Gaussian's). ``streams``: the random-stream version of its key
+    (``evaluate.scene_key``; 1 for results recorded before the named streams)."""
     data_cfg = run_data_config(cfg)
-    key = scene_key(seed, cfg.scene)
+    key = scene_key(seed, cfg.scene, streams)
     out = {"split": split.name, "samples": samples, "seed": seed, "scales": {}}
     for s in scales:
         sp = scale_split(split, s)
@@ -91,11 +94,11 @@ def stress_split(cfg: Config, data_root=None) -> Split:
 
 
 def run_health(cfg: Config, variables: dict, data_root=None, samples: int = 20,
-               seed: int = 0) -> dict:
+               seed: int = 0, streams: int = STREAMS_VERSION) -> dict:
     """``{"health": bn_health(...), "stress": stress_test(...) on the run's val split}``."""
     return {"health": bn_health(variables, cfg.model.bn_eps, cfg.model),
             "stress": stress_test(cfg, variables, stress_split(cfg, data_root),
-                                  samples=samples, seed=seed)}
+                                  samples=samples, seed=seed, streams=streams)}
 
 
 def format_health(name: str, h: dict) -> str:

@@ -2,7 +2,7 @@
 
     from kagt_jax.evaluation.predict import Predictor
     p = Predictor.from_released("zara1")            # or Predictor.from_run("results/runs/x")
-    out = p.predict(observed, samples=20, key=jax.random.PRNGKey(0))
+    out = p.predict(observed, samples=20, key=jax.random.key(0))
     out.samples   # [K, N, 12, 2] sampled future positions (metres)
 
 ``observed`` is ``[N, 8, 2]``: the last 8 positions of N pedestrians (0.4 s apart, oldest
@@ -16,7 +16,6 @@ draws from ``fold_in(fold_in(key, b), j)``, so ``predict`` on a test window give
 
 from __future__ import annotations
 
-import functools
 import os
 from dataclasses import dataclass
 
@@ -26,6 +25,7 @@ import numpy as np
 from kagt_jax.config import ModelConfig
 from kagt_jax.data.batching import bucket_size
 from kagt_jax.data.loading import displacements
+from kagt_jax.errors import UserError
 from kagt_jax.evaluation.sources import (
     PRETRAINED,
     parse_pretrained,
@@ -33,9 +33,11 @@ from kagt_jax.evaluation.sources import (
     pretrained_sample_set,
 )
 from kagt_jax.model.network import TrajectoryModel, forward, gaussian_params
+from kagt_jax.model.rng import stream
 from kagt_jax.model.sample_set import SetConfig, sample_set
 from kagt_jax.model.sampling import mean_trajectory, sample_trajectories
 from kagt_jax.model.weights import RELEASED, WeightsError, parse_weights_spec, released_source
+from kagt_jax.registry import cached_by_declarations
 from kagt_jax.training.rundir import load_run_variables
 
 PREDICT_BUCKETS = (4, 8, 16, 32, 64)
@@ -79,7 +81,7 @@ def _local(obs: np.ndarray, mask: np.ndarray):
     return pos.astype(np.float32), (rel * m).astype(np.float32), origin
 
 
-@functools.lru_cache(maxsize=16)
+@cached_by_declarations(16)
 def _predict_fn(model_cfg: ModelConfig, samples: int, obs_len: int, pred_len: int):
     model = TrajectoryModel(model_cfg, pred_len)
 
@@ -95,7 +97,7 @@ def _predict_fn(model_cfg: ModelConfig, samples: int, obs_len: int, pred_len: in
     return fn
 
 
-@functools.lru_cache(maxsize=8)
+@cached_by_declarations(8)
 def _predict_set_fn(model_cfg: ModelConfig, set_cfg: SetConfig, samples: int, pred_len: int):
     """As ``_predict_fn`` with a learned sample set: its first ``samples`` tracks, and its
     sample 0 (trained as the mean) as ``mean``."""
@@ -167,7 +169,7 @@ class Predictor:
         """``observed [N, obs_len, 2]`` -> ``Prediction`` with ``samples [K, N, 12, 2]``."""
         obs = np.asarray(observed, np.float64)  # float32 at 1e4 m would keep 1 mm
         if obs.ndim != 3 or obs.shape[1:] != (self.obs_len, 2):
-            raise ValueError(f"observed must be [N, {self.obs_len}, 2] (got {obs.shape})")
+            raise UserError(f"observed must be [N, {self.obs_len}, 2] (got {obs.shape})")
         p = self.predict_batch(obs[None], np.ones(obs.shape[:1], np.float32)[None], samples,
                                key, window_ids=[window_id])
         return Prediction(*(a[0] for a in (p.samples, p.mean, p.mu, p.sigma, p.rho)))
@@ -179,15 +181,15 @@ class Predictor:
         masked slots are zeros. ``window_ids [B]``: the sampling streams (default 0..B-1)."""
         obs = np.asarray(observed, np.float64)
         if obs.ndim != 4 or obs.shape[2:] != (self.obs_len, 2):
-            raise ValueError(f"observed must be [B, N, {self.obs_len}, 2] (got {obs.shape})")
+            raise UserError(f"observed must be [B, N, {self.obs_len}, 2] (got {obs.shape})")
         if samples < 1:
-            raise ValueError(f"samples must be >= 1 (got {samples})")
+            raise UserError(f"samples must be >= 1 (got {samples})")
         if not np.isfinite(obs).all():
-            raise ValueError("observed holds NaN or infinite values")
+            raise UserError("observed holds NaN or infinite values")
         B, N = obs.shape[:2]
         mask = np.ones((B, N), np.float32) if mask is None else np.asarray(mask, np.float32)
         if mask.shape != (B, N):
-            raise ValueError(f"mask must be [B, N] = {(B, N)} (got {mask.shape})")
+            raise UserError(f"mask must be [B, N] = {(B, N)} (got {mask.shape})")
         n_pad = bucket_size(N, self.buckets)
         b_pad = 1 << (B - 1).bit_length()
         world = np.zeros((b_pad, self.obs_len, n_pad, 2), np.float64)
@@ -202,11 +204,11 @@ class Predictor:
         ids = np.arange(b_pad, dtype=np.int32)
         if window_ids is not None:
             ids[:B] = np.asarray(window_ids, np.int32)
-        key = jax.random.PRNGKey(0) if key is None else key
+        key = stream(0, "predict") if key is None else key
         if self.sample_set is not None:
             set_vars, set_cfg = self.sample_set
             if samples > set_cfg.k:
-                raise ValueError(f"the learned sample set has {set_cfg.k} samples (asked for "
+                raise UserError(f"the learned sample set has {set_cfg.k} samples (asked for "
                                  f"{samples})")
             fn = _predict_set_fn(self.model_cfg, set_cfg, int(samples), self.pred_len)
             outs = jax.device_get(fn(self.variables, set_vars, pos, rel, m, key, ids))
@@ -248,11 +250,11 @@ def scene_moment(rows: np.ndarray, frame: float, obs_len: int = 8, pred_len: int
     i = int(np.searchsorted(frames, frame))
     if i >= len(frames) or frames[i] != frame:
         near = frames[max(0, i - 2): i + 2]
-        raise ValueError(f"{name}: frame {frame:g} is not a frame id of the file (they run "
+        raise UserError(f"{name}: frame {frame:g} is not a frame id of the file (they run "
                          f"from {frames[0]:g} to {frames[-1]:g}; nearest: "
                          f"{', '.join(f'{f:g}' for f in near)})")
     if i < obs_len - 1:
-        raise ValueError(f"{name}: frame {frame:g} is the file's frame number {i + 1}; "
+        raise UserError(f"{name}: frame {frame:g} is the file's frame number {i + 1}; "
                          f"predicting needs {obs_len} observed frames (the first possible "
                          f"frame is {frames[obs_len - 1]:g})")
     obs_f = frames[i - obs_len + 1: i + 1]
@@ -261,7 +263,7 @@ def scene_moment(rows: np.ndarray, frame: float, obs_len: int = 8, pred_len: int
     ids, cnt = np.unique(sel[:, 1], return_counts=True)
     ids = ids[cnt == obs_len]
     if len(ids) == 0:
-        raise ValueError(f"{name}: no pedestrian is present in all {obs_len} frames "
+        raise UserError(f"{name}: no pedestrian is present in all {obs_len} frames "
                          f"{obs_f[0]:g}..{obs_f[-1]:g}")
     observed = np.zeros((len(ids), obs_len, 2))
     gt = np.full((len(ids), pred_len, 2), np.nan)

@@ -24,9 +24,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from kagt_jax.config import ModelConfig
+from kagt_jax.errors import UserError
 from kagt_jax.evaluation.baselines import (
     BASELINES,
     constant_velocity,
+    cv_fan,
     sampled_constant_velocity,
 )
 from kagt_jax.evaluation.categories import categorize
@@ -35,6 +37,7 @@ from kagt_jax.model.losses import gaussian_nll
 from kagt_jax.model.network import TrajectoryModel, forward
 from kagt_jax.model.sample_set import SetConfig, sample_set
 from kagt_jax.model.sampling import SAMPLERS, mean_trajectory, sample_trajectories, sobol_base
+from kagt_jax.registry import cached_by_declarations
 
 
 @dataclass(frozen=True)
@@ -86,7 +89,7 @@ def source_program(source, opts: ProgramOptions) -> Program:
     """A model: ``(ModelConfig, variables)`` or ``scene -> (ModelConfig, variables)``."""
     model_cfg, variables = source(opts.scene) if callable(source) else source
     o = opts
-    fwd = _forward_program(model_cfg, o.obs_len)
+    fwd = _forward_program(model_cfg, o.obs_len, o.pred_len)
     score = _score_program(o.samples, o.obs_len, o.sampler, float(o.coherence), o.metrics)
     base = _base(o.sampler, o.samples, 2 * o.pred_len, o.sampler_seed)
     t = jnp.float32(o.tau)
@@ -111,10 +114,10 @@ def source_program(source, opts: ProgramOptions) -> Program:
 # is shared by every model of an evaluation (docs/decisions.md, "Evaluation programs and
 # committed operands").
 
-@functools.lru_cache(maxsize=32)
-def _forward_program(model_cfg: ModelConfig, obs_len: int):
-    """``fwd(variables, pos [B, T, N, 2], rel, mask [B, N]) -> out [B, 12, N, 5]``."""
-    model = TrajectoryModel(model_cfg)
+@cached_by_declarations(32)
+def _forward_program(model_cfg: ModelConfig, obs_len: int, pred_len: int):
+    """``fwd(variables, pos [B, T, N, 2], rel, mask [B, N]) -> out [B, pred_len, N, 5]``."""
+    model = TrajectoryModel(model_cfg, pred_len)
 
     @jax.jit
     def fwd(variables, pos, rel, mask):
@@ -123,7 +126,7 @@ def _forward_program(model_cfg: ModelConfig, obs_len: int):
     return fwd
 
 
-@functools.lru_cache(maxsize=32)
+@cached_by_declarations(32)
 def _score_program(samples: int, obs_len: int, sampler: str = "mc", coherence: float = 1.0,
                    metrics: tuple = tuple(METRICS)):
     """``score(out, pos, rel, mask, key, ids, base, tau) -> errors``: best-of-``samples``
@@ -142,7 +145,7 @@ def _score_program(samples: int, obs_len: int, sampler: str = "mc", coherence: f
     return score
 
 
-@functools.lru_cache(maxsize=8)
+@cached_by_declarations(8)
 def _kde_score_program(kde_samples: int, obs_len: int, sampler: str, coherence: float):
     """``score(out, pos, mask, key, ids, base, tau) -> {"kde_nll": [B, N]}``."""
 
@@ -168,7 +171,7 @@ def _(source: str, opts: ProgramOptions) -> Program:
     return Program(lambda b, ids: step(b.pos, b.mask), kde)
 
 
-@functools.lru_cache(maxsize=8)
+@cached_by_declarations(8)
 def _baseline_step(name: str, obs_len: int, metrics: tuple = tuple(METRICS)):
     fn = BASELINES[name].fn
 
@@ -181,16 +184,21 @@ def _baseline_step(name: str, obs_len: int, metrics: tuple = tuple(METRICS)):
 
 
 @dataclass(frozen=True)
-class SampledCV:
-    """The sampled constant-velocity baseline as an evaluation source
-    (``baselines.sampled_constant_velocity``): ``spreads`` is one ``(heading_sd, speed_sd)``
-    for every scene or ``{scene: (heading_sd, speed_sd)}`` (``tune_sampled_cv``)."""
+class _Spreads:
+    """A baseline with two spreads: one pair for every scene or ``{scene: pair}``."""
 
     spreads: object
 
     def for_scene(self, scene):
         sp = self.spreads
         return tuple(sp[scene]) if isinstance(sp, dict) else tuple(sp)
+
+
+@dataclass(frozen=True)
+class SampledCV(_Spreads):
+    """The sampled constant-velocity baseline as an evaluation source
+    (``baselines.sampled_constant_velocity``): ``spreads`` is one ``(heading_sd, speed_sd)``
+    for every scene or ``{scene: (heading_sd, speed_sd)}`` (``tune_sampled_cv``)."""
 
 
 @source_program.register
@@ -209,7 +217,7 @@ def _scv_draw(pos, key, ids, k, obs_len, pred_len, h, sp):
     return sampled_constant_velocity(key, pos[:, :obs_len], ids, k, pred_len, h, sp)
 
 
-@functools.lru_cache(maxsize=8)
+@cached_by_declarations(8)
 def _scv_step(samples: int, obs_len: int, pred_len: int, metrics: tuple = tuple(METRICS)):
     @jax.jit
     def step(pos, mask, key, ids, heading_sd, speed_sd):
@@ -220,12 +228,42 @@ def _scv_step(samples: int, obs_len: int, pred_len: int, metrics: tuple = tuple(
     return step
 
 
-@functools.lru_cache(maxsize=8)
+@cached_by_declarations(8)
 def _kde_scv_step(kde_samples: int, obs_len: int, pred_len: int):
     @jax.jit
     def step(pos, mask, key, ids, heading_sd, speed_sd):
         smp = _scv_draw(pos, key, ids, kde_samples, obs_len, pred_len, heading_sd, speed_sd)
         return {"kde_nll": kde_nll_per_ped(smp, pos[:, obs_len:], mask)}
+
+    return step
+
+
+@dataclass(frozen=True)
+class CVFan(_Spreads):
+    """A fan of K constant-velocity tracks as an evaluation source (``baselines.cv_fan``):
+    ``spreads`` is one ``(heading_max, speed_step)`` for every scene or ``{scene: ...}``
+    (``tune_cv_fan``). Deterministic: its K = 1 prediction is plain constant velocity, its
+    KDE-NLL the KDE over its own K tracks (as the learned set's)."""
+
+
+@source_program.register
+def _(source: CVFan, opts: ProgramOptions) -> Program:
+    h, sp = (jnp.float32(v) for v in source.for_scene(opts.scene))
+    o = opts
+    step = _fan_step(o.samples, o.obs_len, o.pred_len, o.metrics, bool(o.kde_samples))
+    return Program(lambda b, ids: step(b.pos, b.mask, h, sp), None)
+
+
+@cached_by_declarations(8)
+def _fan_step(samples: int, obs_len: int, pred_len: int, metrics: tuple, kde: bool):
+    @jax.jit
+    def step(pos, mask, heading_max, speed_step):
+        pred = cv_fan(pos[:, :obs_len], samples, pred_len, heading_max, speed_step)
+        errs = _errors(pred, constant_velocity(pos[:, :obs_len], pred_len), pos, mask,
+                       obs_len, metrics)
+        if kde:
+            errs["kde_nll"] = kde_nll_per_ped(pred, pos[:, obs_len:], mask)
+        return errs
 
     return step
 
@@ -288,17 +326,17 @@ def _(source: SampleSetSource, opts: ProgramOptions) -> Program:
     model_cfg, variables = source.model(opts.scene)
     set_vars, set_cfg = source.set_for(opts.scene)
     if opts.samples > set_cfg.k:
-        raise ValueError(f"the learned sample set has {set_cfg.k} samples; asked for "
+        raise UserError(f"the learned sample set has {set_cfg.k} samples; asked for "
                          f"best of {opts.samples}")
-    step = _set_step(model_cfg, set_cfg, opts.samples, opts.obs_len, opts.metrics,
-                     bool(opts.kde_samples))
+    step = _set_step(model_cfg, set_cfg, opts.samples, opts.obs_len, opts.pred_len,
+                     opts.metrics, bool(opts.kde_samples))
     return Program(lambda b, ids: step(variables, set_vars, b.pos, b.rel, b.mask), None)
 
 
-@functools.lru_cache(maxsize=8)
+@cached_by_declarations(8)
 def _set_step(model_cfg: ModelConfig, set_cfg: SetConfig, samples: int, obs_len: int,
-              metrics: tuple, kde: bool):
-    model = TrajectoryModel(model_cfg)
+              pred_len: int, metrics: tuple, kde: bool):
+    model = TrajectoryModel(model_cfg, pred_len)
 
     @jax.jit
     def step(variables, set_vars, pos, rel, mask):
@@ -313,5 +351,5 @@ def _set_step(model_cfg: ModelConfig, set_cfg: SetConfig, samples: int, obs_len:
     return step
 
 
-__all__ = ["Calibrated", "ModelWrapper", "Program", "ProgramOptions", "SampleSetSource",
-           "SampledCV", "source_program"]
+__all__ = ["CVFan", "Calibrated", "ModelWrapper", "Program", "ProgramOptions",
+           "SampleSetSource", "SampledCV", "source_program"]

@@ -14,7 +14,14 @@ from pathlib import Path
 
 from kagt_jax.config import DEFAULT_READING, REPO_ROOT, SCENES, Config
 from kagt_jax.data import DataError, load_split
-from kagt_jax.evaluation.evaluate import Calibrated, SampledCV, SampleSetSource, tune_sampled_cv
+from kagt_jax.evaluation.evaluate import (
+    Calibrated,
+    CVFan,
+    SampledCV,
+    SampleSetSource,
+    tune_cv_fan,
+    tune_sampled_cv,
+)
 from kagt_jax.model.sample_set import SetConfig
 from kagt_jax.model.weights import RELEASED, WeightsError, released_source
 from kagt_jax.names import RunName, tables_tag
@@ -89,26 +96,55 @@ def stored_scv_spreads(scenes, samples: int, seed: int, path=STORED_SCV) -> dict
     return {s: (float(got[s]["heading_sd"]), float(got[s]["speed_sd"])) for s in scenes}
 
 
+def _chosen_on_val(kind: str, cls, splits, root, spreads, tune, describe):
+    """``cls(spreads)`` when given (one pair, or ``{scene: pair}``), else per scene of
+    ``splits`` the pair ``tune(val split)`` chooses; ``describe(scene, t)`` logs a choice."""
+    if isinstance(spreads, dict):
+        return cls(dict(spreads))
+    if spreads is not None:
+        return cls(tuple(spreads))
+    if root is None:
+        raise DataError(f"--baselines {kind} chooses its spreads on a val split, and --files "
+                        f"has none: give --{kind}-spreads H,S")
+    chosen = {}
+    for scene in splits:
+        pair, t = tune(scene)
+        chosen[scene] = pair
+        describe(scene, t)
+    return cls(chosen)
+
+
 def sampled_cv_source(splits, samples: int, seed: int, data_cfg, root, spreads=None,
                       log=None) -> SampledCV:
     """The sampled-CV source for ``splits``: ``spreads`` (heading sd, speed sd) for every
     scene, or ``{scene: spreads}``, or per scene the grid point best on that scene's val
     split under ``root`` (a ``DataError`` when there is no root, e.g. loose ``--files``)."""
-    if isinstance(spreads, dict):
-        return SampledCV(dict(spreads))
-    if spreads is not None:
-        return SampledCV(tuple(spreads))
-    if root is None:
-        raise DataError("--baselines scv chooses its spreads on a val split, and --files has "
-                        "none: give --scv-spreads H,S")
-    chosen = {}
-    for scene in splits:
+    def tune(scene):
         t = tune_sampled_cv(load_split(scene, "val", data_cfg, root), samples, seed, data_cfg)
-        chosen[scene] = (t["heading_sd"], t["speed_sd"])
+        return (t["heading_sd"], t["speed_sd"]), t
+
+    def describe(scene, t):
         if log:
             log(f"scv {scene}: heading sd {t['heading_sd']:g} rad, speed sd "
                 f"{t['speed_sd']:g} (val best-of-{samples} ADE {t['ade']:.4f})")
-    return SampledCV(chosen)
+
+    return _chosen_on_val("scv", SampledCV, splits, root, spreads, tune, describe)
+
+
+def cv_fan_source(splits, samples: int, data_cfg, root, spreads=None, log=None) -> CVFan:
+    """The CV fan for ``splits``: ``spreads`` (heading max, speed step) for every scene, or
+    ``{scene: spreads}``, or per scene the grid point best on that scene's val split."""
+    def tune(scene):
+        t = tune_cv_fan(load_split(scene, "val", data_cfg, root), samples, data_cfg)
+        return (t["heading_max"], t["speed_step"]), t
+
+    def describe(scene, t):
+        if log:
+            log(f"fan {scene}: headings +-{t['heading_max']:g} rad, speed step "
+                f"{t['speed_step']:g} (val best-of-{samples} ADE {t['ade']:.4f}, FDE "
+                f"{t['fde']:.4f})")
+
+    return _chosen_on_val("fan", CVFan, splits, root, spreads, tune, describe)
 
 
 # Named pretrained models: the committed runs of results/runs/, picked per scene as the

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from kagt_jax.config import ModelConfig
+from kagt_jax.errors import UserError
 from kagt_jax.model.attention import AttentionGraphConv, PReLU
 from kagt_jax.model.graph import base_adjacency, graph_conv
 from kagt_jax.model.rng import torch_bias_init, torch_kernel_init
@@ -276,7 +277,7 @@ class TrajectoryModel(nn.Module):
                 ss = jnp.broadcast_to(seg[:, None, :], (B, T, N)).reshape(B * T, N)
             if c.attn_distance:
                 if obs_pos is None:
-                    raise ValueError("model.attn_distance needs the observed positions: "
+                    raise UserError("model.attn_distance needs the observed positions: "
                                      "call the model with obs_pos [B, T, N, 2]")
                 ps = obs_pos.reshape(B * T, N, 2)
             xs, a = AttentionGraphConv(c.heads, c.d_k, inner, c.attn_distance,

@@ -36,6 +36,7 @@ class SetConfig:
 
     k: int = 20  # samples per pedestrian (the protocol's best of 20)
     hidden: int = 256
+    depth: int = 2  # the head's hidden layers
     relax: float = 0.05  # share of the loss spread over all K samples (relaxed WTA)
     mean_weight: float = 1.0  # weight of sample 0's own ADE (the K = 1 prediction)
     fde_weight: float = 0.5  # the per-sample error is ADE + fde_weight * FDE
@@ -115,12 +116,14 @@ class SampleSetNet(nn.Module):
     k: int = 20
     hidden: int = 256
     pred_len: int = 12
+    depth: int = 2  # hidden layers ("in", "mid", then "mid2", "mid3", ...)
 
     @nn.compact
     def __call__(self, feats, mean, std):
         h = (feats - mean) / std
         h = nn.gelu(nn.Dense(self.hidden, name="in")(h))
-        h = nn.gelu(nn.Dense(self.hidden, name="mid")(h))
+        for i in range(1, self.depth):
+            h = nn.gelu(nn.Dense(self.hidden, name="mid" if i == 1 else f"mid{i}")(h))
         o = nn.Dense(self.k * self.pred_len * 2, name="out",
                      kernel_init=nn.initializers.variance_scaling(0.1, "fan_in", "normal"))(h)
         return o.reshape(o.shape[:-1] + (self.k, self.pred_len, 2))
@@ -232,7 +235,7 @@ def sample_set(model, variables, set_vars, obs_rel, mask, obs_pos, cfg: SetConfi
     """The K set trajectories ``[K, B, T', N, 2]`` and the backbone's ``out``."""
     out, enc = encoder_and_out(model, variables, obs_rel, mask, obs_pos)
     feats = set_features(obs_rel, obs_pos, mask, out, enc)
-    net = SampleSetNet(cfg.k, cfg.hidden, out.shape[1])
+    net = SampleSetNet(cfg.k, cfg.hidden, out.shape[1], cfg.depth)
     off = net.apply({"params": set_vars["params"]}, feats, set_vars["mean"], set_vars["std"])
     tracks = agent_tracks(off, obs_rel)
     smp = set_trajectories(tracks, obs_rel, obs_pos[:, -1])

@@ -16,6 +16,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from kagt_jax.errors import UserError
 from kagt_jax.model import rng
 from kagt_jax.model.network import gaussian_params
 from kagt_jax.registry import Registry
@@ -152,7 +153,7 @@ SAMPLERS.register("coherent", _coherent_noise,
 
 
 def _learned(*_a, **_k):
-    raise ValueError("the 'set' sampler draws no noise: fit it on a run "
+    raise UserError("the 'set' sampler draws no noise: fit it on a run "
                      "(python bin/forecast.py --fit-set RUN) and evaluate it as a sample set")
 
 

@@ -44,6 +44,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from kagt_jax.errors import UserError
 from kagt_jax.registry import Registry
 from kagt_jax.runtime import available_cores
 
@@ -210,7 +211,7 @@ def ray_train_task(workdir: str, spec_file: str, log_path: str, pid_path: str,
     return p.returncode
 
 
-class BackendError(ValueError):
+class BackendError(UserError):
     """A backend that cannot start: Ray not installed, a cluster that cannot be reached."""
 
 
@@ -360,6 +361,6 @@ def make_backend(name: str = "local", workers: int | None = None, address: str |
     cls = BACKENDS[name].fn
     if cls is LocalBackend:
         if address is not None:
-            raise ValueError("--address needs --backend ray")
+            raise UserError("--address needs --backend ray")
         return LocalBackend(workers or available_cores())
     return cls(workers=workers, address=address, **kw)

@@ -15,7 +15,7 @@ from kagt_jax.config import Config
 from kagt_jax.training.steps import init_state
 
 
-class CheckpointError(ValueError):
+class CheckpointError(errors.UserError):
     """A checkpoint that is missing, damaged or does not fit the model; names the checkpoint."""
 
 

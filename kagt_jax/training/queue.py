@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from kagt_jax.config import READINGS, Config, load_config
+from kagt_jax.errors import UserError
 from kagt_jax.names import RunName
 from kagt_jax.provenance import loaded_commit
 from kagt_jax.training.backends import make_backend, pid_file_alive
@@ -166,11 +167,11 @@ def run_queue(specs, runs_root="runs/study", results_root="results/runs", worker
     process) is skipped, checked again just before each start, so two queues over
     overlapping runs never train one run twice."""
     if results_root and export is None:
-        raise ValueError("run_queue with a results_root needs export= (e.g. "
+        raise UserError("run_queue with a results_root needs export= (e.g. "
                          "kagt_repro.results.export_run)")
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
-        raise ValueError("two specs give the same run name; give them different tags")
+        raise UserError("two specs give the same run name; give them different tags")
     loaded_commit()  # fix the commit the exports will name: the code this queue runs now
     runs_root = Path(runs_root).absolute()  # a remote node must get the same, full path
     runs_root.mkdir(parents=True, exist_ok=True)

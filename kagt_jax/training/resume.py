@@ -14,6 +14,7 @@ import math
 import shutil
 
 from kagt_jax.config import Config
+from kagt_jax.errors import UserError
 from kagt_jax.training.rundir import CheckpointError, RunDir
 
 NO_BEST = {"epoch": -1, "val_loss": math.inf}
@@ -68,7 +69,7 @@ def resume_run(run: RunDir, like, resume_from: str = "latest"):
         raise CheckpointError(
             f"cannot resume {run.path}: checkpoints/{best['epoch']} (the best epoch in "
             "metrics.jsonl) is missing; start again with a new --workdir")
-    run.keep_only({target, best["epoch"]})
+    run.keep_only([e for e in have if e <= target])
     run.write_history(history)
     if best["epoch"] >= 0:
         run.write_best(best)
@@ -136,7 +137,7 @@ def open_run(cfg: Config, run: RunDir, state, resume: bool, resume_from: str = "
                               "it or choose another --workdir")
     saved = run.read_config()
     if saved.to_dict() != cfg.to_dict():
-        raise ValueError(f"{run.path}: --resume with a config that differs from the run's "
+        raise UserError(f"{run.path}: --resume with a config that differs from the run's "
                          f"config.json ({', '.join(_config_changes(saved, cfg))})")
     if legacy or run.epochs() or len(run.read_history()) > 1:
         last, state, history, best = resume_run(run, state, resume_from)

@@ -29,6 +29,7 @@ import optax
 from kagt_jax.config import run_data_config
 from kagt_jax.data import eval_plan, load_split, make_batch
 from kagt_jax.model.network import TrajectoryModel
+from kagt_jax.model.rng import stream
 from kagt_jax.model.sample_set import (
     SampleSetNet,
     SetConfig,
@@ -42,8 +43,6 @@ from kagt_jax.model.sample_set import (
 from kagt_jax.training.rundir import load_run_variables
 
 SET_NPZ, SET_JSON = "sample_set.npz", "sample_set.json"
-# Folded into the fit seed for the training copies' transforms.
-COPY_FOLD = 0x434F5059
 
 
 def _transform(key, pos, rel):
@@ -82,7 +81,7 @@ def extract(model_cfg, variables, split, data_cfg, copies: int = 1, seed: int = 
     obs_len = data_cfg.obs_len
     fn = _extract_fn(TrajectoryModel(model_cfg, data_cfg.pred_len), obs_len)
     acc = {"feats": [], "gt": [], "v": []}
-    key = jax.random.fold_in(jax.random.PRNGKey(seed), COPY_FOLD)
+    key = stream(seed, "set_copies")
     for c in range(copies):
         for bi, (idx, n_pad) in enumerate(eval_plan(split, data_cfg.eval_buckets, 1024,
                                                     cap=False)):
@@ -124,14 +123,20 @@ def fit_sample_set(run_folder, set_cfg: SetConfig | None = None, data_root=None,
     return fit_arrays(train_data, val_data, set_cfg, log)
 
 
-def fit_arrays(train_data: dict, val_data: dict, set_cfg: SetConfig, log=print):
-    """The fit itself on ``extract``'s arrays (see ``fit_sample_set``)."""
+def feature_norm(feats) -> tuple[np.ndarray, np.ndarray]:
+    """``(mean [F], std [F])`` the head standardises its features with (training split)."""
+    return feats.mean(0), feats.std(0) + 1e-3
+
+
+def fit_epochs(train_data: dict, val_data: dict, set_cfg: SetConfig):
+    """The fit of ``fit_arrays``, one epoch at a time: yields ``(row, params)`` after each
+    epoch, ``row = {"epoch", "train_loss", "val_ade", "val_fde", "val_ade_k1"}`` (per-agent
+    best of ``set_cfg.k`` on the val arrays). A search stops it early by not asking on."""
     feats = train_data["feats"]
-    mean = feats.mean(0)
-    std = feats.std(0) + 1e-3
+    mean, std = feature_norm(feats)
     T = train_data["gt"].shape[1]
-    net = SampleSetNet(set_cfg.k, set_cfg.hidden, T)
-    key = jax.random.PRNGKey(set_cfg.seed)
+    net = SampleSetNet(set_cfg.k, set_cfg.hidden, T, set_cfg.depth)
+    key = stream(set_cfg.seed, "set_fit")
     params = net.init(key, feats[:1], mean, std)["params"]
     P = len(feats)
     steps_per_epoch = max(P // set_cfg.batch, 1)
@@ -167,7 +172,6 @@ def fit_arrays(train_data: dict, val_data: dict, set_cfg: SetConfig, log=print):
         return tot / n
 
     rng = np.random.default_rng(set_cfg.seed)
-    history, best = [], (np.inf, 0, params)
     for epoch in range(set_cfg.epochs):
         perm = rng.permutation(P)
         losses = []
@@ -177,18 +181,29 @@ def fit_arrays(train_data: dict, val_data: dict, set_cfg: SetConfig, log=print):
                                      train_data["v"][i])
             losses.append(lv)
         ade, fde, ade0 = val_scores(params)
-        history.append({"epoch": epoch, "train_loss": float(np.mean(jax.device_get(losses))),
-                        "val_ade": float(ade), "val_fde": float(fde), "val_ade_k1": float(ade0)})
+        yield ({"epoch": epoch, "train_loss": float(np.mean(jax.device_get(losses))),
+                "val_ade": float(ade), "val_fde": float(fde), "val_ade_k1": float(ade0)},
+               params)
+
+
+def fit_arrays(train_data: dict, val_data: dict, set_cfg: SetConfig, log=print):
+    """The fit itself on ``extract``'s arrays (see ``fit_sample_set``): ``fit_epochs`` to the
+    end, keeping the epoch of the lowest val best-of-K ADE."""
+    mean, std = feature_norm(train_data["feats"])
+    history, best = [], (np.inf, 0, None)
+    for row, params in fit_epochs(train_data, val_data, set_cfg):
+        history.append(row)
+        epoch, ade, fde = row["epoch"], row["val_ade"], row["val_fde"]
         if ade < best[0]:
             best = (float(ade), epoch, params)
         if log and (epoch % 10 == 9 or epoch == set_cfg.epochs - 1):
-            log(f"  epoch {epoch + 1}: train {history[-1]['train_loss']:.4f}, val best-of-"
-                f"{set_cfg.k} ADE {ade:.4f} FDE {fde:.4f}, sample-0 ADE {ade0:.4f}")
+            log(f"  epoch {epoch + 1}: train {row['train_loss']:.4f}, val best-of-"
+                f"{set_cfg.k} ADE {ade:.4f} FDE {fde:.4f}, sample-0 ADE {row['val_ade_k1']:.4f}")
     set_vars = {"params": jax.device_get(best[2]), "mean": mean, "std": std}
     report = {"config": dataclasses.asdict(set_cfg), "best_epoch": best[1],
               "val_ade": best[0], "val_fde": history[best[1]]["val_fde"],
               "val_ade_k1": history[best[1]]["val_ade_k1"], "history": history,
-              "n_train": int(P), "n_val": int(len(val_data["gt"]))}
+              "n_train": int(len(train_data["feats"])), "n_val": int(len(val_data["gt"]))}
     return set_vars, report
 
 
@@ -222,5 +237,5 @@ def load_sample_set(folder) -> tuple[dict, SetConfig] | None:
     return {"params": params, "mean": mean, "std": std}, cfg
 
 
-__all__ = ["SET_JSON", "SET_NPZ", "best_of_k", "extract", "fit_arrays",
-           "fit_sample_set", "load_sample_set", "save_sample_set"]
+__all__ = ["SET_JSON", "SET_NPZ", "best_of_k", "extract", "feature_norm", "fit_arrays",
+           "fit_epochs", "fit_sample_set", "load_sample_set", "save_sample_set"]

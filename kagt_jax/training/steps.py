@@ -20,8 +20,10 @@ from flax.training import train_state
 from kagt_jax.config import Config, pack_widths
 from kagt_jax.data import Batch, Split, bucket_size, iid_plan, train_plan
 from kagt_jax.data.packing import PackedChunk
+from kagt_jax.errors import UserError
 from kagt_jax.model.losses import mmd_loss, nll_loss, nll_per_window, total_loss
 from kagt_jax.model.network import TrajectoryModel, forward, init_variables
+from kagt_jax.model.rng import stream
 from kagt_jax.runtime import auto_cpu_devices
 from kagt_jax.training.augment import augment
 from kagt_jax.training.packed import make_packed_chunk
@@ -71,16 +73,16 @@ def train_devices(cfg: Config, devices=None) -> list:
         devs = local[:min(auto_cpu_devices(), len(local))] if iid_cpu else local[:1]
     elif isinstance(devices, int):
         if not 1 <= devices <= len(local):
-            raise ValueError(f"devices={devices}, but this process has {len(local)} device(s) "
+            raise UserError(f"devices={devices}, but this process has {len(local)} device(s) "
                              "(set XLA_FLAGS=--xla_force_host_platform_device_count=N first)")
         devs = local[:devices]
     elif isinstance(devices, str):
-        raise ValueError(f"devices must be a count, a list of devices or 'auto' "
+        raise UserError(f"devices must be a count, a list of devices or 'auto' "
                          f"(got {devices!r})")
     else:
         devs = list(devices)
     if len(devs) > 1 and cfg.train.batching != "iid":
-        raise ValueError("training on several devices needs train.batching = 'iid' "
+        raise UserError("training on several devices needs train.batching = 'iid' "
                          f"(got {cfg.train.batching!r})")
     return devs
 
@@ -122,9 +124,9 @@ def lr_at_epoch(cfg: Config, epoch: int) -> float:
 
 
 def seed_keys(seed: int):
-    """``(init_key, loss_root)`` for a seed."""
-    k = jax.random.split(jax.random.PRNGKey(seed))
-    return k[0], k[1]
+    """``(init_key, loss_root)`` for a seed: the roots of its ``init`` and ``loss`` streams
+    (``kagt_jax.model.rng.stream``; typed keys)."""
+    return stream(seed, "init"), stream(seed, "loss")
 
 
 class TrainState(train_state.TrainState):

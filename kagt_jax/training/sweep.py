@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from kagt_jax.config import Config
+from kagt_jax.errors import UserError
 from kagt_jax.names import RunName
 from kagt_jax.training.checkpoint_spec import state_template
 from kagt_jax.training.loop import (
@@ -67,7 +68,7 @@ def sweep_mode(mode: str = "auto") -> str:
     if mode == "auto":
         return "vmap" if jax.default_backend() in ("gpu", "tpu") else "processes"
     if mode not in ("vmap", "processes"):
-        raise ValueError(f"unknown sweep mode {mode!r} (auto, vmap or processes)")
+        raise UserError(f"unknown sweep mode {mode!r} (auto, vmap or processes)")
     return mode
 
 
@@ -96,7 +97,7 @@ def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = Fal
         return _sweep_processes(cfg, alphas, seeds, data_root, workers, root, log, progress,
                                 backend, address)
     if backend != "local":
-        raise ValueError(f"backend {backend!r} needs mode='processes' (a vmapped sweep trains "
+        raise UserError(f"backend {backend!r} needs mode='processes' (a vmapped sweep trains "
                          "on this process's device)")
     members = list(itertools.product([float(a) for a in alphas], [int(s) for s in seeds]))
     ctx = setup(cfg, data_root, members=True)

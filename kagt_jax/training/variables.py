@@ -8,6 +8,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from kagt_jax.errors import UserError
+
 
 def flatten_variables(variables: dict) -> dict:
     """``{'params': {...}, 'batch_stats': {...}}`` -> ``{'params/a/b': array}`` (a
@@ -44,19 +46,19 @@ def load_variables_npz(path, like: dict) -> dict:
         with np.load(path) as z:
             flat = {k: z[k] for k in z.files}
     except Exception as e:  # zip/pickle/format errors all mean the same thing to a user
-        raise ValueError(f"{path}: not a readable npz file ({e})") from e
+        raise UserError(f"{path}: not a readable npz file ({e})") from e
     want = flatten_variables(like)
     missing = sorted(set(want) - set(flat))
     extra = sorted(set(flat) - set(want))
     if missing or extra:
-        raise ValueError(f"{path}: does not match the run's model config "
+        raise UserError(f"{path}: does not match the run's model config "
                          f"(missing {missing[:4]}, unexpected {extra[:4]})")
     for k, a in want.items():
         if flat[k].shape != a.shape:
-            raise ValueError(f"{path}: {k} has shape {flat[k].shape}, the model needs {a.shape}")
+            raise UserError(f"{path}: {k} has shape {flat[k].shape}, the model needs {a.shape}")
         if flat[k].dtype.kind not in "fiu":
-            raise ValueError(f"{path}: {k} holds {flat[k].dtype} values, expected "
+            raise UserError(f"{path}: {k} holds {flat[k].dtype} values, expected "
                              "floating-point numbers")
         if not np.all(np.isfinite(flat[k])):
-            raise ValueError(f"{path}: {k} holds non-finite values")
+            raise UserError(f"{path}: {k} holds non-finite values")
     return unflatten_variables({k: flat[k].astype(want[k].dtype) for k in want})
