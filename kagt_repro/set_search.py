@@ -45,18 +45,20 @@ ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 def space() -> dict:
     """The searched settings (``SetConfig`` fields) as Tune distributions; the default
-    config's values all lie inside."""
+    config's values all lie inside. Hidden 1024 and 4 copies were in the first draft and
+    taken out before any result: one such trial took 127 s an epoch on this 2-core box
+    against 6.4 s for today's config (docs/decisions.md, "The set head's search")."""
     from ray import tune
 
     return {
-        "hidden": tune.choice([128, 256, 512, 1024]),
+        "hidden": tune.choice([128, 256, 512]),
         "depth": tune.choice([2, 3]),
         "relax": tune.loguniform(0.005, 0.3),
         "fde_weight": tune.uniform(0.0, 2.0),
         "mean_weight": tune.loguniform(0.05, 2.0),
         "lr": tune.loguniform(2e-4, 5e-3),
         "batch": tune.choice([256, 512, 1024]),
-        "copies": tune.choice([1, 2, 4]),
+        "copies": tune.choice([1, 2]),
         "epochs": tune.choice([20, 30, 45]),
     }
 

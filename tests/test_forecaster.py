@@ -122,7 +122,11 @@ def test_a_fitted_set_beats_its_start_and_evaluates_like_its_fit(hotel, tmp_path
     assert tr["feats"].shape[1] == 95 and len(tr["gt"]) == len(tr["v"])
     cfg = SetConfig(k=6, hidden=32, epochs=8, batch=128)
     sv, rep = fit_arrays(tr, va, cfg, log=None)
-    assert rep["val_ade"] < rep["history"][0]["val_ade"] or rep["best_epoch"] == 0
+    # the untrained head's tracks are constant velocity (small offsets): the fit must beat
+    # constant velocity's val ADE by a margin, not merely its own first epoch
+    t = np.arange(1, va["gt"].shape[1] + 1)[:, None]
+    cv_ade = np.linalg.norm(va["v"][:, None] * t - va["gt"], axis=-1).mean()
+    assert rep["val_ade"] < 0.85 * cv_ade, (rep["val_ade"], cv_ade)
     assert rep["val_ade"] == min(h["val_ade"] for h in rep["history"])
     save_sample_set(tmp_path, sv, rep)
     sv2, cfg2 = load_sample_set(tmp_path)

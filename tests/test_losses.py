@@ -76,3 +76,50 @@ def test_importing_the_package_starts_no_backend():
             "assert not xla_bridge.backends_are_initialized(), 'an import started XLA'\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def _mmd2_by_hand(x, y, w):
+    """Biased weighted MMD^2 in float64: the pooled set's weighted mean squared distance b0,
+    the kernel sum over s = -2..2 of exp(-d^2 / (b0 2^s))."""
+    z = np.concatenate([x, y])
+    wz = np.concatenate([w, w])
+    d2 = ((z[:, None] - z[None]) ** 2).sum(-1)
+    b0 = max((d2 * np.outer(wz, wz)).sum() / np.outer(wz, wz).sum(), 1e-6)
+    k = sum(np.exp(-d2 / (b0 * 2.0**s)) for s in range(-2, 3))
+    wn = w / w.sum()
+    M = len(x)
+    kxx, kyy, kxy = k[:M, :M], k[M:, M:], k[:M, M:]
+    return wn @ kxx @ wn + wn @ kyy @ wn - 2 * wn @ kxy @ wn
+
+
+@pytest.mark.parametrize("max_peds", [256, 4])
+def test_the_mmd_term_is_the_formula_on_positions(max_peds):
+    """``mmd_loss``: MMD^2 between the true future *positions* (cumulative displacements,
+    relative to the last observed point, 24-d) and one sample's, against a float64 numpy
+    formula on the same noise; with ``max_peds`` below the real pedestrians, on the random
+    subset the loss draws (issue 53: dropping a cumsum passed three MMD tests)."""
+    from kagt_jax.model.losses import mmd_loss
+    from kagt_jax.model.sampling import sample_displacements
+
+    rng = np.random.default_rng(2)
+    B, T, N = 2, 12, 4
+    target = rng.normal(0.3, 0.1, (B, T, N, 2)).astype(np.float32)
+    out = np.concatenate([rng.normal(0.3, 0.1, (B, T, N, 2)), rng.normal(-2.0, 0.2, (B, T, N, 2)),
+                          rng.normal(0.0, 0.3, (B, T, N, 1))], -1).astype(np.float32)
+    mask = np.ones((B, N), np.float32)
+    mask[1, 3] = 0.0
+    key = jax.random.key(9)
+    got = float(mmd_loss(key, jnp.asarray(out), jnp.asarray(target), jnp.asarray(mask),
+                         max_peds=max_peds))
+    ks, kc = jax.random.split(key)
+    step = np.asarray(sample_displacements(ks, jnp.asarray(out), 1)[0], np.float64)
+    flat = lambda a: np.cumsum(a, axis=1).transpose(0, 2, 1, 3).reshape(B * N, T * 2)
+    x, y, w = flat(target.astype(np.float64)), flat(step), mask.reshape(-1).astype(np.float64)
+    m = min(max_peds, B * N)
+    scores = np.where(w > 0, np.asarray(jax.random.uniform(kc, (B * N,))), -1.0)
+    idx = np.argsort(-scores, kind="stable")[:m]
+    want = _mmd2_by_hand(x[idx], y[idx], w[idx])
+    np.testing.assert_allclose(got, want, rtol=2e-4)
+    steps_only = _mmd2_by_hand(target.transpose(0, 2, 1, 3).reshape(B * N, -1)[idx], y[idx],
+                               w[idx])
+    assert abs(steps_only - want) > 0.05 * want  # positions, not steps: the case tells them

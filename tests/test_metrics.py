@@ -41,6 +41,32 @@ def test_best_of_k_per_agent_and_joint_by_hand():
     assert abs(s["var_fde"] - want_f) < 1e-6
 
 
+def test_fde_is_each_pedestrians_own_best_not_the_best_ade_samples():
+    """Per agent, ADE and FDE take their minima over the K samples separately; joint, the
+    minimum over k of the window's sums. Random tracks, the expectation in float64 numpy,
+    on a case where the best-ADE sample is not the best-FDE sample for most pedestrians
+    (issue 53: taking the FDE of the best-ADE sample passed every metrics test)."""
+    rng = np.random.default_rng(4)
+    K, B, T, N = 6, 3, 12, 4
+    gt = np.cumsum(rng.normal(0.3, 0.2, (B, T, N, 2)), axis=1)
+    pred = gt[None] + np.cumsum(rng.normal(0.0, 0.25, (K, B, T, N, 2)), axis=2)
+    mask = np.ones((B, N))
+    mask[2, 3] = 0.0
+    d = np.linalg.norm(pred - gt[None], axis=-1)  # [K, B, T, N]
+    ade_k, fde_k = d.mean(2), d[:, :, -1]  # [K, B, N]
+    differ = np.argmin(ade_k, 0) != np.argmin(fde_k, 0)
+    assert differ[mask > 0].mean() > 0.4  # the case tells the two rules apart
+    e = {k: np.asarray(v, np.float64) for k, v in pedestrian_errors(
+        jnp.asarray(pred, jnp.float32), jnp.asarray(gt, jnp.float32),
+        jnp.asarray(mask, jnp.float32)).items()}
+    np.testing.assert_allclose(e["ade"], ade_k.min(0) * mask, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(e["fde"], fde_k.min(0) * mask, rtol=1e-5, atol=1e-6)
+    wrong = np.take_along_axis(fde_k, np.argmin(ade_k, 0)[None], 0)[0] * mask
+    assert np.abs(e["fde"] - wrong).max() > 0.05  # the other rule is measurably different
+    np.testing.assert_allclose(e["joint_ade"], (ade_k * mask).sum(-1).min(0), rtol=1e-5)
+    np.testing.assert_allclose(e["joint_fde"], (fde_k * mask).sum(-1).min(0), rtol=1e-5)
+
+
 def test_padding_is_ignored():
     pred, gt, mask = _hand_case()
     mask = np.array([[1.0, 0.0]])

@@ -10,7 +10,13 @@ from kagt_jax.data import load_split, make_batch
 from kagt_jax.evaluation.evaluate import evaluate_split
 from kagt_jax.model.losses import nll_per_window
 from kagt_jax.model.network import TrajectoryModel
-from kagt_jax.model.sampling import ar1_matrix, pedestrian_noise, sampler_noise, sobol_base
+from kagt_jax.model.sampling import (
+    ar1_matrix,
+    pedestrian_noise,
+    sample_displacements,
+    sampler_noise,
+    sobol_base,
+)
 from kagt_jax.model.weights import load_social_stgcnn
 
 KEY = jax.random.PRNGKey(5)
@@ -97,3 +103,24 @@ def test_sampled_cv_spreads_are_chosen_on_the_split_given(hotel):
     assert len(t["grid"]) == 4
     assert t["ade"] == min(r[2] for r in t["grid"])
     assert (t["heading_sd"], t["speed_sd"]) != (0.0, 0.0)
+
+
+def test_drawn_displacements_have_the_predicted_mean_and_covariance():
+    """``sample_displacements``: the draws' mean is mu and their covariance ``[[s1^2, rho s1
+    s2], [rho s1 s2, s2^2]]`` (issue 53: a flipped sign of rho passed every sampler test).
+    Four Gaussians of both signs of rho; n = 40000 draws each, so the standard error of a
+    sample correlation is about (1 - rho^2) / sqrt(n) < 0.005 and of a mean sigma / sqrt(n):
+    the bounds are 5 of them."""
+    mu = np.array([[0.3, -0.2], [0.0, 0.5], [-1.0, 0.1], [0.2, 0.2]], np.float32)
+    sig = np.array([[0.2, 0.5], [1.0, 0.3], [0.4, 0.4], [0.05, 0.1]], np.float32)
+    rho = np.array([0.7, -0.6, 0.0, -0.95], np.float32)
+    out = np.concatenate([mu, np.log(sig), np.arctanh(rho)[:, None]], -1)[None, None]
+    n = 40000
+    z = np.asarray(sample_displacements(jax.random.key(3), jnp.asarray(out), n))
+    x = z[:, 0, 0].astype(np.float64)  # [n, 4, 2]
+    se = 1.0 / np.sqrt(n)
+    np.testing.assert_allclose(x.mean(0), mu, atol=5 * se * sig.max())
+    np.testing.assert_allclose(x.std(0), sig, rtol=5 * se * 1.5)
+    for i in range(4):
+        r = np.corrcoef(x[:, i, 0], x[:, i, 1])[0, 1]
+        assert abs(r - rho[i]) < 5 * se * (1 - rho[i] ** 2) + 1e-3, (i, r, rho[i])
