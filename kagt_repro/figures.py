@@ -102,7 +102,7 @@ def sample_figures(data: dict, out_dir: Path, models=SAMPLE_MODELS, seed: int = 
         preds = [Predictor.from_run(Path(data["root"]) / "runs" / r["name"]) for r in runs]
         split = load_split(sc, "test")
         wins = sample_windows(split)
-        key = scene_key(0, sc)
+        key = scene_key(0, sc, streams=1)  # the committed runs' evaluation draws
         fig, axes = plt.subplots(len(wins), len(models), figsize=(5 * len(models),
                                                                   3.6 * len(wins)),
                                  dpi=90, squeeze=False)

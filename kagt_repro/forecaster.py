@@ -277,11 +277,14 @@ def add_set_per_ped(folder, data_root=None) -> Path:
 @functools.cache  # the report's two claim sections ask for the same draws
 def _scv_per_ped(scene: str, data_root=None) -> dict:
     """Sampled CV's per-pedestrian best-of-20 ADE / FDE on a test scene (the stored spreads,
-    sampling seed 0: the committed baseline evaluation's draw)."""
-    sp = json.loads((RESULTS / "baselines" / "mc.json").read_text())["scv_spreads"][scene]
+    sampling seed 0: the committed baseline evaluation's draw, of the random streams it was
+    made with, version 1)."""
+    mc = json.loads((RESULTS / "baselines" / "mc.json").read_text())
+    sp = mc["scv_spreads"][scene]
     split = load_split(scene, "test", DataConfig(), data_root)
     out = evaluate_split(SampledCV((sp["heading_sd"], sp["speed_sd"])), split, 20,
-                         scene_key(0, scene), DataConfig(), scene=scene, metrics=())
+                         scene_key(0, scene, mc.get("streams", 1)), DataConfig(), scene=scene,
+                         metrics=())
     return {"ade": out["ade"], "fde": out["fde"]}
 
 

@@ -219,3 +219,47 @@ def render(rows: list[dict], top: int = 12) -> str:
                      f"{r['epochs']} | {r['epochs_run']} | {r['val_ade']:.4f} | "
                      f"{r['val_fde']:.4f} | {r['best_score']:.4f} |")
     return "\n".join(lines)
+
+
+ALL_SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
+REFIT = "refit"  # <out>/refit/<scene>-s<seed>.json, one file a cell
+
+
+def refit(points: dict, seed: int = 0, scenes=ALL_SCENES, runs=RUNS, out: Path = OUT,
+          log=print) -> dict:
+    """Fit each of ``points`` (``{label: point}``, e.g. the chosen and today's) on the KAGT
+    rb run of every scene and ``seed`` at this commit, keep the epoch of the lowest val ADE
+    (the committed sets' rule), and score it on the scene's test split (every metric:
+    ``forecaster._test``), beside the committed ``kagt_plus`` set of the same run. One file
+    a cell, ``<out>/refit/<scene>-s<seed>.json``, written as each fit ends (a rerun skips
+    what is there; two processes may take different scenes)."""
+    from kagt_jax.evaluation.evaluate import SampleSetSource
+    from kagt_jax.provenance import loaded_commit
+    from kagt_jax.training.sample_set import SET_JSON, fit_sample_set
+    from kagt_repro.forecaster import _test
+
+    done = {}
+    for sc in scenes:
+        path = Path(out) / REFIT / f"{sc}-s{seed}.json"
+        cell = json.loads(path.read_text()) if path.is_file() else {}
+        folder = run_folder(sc, seed, runs)
+        cfg, variables = load_run_variables(folder)
+        committed = json.loads((folder / SET_JSON).read_text())
+        cell["kagt_plus (committed)"] = {"val_ade": committed["val_ade"],
+                                         "val_fde": committed["val_fde"],
+                                         "test": committed["test"], "commit": committed["commit"]}
+        for label, point in points.items():
+            if label in cell:
+                continue
+            set_cfg = set_config(point)
+            set_vars, rep = fit_sample_set(folder, set_cfg, log=None, run=(cfg, variables))
+            test = _test(SampleSetSource((cfg.model, variables), (set_vars, set_cfg)), cfg)
+            cell[label] = {"point": point, "val_ade": rep["val_ade"], "val_fde": rep["val_fde"],
+                           "best_epoch": rep["best_epoch"], "test": test,
+                           "commit": loaded_commit()}
+            log(f"{sc} s{seed} {label}: val {rep['val_ade']:.4f} / {rep['val_fde']:.4f}, test "
+                f"{test['ade']:.4f} / {test['fde']:.4f}")
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(cell, indent=1) + "\n")
+        done[f"{sc}-s{seed}"] = cell
+    return done

@@ -4,6 +4,7 @@
     python bin/search.py --samples 24                  # local Ray, one trial per core
     python bin/search.py --samples 24 --address HOST:6379   # a running Ray cluster
     python bin/search.py --report                      # the committed trials as a table
+    python bin/search.py --refit --seed 0              # the choice on the five test scenes
 
 The experiment lives in --storage (default runs/tune); the same command again resumes it.
 Once it ends, results/set_search/trials.json and chosen.json are written: commit them.
@@ -26,12 +27,26 @@ def main(argv=None) -> int:
     p.add_argument("--cpus", type=int, default=None, help="local Ray: trials at once")
     p.add_argument("--grace", type=int, default=5, help="ASHA: epochs before a first stop")
     p.add_argument("--report", action="store_true", help="print the committed trials table")
+    p.add_argument("--refit", action="store_true",
+                   help="fit the chosen point and today's config on every scene's KAGT rb run "
+                        "(--seed) and score them on the test splits (results/set_search/"
+                        "refit/<scene>-s<seed>.json; resumable)")
+    p.add_argument("--seed", type=int, default=0, help="with --refit: the runs' seed")
+    p.add_argument("--scenes", default=",".join(("eth", "hotel", "univ", "zara1", "zara2")),
+                   help="with --refit: a comma list (two processes may split them)")
     a = p.parse_args(argv)
     from kagt_repro import set_search as ss
 
     if a.report:
         rows = json.loads((ss.OUT / "trials.json").read_text())
         print(ss.render(rows, top=len(rows)))
+        return 0
+    if a.refit:
+        chosen = json.loads((ss.OUT / "chosen.json").read_text())
+        points = {"today's config": ss.default_point()}
+        if not chosen["kept_default"]:
+            points = {"chosen": chosen["config"], **points}
+        ss.refit(points, a.seed, a.scenes.split(","), log=lambda m: print(m, flush=True))
         return 0
     try:
         import ray.tune  # noqa: F401
