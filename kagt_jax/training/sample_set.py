@@ -118,8 +118,9 @@ def fit_sample_set(run_folder, set_cfg: SetConfig | None = None, data_root=None,
     train_data = extract(cfg.model, variables, tr, data_cfg, set_cfg.copies, set_cfg.seed)
     va = load_split(cfg.scene, "val", data_cfg, data_root)
     val_data = extract(cfg.model, variables, va, data_cfg, 1, set_cfg.seed)
-    log(f"sample set {Path(run_folder).name}: {len(train_data['gt'])} training and "
-        f"{len(val_data['gt'])} validation pedestrians ({time.time() - t0:.1f} s)")
+    if log:
+        log(f"sample set {Path(run_folder).name}: {len(train_data['gt'])} training and "
+            f"{len(val_data['gt'])} validation pedestrians ({time.time() - t0:.1f} s)")
     return fit_arrays(train_data, val_data, set_cfg, log)
 
 
