@@ -263,3 +263,42 @@ def refit(points: dict, seed: int = 0, scenes=ALL_SCENES, runs=RUNS, out: Path =
             path.write_text(json.dumps(cell, indent=1) + "\n")
         done[f"{sc}-s{seed}"] = cell
     return done
+
+
+REFIT_KEYS = (("ade", "ADE"), ("fde", "FDE"), ("joint_ade", "joint ADE"),
+              ("joint_fde", "joint FDE"), ("mean_ade", "K=1 ADE"), ("kde_nll", "KDE-NLL"),
+              ("col1", "Col-I"))
+
+
+def refit_table(out: Path = OUT) -> str:
+    """Markdown: per label (``refit``'s points and the committed ``kagt_plus``), the mean
+    over the seeds that have all five scenes of each scene's test numbers, and their AVG."""
+    cells: dict = {}
+    for f in sorted((Path(out) / REFIT).glob("*-s*.json")):
+        scene, seed = f.stem.rsplit("-s", 1)
+        for label, r in json.loads(f.read_text()).items():
+            cells.setdefault(label, {}).setdefault(int(seed), {})[scene] = r
+    lines = ["| model | seeds | " + " | ".join(n for _, n in REFIT_KEYS) + " | val ADE | val FDE |",
+             "|---|---|" + "---|" * (len(REFIT_KEYS) + 2)]
+    for label, by_seed in cells.items():
+        seeds = sorted(s for s, sc in by_seed.items() if set(sc) >= set(ALL_SCENES))
+        if not seeds:
+            continue
+        def avg(get, by_seed=by_seed, seeds=seeds):
+            return np.mean([np.mean([get(by_seed[s][sc]) for sc in ALL_SCENES])
+                            for s in seeds])
+
+        vals = [avg(lambda r, k=k: r["test"][k]) for k, _ in REFIT_KEYS]
+        val_a, val_f = avg(lambda r: r["val_ade"]), avg(lambda r: r["val_fde"])
+        lines.append(f"| {label} | {', '.join(map(str, seeds))} | "
+                     + " | ".join(f"{v:.3f}" for v in vals) + f" | {val_a:.4f} | {val_f:.4f} |")
+    lines += ["", "| model | seeds | " + " | ".join(ALL_SCENES) + " |",
+              "|---|---|" + "---|" * len(ALL_SCENES)]
+    for label, by_seed in cells.items():
+        seeds = sorted(s for s, sc in by_seed.items() if set(sc) >= set(ALL_SCENES))
+        if seeds:
+            row = [f"{np.mean([by_seed[s][sc]['test']['ade'] for s in seeds]):.3f} / "
+                   f"{np.mean([by_seed[s][sc]['test']['fde'] for s in seeds]):.3f}"
+                   for sc in ALL_SCENES]
+            lines.append(f"| {label} | {', '.join(map(str, seeds))} | " + " | ".join(row) + " |")
+    return "\n".join(lines)

@@ -40,6 +40,9 @@ def main(argv=None) -> int:
     if a.report:
         rows = json.loads((ss.OUT / "trials.json").read_text())
         print(ss.render(rows, top=len(rows)))
+        if (ss.OUT / ss.REFIT).is_dir():
+            print("\nRefitted on the five scenes, test splits (best of 20, m):\n")
+            print(ss.refit_table())
         return 0
     if a.refit:
         chosen = json.loads((ss.OUT / "chosen.json").read_text())
