@@ -277,8 +277,7 @@ def add_set_per_ped(folder, data_root=None) -> Path:
 @functools.cache  # the report's two claim sections ask for the same draws
 def _scv_per_ped(scene: str, data_root=None) -> dict:
     """Sampled CV's per-pedestrian best-of-20 ADE / FDE on a test scene (the stored spreads,
-    sampling seed 0: the committed baseline evaluation's draw, of the random streams it was
-    made with, version 1)."""
+    sampling seed 0: the committed baseline evaluation's draw, with its random streams)."""
     mc = json.loads((RESULTS / "baselines" / "mc.json").read_text())
     sp = mc["scv_spreads"][scene]
     split = load_split(scene, "test", DataConfig(), data_root)

@@ -256,7 +256,12 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if args.plot_dir:
-        written = plot_models(sources, splits, args, data_cfg)
+        from kagt_jax.evaluation.evaluate import scene_key
+        from kagt_jax.evaluation.plots import plot_models
+
+        written = plot_models(sources, splits, args.plot_dir, args.plot_windows, args.samples,
+                              data_cfg, scene_key_of=lambda sc: scene_key(args.seed, sc,
+                                                                          args.streams))
         print(f"{len(written)} picture(s) in {args.plot_dir}", file=sys.stderr)
     res["wall_s"] = time.perf_counter() - t0
     if "fan" in sources:  # the spreads each scene's val split chose (or --fan-spreads)
@@ -270,8 +275,9 @@ def main(argv=None) -> int:
     print(f"({res['wall_s']:.1f} s, samples={args.samples}, seed={args.seed}, "
           f"repeats={args.repeats})")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(res, indent=2))
+        from kagt_jax.provenance import provenance
+
+        _write_json(args.json, {**res, "provenance": provenance()})
     return 0
 
 
@@ -324,9 +330,13 @@ def health_main(args) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=2))
+        _write_json(args.json, out)
     return 0
+
+
+def _write_json(path, obj) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(obj, indent=2))
 
 
 def scv_source(args, splits, data_cfg, root):
@@ -368,35 +378,6 @@ def files_name(paths) -> str:
             return p.parent.name if p.name in SPLITS else p.name
         return p.stem
     return "files"
-
-
-def plot_models(sources, splits, args, data_cfg) -> list:
-    """``--plot-dir``: ``--plot-windows`` evenly spread test windows per scene and model."""
-    import numpy as np
-
-    from kagt_jax.evaluation.evaluate import scene_key
-    from kagt_jax.evaluation.plots import plot_windows
-    from kagt_jax.evaluation.predict import Predictor
-
-    written = []
-    for name, source in sources.items():
-        if not callable(source):  # the baselines are not models
-            continue
-        for scene, split in splits.items():
-            got = source(scene)
-            if got is None:
-                continue
-            model_cfg, variables = got
-            pred = Predictor(model_cfg, variables, name=name, obs_len=data_cfg.obs_len,
-                             pred_len=data_cfg.pred_len)
-            k = min(args.plot_windows, split.num_windows)
-            windows = np.unique(np.linspace(0, split.num_windows - 1, k).round().astype(int))
-            key = scene_key(args.seed, scene, args.streams)
-            safe = name.replace(":", "-").replace("/", "-")
-            written += plot_windows(pred, split, windows, args.plot_dir, args.samples, key,
-                                    prefix=f"{safe}-")
-    return written
-
 
 
 def cli() -> int:

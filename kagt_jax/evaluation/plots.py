@@ -137,3 +137,29 @@ def plot_windows(predictor, split, windows, out_dir, samples: int = 20, key=None
         out.append(plot_moment(Path(out_dir) / name, pos[:, :obs_len], pred.samples,
                                pos[:, obs_len:], title))
     return out
+
+
+def plot_models(sources, splits, out_dir, n_windows: int, samples: int, data_cfg,
+                scene_key_of) -> list:
+    """``bin/eval.py --plot-dir``: ``n_windows`` evenly spread test windows per scene of each
+    model of ``sources`` (the baselines are not drawn), sampled with ``scene_key_of(scene)``
+    as the evaluation draws them. Returns the files written."""
+    from kagt_jax.evaluation.predict import Predictor
+
+    written = []
+    for name, source in sources.items():
+        if not callable(source):  # the baselines are not models
+            continue
+        for scene, split in splits.items():
+            got = source(scene)
+            if got is None:
+                continue
+            model_cfg, variables = got
+            pred = Predictor(model_cfg, variables, name=name, obs_len=data_cfg.obs_len,
+                             pred_len=data_cfg.pred_len)
+            k = min(n_windows, split.num_windows)
+            windows = np.unique(np.linspace(0, split.num_windows - 1, k).round().astype(int))
+            safe = name.replace(":", "-").replace("/", "-")
+            written += plot_windows(pred, split, windows, out_dir, samples, scene_key_of(scene),
+                                    prefix=f"{safe}-")
+    return written
