@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from kagt_jax.evaluation.predict import Predictor
+
 
 def _pyplot():
     try:
@@ -144,8 +146,6 @@ def plot_models(sources, splits, out_dir, n_windows: int, samples: int, data_cfg
     """``bin/eval.py --plot-dir``: ``n_windows`` evenly spread test windows per scene of each
     model of ``sources`` (the baselines are not drawn), sampled with ``scene_key_of(scene)``
     as the evaluation draws them. Returns the files written."""
-    from kagt_jax.evaluation.predict import Predictor
-
     written = []
     for name, source in sources.items():
         if not callable(source):  # the baselines are not models
