@@ -36,6 +36,7 @@ from kagt_jax.training.sample_set import extract, fit_epochs
 
 SEARCH_SCENES = ("eth", "hotel", "zara1")
 SEARCH_SEEDS = (0,)
+SEARCH_CELLS = tuple((s, d) for s in SEARCH_SCENES for d in SEARCH_SEEDS)
 RUNS = REPO_ROOT / "results" / "runs"
 OUT = REPO_ROOT / "results" / "set_search"
 METRIC = "score"  # mean over the cells of val best-of-20 ADE + FDE (lower is better)
@@ -134,7 +135,7 @@ def search(name: str = "set_search", samples: int = 24, storage: Path | None = N
     from ray.tune.schedulers import ASHAScheduler
     from ray.tune.search import BasicVariantGenerator
 
-    cells = [tuple(c) for c in (cells or [(s, d) for s in SEARCH_SCENES for d in SEARCH_SEEDS])]
+    cells = [tuple(c) for c in (cells or SEARCH_CELLS)]
     storage = Path(storage or REPO_ROOT / "runs" / "tune").resolve()
     cache = storage / "features"
     for c in space()["copies"].categories:
@@ -235,8 +236,10 @@ def refit(points: dict, seed: int = 0, scenes=ALL_SCENES, runs=RUNS, out: Path =
     what is there; two processes may take different scenes)."""
     from kagt_jax.evaluation.evaluate import SampleSetSource
     from kagt_jax.provenance import loaded_commit
-    from kagt_jax.training.sample_set import SET_JSON, fit_sample_set
+    from kagt_jax.training.sample_set import SET_JSON, fit_arrays
     from kagt_repro.forecaster import _test
+
+    cache = REPO_ROOT / "runs" / "tune" / "features"  # the search's: extracted once a cell
 
     done = {}
     for sc in scenes:
@@ -252,7 +255,9 @@ def refit(points: dict, seed: int = 0, scenes=ALL_SCENES, runs=RUNS, out: Path =
             if label in cell:
                 continue
             set_cfg = set_config(point)
-            set_vars, rep = fit_sample_set(folder, set_cfg, log=None, run=(cfg, variables))
+            # the arrays fit_sample_set would extract (set seed 0), shared by the points
+            set_vars, rep = fit_arrays(*cell_data(sc, seed, set_cfg.copies, cache, runs),
+                                       set_cfg, log=None)
             test = _test(SampleSetSource((cfg.model, variables), (set_vars, set_cfg)), cfg)
             cell[label] = {"point": point, "val_ade": rep["val_ade"], "val_fde": rep["val_fde"],
                            "best_epoch": rep["best_epoch"], "test": test,

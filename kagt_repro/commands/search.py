@@ -63,9 +63,7 @@ def main(argv=None) -> int:
                      log=lambda m: print(m, flush=True))
     rows = ss.trials_table(grid)
     meta = {"command": "python bin/search.py " + " ".join(argv or sys.argv[1:]),
-            "samples": a.samples, "grace": a.grace, "cells": [list(c) for c in
-                                                               [(s, d) for s in ss.SEARCH_SCENES
-                                                                for d in ss.SEARCH_SEEDS]],
+            "samples": a.samples, "grace": a.grace, "cells": [list(c) for c in ss.SEARCH_CELLS],
             "objective": "mean over the cells of val best-of-20 ADE + FDE, best epoch",
             "commit": loaded_commit(), "wall_s": round(time.time() - t0, 1)}
     out = ss.write_results(rows, meta=meta)
