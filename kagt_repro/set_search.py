@@ -30,7 +30,7 @@ import numpy as np
 
 from kagt_jax.config import REPO_ROOT, run_data_config
 from kagt_jax.data import load_split
-from kagt_jax.model.sample_set import SetConfig
+from kagt_jax.model.sample_set import FIRST_SETTINGS, SetConfig
 from kagt_jax.training.rundir import load_run_variables
 from kagt_jax.training.sample_set import extract, fit_epochs
 
@@ -69,9 +69,9 @@ SEARCHED = ("hidden", "depth", "relax", "fde_weight", "mean_weight", "lr", "batc
 
 
 def default_point() -> dict:
-    """Today's ``SetConfig`` as a point of the space: the first trial, the bar to beat."""
-    d = SetConfig()
-    return {k: getattr(d, k) for k in SEARCHED}
+    """The set head's first settings (``FIRST_SETTINGS``, the defaults before the search) as
+    a point of the space: the first trial, the bar to beat."""
+    return {k: FIRST_SETTINGS[k] for k in SEARCHED}
 
 
 def run_folder(scene: str, seed: int, runs=RUNS) -> Path:

@@ -35,19 +35,28 @@ class SetConfig:
     """The sample-set head and its fit (``kagt_jax.training.sample_set``)."""
 
     k: int = 20  # samples per pedestrian (the protocol's best of 20)
-    hidden: int = 256
-    depth: int = 2  # the head's hidden layers
-    relax: float = 0.05  # share of the loss spread over all K samples (relaxed WTA)
-    mean_weight: float = 1.0  # weight of sample 0's own ADE (the K = 1 prediction)
-    fde_weight: float = 0.5  # the per-sample error is ADE + fde_weight * FDE
-    epochs: int = 30  # the val curve is flat after about 15 (hotel, KAGT rb seed 0)
-    lr: float = 1e-3
-    batch: int = 512  # pedestrians per update
+    # The defaults are the Ray Tune search's choice on validation (docs/decisions.md, "The
+    # set head's search"; results/set_search/chosen.json). The first settings, which the
+    # search started from, are ``FIRST_SETTINGS``.
+    hidden: int = 128
+    depth: int = 3  # the head's hidden layers
+    relax: float = 0.02620139196901983  # share of the loss spread over all K (relaxed WTA)
+    mean_weight: float = 0.06988143713505768  # weight of sample 0's own ADE (the K = 1 guess)
+    fde_weight: float = 0.39702608901851066  # the per-sample error is ADE + this * FDE
+    epochs: int = 20
+    lr: float = 0.0012950897207798357
+    batch: int = 256  # pedestrians per update
     copies: int = 2  # training windows seen in 1 + (copies - 1) random rotations and flips
     seed: int = 0
     # Inference only (no refit): pair the K samples of the pedestrians of a window so that
     # the joint scene samples collide less (``assign_indices``; docs/decisions.md, rule 5).
     assign: bool = False
+
+
+# The set head's first settings (chosen by hand; the search's starting point): the committed
+# sets fitted before the search used them, and their sample_set.json records them.
+FIRST_SETTINGS = dict(hidden=256, depth=2, relax=0.05, mean_weight=1.0, fde_weight=0.5,
+                      epochs=30, lr=1e-3, batch=512, copies=2)
 
 
 def rotate(x, cs):

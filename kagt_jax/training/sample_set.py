@@ -31,6 +31,7 @@ from kagt_jax.data import eval_plan, load_split, make_batch
 from kagt_jax.model.network import TrajectoryModel
 from kagt_jax.model.rng import stream
 from kagt_jax.model.sample_set import (
+    FIRST_SETTINGS,
     SampleSetNet,
     SetConfig,
     agent_frame,
@@ -224,7 +225,10 @@ def load_sample_set(folder) -> tuple[dict, SetConfig] | None:
     folder = Path(folder)
     if not (folder / SET_NPZ).is_file():
         return None
-    cfg = SetConfig(**json.loads((folder / SET_JSON).read_text())["config"])
+    saved = json.loads((folder / SET_JSON).read_text())["config"]
+    # a field the record lacks did not exist when it was fitted (``depth``, added by the
+    # search): it had the first settings' value
+    cfg = SetConfig(**{**FIRST_SETTINGS, **saved})
     params: dict = {}
     with np.load(folder / SET_NPZ) as z:
         for k in z.files:

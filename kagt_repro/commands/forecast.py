@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     p.add_argument("--scenes", default="eth,hotel,zara1")
     p.add_argument("--seeds", default=None, type=ints, help="comma list (default 0,1,2)")
     p.add_argument("--epochs", type=int, default=None,
-                   help="with --fit-set (default: SetConfig.epochs, 30)")
+                   help="with --fit-set (default: SetConfig.epochs, 20)")
     p.add_argument("--redo", action="store_true")
     p.add_argument("--workers", type=int, default=None, help="with --train")
     p.add_argument("--runs-root", default="runs/forecast", help="with --train")
