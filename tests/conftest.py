@@ -1,4 +1,5 @@
 import os
+from pathlib import Path
 
 import pytest
 
@@ -29,7 +30,10 @@ def _cache(tmp_path_factory):
     # compiled again by the other; the CLI processes the tests start use it too.
     base = tmp_path_factory.getbasetemp()
     shared = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "xla-shared"
-    shared.mkdir(exist_ok=True)
+    # KAGT_TEST_COMPILE_CACHE: one cache kept across test sessions (the mutation run's many
+    # short sessions: scripts/mutation.py)
+    shared = Path(os.environ.get("KAGT_TEST_COMPILE_CACHE") or shared)
+    shared.mkdir(parents=True, exist_ok=True)
     os.environ["KAGT_COMPILE_CACHE"] = str(shared)
     enable_compile_cache(str(shared))
 

@@ -38,6 +38,7 @@ def _scene(*paths):
     return jnp.asarray(np.stack(paths, axis=1)[None])
 
 
+@pytest.mark.core
 def test_walkers_into_each_other_collide_and_parallel_ones_do_not():
     # Head-on: from x = -3 and x = +3 at 0.25 m per step; they meet at step 12.
     a, b = _line([-3.0, 0.0], [0.25, 0.0]), _line([3.0, 0.0], [-0.25, 0.0])
@@ -54,6 +55,7 @@ def test_walkers_into_each_other_collide_and_parallel_ones_do_not():
                                   [[0, 0, 0, 0]])
 
 
+@pytest.mark.core
 def test_col_ii_is_against_the_true_neighbours_and_col_i_against_the_predicted():
     a = _line([-3.0, 0.0], [0.25, 0.0])  # a's prediction walks into b's true path
     b_true = _line([3.0, 0.0], [-0.25, 0.0])
@@ -67,6 +69,7 @@ def test_col_ii_is_against_the_true_neighbours_and_col_i_against_the_predicted()
     np.testing.assert_array_equal(np.asarray(col1(pred, gt, mask)), [[0, 0]])
 
 
+@pytest.mark.core
 def test_collision_between_steps_is_seen_at_the_segment_midpoint():
     # Crossing paths that are 0.5 m apart at both ends of a segment and meet in its middle.
     a = np.array([[0.0, -0.25]] * T, np.float32)
@@ -78,6 +81,7 @@ def test_collision_between_steps_is_seen_at_the_segment_midpoint():
     np.testing.assert_array_equal(np.asarray(col(pred, pred[0], mask)), [[0, 0]])  # steps only
 
 
+@pytest.mark.core
 def test_col_is_the_share_of_samples():
     a = _line([-3.0, 0.0], [0.25, 0.0])
     b = _line([3.0, 0.0], [-0.25, 0.0])
@@ -88,6 +92,7 @@ def test_col_is_the_share_of_samples():
     np.testing.assert_allclose(np.asarray(col1(pred, pred[0], mask)), [[0.25, 0.25]])
 
 
+@pytest.mark.core
 def test_tcc_of_a_perfect_and_an_inverted_prediction():
     gt = _scene(_line([0.0, 0.0], [0.3, 0.1]) + np.sin(np.arange(T))[:, None] * 0.05)
     mask = jnp.ones((1, 1))
@@ -102,6 +107,7 @@ def test_tcc_of_a_perfect_and_an_inverted_prediction():
     np.testing.assert_allclose(np.asarray(tcc(flat[None], flat, mask)), [[1.0]], atol=1e-5)
 
 
+@pytest.mark.core
 def test_kde_of_identical_samples_is_the_floor_gaussian():
     gt = _scene(_line([0.0, 0.0], [0.3, 0.0]))
     s = jnp.broadcast_to((gt + 0.001)[None], (50, *gt.shape))  # 50 identical samples, 1 mm off
@@ -113,6 +119,7 @@ def test_kde_of_identical_samples_is_the_floor_gaussian():
     assert far == pytest.approx(-KDE_LOG_FLOOR)  # clipped at -20 per step
 
 
+@pytest.mark.core
 def test_kde_of_gaussian_samples_approaches_the_true_density():
     gt = jnp.zeros((1, T, 1, 2))
     s = jax.random.normal(jax.random.PRNGKey(0), (20000, 1, T, 1, 2)) * 0.5

@@ -173,11 +173,17 @@ def test_mmd_loss_fixed_shape_and_finite_gradients():
     mask = jnp.asarray((rng.random((8, 6)) > 0.4), jnp.float32)
     f = lambda o: mmd_loss(jax.random.PRNGKey(0), o, tgt, mask, max_peds=16)
     val, g = jax.value_and_grad(f)(out)
-    assert np.isfinite(float(val)) and float(val) >= 0
-    assert np.all(np.isfinite(np.asarray(g)))
-    # Padded pedestrians get no gradient.
+    assert np.isfinite(float(val)) and float(val) > 0
+    assert np.all(np.isfinite(np.asarray(g))) and np.abs(np.asarray(g)).max() > 0
+    # Padded pedestrians get no gradient, and what their slots hold changes nothing (the
+    # value is the formula's, tests/test_losses.py).
     gm = np.abs(np.asarray(g)).sum(axis=(1, 3))
-    assert np.all(gm[np.asarray(mask) == 0] == 0)
+    pad = np.asarray(mask) == 0
+    assert pad.any() and np.all(gm[pad] == 0)
+    assert (gm[~pad] > 0).sum() == min(16, (~pad).sum())  # the random subset of max_peds
+    junk = jnp.where(mask[:, None, :, None] > 0, out, 100.0)
+    tjunk = jnp.where(mask[:, None, :, None] > 0, tgt, -50.0)
+    assert float(mmd_loss(jax.random.PRNGKey(0), junk, tjunk, mask, max_peds=16)) == float(val)
 
 
 def test_window_batchnorm_running_stats_equal_sequential_updates():

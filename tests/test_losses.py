@@ -28,6 +28,7 @@ def _grid():
     return a, out, tgt
 
 
+@pytest.mark.core
 def test_the_nll_is_finite_and_never_below_the_analytic_minimum_at_saturation():
     a, out, tgt = _grid()
     nll = np.asarray(jax.jit(gaussian_nll)(jnp.asarray(out), jnp.asarray(tgt)), np.float64)
@@ -46,6 +47,7 @@ def test_the_nll_is_finite_and_never_below_the_analytic_minimum_at_saturation():
     np.testing.assert_allclose(nll[zero], floor[zero], rtol=1e-5, atol=1e-4)
 
 
+@pytest.mark.core
 def test_the_nll_gradients_are_finite_at_saturation():
     _, out, tgt = _grid()
     g = jax.jit(jax.grad(lambda o, t: jnp.sum(gaussian_nll(o, t)), argnums=(0, 1)))(
@@ -53,6 +55,7 @@ def test_the_nll_gradients_are_finite_at_saturation():
     assert all(np.all(np.isfinite(np.asarray(x))) for x in g)
 
 
+@pytest.mark.core
 @pytest.mark.parametrize("r", [0.0, 0.7, -2.0, 4.5])
 def test_below_saturation_it_is_the_bivariate_normal_density(r):
     from scipy.stats import multivariate_normal
@@ -92,6 +95,7 @@ def _mmd2_by_hand(x, y, w):
     return wn @ kxx @ wn + wn @ kyy @ wn - 2 * wn @ kxy @ wn
 
 
+@pytest.mark.core
 @pytest.mark.parametrize("max_peds", [256, 4])
 def test_the_mmd_term_is_the_formula_on_positions(max_peds):
     """``mmd_loss``: MMD^2 between the true future *positions* (cumulative displacements,

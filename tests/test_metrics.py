@@ -1,5 +1,6 @@
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from kagt_jax.evaluation.baselines import constant_velocity, linear
 from kagt_jax.evaluation.metrics import cross_scene_variance, pedestrian_errors, summarize, var_all
@@ -23,6 +24,7 @@ def _hand_case():
     return pred, gt, mask
 
 
+@pytest.mark.core
 def test_best_of_k_per_agent_and_joint_by_hand():
     pred, gt, mask = _hand_case()
     e = {k: np.asarray(v) for k, v in pedestrian_errors(pred, gt, mask).items()}
@@ -41,6 +43,7 @@ def test_best_of_k_per_agent_and_joint_by_hand():
     assert abs(s["var_fde"] - want_f) < 1e-6
 
 
+@pytest.mark.core
 def test_fde_is_each_pedestrians_own_best_not_the_best_ade_samples():
     """Per agent, ADE and FDE take their minima over the K samples separately; joint, the
     minimum over k of the window's sums. Random tracks, the expectation in float64 numpy,
@@ -67,6 +70,7 @@ def test_fde_is_each_pedestrians_own_best_not_the_best_ade_samples():
     np.testing.assert_allclose(e["joint_fde"], (fde_k * mask).sum(-1).min(0), rtol=1e-5)
 
 
+@pytest.mark.core
 def test_padding_is_ignored():
     pred, gt, mask = _hand_case()
     mask = np.array([[1.0, 0.0]])
@@ -74,10 +78,12 @@ def test_padding_is_ignored():
     assert e["ade"][0, 1] == 0 and e["joint_ade"][0] == 1.5
 
 
+@pytest.mark.core
 def test_table1_var_of_paper_linear_row():
     assert abs(cross_scene_variance([1.33, 0.39, 0.82, 0.62, 0.77]) - 0.096) < 5e-4
 
 
+@pytest.mark.core
 def test_var_all_pools_pedestrians():
     a = {"ade": np.array([1.0]), "fde": np.array([1.0]), "sq": np.array([1.0]),
          "fde_sq": np.array([1.0])}

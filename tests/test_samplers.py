@@ -23,6 +23,7 @@ KEY = jax.random.PRNGKey(5)
 IDS = jnp.arange(64, dtype=jnp.int32)
 
 
+@pytest.mark.core
 def test_coherence_zero_is_mc_and_one_is_one_draw_per_sample():
     mc = pedestrian_noise(KEY, IDS, 3, 20, 12)
     c0 = sampler_noise("coherent", KEY, IDS, 3, 20, 12, coherence=0.0)
@@ -38,6 +39,7 @@ def test_coherence_zero_is_mc_and_one_is_one_draw_per_sample():
     np.testing.assert_allclose((L * L).sum(1), 1.0, atol=1e-6)
 
 
+@pytest.mark.core
 def test_qmc_noise_is_standard_normal_and_more_even_than_mc():
     base = sobol_base(16, 24, seed=0)
     z = np.asarray(sampler_noise("qmc", KEY, jnp.arange(500), 4, 16, 12, base))
@@ -105,6 +107,7 @@ def test_sampled_cv_spreads_are_chosen_on_the_split_given(hotel):
     assert (t["heading_sd"], t["speed_sd"]) != (0.0, 0.0)
 
 
+@pytest.mark.core
 def test_drawn_displacements_have_the_predicted_mean_and_covariance():
     """``sample_displacements``: the draws' mean is mu and their covariance ``[[s1^2, rho s1
     s2], [rho s1 s2, s2^2]]`` (issue 53: a flipped sign of rho passed every sampler test).

@@ -1,0 +1,147 @@
+"""The mutation run over the core math (issue 53, item 4): how many small changes to
+``model/losses.py``, ``model/sampling.py``, ``model/graph.py``, ``model/attention.py`` and
+``evaluation/metrics.py`` the fast ``core`` unit tests notice.
+
+    pip install -e ".[test,mutation]"
+    python scripts/mutation.py               # run mutmut (resumable), then write the summary
+    python scripts/mutation.py --summary     # only the summary of what mutants/ holds
+
+mutmut's settings are pyproject.toml's ``[tool.mutmut]``: the five modules, the test files that
+hold ``core`` tests (``-m core``: no golden, parity or committed-results test, nothing that
+trains), string mutations off (the text of messages is no math), each mutant's tests in a
+process forked from a server that has imported jax. The compiled programs of the unchanged
+code are shared across the mutants' test sessions through one compile cache
+(``KAGT_TEST_COMPILE_CACHE``, under ``runs/mutation/``). Not part of CI: on the 2-core dev box
+the run takes over an hour (docs/testing.md).
+
+The survivors are explained in ``docs/mutation_equivalent.toml`` (mutant name -> why it cannot
+change a result: an equivalent mutant); the summary (``results/mutation/summary.json`` and
+``docs/mutation.md``) lists every survivor with its diff and its reason, and the score
+``(killed + timeout) / (mutants - equivalent)`` per module and in all.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tomllib
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+MUTANTS = ROOT / "mutants"
+EQUIVALENT = ROOT / "docs" / "mutation_equivalent.toml"
+SUMMARY = ROOT / "results" / "mutation" / "summary.json"
+DOC = ROOT / "docs" / "mutation.md"
+GOAL = 0.85  # issue 53: at least 85% of the non-equivalent mutants killed
+STATUS = {1: "killed", 3: "killed", 0: "survived", 5: "no tests", 33: "no tests", 34: "skipped",
+          36: "timeout", 24: "timeout", -24: "timeout", 152: "timeout", 255: "timeout",
+          None: "not checked"}
+ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+
+
+def run(children: int) -> int:
+    env = {**os.environ, "KAGT_TEST_COMPILE_CACHE": str(ROOT / "runs" / "mutation" / "xla"),
+           "XLA_FLAGS": ONE_THREAD}
+    return subprocess.call(["mutmut", "run", "--max-children", str(children)], cwd=ROOT, env=env)
+
+
+def statuses() -> dict[str, str]:
+    """``{mutant name: status}`` from mutmut's ``.meta`` files under ``mutants/``."""
+    out = {}
+    for meta in sorted(MUTANTS.rglob("*.py.meta")):
+        for name, code in json.loads(meta.read_text())["exit_code_by_key"].items():
+            out[name] = STATUS.get(code, "suspicious")
+    return out
+
+
+def diff(name: str) -> str:
+    """The mutant's change as ``-``/``+`` lines (``mutmut show``)."""
+    text = subprocess.run(["mutmut", "show", name], cwd=ROOT, capture_output=True,
+                          text=True).stdout
+    return "\n".join(ln for ln in text.splitlines()
+                     if ln[:1] in "-+" and not ln.startswith(("---", "+++")))
+
+
+def module_of(name: str) -> str:
+    return name.rsplit(".x_", 1)[0]
+
+
+def summarize() -> dict:
+    st = statuses()
+    if not st:
+        raise SystemExit(f"no mutmut results under {MUTANTS}: run python scripts/mutation.py")
+    eq = tomllib.loads(EQUIVALENT.read_text()) if EQUIVALENT.is_file() else {}
+    reasons = {n: r for section in eq.values() for n, r in section.items()}
+    survivors = []
+    for name, s in st.items():
+        if s == "survived":
+            survivors.append({"name": name, "diff": diff(name), "equivalent": reasons.get(name)})
+    modules = {}
+    for mod in sorted({module_of(n) for n in st}):
+        c = Counter(s for n, s in st.items() if module_of(n) == mod)
+        n_eq = sum(1 for v in survivors if module_of(v["name"]) == mod and v["equivalent"])
+        total = sum(c.values())
+        live = total - n_eq - c["no tests"] - c["not checked"]
+        modules[mod] = {**dict(c), "mutants": total, "equivalent": n_eq,
+                        "score": (c["killed"] + c["timeout"]) / live if live else None}
+    tot = Counter()
+    for m in modules.values():
+        tot.update({k: v for k, v in m.items() if isinstance(v, int)})
+    live = tot["mutants"] - tot["equivalent"] - tot["no tests"] - tot["not checked"]
+    all_ = {**dict(tot), "score": (tot["killed"] + tot["timeout"]) / live if live else None}
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
+                            capture_output=True, text=True).stdout.strip()
+    unexplained = [v["name"] for v in survivors if not v["equivalent"]]
+    return {"commit": commit, "modules": modules, "all": all_, "survivors": survivors,
+            "unexplained": unexplained, "stale_reasons": sorted(set(reasons) - set(
+                v["name"] for v in survivors))}
+
+
+def render(s: dict) -> str:
+    keys = ("mutants", "killed", "timeout", "survived", "equivalent", "no tests")
+    lines = ["# Mutation testing of the core math", "",
+             "Written by `python scripts/mutation.py` (mutmut, pyproject's `[tool.mutmut]`) at "
+             f"{s['commit']}. Score: (killed + timeout) / (mutants - equivalent - no tests); "
+             f"the goal is {GOAL:.0%}. The reasons for the equivalent mutants are "
+             "docs/mutation_equivalent.toml.", "",
+             "| module | " + " | ".join(keys) + " | score |",
+             "|---|" + "---|" * (len(keys) + 1)]
+    for mod, m in [*s["modules"].items(), ("all", s["all"])]:
+        score = "-" if m["score"] is None else f"{m['score']:.1%}"
+        lines.append(f"| {mod} | " + " | ".join(str(m.get(k, 0)) for k in keys)
+                     + f" | {score} |")
+    lines += ["", "## The surviving mutants", ""]
+    for v in s["survivors"]:
+        why = v["equivalent"] or "**not explained: a test should kill it**"
+        lines += [f"- `{v['name']}`: {why}", "", "  ```diff",
+                  *("  " + ln for ln in v["diff"].splitlines()), "  ```", ""]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--summary", action="store_true", help="only summarize mutants/")
+    p.add_argument("--children", type=int, default=os.cpu_count() or 2)
+    a = p.parse_args(argv)
+    if not a.summary:
+        rc = run(a.children)
+        if rc != 0:
+            print(f"mutmut run exited {rc}", file=sys.stderr)
+            return rc
+    s = summarize()
+    SUMMARY.parent.mkdir(parents=True, exist_ok=True)
+    SUMMARY.write_text(json.dumps(s, indent=1) + "\n")
+    DOC.write_text(render(s))
+    print(render(s).split("## The surviving")[0])
+    if s["unexplained"]:
+        print(f"{len(s['unexplained'])} surviving mutants have no reason in {EQUIVALENT}")
+    return 0 if s["all"]["score"] is not None and s["all"]["score"] >= GOAL else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
