@@ -120,7 +120,7 @@ class TrainConfig:
     checkpoint_every: int = 1
 
 
-# The KAGT readings of issue 18 (docs/decisions.md, "KAGT readings"), by name: the fields
+# The KAGT readings (docs/decisions.md, "KAGT readings"), by name: the fields
 # each one sets. "study": the committed study's (configs/kagt_study.toml); "ra"/"rb": the
 # screened candidates (configs/screen_ra.toml, screen_rb.toml); the defaults are
 # READINGS[DEFAULT_READING] (tested).

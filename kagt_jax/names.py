@@ -52,5 +52,5 @@ class RunName:
 
 def tables_tag(reading: str) -> str:
     """The name suffix of the study runs trained for KAGT reading ``reading`` after the
-    committed study (issue 18: ``<scene>-<variant>-a<alpha>-s<seed>-<reading>_tables``)."""
+    committed study (``<scene>-<variant>-a<alpha>-s<seed>-<reading>_tables``)."""
     return f"{reading}_tables"

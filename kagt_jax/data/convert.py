@@ -1,4 +1,4 @@
-"""Pixels to metres and other frame rates (issue 21): applied to a file's rows before windowing.
+"""Pixels to metres and other frame rates: applied to a file's rows before windowing.
 
 ``load_homography(path) -> [3, 3]``: a 3x3 image-to-world matrix in the ETH ``H.txt``
 convention (three rows of three numbers, whitespace- or comma-separated): a pixel

@@ -26,7 +26,7 @@ from kagt_jax.data.split import Split
 from kagt_jax.data.windows import STATS_KEYS
 from kagt_jax.runtime import data_cache_dir
 
-# 5: TrajNet++ scenes that give no window, counted in the report (issue 35); 6: positions
+# 5: TrajNet++ scenes that give no window, counted in the report; 6: positions
 # relative to a per-window origin (``window_origins``)
 CACHE_VERSION = 6  # 2: the files' DataWarnings ("notes"); 3: the data report; 4: a digest
 

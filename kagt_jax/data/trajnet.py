@@ -1,4 +1,4 @@
-"""TrajNet++ ``.ndjson`` files: scenes in, windows out, predictions back as records (issue 21).
+"""TrajNet++ ``.ndjson`` files: scenes in, windows out, predictions back as records.
 
 A TrajNet++ file holds one JSON object per line: ``{"scene": {"id", "p", "s", "e", "fps",
 "tag"}}`` (a scene: its primary pedestrian ``p`` from frame ``s`` to frame ``e``) and
@@ -200,7 +200,7 @@ def prediction_records(path: str | os.PathLike, predict, obs_len: int = 8,
     first = None
     for k, sc in enumerate(scenes):
         fr, members, pos = scene_members(rows, sc, seq_len, frames)
-        if fr is None:  # counted and reported, never dropped without a word (issue 35)
+        if fr is None:  # counted and reported, never dropped without a word
             skipped[members] = skipped.get(members, 0) + 1
             first = first or (sc["id"], members)
             continue

@@ -1,5 +1,5 @@
 """Calibrated sampling: the spread scale ``tau`` (and the coherent sampler's ``coherence``)
-chosen per trained run on that run's validation split (issue 32).
+chosen per trained run on that run's validation split.
 
 The paper's protocol draws the K samples independently per step from the predicted
 Gaussians as they are (``mc``, ``tau = 1``). Those Gaussians are over-dispersed (KDE-NLL 3.4

@@ -1,4 +1,4 @@
-"""TrajNet++'s trajectory categories, from the ground truth (issue 21).
+"""TrajNet++'s trajectory categories, from the ground truth.
 
 ``categorize(pos [B, T, N, 2], mask [B, N], obs_len) -> [B, N]`` int32: 1 static (Type I),
 2 linear (Type II), 3 interacting (Type III), 4 non-linear (Type IV); 0 on padding. The

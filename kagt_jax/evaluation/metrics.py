@@ -1,4 +1,4 @@
-"""Displacement and field metrics (READING section 4; issue 21), vectorised.
+"""Displacement and field metrics (READING section 4), vectorised.
 
 Per batch (jit-able): ``pedestrian_errors(pred [K, B, T, N, 2], gt [B, T, N, 2], mask [B, N],
 mean [B, T, N, 2])`` gives per-pedestrian best-of-K errors, per-window joint sums and every
@@ -68,8 +68,8 @@ def _collides(a, b, mask, threshold: float = COLLISION_M):
     """``a [..., T, N, 2]`` against ``b [..., T, N, 2]``: ``[..., N]`` 1.0 where pedestrian
     i of ``a`` comes within ``threshold`` of another real pedestrian j != i of ``b``.
     The steps are moved to the minor axis first (``[..., N, 2, T]``): the same distances and
-    minimum, but XLA's CPU reduction over a minor axis ran 6x faster than over ``T`` in
-    the middle (univ's test split: the collision metrics were most of ``bin/eval.py``)."""
+    minimum, but XLA's CPU reduction over a minor axis ran several times faster than over
+    ``T`` in the middle (univ's test split: the collision metrics were most of ``bin/eval.py``)."""
     at, bt = jnp.moveaxis(a, -3, -1), jnp.moveaxis(b, -3, -1)  # [..., N, 2, T]
     d = jnp.sqrt(jnp.sum(jnp.square(at[..., :, None, :, :] - bt[..., None, :, :, :]), -2))
     near = jnp.min(d, axis=-1) <= threshold  # [..., N, N]
@@ -126,9 +126,9 @@ def tcc(pred, gt, mask, mean=None):
 
 
 # ``by_default``: part of ``bin/eval.py --metrics default``. The collision rates over the K
-# samples cost O(K T N^2) per window: on the 2-core AMD dev box they took ``bin/eval.py
-# --weights social-stgcnn --scene all`` from 7.7 s to 12.8 s warm (bench/eval_speed.py), so
-# they are asked for by name or with ``--metrics all`` (the committed results have them).
+# samples cost O(K T N^2) per window, most of a whole evaluation's time
+# (bench/eval_speed.py measures it), so they are asked for by name or with ``--metrics all``
+# (the committed results have them).
 for _name, _fn, _label, _default in (
         ("col1", col1, "Col-I (share of samples colliding with the predicted neighbours)", False),
         ("col1_k1", col1_k1, "Col-I, K = 1 (the mean prediction)", True),

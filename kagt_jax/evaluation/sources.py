@@ -155,9 +155,10 @@ STUDY_SEEDS = (0, 1, 2)  # the study's seeds (other seeds of some scenes are par
 PRETRAINED = Registry("pretrained model")
 PRETRAINED.register("base", label="Base (Social-STGCNN), trained here", variant="base",
                     alpha=0.0, tag=None, sample_set=False, paired=False)
-# The reading the screening chose (issue 18) is DEFAULT_READING; its Tables 1 and 4 runs
-# (bin/study.py --chosen) carry the tag _CHOSEN. A plain name ("kagt") is the chosen reading
-# once all 15 of its runs are committed; "<name>_study" is the committed study's reading.
+# The reading the screening chose (docs/decisions.md, "KAGT readings") is DEFAULT_READING;
+# its Tables 1 and 4 runs (bin/study.py --chosen) carry the tag _CHOSEN. A plain name
+# ("kagt") is the chosen reading once all 15 of its runs are committed; "<name>_study" is
+# the committed study's reading.
 # ``sample_set``: the model's samples are its runs' learned sets (ranked by their val ADE);
 # ``paired``: those samples paired across pedestrians (``SetConfig.assign``).
 _CHOSEN = tables_tag(DEFAULT_READING)
@@ -167,9 +168,10 @@ PRETRAINED.register("s_graph", label=f"S-Graph, alpha 0.3, reading {DEFAULT_READ
                     variant="s_graph", alpha=0.3, tag=_CHOSEN, sample_set=False, paired=False)
 PRETRAINED.register("t_graph", label=f"T-Graph, alpha 0.3, reading {DEFAULT_READING}",
                     variant="t_graph", alpha=0.3, tag=_CHOSEN, sample_set=False, paired=False)
-# The forecaster of issue 32: KAGT rb with its learned sample set (kagt_jax.model.sample_set),
-# each scene's seed chosen by the set's validation best-of-20 ADE (sample_set.json), its
-# samples paired across pedestrians (rule 5 of docs/decisions.md chose it on validation).
+# The forecaster (docs/decisions.md, "A forecaster worth using"): KAGT rb with its learned
+# sample set (kagt_jax.model.sample_set), each scene's seed chosen by the set's validation
+# best-of-20 ADE (sample_set.json), its samples paired across pedestrians (rule 5 of
+# docs/decisions.md chose it on validation).
 PRETRAINED.register("kagt_plus", label=f"KAGT (reading {DEFAULT_READING}) + learned sample set",
                     variant="st_graph", alpha=0.3, tag=_CHOSEN, sample_set=True, paired=True)
 for _v, _name in (("st_graph", "kagt"), ("s_graph", "s_graph"), ("t_graph", "t_graph")):

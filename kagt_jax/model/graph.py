@@ -27,9 +27,9 @@ def pair_sqdist(p):
     """``[..., N, 2] -> [..., N, N]``: squared distances ``dx^2 + dy^2`` of all node pairs.
 
     Written out per coordinate rather than as a sum over a trailing axis of 2: XLA's CPU
-    backend ran that reduction as a slow fusion of its own (0.95 of a packed Base
-    micro-batch's 5.3 ms), whose float32 rounding this sum does not share in every last bit
-    (docs/decisions.md, "Pairwise distances")."""
+    backend ran that reduction as a slow fusion of its own, whose float32 rounding this sum
+    does not share in every last bit (docs/decisions.md, "Pairwise distances", has the
+    measurement)."""
     dx = p[..., :, None, 0] - p[..., None, :, 0]
     dy = p[..., :, None, 1] - p[..., None, :, 1]
     return dx * dx + dy * dy

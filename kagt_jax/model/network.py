@@ -131,9 +131,9 @@ class TimeConv(nn.Module):
     over the frames, zero padded, with the parameters of ``nn.Conv(features, (3, 1),
     padding=((1, 1), (0, 0)))`` (``kernel [3, 1, C, features]``, ``bias``; PyTorch's
     initialisation). Computed as one matmul of each node's three frames ``[x[t-1], x[t],
-    x[t+1]]`` with the kernel laid out ``[3 * C, features]``: XLA's CPU convolution of 5
-    channels cost 0.3 ms of a 6 ms Base micro-batch, its backward as much
-    (docs/decisions.md, "The temporal convolution as one matmul")."""
+    x[t+1]]`` with the kernel laid out ``[3 * C, features]``: XLA's CPU convolution of so few
+    channels was slow, forward and backward (docs/decisions.md, "The temporal convolution as
+    one matmul", has the measurement)."""
 
     features: int
 
@@ -337,9 +337,8 @@ def _init_program(model: TrajectoryModel, n: int, obs_len: int):
 
     Run eagerly, flax's init compiles each of its primitives on its own, every new process
     again unless the compile cache holds them; one program compiles once and gives the same
-    variables bit for bit (``tests/test_readings.py``). With ``kagt_jax.model.rng``'s flat
-    draws: 2.6 s against 7.6 s eagerly in a process with an empty cache, 0.7 s against 1.9 s
-    with a warm one (docs/decisions.md, "Start-up")."""
+    variables bit for bit (``tests/test_readings.py``), in a fraction of the eager time
+    (docs/decisions.md, "Start-up", has the measurement)."""
 
     def init(key):
         x = jnp.zeros((1, obs_len, n, 2), jnp.float32)

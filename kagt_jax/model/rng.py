@@ -1,9 +1,8 @@
 """Random draws that compile fast on the CPU, and the PyTorch-style initialisers built on them.
 
-XLA's CPU compiler spends seconds on jax's threefry generator over a shape of several axes:
-``jax.random.uniform(key, (3, 3, 12, 12))`` compiled in 2.8 s on the dev box, the same
-1,296 numbers drawn flat in 0.34 s; a ``[20, 4, 12, 16, 2]`` normal 2.0 s against 0.40 s
-(docs/decisions.md, "Start-up"). jax's numbers of shape ``S`` are those of ``prod(S)``
+XLA's CPU compiler spends seconds on jax's threefry generator over a shape of several axes,
+and a fraction of that on the same numbers drawn flat (docs/decisions.md, "Start-up", has
+the measurements). jax's numbers of shape ``S`` are those of ``prod(S)``
 drawn flat and reshaped (``tests/test_rng.py`` checks it bit for bit for every shape the
 package draws), so these functions draw flat and reshape: the same values, a fraction of
 the compilation. Every first call of a model init, an evaluation or a sampler pays it, in

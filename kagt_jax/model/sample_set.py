@@ -1,5 +1,5 @@
 """A learned sample set on a frozen trajectory model: K trajectories per pedestrian, trained
-for best-of-K (issue 32; the ``set`` entry of ``sampling.SAMPLERS``; docs/decisions.md,
+for best-of-K (the ``set`` entry of ``sampling.SAMPLERS``; docs/decisions.md,
 "A forecaster worth using").
 
 The per-step Gaussians of Social-STGCNN and KAGT are trained for likelihood, and their K
@@ -185,7 +185,7 @@ def _assign_window(tr, mask, radius):
     K, _, N, _ = tr.shape
     # x and y apart, the points (steps and midpoints) on the minor axis: [K, N, S] each. The
     # same distances as a sum over a coordinate axis, bit for bit, but XLA's CPU code for
-    # this layout ran about 10x faster (bench/pairing_cost.py).
+    # this layout is much faster (bench/pairing_cost.py measures it).
     x = jnp.transpose(_with_midpoints(tr), (3, 0, 2, 1))  # [2, K, N, S]
     real = mask > 0
     # A tie (most costs are 0) goes to the sample's own index: no change without a reason.

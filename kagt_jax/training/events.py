@@ -1,4 +1,4 @@
-"""TensorBoard event files beside ``metrics.jsonl`` (issue 21), through ``tensorboardX``.
+"""TensorBoard event files beside ``metrics.jsonl``, through ``tensorboardX``.
 
 ``EventLog(run_folder / "tb", enabled)`` writes each committed epoch's row of
 ``metrics.jsonl`` as scalars (``TAGS``: train loss, NLL and MMD, validation NLL, learning

@@ -62,9 +62,8 @@ def train_devices(cfg: Config, devices=None) -> list:
     With ``XLA_FLAGS=--xla_force_host_platform_device_count=2``
     (``kagt_jax.runtime.set_cpu_devices``, which ``bin/train.py`` sets) the two cores of a
     machine are two CPU devices. Two devices give the one-device run up to float32 rounding
-    (tested) in 0.77x (Base) and 0.79x (st_graph) of its epoch time on the 2-core dev box,
-    but compile every shape once per device (a cold first epoch 73 -> 96 s for st_graph):
-    docs/decisions.md, "Two devices by default in bin/train.py"."""
+    (tested) in less epoch time, but compile every shape once per device (docs/decisions.md,
+    "Two devices by default in bin/train.py", has the measurements)."""
     local = list(jax.local_devices())
     if devices is None:
         devs = local[:1]
