@@ -32,7 +32,7 @@ from kagt_jax.evaluation.sources import (
     pretrained_run,
     pretrained_sample_set,
 )
-from kagt_jax.model.network import TrajectoryModel, forward, gaussian_params
+from kagt_jax.model.network import forward, gaussian_params, model_of
 from kagt_jax.model.rng import stream
 from kagt_jax.model.sample_set import SetConfig, sample_set
 from kagt_jax.model.sampling import mean_trajectory, sample_trajectories
@@ -83,11 +83,11 @@ def _local(obs: np.ndarray, mask: np.ndarray):
 
 @cached_by_declarations(16)
 def _predict_fn(model_cfg: ModelConfig, samples: int, obs_len: int, pred_len: int):
-    model = TrajectoryModel(model_cfg, pred_len)
+    model = model_of(model_cfg, pred_len)
 
     @jax.jit
     def fn(variables, pos, rel, mask, key, ids):
-        out = forward(model, variables, pos, rel, mask, obs_len)  # [B, T, N, 5]
+        out = forward(model.apply, variables, pos, rel, mask, obs_len)  # [B, T, N, 5]
         last = pos[:, -1]
         smp = sample_trajectories(key, out, last, samples, ids)  # [K, B, T, N, 2]
         mu, sigma, rho = gaussian_params(out)
@@ -101,7 +101,7 @@ def _predict_fn(model_cfg: ModelConfig, samples: int, obs_len: int, pred_len: in
 def _predict_set_fn(model_cfg: ModelConfig, set_cfg: SetConfig, samples: int, pred_len: int):
     """As ``_predict_fn`` with a learned sample set: its first ``samples`` tracks, and its
     sample 0 (trained as the mean) as ``mean``."""
-    model = TrajectoryModel(model_cfg, pred_len)
+    model = model_of(model_cfg, pred_len)
 
     @jax.jit
     def fn(variables, set_vars, pos, rel, mask, key, ids):

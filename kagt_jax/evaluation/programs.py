@@ -34,7 +34,7 @@ from kagt_jax.evaluation.baselines import (
 from kagt_jax.evaluation.categories import categorize
 from kagt_jax.evaluation.metrics import METRICS, kde_nll_per_ped, pedestrian_errors
 from kagt_jax.model.losses import gaussian_nll
-from kagt_jax.model.network import TrajectoryModel, forward
+from kagt_jax.model.network import forward, model_of
 from kagt_jax.model.sample_set import SetConfig, sample_set
 from kagt_jax.model.sampling import SAMPLERS, mean_trajectory, sample_trajectories, sobol_base
 from kagt_jax.registry import cached_by_declarations
@@ -117,11 +117,11 @@ def source_program(source, opts: ProgramOptions) -> Program:
 @cached_by_declarations(32)
 def _forward_program(model_cfg: ModelConfig, obs_len: int, pred_len: int):
     """``fwd(variables, pos [B, T, N, 2], rel, mask [B, N]) -> out [B, pred_len, N, 5]``."""
-    model = TrajectoryModel(model_cfg, pred_len)
+    model = model_of(model_cfg, pred_len)
 
     @jax.jit
     def fwd(variables, pos, rel, mask):
-        return forward(model, variables, pos, rel, mask, obs_len)
+        return forward(model.apply, variables, pos, rel, mask, obs_len)
 
     return fwd
 
@@ -336,7 +336,7 @@ def _(source: SampleSetSource, opts: ProgramOptions) -> Program:
 @cached_by_declarations(8)
 def _set_step(model_cfg: ModelConfig, set_cfg: SetConfig, samples: int, obs_len: int,
               pred_len: int, metrics: tuple, kde: bool):
-    model = TrajectoryModel(model_cfg, pred_len)
+    model = model_of(model_cfg, pred_len)
 
     @jax.jit
     def step(variables, set_vars, pos, rel, mask):

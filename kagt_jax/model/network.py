@@ -318,17 +318,28 @@ def gaussian_params(out):
     return out[..., 0:2], jnp.exp(out[..., 2:4]), jnp.tanh(out[..., 4])
 
 
-def forward(model: TrajectoryModel, variables, pos, rel, mask, obs_len: int, *,
+def model_of(cfg, pred_len: int | None = None) -> TrajectoryModel:
+    """The one way the package builds its model: from a ``Config`` (its ``model`` and
+    ``data.pred_len``) or from a ``ModelConfig`` and ``pred_len`` (default 12)."""
+    if isinstance(cfg, ModelConfig):
+        return TrajectoryModel(cfg, 12 if pred_len is None else pred_len)
+    return TrajectoryModel(cfg.model, cfg.data.pred_len if pred_len is None else pred_len)
+
+
+def forward(apply_fn, variables, pos, rel, mask, obs_len: int, *,
             train: bool = False, **apply_kw):
-    """The forward pass of training, evaluation and prediction alike: ``model`` on the first
-    ``obs_len`` frames of a batch of windows.
+    """The forward pass of training, evaluation and prediction alike: the model's ``apply``
+    (``apply_fn``: a train state's ``state.apply_fn``, or ``model_of(cfg).apply``; a
+    ``TrajectoryModel`` is taken for its ``apply``) on the first ``obs_len`` frames of a batch
+    of windows.
 
     ``pos, rel [B, T, N, 2]`` (``T >= obs_len``): positions (relative to each window's origin)
     and displacements; ``mask [B, N]`` -> ``out [B, pred_len, N, 5]``, or ``(out, updated
     collections)`` when ``apply_kw`` names ``mutable`` (``Module.apply``'s keywords pass
     through: ``mutable``, ``bn_weights``, ``capture_intermediates``)."""
-    return model.apply(variables, rel[:, :obs_len], mask, train=train,
-                       obs_pos=pos[:, :obs_len], **apply_kw)
+    apply = apply_fn.apply if isinstance(apply_fn, nn.Module) else apply_fn
+    return apply(variables, rel[:, :obs_len], mask, train=train, obs_pos=pos[:, :obs_len],
+                 **apply_kw)
 
 
 @functools.lru_cache(maxsize=64)

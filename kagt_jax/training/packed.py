@@ -20,9 +20,8 @@ import jax.numpy as jnp
 
 from kagt_jax.config import Config
 from kagt_jax.data.packing import PackedChunk
-from kagt_jax.model.losses import mmd_loss, nll_per_window
-from kagt_jax.model.network import TrajectoryModel, forward
 from kagt_jax.training.augment import augment
+from kagt_jax.training.objective import objective
 from kagt_jax.training.step_metrics import StepMetrics
 
 
@@ -40,7 +39,6 @@ def gather_packed(data, c: PackedChunk):
 
 def make_packed_chunk(cfg: Config, mmd: bool = True):
     """``chunk(acc, state, data, c, alpha, loss_root, ci) -> acc`` (see the module docstring)."""
-    model = TrajectoryModel(cfg.model, cfg.data.pred_len)
     obs_len, t = cfg.data.obs_len, cfg.train
 
     def chunk(acc, state, data, c, alpha, loss_root, ci):
@@ -51,16 +49,9 @@ def make_packed_chunk(cfg: Config, mmd: bool = True):
                            seg=seg, n_windows=k)
         real = jnp.sum((c.idx >= 0).astype(jnp.float32))
 
-        def loss_fn(params):
-            out, upd = forward(model, {"params": params, "batch_stats": state.batch_stats},
-                               pos, rel, mask, obs_len, train=True, mutable=["batch_stats"],
-                               bn_weights=c.ema_w, seg=seg)
-            nll = jnp.sum(nll_per_window(out, rel[:, obs_len:], mask, seg, k))
-            if not mmd:
-                return nll, (upd["batch_stats"], nll, jnp.float32(jnp.nan))
-            mm = mmd_loss(key, out, rel[:, obs_len:], mask, t.mmd_max, t.mmd_form) * real
-            return nll + alpha * mm, (upd["batch_stats"], nll, mm)
-
+        loss_fn = lambda params: objective(
+            state.apply_fn, params, state.batch_stats, pos, rel, mask, obs_len, key, alpha, t,
+            mmd=mmd, reduce="sum", real=real, seg=seg, n_windows=k, bn_weights=c.ema_w)
         (loss, (bs, nll, mm)), g = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
         new = {"grad": g, "batch_stats": bs, "metrics": StepMetrics(loss, nll, mm)}
         return jax.tree_util.tree_map(jnp.add, acc, new)

@@ -28,7 +28,7 @@ import optax
 
 from kagt_jax.config import run_data_config
 from kagt_jax.data import eval_plan, load_split, make_batch
-from kagt_jax.model.network import TrajectoryModel
+from kagt_jax.model.network import model_of
 from kagt_jax.model.rng import stream
 from kagt_jax.model.sample_set import (
     FIRST_SETTINGS,
@@ -80,7 +80,7 @@ def extract(model_cfg, variables, split, data_cfg, copies: int = 1, seed: int = 
     future relative to the last observed position, in the pedestrian's frame) and ``v [P, 2]``
     (its last observed step, same frame). ``copies > 1`` adds transformed versions."""
     obs_len = data_cfg.obs_len
-    fn = _extract_fn(TrajectoryModel(model_cfg, data_cfg.pred_len), obs_len)
+    fn = _extract_fn(model_of(model_cfg, data_cfg.pred_len), obs_len)
     acc = {"feats": [], "gt": [], "v": []}
     key = stream(seed, "set_copies")
     for c in range(copies):

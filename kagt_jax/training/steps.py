@@ -21,11 +21,11 @@ from kagt_jax.config import Config, pack_widths
 from kagt_jax.data import Batch, Split, bucket_size, iid_plan, train_plan
 from kagt_jax.data.packing import PackedChunk
 from kagt_jax.errors import UserError
-from kagt_jax.model.losses import mmd_loss, nll_loss, nll_per_window, total_loss
-from kagt_jax.model.network import TrajectoryModel, forward, init_variables
+from kagt_jax.model.network import forward, init_variables, model_of
 from kagt_jax.model.rng import stream
 from kagt_jax.runtime import auto_cpu_devices
 from kagt_jax.training.augment import augment
+from kagt_jax.training.objective import objective, window_nll_sum
 from kagt_jax.training.packed import make_packed_chunk
 from kagt_jax.training.step_metrics import StepMetrics, stack_metrics  # noqa: F401
 
@@ -110,16 +110,22 @@ def steps_per_epoch(split: Split, cfg: Config) -> int:
     return len(epoch_plan(split, cfg, 0))
 
 
-def make_optimizer(cfg: Config, steps: int) -> optax.GradientTransformation:
-    """Plain SGD (no momentum), ``lr`` then ``lr * lr_decay`` from epoch ``lr_decay_epoch``."""
+def lr_schedule(cfg: Config, steps: int) -> optax.Schedule:
+    """The learning rate by update: ``lr``, then ``lr * lr_decay`` from the first update of
+    epoch ``lr_decay_epoch`` (``steps`` updates an epoch)."""
     t = cfg.train
-    sched = optax.piecewise_constant_schedule(t.lr, {t.lr_decay_epoch * steps: t.lr_decay})
-    return optax.sgd(sched)
+    return optax.piecewise_constant_schedule(t.lr, {t.lr_decay_epoch * steps: t.lr_decay})
+
+
+def make_optimizer(cfg: Config, steps: int) -> optax.GradientTransformation:
+    """Plain SGD (no momentum) on ``lr_schedule``."""
+    return optax.sgd(lr_schedule(cfg, steps))
 
 
 def lr_at_epoch(cfg: Config, epoch: int) -> float:
-    t = cfg.train
-    return t.lr * (t.lr_decay if epoch >= t.lr_decay_epoch else 1.0)
+    """The learning rate of epoch ``epoch``, read from ``lr_schedule`` (to the 7 digits its
+    float32 holds: 0.002, not 0.0020000000949949026)."""
+    return float(f"{float(lr_schedule(cfg, 1)(epoch)):.7g}")
 
 
 def seed_keys(seed: int):
@@ -147,11 +153,14 @@ def init_state(cfg: Config, steps_per_epoch: int, seed: int | None = None,
     """The initial train state of ``cfg`` (``seed``: default ``cfg.train.seed``; ``tx``:
     default ``make_optimizer(cfg, steps_per_epoch)``; states stacked for a sweep share one)."""
     seed = cfg.train.seed if seed is None else seed
-    model = TrajectoryModel(cfg.model, cfg.data.pred_len)
+    model = model_of(cfg)
     v = init_variables(model, seed_keys(seed)[0], obs_len=cfg.data.obs_len)
     tx = make_optimizer(cfg, steps_per_epoch) if tx is None else tx
-    return TrainState(step=jnp.zeros((), jnp.int32), apply_fn=model.apply, params=v["params"],
-                      tx=tx, opt_state=tx.init(v["params"]), batch_stats=v["batch_stats"])
+    state = TrainState.create(apply_fn=model.apply, params=v["params"], tx=tx,
+                              batch_stats=v["batch_stats"])
+    # flax counts ``step`` from a Python 0; the checkpoints and a sweep's stacked members
+    # keep it as an int32 array leaf
+    return state.replace(step=jnp.zeros((), jnp.int32))
 
 
 def make_step(cfg: Config, mmd: bool = True):
@@ -161,7 +170,6 @@ def make_step(cfg: Config, mmd: bool = True):
     ``mmd=False`` (a solo run with ``alpha = 0``) leaves the MMD term out of the program: the
     same loss and gradient, without its cost; its metric is then NaN (logged as null).
     """
-    model = TrajectoryModel(cfg.model, cfg.data.pred_len)
     obs_len = cfg.data.obs_len
 
     def step(state, data, idx, alpha, loss_root, n_pad):
@@ -169,17 +177,8 @@ def make_step(cfg: Config, mmd: bool = True):
         key = jax.random.fold_in(loss_root, state.step)
         pos, rel = augment(key, pos, rel, cfg.train.augment_rotate, cfg.train.augment_speed,
                            cfg.train.augment_flip)
-
-        def loss_fn(params):
-            out, upd = forward(model, {"params": params, "batch_stats": state.batch_stats},
-                               pos, rel, mask, obs_len, train=True, mutable=["batch_stats"])
-            if not mmd:
-                nll = nll_loss(out, rel[:, obs_len:], mask)
-                return nll, (upd["batch_stats"], nll, jnp.float32(jnp.nan))
-            loss, (nll, mm) = total_loss(key, out, rel[:, obs_len:], mask, alpha,
-                                         cfg.train.mmd_max, cfg.train.mmd_form)
-            return loss, (upd["batch_stats"], nll, mm)
-
+        loss_fn = lambda params: objective(state.apply_fn, params, state.batch_stats, pos, rel,
+                                           mask, obs_len, key, alpha, cfg.train, mmd=mmd)
         (loss, (bs, nll, mm)), g = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
         return state.apply_gradients(grads=g, batch_stats=bs), StepMetrics(loss, nll, mm)
 
@@ -198,7 +197,6 @@ def make_micro(cfg: Config, mmd: bool = True):
     rounding); the MMD term is estimated per micro-batch and weighted by its windows
     (``mmd=False``: left out, as in ``make_step``).
     """
-    model = TrajectoryModel(cfg.model, cfg.data.pred_len)
     obs_len = cfg.data.obs_len
 
     def chunk(acc, state, data, idx, ema_w, alpha, loss_root, ci, n_pad):
@@ -207,18 +205,9 @@ def make_micro(cfg: Config, mmd: bool = True):
         pos, rel = augment(key, pos, rel, cfg.train.augment_rotate, cfg.train.augment_speed,
                            cfg.train.augment_flip)
         real = jnp.sum((jnp.sum(mask, axis=-1) > 0).astype(jnp.float32))
-
-        def loss_fn(params):
-            out, upd = forward(model, {"params": params, "batch_stats": state.batch_stats},
-                               pos, rel, mask, obs_len, train=True, mutable=["batch_stats"],
-                               bn_weights=ema_w)
-            nll = jnp.sum(nll_per_window(out, rel[:, obs_len:], mask))
-            if not mmd:
-                return nll, (upd["batch_stats"], nll, jnp.float32(jnp.nan))
-            mm = mmd_loss(key, out, rel[:, obs_len:], mask, cfg.train.mmd_max,
-                          cfg.train.mmd_form) * real
-            return nll + alpha * mm, (upd["batch_stats"], nll, mm)
-
+        loss_fn = lambda params: objective(
+            state.apply_fn, params, state.batch_stats, pos, rel, mask, obs_len, key, alpha,
+            cfg.train, mmd=mmd, reduce="sum", real=real, bn_weights=ema_w)
         (loss, (bs, nll, mm)), g = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
         new = {"grad": g, "batch_stats": bs, "metrics": StepMetrics(loss, nll, mm)}
         return jax.tree_util.tree_map(jnp.add, acc, new)
@@ -243,12 +232,11 @@ def make_population_stats(cfg: Config):
     """Pure ``stats(variables, data, idx, weights, n_pad) -> batch_stats contributions``:
     ``sum_i weights[i] * (per-window mean, unbiased variance)`` of every BatchNorm layer,
     in training mode. With ``weights = 1/K`` over K windows: their average statistics."""
-    model = TrajectoryModel(cfg.model, cfg.data.pred_len)
-    obs_len = cfg.data.obs_len
+    apply_fn, obs_len = model_of(cfg).apply, cfg.data.obs_len
 
     def stats(variables, data, idx, weights, n_pad):
         pos, rel, mask, _ = gather(data, idx, n_pad)
-        _, upd = forward(model, variables, pos, rel, mask, obs_len, train=True,
+        _, upd = forward(apply_fn, variables, pos, rel, mask, obs_len, train=True,
                          mutable=["batch_stats"], bn_weights=weights)
         return upd["batch_stats"]
 
@@ -257,13 +245,12 @@ def make_population_stats(cfg: Config):
 
 def make_val(cfg: Config):
     """Pure ``val(variables, data, idx, n_pad) -> sum over real windows of the window NLL``."""
-    model = TrajectoryModel(cfg.model, cfg.data.pred_len)
-    obs_len = cfg.data.obs_len
+    apply_fn, obs_len = model_of(cfg).apply, cfg.data.obs_len
 
     def val(variables, data, idx, n_pad):
         pos, rel, mask, _ = gather(data, idx, n_pad)
-        out = forward(model, variables, pos, rel, mask, obs_len)
-        return jnp.sum(nll_per_window(out, rel[:, obs_len:], mask))
+        out = forward(apply_fn, variables, pos, rel, mask, obs_len)
+        return window_nll_sum(out, rel[:, obs_len:], mask)
 
     return val
 
