@@ -20,7 +20,8 @@ PKG = REPO / "kagt_jax"
 REPRO = REPO / "kagt_repro"  # the paper reproduction: imports the library, never the reverse
 # Bottom to top; a module may import its own layer and those below it.
 LAYERS = {"config": 0, "runtime": 0, "registry": 0, "variants": 0, "names": 0,
-          "provenance": 0, "errors": 0, "data": 1, "model": 2, "training": 3, "evaluation": 4,
+          "provenance": 0, "errors": 0, "pretrained": 0,
+          "data": 1, "model": 2, "training": 3, "evaluation": 4,
           "commands": 6, "cli": 6, "__init__": 7}
 
 

@@ -48,3 +48,21 @@ def test_a_learned_set_cannot_give_more_samples_than_it_has():
     p = Predictor.from_spec("kagt_plus:hotel")
     with pytest.raises(UserError, match="has 20 samples \\(asked for 21\\)"):
         p.predict(_obs(), samples=21)
+
+
+def test_after_warmup_no_prediction_compiles():
+    import jax
+
+    p = Predictor.from_spec("kagt:hotel")
+    assert p.warmup(20, samples=5) == [4, 8, 16, 32]
+    events = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, secs, **kw: events.append(name) if "compile" in name else None)
+    for n in (1, 3, 7, 9, 20):
+        out = p.predict(_obs(n) + np.arange(n)[:, None, None], samples=5)
+        assert out.samples.shape == (5, n, 12, 2)
+    assert events == []
+    p.predict(_obs(40), samples=5)  # beyond the warmed sizes: it compiles, and is seen to
+    assert events
+    with pytest.raises(UserError, match="max_pedestrians"):
+        p.warmup(0)

@@ -199,7 +199,7 @@ def main(argv=None) -> int:
         resolve_data_root,
         resolve_scenes,
     )
-    from kagt_jax.data.report import summary_line
+    from kagt_jax.data.report import rate_hint, split_steps, summary_line
     from kagt_jax.evaluation.evaluate import DEFAULT_KDE_SAMPLES, evaluate
     from kagt_jax.evaluation.sources import calibrated_source, parse_pretrained, weights_source
     from kagt_jax.evaluation.tables import format_category_tables, format_tables
@@ -218,10 +218,14 @@ def main(argv=None) -> int:
             root = resolve_data_root(args.data_root)
             scenes = resolve_scenes(root, args.scene, "test")
             splits = {s: load_split(s, "test", data_cfg, root) for s in scenes}
-        for sp in splits.values():
+        for sname, sp in splits.items():
             print(summary_line(sp.report), file=sys.stderr)
             for w in sp.report["warnings"]:
                 print(f"warning: {w}", file=sys.stderr)
+            if args.files and args.fps is None and args.frame_step is None:
+                hint = rate_hint(split_steps(sp), sname)
+                if hint:
+                    print(f"warning: {hint}", file=sys.stderr)
         sources: dict = {}
         weights = args.weights or ("none" if args.run else "social-stgcnn")
         for spec in [] if weights == "none" else [w.strip() for w in weights.split(",")]:

@@ -4,11 +4,16 @@
         --samples 20 --out pred.json --plot pred.png
     python bin/predict.py --run results/runs/hotel-base-a0-s1 --file tracks.txt --frame 8400
     python bin/predict.py --weights kagt:hotel --file scenes.ndjson --trajnet-out pred.ndjson
+    python bin/predict.py --weights kagt_plus:zara1 --file tracks.txt --all-frames --out preds.csv
 
 The pedestrians present in all 8 frame ids ending at --frame are predicted 12 frame ids
 ahead (0.4 s apart for the shipped models). pred.json holds the frames, pedestrian ids,
 observed positions, the samples [K][N][12][2], the mean trajectory, the per-step Gaussians of
 the displacements (mu, sigma, rho) and the ground truth where the file has it (else null).
+
+--all-frames predicts every frame of the file at which some pedestrian has 8 observed frame ids,
+and --out (.csv or .ndjson) gets one row per frame, pedestrian, sample and future step
+(frame, pedestrian, sample, step, x, y; sample -1 is the mean track) or one JSON line per frame.
 
 A TrajNet++ file (.ndjson) with --trajnet-out: every scene is predicted (its last 8 observed
 frames; kagt_jax.data.trajnet) and written as TrajNet++ prediction records (the scene, then
@@ -22,16 +27,33 @@ import json
 import sys
 from pathlib import Path
 
+from kagt_jax.commands.options import add_conversion, conversion
+
+
+def _weights_help() -> str:
+    """The ``--weights`` help, from the model registry."""
+    from kagt_jax.pretrained import PRETRAINED
+
+    named = ", ".join(f"{n}:SCENE" for n in PRETRAINED)
+    return ("one model: social-stgcnn:SCENE (the released weights) or a model trained here, "
+            f"{named} (SCENE: the ETH/UCY scene its run held out; zara1 for data of your own "
+            "is a fair default)")
+
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--run", metavar="DIR", help="a training run or results/runs/<name> folder")
-    g.add_argument("--weights", metavar="SPEC", help="social-stgcnn:SCENE (released weights)")
+    g.add_argument("--weights", metavar="SPEC", help=_weights_help())
     p.add_argument("--weights-dir", default=None)
     p.add_argument("--file", required=True, help="a trajectory file (frame ped_id x y)")
-    p.add_argument("--frame", type=float, default=None,
-                   help="the last observed frame id (a frame id of the file)")
+    w = p.add_mutually_exclusive_group()
+    w.add_argument("--frame", type=float, default=None,
+                   help="the last observed frame id (a frame id of the file); one of --frame, "
+                        "--all-frames or --trajnet-out is required")
+    w.add_argument("--all-frames", action="store_true",
+                   help="predict at every frame with 8 observed frame ids (needs --out .csv "
+                        "or .ndjson)")
     p.add_argument("--trajnet-out", default=None, metavar="PATH",
                    help="with a TrajNet++ --file (.ndjson): predict every scene and write "
                         "TrajNet++ prediction records here")
@@ -40,6 +62,7 @@ def parse_args(argv=None):
     p.add_argument("--out", default=None, metavar="PATH", help="write the prediction as JSON")
     p.add_argument("--plot", default=None, metavar="PNG", help="draw it (needs matplotlib)")
     p.add_argument("--no-compile-cache", action="store_true")
+    add_conversion(p)
     return p.parse_args(argv)
 
 
@@ -52,17 +75,27 @@ def main(argv=None) -> int:
     if a.trajnet_out and not a.file.lower().endswith(".ndjson"):
         print("error: --trajnet-out needs a TrajNet++ --file (.ndjson)", file=sys.stderr)
         return 2
-    if a.frame is None and not a.trajnet_out:
-        print("error: give --frame (the last observed frame id), or --trajnet-out with a "
-              "TrajNet++ .ndjson --file", file=sys.stderr)
+    if a.frame is None and not a.trajnet_out and not a.all_frames:
+        print("error: give --frame (the last observed frame id), --all-frames, or "
+              "--trajnet-out with a TrajNet++ .ndjson --file", file=sys.stderr)
         return 2
+    if a.all_frames and not (a.out or "").lower().endswith((".csv", ".ndjson")):
+        print("error: --all-frames writes --out as .csv or .ndjson (got "
+              f"{a.out or 'no --out'})", file=sys.stderr)
+        return 2
+    if a.plot:  # before any work: the figure needs matplotlib
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            print("error: --plot needs matplotlib: pip install matplotlib (or the package's "
+                  "'plots' extra)", file=sys.stderr)
+            return 2
     from kagt_jax.runtime import configure
 
     configure(cache=not a.no_compile_cache)
     import jax
     import numpy as np
 
-    from kagt_jax.data import read_trajectory_file
     from kagt_jax.errors import UserError
     from kagt_jax.evaluation.predict import Predictor, scene_moment
 
@@ -84,8 +117,21 @@ def main(argv=None) -> int:
         print(f"{pred.name}: {n} scene(s) of {a.file}, {a.samples} samples -> {a.trajnet_out}")
         return 0
     try:
+        rows = _rows(a)
+    except (UserError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if a.all_frames:
+        try:
+            pred = Predictor.from_spec(a.weights or a.run, a.weights_dir)
+        except (UserError, FileNotFoundError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        n = write_all_frames(pred, rows, a.file, a.out, a.samples, a.seed)
+        print(f"{pred.name}: {n} frame(s) of {a.file}, {a.samples} samples -> {a.out}")
+        return 0
+    try:
         pred = Predictor.from_spec(a.weights or a.run, a.weights_dir)
-        rows = read_trajectory_file(a.file)
         m = scene_moment(rows, a.frame, pred.obs_len, pred.pred_len, name=a.file)
     except (UserError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -129,6 +175,60 @@ def main(argv=None) -> int:
         print(f"wrote {a.plot}")
     return 0
 
+
+
+def _rows(a):
+    """The file's rows in metres at 0.4 s a step (``--homography``/``--scale``, ``--fps``/
+    ``--frame-step``), with a warning when their speeds say the rate is likely not that."""
+    from kagt_jax.config import DataConfig
+    from kagt_jax.data import read_trajectory_file
+    from kagt_jax.data.convert import convert_rows
+    from kagt_jax.data.report import rate_hint, row_steps
+
+    rows = convert_rows(read_trajectory_file(a.file), DataConfig(**conversion(a)), a.file)
+    if a.fps is None and a.frame_step is None:
+        hint = rate_hint(row_steps(rows), a.file)
+        if hint:
+            print(f"warning: {hint}", file=sys.stderr)
+    return rows
+
+
+def write_all_frames(pred, rows, name, out, samples: int, seed: int) -> int:
+    """Predict at every frame of ``rows`` where some pedestrian has ``obs_len`` observed frame
+    ids (``scene_moment``) and write ``out`` (.csv rows or .ndjson lines, see the module
+    docstring); the noise of frame number ``i`` is the stream of window ``i``. Returns the
+    number of frames predicted."""
+    import jax
+    import numpy as np
+
+    from kagt_jax.errors import UserError
+    from kagt_jax.evaluation.predict import scene_moment
+
+    frames = np.unique(rows[:, 0])
+    key = jax.random.PRNGKey(seed)
+    csv = out.lower().endswith(".csv")
+    lines = ["frame,pedestrian,sample,step,x,y"] if csv else []
+    done = 0
+    for i in range(pred.obs_len - 1, len(frames)):
+        try:
+            m = scene_moment(rows, frames[i], pred.obs_len, pred.pred_len, name=name)
+        except UserError:  # nobody present in all the observed frames
+            continue
+        p = pred.predict(m.observed, samples, key, window_id=i)
+        done += 1
+        f = f"{frames[i]:g}"
+        if not csv:
+            lines.append(json.dumps({"frame": frames[i], "pedestrians": m.ids.tolist(),
+                                     "samples": np.round(p.samples, 4).tolist(),
+                                     "mean": np.round(p.mean, 4).tolist()}))
+            continue
+        for j, pid in enumerate(m.ids):
+            for k, track in [(-1, p.mean[j]), *enumerate(p.samples[:, j])]:
+                lines.extend(f"{f},{pid:g},{k},{t + 1},{x:.4f},{y:.4f}"
+                             for t, (x, y) in enumerate(track))
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    Path(out).write_text("\n".join(lines) + "\n")
+    return done
 
 
 def cli() -> int:

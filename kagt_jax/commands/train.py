@@ -45,9 +45,11 @@ def parse_args(argv=None):
                         "(one with train/ and val/ inside)")
     p.add_argument("--model", default=None, choices=list(VARIANTS))
     p.add_argument("--alpha", type=float, default=None, help="MMD weight (paper: 0.3)")
-    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--epochs", type=int, default=None,
+                   help="epochs to train (default: the config's train.epochs; the paper's "
+                        "config: 250)")
     p.add_argument("--lr", type=float, default=None,
-                   help="the SGD learning rate before train.lr_drop_epoch (paper: 0.01)")
+                   help="the SGD learning rate before train.lr_decay_epoch (paper: 0.01)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--data-seed", type=int, default=None, help="the shuffle's seed")
     p.add_argument("--max-train-windows", type=int, default=None,
@@ -126,8 +128,11 @@ def main(argv=None) -> int:
     except TrainingDiverged as e:
         print(f"error: {e}", file=sys.stderr)
         return 3
+    # epochs counted from 1, as the progress line counts them (the run folder's
+    # checkpoints/<n> and best.json count from 0)
     print(f"done in {r['wall_s']:.1f} s; best validation NLL {r['best_val']:.4f} at epoch "
-          f"{r['best_epoch']}; evaluate with: python bin/eval.py --run {workdir}")
+          f"{r['best_epoch'] + 1}/{cfg.train.epochs}; evaluate with: python bin/eval.py "
+          f"--run {workdir}")
     return 0
 
 

@@ -203,3 +203,57 @@ def report_paths(paths: Sequence[str | os.PathLike], cfg: DataConfig | None = No
                 f"{p.resolve().parent.name}/{p.name}" if p.name in SPLITS else p.name)
             out.append(report_files(collect_files([p]), name, cfg))
     return out
+
+
+# The frame rate a file's speeds suggest: at 0.4 s a step, 90% of ETH/UCY's observed steps
+# are under 0.44-0.99 m (the five test splits); a 25 fps file read as 2.5 fps gives a tenth.
+RATE_P90_M = (0.15, 2.0)  # outside this, the steps say the rate is likely wrong
+WALK_P90_M = 0.5  # a typical p90 at 0.4 s a step
+COMMON_FPS = (1.0, 2.5, 5.0, 10.0, 12.5, 15.0, 25.0, 30.0, 50.0, 60.0)
+
+
+def rate_hint(steps, name: str) -> str | None:
+    """A warning when the step lengths ``steps`` (m, between consecutive frame ids of the
+    same pedestrian) say the data is not 0.4 s a step: the suggested ``--fps`` (the common
+    rate nearest to what a typical walker's p90 step would give); None when they look right
+    or are too few to tell (under 20)."""
+    import numpy as np
+
+    steps = np.asarray(steps, np.float64)
+    steps = steps[np.isfinite(steps)]
+    if len(steps) < 20:
+        return None
+    p90 = float(np.percentile(steps, 90))
+    if RATE_P90_M[0] <= p90 <= RATE_P90_M[1]:
+        return None
+    fps = (1.0 / SECONDS_PER_STEP) * WALK_P90_M / max(p90, 1e-9)
+    fps = min(COMMON_FPS, key=lambda f: abs(np.log(f / fps)))
+    return (f"{name}: 90% of the pedestrians' steps are under {p90:.3g} m, where walkers "
+            f"{SECONDS_PER_STEP:g} s apart (what the models know) make about {WALK_P90_M:g} m: "
+            f"the file is likely at about {fps:g} frames per second; if so, pass --fps "
+            f"{fps:g} (or --frame-step K)")
+
+
+def split_steps(split):
+    """The observed step lengths ``[M]`` of a ``Split``'s real pedestrians (m)."""
+    import numpy as np
+
+    d = np.linalg.norm(split.rel[:, 1:8], axis=-1)  # [W, 7, N]: step 0 is zero by definition
+    return d[np.broadcast_to(split.mask[:, None, :], d.shape) > 0]
+
+
+def row_steps(rows):
+    """The step lengths of ``rows [R, 4]`` (frame, ped, x, y) between consecutive frame ids
+    of one pedestrian, at the file's most common frame step."""
+    import numpy as np
+
+    rows = np.asarray(rows, np.float64)
+    rows = rows[np.lexsort((rows[:, 0], rows[:, 1]))]
+    same = rows[1:, 1] == rows[:-1, 1]
+    df = np.diff(rows[:, 0])[same]
+    if len(df) == 0:
+        return np.zeros(0)
+    vals, counts = np.unique(df, return_counts=True)
+    step = vals[np.argmax(counts)]
+    d = np.linalg.norm(np.diff(rows[:, 2:4], axis=0)[same], axis=-1)
+    return d[df == step]

@@ -165,6 +165,21 @@ class Predictor:
             return cls.from_released(scene, weights_dir, **kw)
         return cls.from_run(spec, **kw)
 
+    def warmup(self, max_pedestrians: int, samples: int = 20) -> list[int]:
+        """Compile ahead every program ``predict`` needs for up to ``max_pedestrians``
+        pedestrians and ``samples`` samples (one per padded size: the buckets up to the one
+        that holds ``max_pedestrians``), so that no later ``predict`` of that many compiles.
+        With the persistent compile cache on (``kagt_jax.runtime.enable_compile_cache``) a
+        later process reads them from disk. Returns the padded sizes compiled."""
+        if max_pedestrians < 1:
+            raise UserError(f"max_pedestrians must be >= 1 (got {max_pedestrians})")
+        top = bucket_size(max_pedestrians, self.buckets)
+        sizes = sorted({bucket_size(n, self.buckets) for n in (*self.buckets, top) if n <= top})
+        walk = np.cumsum(np.full((self.obs_len, 2), 0.4), axis=0)
+        for n in sizes:
+            self.predict(walk[None] + np.arange(n)[:, None, None], samples)
+        return sizes
+
     def predict(self, observed, samples: int = 20, key=None, window_id: int = 0) -> Prediction:
         """``observed [N, obs_len, 2]`` -> ``Prediction`` with ``samples [K, N, 12, 2]``."""
         obs = np.asarray(observed, np.float64)  # float32 at 1e4 m would keep 1 mm

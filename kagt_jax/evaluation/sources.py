@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from kagt_jax.config import DEFAULT_READING, REPO_ROOT, SCENES, Config
+from kagt_jax.config import REPO_ROOT, SCENES, Config
 from kagt_jax.data import DataError, load_split
 from kagt_jax.evaluation.evaluate import (
     Calibrated,
@@ -24,8 +24,8 @@ from kagt_jax.evaluation.evaluate import (
 )
 from kagt_jax.model.sample_set import SetConfig
 from kagt_jax.model.weights import RELEASED, WeightsError, released_source
-from kagt_jax.names import RunName, tables_tag
-from kagt_jax.registry import Registry
+from kagt_jax.names import RunName
+from kagt_jax.pretrained import ALIASES, PRETRAINED, STUDY_SEEDS  # noqa: F401 (re-exported)
 from kagt_jax.training.rundir import RunDir, load_run_variables
 from kagt_jax.training.sample_set import SET_JSON, load_sample_set
 
@@ -151,36 +151,6 @@ def cv_fan_source(splits, samples: int, data_cfg, root, spreads=None, log=None) 
 # released Social-STGCNN weights are (leave-one-out: a scene's model never trained on it),
 # the seed chosen by best validation NLL (best.json), never by a test number.
 RESULTS_RUNS = REPO_ROOT / "results" / "runs"
-STUDY_SEEDS = (0, 1, 2)  # the study's seeds (other seeds of some scenes are parity runs)
-PRETRAINED = Registry("pretrained model")
-PRETRAINED.register("base", label="Base (Social-STGCNN), trained here", variant="base",
-                    alpha=0.0, tag=None, sample_set=False, paired=False)
-# The reading the screening chose (docs/decisions.md, "KAGT readings") is DEFAULT_READING;
-# its Tables 1 and 4 runs (bin/study.py --chosen) carry the tag _CHOSEN. A plain name
-# ("kagt") is the chosen reading once all 15 of its runs are committed; "<name>_study" is
-# the committed study's reading.
-# ``sample_set``: the model's samples are its runs' learned sets (ranked by their val ADE);
-# ``paired``: those samples paired across pedestrians (``SetConfig.assign``).
-_CHOSEN = tables_tag(DEFAULT_READING)
-PRETRAINED.register("kagt", label=f"KAGT (ST-Graph, alpha 0.3), reading {DEFAULT_READING}",
-                    variant="st_graph", alpha=0.3, tag=_CHOSEN, sample_set=False, paired=False)
-PRETRAINED.register("s_graph", label=f"S-Graph, alpha 0.3, reading {DEFAULT_READING}",
-                    variant="s_graph", alpha=0.3, tag=_CHOSEN, sample_set=False, paired=False)
-PRETRAINED.register("t_graph", label=f"T-Graph, alpha 0.3, reading {DEFAULT_READING}",
-                    variant="t_graph", alpha=0.3, tag=_CHOSEN, sample_set=False, paired=False)
-# The forecaster (docs/decisions.md, "A forecaster worth using"): KAGT rb with its learned
-# sample set (kagt_jax.model.sample_set), each scene's seed chosen by the set's validation
-# best-of-20 ADE (sample_set.json), its samples paired across pedestrians (rule 5 of
-# docs/decisions.md chose it on validation).
-PRETRAINED.register("kagt_plus", label=f"KAGT (reading {DEFAULT_READING}) + learned sample set",
-                    variant="st_graph", alpha=0.3, tag=_CHOSEN, sample_set=True, paired=True)
-for _v, _name in (("st_graph", "kagt"), ("s_graph", "s_graph"), ("t_graph", "t_graph")):
-    PRETRAINED.register(f"{_name}_study", label=f"{_name}, alpha 0.3, the committed study's "
-                        "reading", variant=_v, alpha=0.3, tag=None, sample_set=False,
-                        paired=False)
-# Old names, still accepted with a one-line notice: "<name>_rb" is "<name>" (one scheme: a
-# plain name is the default reading, "_study" the study's; README, "Pretrained models").
-ALIASES = {f"{n}_{DEFAULT_READING}": n for n in ("kagt", "s_graph", "t_graph")}
 _NOTED: set[str] = set()
 
 

@@ -133,8 +133,8 @@ def open_run(cfg: Config, run: RunDir, state, resume: bool, resume_from: str = "
         run.write_history([])
         return 0, state, [], dict(NO_BEST)
     if not resume:
-        raise FileExistsError(f"{run.path} already holds a run; pass --resume to continue "
-                              "it or choose another --workdir")
+        raise FileExistsError(f"{run.path} already holds a run; continue it (--resume, or "
+                              "resume=True in Python) or choose another folder")
     saved = run.read_config()
     if saved.to_dict() != cfg.to_dict():
         raise UserError(f"{run.path}: --resume with a config that differs from the run's "
