@@ -236,3 +236,119 @@ def test_coherent_and_qmc_noise_by_their_definitions():
     with pytest.raises(ValueError, match="draws no noise"):
         sa.sampler_noise("set", key, ids, 2, 5, 4)
     assert "set" not in sa.NOISE_SAMPLERS and "mc" in sa.NOISE_SAMPLERS
+
+
+def test_trajectories_pass_every_sampler_option_on():
+    """``sample_trajectories`` hands ``base``, ``coherence`` and ``tau`` to the sampler and
+    the displacements (the default coherence is 1: one draw per sample)."""
+    out = _out(12, B=2, T=4, N=3)
+    last = np.ones((2, 3, 2))
+    key, ids = jax.random.key(13), jnp.array([1, 4])
+    o, lp = _j(out, last)
+    base = sa.sobol_base(5, 8, seed=2)
+    for sampler, kw in (("qmc", {"base": base}), ("coherent", {"coherence": 0.4}),
+                        ("coherent", {})):
+        for tau in (1.0, 0.6):
+            got = sa.sample_trajectories(key, o, lp, 5, ids, sampler, tau=tau, **kw)
+            z = sa.sampler_noise(sampler, key, ids, 3, 5, 4, kw.get("base"),
+                                 kw.get("coherence", 1.0))
+            want = sa.to_absolute(sa.sample_displacements(None, o, 5, z, tau), lp)
+            np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+    one = sa.sampler_noise("coherent", key, ids, 3, 5, 4)
+    np.testing.assert_allclose(one, jnp.broadcast_to(one[:, :, :1], one.shape), atol=1e-6)
+
+
+def test_window_means_with_one_step_and_padded_packed_slots():
+    """One future step (``cnt`` = the real slots), and packed rows whose padded slots carry a
+    real window's id: a padded slot counts nothing, however its ``seg`` reads."""
+    out = _out(14, B=2, T=1, N=3)
+    tgt = out[..., :2] + 0.1
+    mask = np.array([[1, 0, 1], [1, 1, 0]], float)
+    pt = _np_nll(out, tgt)[:, 0]  # [B, N]
+    got = lo.nll_per_window(*_j(out, tgt, mask))
+    np.testing.assert_allclose(got, [(pt[0, 0] + pt[0, 2]) / 2, (pt[1, 0] + pt[1, 1]) / 2],
+                               rtol=1e-5)
+    one = np.array([[1, 0, 0], [0, 0, 0]], float)
+    np.testing.assert_allclose(lo.nll_per_window(*_j(out, tgt, one)), [pt[0, 0], 0.0],
+                               rtol=1e-5)
+    seg = np.array([[0, 0, 1], [1, 1, 0]])  # slots (0, 1) and (1, 2) padded, ids 0 and 0
+    got = lo.nll_per_window(*_j(out, tgt, mask), jnp.asarray(seg), n_windows=2)
+    np.testing.assert_allclose(got, [(pt[0, 0]) / 1, (pt[0, 2] + pt[1, 0] + pt[1, 1]) / 3],
+                               rtol=1e-5)
+    h = lo.nll_per_window(*(jnp.asarray(x, jnp.bfloat16) for x in (out, tgt, mask)),
+                          jnp.asarray(seg), n_windows=2)
+    assert h.dtype == jnp.bfloat16
+    assert lo.nll_loss(*(jnp.asarray(x, jnp.bfloat16) for x in (out, tgt, mask))).dtype == \
+        jnp.bfloat16
+    # the batch mean: windows with one real pedestrian count as real ones
+    assert float(lo.nll_loss(*_j(out, tgt, one))) == pytest.approx(pt[0, 0], rel=1e-5)
+    single = np.array([[1, 0, 0], [1, 1, 0]], float)
+    assert float(lo.nll_loss(*_j(out, tgt, single))) == pytest.approx(
+        (pt[0, 0] + (pt[1, 0] + pt[1, 1]) / 2) / 2, rel=1e-5)
+
+
+def test_the_unsquared_mmd_of_a_perfect_sample_is_its_floor():
+    """A sample that is the truth (sigma ~ 0): MMD^2 ~ 0, its unsquared form sqrt(0 + 1e-8)."""
+    B, T, N = 1, 12, 3
+    tgt = np.full((B, T, N, 2), 0.3)  # every pedestrian at the same point: MMD^2 = 0
+    out = np.concatenate([tgt, np.full((B, T, N, 2), -30.0), np.zeros((B, T, N, 1))], -1)
+    a = _j(out, tgt, np.ones((B, N)))
+    un = float(lo.mmd_loss(jax.random.key(0), *a, form="unsquared"))
+    assert un == pytest.approx(1e-4, rel=1e-3)
+
+
+def test_the_default_subset_is_256_pedestrians():
+    """Above 256 real pedestrians the MMD draws 256 of them by default (``max_peds``)."""
+    B, T, N = 3, 12, 100
+    out = _out(15, B=B, T=T, N=N)
+    tgt = out[..., :2] + np.random.default_rng(16).normal(0, 0.3, (B, T, N, 2))
+    a = _j(out, tgt, np.ones((B, N)))
+    key = jax.random.key(2)
+    d = float(lo.mmd_loss(key, *a))
+    assert d == float(lo.mmd_loss(key, *a, max_peds=256)) != float(lo.mmd_loss(key, *a, 257))
+    t, _ = lo.total_loss(key, *a, 1.0)
+    t256, _ = lo.total_loss(key, *a, 1.0, max_peds=256)
+    assert float(t) == float(t256)
+
+
+def test_mmd2_with_fractional_weights_small_distances_and_other_scales():
+    """Weights that sum below 1, a pooled spread below 1 m^2 and scales of one's own: still
+    the numpy estimate (the floors 1e-12 and 1e-6 are floors, not offsets)."""
+    rng = np.random.default_rng(17)
+    x, y = rng.normal(0, 0.05, (5, 4)), rng.normal(0.02, 0.06, (5, 4))
+    w = np.array([0.05, 0.1, 0.0, 0.2, 0.1])
+    for scales in ((-2, -1, 0, 1, 2), (0, 1, 2), (-1, 3)):
+        got = float(lo.mmd2(*_j(x, y, w), scales=scales))
+        assert got == pytest.approx(_np_mmd2(x, y, w, scales), rel=2e-4, abs=1e-7), scales
+
+
+def test_the_sobol_base_is_scipy_s_scrambled_sequence_in_float32():
+    from scipy.stats import qmc
+
+    got = sa.sobol_base(6, 4)  # the default seed, 0
+    assert got.dtype == np.float32
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        want = qmc.Sobol(d=4, scramble=True, seed=0).random(6)
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    np.testing.assert_array_equal(got, sa.sobol_base(6, 4, seed=0))
+    assert not np.allclose(got, sa.sobol_base(6, 4, seed=1))
+
+
+def test_saturated_correlation_keeps_the_quadratic_form():
+    """|r| >= R_SAFE: the form d0^2 + (d1 - rho d0)^2 cosh^2 r; a residual along the
+    correlation (d1 = rho d0) leaves d0^2 = 4 of it, the same as the textbook form."""
+    out = np.zeros((1, 1, 1, 5))
+    out[..., 2], out[..., 3], out[..., 4] = np.log(0.5), np.log(0.8), 6.0
+    rho = np.tanh(6.0)
+    tgt = np.array([2 * 0.5, 2 * rho * 0.8])[None, None, None]
+    got = float(lo.gaussian_nll(*_j(out, tgt))[0, 0, 0])
+    want = 0.5 * 4.0 + math.log(2 * math.pi * 0.5 * 0.8) + 0.5 * math.log(1 - rho * rho)
+    assert got == pytest.approx(want, abs=2e-3)
+
+
+def test_drawn_samples_keep_the_output_dtype():
+    out = jnp.asarray(_out(18), jnp.bfloat16)
+    assert sa.sample_displacements(jax.random.key(0), out, 2).dtype == jnp.bfloat16

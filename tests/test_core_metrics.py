@@ -206,3 +206,12 @@ def test_default_metrics_are_the_by_default_declarations():
     want = tuple(n for n in me.METRICS if me.METRICS[n].params.get("by_default", True))
     assert me.default_metrics() == want
     assert "miss_rate" in want and "col1_k1" in want and "col1" not in want
+
+
+def test_a_metric_declared_without_by_default_is_a_default_one():
+    me.METRICS.register("_probe", lambda pred, gt, mask, mean: mask, label="probe")
+    try:
+        assert "_probe" in me.default_metrics()
+    finally:
+        me.METRICS.unregister("_probe")
+    assert "_probe" not in me.default_metrics()

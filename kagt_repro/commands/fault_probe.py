@@ -186,7 +186,7 @@ def cases(tmp: Path) -> list[Case]:
                                                          "--alpha", "0.5"], 2,
         r"differs from the run's config.json \(train.alpha\)")
     add("train: folder already holds a run", TRAIN + SMALL + ["--workdir", str(run)], 2,
-        "pass --resume")
+        "already holds a run; continue it \\(--resume")
     dmg = tmp / "dmg"
     add("train --resume: damaged latest", TRAIN + SMALL + ["--workdir", str(dmg), "--resume"],
         2, r"is damaged.*--resume-from best",
