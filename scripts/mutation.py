@@ -43,10 +43,12 @@ STATUS = {1: "killed", 3: "killed", 0: "survived", 5: "no tests", 33: "no tests"
 ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 
-def run(children: int) -> int:
+def run(children: int, only=()) -> int:
+    """``mutmut run`` (``only``: mutant-name patterns, e.g. ``kagt_jax.model.graph*``)."""
     env = {**os.environ, "KAGT_TEST_COMPILE_CACHE": str(ROOT / "runs" / "mutation" / "xla"),
            "XLA_FLAGS": ONE_THREAD}
-    return subprocess.call(["mutmut", "run", "--max-children", str(children)], cwd=ROOT, env=env)
+    return subprocess.call(["mutmut", "run", "--max-children", str(children), *only], cwd=ROOT,
+                           env=env)
 
 
 def statuses() -> dict[str, str]:
@@ -101,19 +103,26 @@ def summarize() -> dict:
                 v["name"] for v in survivors))}
 
 
-def render(s: dict) -> str:
-    keys = ("mutants", "killed", "timeout", "survived", "equivalent", "no tests")
+def render(s: dict, note: str = "") -> str:
+    keys = ("mutants", "killed", "timeout", "survived", "equivalent", "no tests", "not checked")
     lines = ["# Mutation testing of the core math", "",
              "Written by `python scripts/mutation.py` (mutmut, pyproject's `[tool.mutmut]`) at "
              f"{s['commit']}. Score: (killed + timeout) / (mutants - equivalent - no tests); "
              f"the goal is {GOAL:.0%}. The reasons for the equivalent mutants are "
-             "docs/mutation_equivalent.toml.", "",
+             "docs/mutation_equivalent.toml." + (f" {note}" if note else ""), "",
              "| module | " + " | ".join(keys) + " | score |",
              "|---|" + "---|" * (len(keys) + 1)]
     for mod, m in [*s["modules"].items(), ("all", s["all"])]:
         score = "-" if m["score"] is None else f"{m['score']:.1%}"
+        if m.get("not checked") and m["score"] is not None:
+            score += " (of those checked)"
         lines.append(f"| {mod} | " + " | ".join(str(m.get(k, 0)) for k in keys)
                      + f" | {score} |")
+    unrun = [mod for mod, m in s["modules"].items() if m.get("not checked")]
+    if unrun:
+        lines += ["", f"**Not complete:** {s['all'].get('not checked', 0)} mutants are not "
+                  f"checked yet ({', '.join(unrun)}): run `python scripts/mutation.py --only "
+                  "'<module>*'` for them."]
     lines += ["", "## The surviving mutants", ""]
     for v in s["survivors"]:
         why = v["equivalent"] or "**not explained: a test should kill it**"
@@ -127,17 +136,21 @@ def main(argv=None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--summary", action="store_true", help="only summarize mutants/")
     p.add_argument("--children", type=int, default=os.cpu_count() or 2)
+    p.add_argument("--note", default="", help="a sentence for the summary's header")
+    p.add_argument("--only", nargs="*", default=(), metavar="PATTERN",
+                   help="mutant-name patterns to run (default: all), e.g. "
+                        "'kagt_jax.model.graph*'; the summary covers what has run")
     a = p.parse_args(argv)
     if not a.summary:
-        rc = run(a.children)
+        rc = run(a.children, a.only)
         if rc != 0:
             print(f"mutmut run exited {rc}", file=sys.stderr)
             return rc
-    s = summarize()
+    s = {**summarize(), "note": a.note}
     SUMMARY.parent.mkdir(parents=True, exist_ok=True)
     SUMMARY.write_text(json.dumps(s, indent=1) + "\n")
-    DOC.write_text(render(s))
-    print(render(s).split("## The surviving")[0])
+    DOC.write_text(render(s, a.note))
+    print(render(s, a.note).split("## The surviving")[0])
     if s["unexplained"]:
         print(f"{len(s['unexplained'])} surviving mutants have no reason in {EQUIVALENT}")
     return 0 if s["all"]["score"] is not None and s["all"]["score"] >= GOAL else 1
