@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kagt_jax.config import REPO_ROOT, run_data_config
+from kagt_jax.config import REPO_ROOT, SCENES, run_data_config
 from kagt_jax.data import load_split
 from kagt_jax.model.sample_set import FIRST_SETTINGS, SetConfig
 from kagt_jax.training.rundir import load_run_variables
@@ -222,11 +222,10 @@ def render(rows: list[dict], top: int = 12) -> str:
     return "\n".join(lines)
 
 
-ALL_SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
 REFIT = "refit"  # <out>/refit/<scene>-s<seed>.json, one file a cell
 
 
-def refit(points: dict, seed: int = 0, scenes=ALL_SCENES, runs=RUNS, out: Path = OUT,
+def refit(points: dict, seed: int = 0, scenes=SCENES, runs=RUNS, out: Path = OUT,
           log=print) -> dict:
     """Fit each of ``points`` (``{label: point}``, e.g. the chosen and today's) on the KAGT
     rb run of every scene and ``seed`` at this commit, keep the epoch of the lowest val ADE
@@ -286,24 +285,24 @@ def refit_table(out: Path = OUT) -> str:
     lines = ["| model | seeds | " + " | ".join(n for _, n in REFIT_KEYS) + " | val ADE | val FDE |",
              "|---|---|" + "---|" * (len(REFIT_KEYS) + 2)]
     for label, by_seed in cells.items():
-        seeds = sorted(s for s, sc in by_seed.items() if set(sc) >= set(ALL_SCENES))
+        seeds = sorted(s for s, sc in by_seed.items() if set(sc) >= set(SCENES))
         if not seeds:
             continue
         def avg(get, by_seed=by_seed, seeds=seeds):
-            return np.mean([np.mean([get(by_seed[s][sc]) for sc in ALL_SCENES])
+            return np.mean([np.mean([get(by_seed[s][sc]) for sc in SCENES])
                             for s in seeds])
 
         vals = [avg(lambda r, k=k: r["test"][k]) for k, _ in REFIT_KEYS]
         val_a, val_f = avg(lambda r: r["val_ade"]), avg(lambda r: r["val_fde"])
         lines.append(f"| {label} | {', '.join(map(str, seeds))} | "
                      + " | ".join(f"{v:.3f}" for v in vals) + f" | {val_a:.4f} | {val_f:.4f} |")
-    lines += ["", "| model | seeds | " + " | ".join(ALL_SCENES) + " |",
-              "|---|---|" + "---|" * len(ALL_SCENES)]
+    lines += ["", "| model | seeds | " + " | ".join(SCENES) + " |",
+              "|---|---|" + "---|" * len(SCENES)]
     for label, by_seed in cells.items():
-        seeds = sorted(s for s, sc in by_seed.items() if set(sc) >= set(ALL_SCENES))
+        seeds = sorted(s for s, sc in by_seed.items() if set(sc) >= set(SCENES))
         if seeds:
             row = [f"{np.mean([by_seed[s][sc]['test']['ade'] for s in seeds]):.3f} / "
                    f"{np.mean([by_seed[s][sc]['test']['fde'] for s in seeds]):.3f}"
-                   for sc in ALL_SCENES]
+                   for sc in SCENES]
             lines.append(f"| {label} | {', '.join(map(str, seeds))} | " + " | ".join(row) + " |")
     return "\n".join(lines)

@@ -16,25 +16,21 @@ from pathlib import Path
 import numpy as np
 
 from kagt_jax.config import REPO_ROOT, SCENES
-from kagt_jax.training.sample_set import SET_JSON
+from kagt_repro import final
 
 PUBLISHED = REPO_ROOT / "results" / "field" / "published.json"
 
 
 def ours(root: Path) -> tuple[list[int], dict] | None:
-    """``(seeds, {scene: (ade, fde)})``: kagt_plus's per-scene means over the seeds whose sets
-    cover every scene; None when no seed does."""
-    per: dict = {}
-    for f in Path(root).glob("*-st_graph-a0.3-s*-rb_tables"):
-        if (f / SET_JSON).is_file():
-            scene, seed = f.name.split("-")[0], int(f.name.split("-s")[-1].split("-")[0])
-            t = json.loads((f / SET_JSON).read_text())["test"]
-            per.setdefault(seed, {})[scene] = (t["ade"], t["fde"])
-    seeds = sorted(s for s, v in per.items() if set(v) >= set(SCENES))
+    """``(seeds, {scene: (ade, fde)})``: kagt_plus's per-scene means over the seeds (of
+    ``final.FINAL_SEEDS``) whose sets cover every scene; None when no seed does."""
+    per = {sd: {sc: final._numbers("rb", "set", sc, sd, root) for sc in SCENES}
+           for sd in final.FINAL_SEEDS}
+    seeds = [sd for sd, v in per.items() if all(x is not None for x in v.values())]
     if not seeds:
         return None
-    return seeds, {sc: tuple(float(np.mean([per[s][sc][i] for s in seeds])) for i in (0, 1))
-                   for sc in SCENES}
+    return seeds, {sc: tuple(float(np.mean([per[s][sc][k] for s in seeds]))
+                             for k in ("ade", "fde")) for sc in SCENES}
 
 
 def section(root: Path, published: Path = PUBLISHED) -> list[str]:

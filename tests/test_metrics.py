@@ -153,6 +153,6 @@ def test_models_share_one_scoring_program_per_batch_shape():
     assert score._cache_size() == 1  # one compilation for both models
     assert not np.allclose(errs[0]["ade"], errs[1]["ade"])  # two different models
     cfg, v = sources[1]
-    out = forward(TrajectoryModel(cfg), v, b.pos, b.rel, b.mask, 8)
+    out = forward(TrajectoryModel(cfg).apply, v, b.pos, b.rel, b.mask, 8)
     again = score(out, b.pos, b.rel, b.mask, key, ids, base, np.float32(1.0))
     np.testing.assert_allclose(np.asarray(again["ade"]), np.asarray(errs[1]["ade"]), rtol=1e-6)

@@ -66,7 +66,7 @@ def test_packed_forward_is_each_window_alone(variant):
             key=lambda c: int((c.idx >= 0).sum()))
     cj = type(c)(*map(jnp.asarray, c))
     pos, rel, mask, seg = gather_packed(s.dtrain, cj)
-    out, upd = jax.jit(lambda *a: forward(model, st.variables, *a, 8, train=True,
+    out, upd = jax.jit(lambda *a: forward(model.apply, st.variables, *a, 8, train=True,
                                           mutable=["batch_stats"], bn_weights=cj.ema_w,
                                           seg=seg))(pos, rel, mask)
     want_stats = None
@@ -75,7 +75,7 @@ def test_packed_forward_is_each_window_alone(variant):
     @jax.jit  # one compiled program for every window (eager, the loop took most of the test)
     def alone(i, w):
         b = gather(s.dtrain, i, 64)
-        return forward(model, st.variables, b.pos, b.rel, b.mask, 8, train=True,
+        return forward(model.apply, st.variables, b.pos, b.rel, b.mask, 8, train=True,
                        mutable=["batch_stats"], bn_weights=w)
 
     for k in np.flatnonzero(c.idx >= 0):

@@ -204,14 +204,20 @@ def write_all_frames(pred, rows, name, out, samples: int, seed: int) -> int:
     from kagt_jax.errors import UserError
     from kagt_jax.evaluation.predict import scene_moment
 
+    rows = rows[np.argsort(rows[:, 0], kind="stable")]
     frames = np.unique(rows[:, 0])
+    # each frame's moment reads only its obs_len + pred_len frame ids, not the whole file
+    lo = np.searchsorted(rows[:, 0], frames, side="left")
+    hi = np.searchsorted(rows[:, 0], frames, side="right")
+    span = pred.obs_len + pred.pred_len
     key = jax.random.PRNGKey(seed)
     csv = out.lower().endswith(".csv")
     lines = ["frame,pedestrian,sample,step,x,y"] if csv else []
     done = 0
     for i in range(pred.obs_len - 1, len(frames)):
+        near = rows[lo[i - pred.obs_len + 1]: hi[min(i - pred.obs_len + span, len(frames) - 1)]]
         try:
-            m = scene_moment(rows, frames[i], pred.obs_len, pred.pred_len, name=name)
+            m = scene_moment(near, frames[i], pred.obs_len, pred.pred_len, name=name)
         except UserError:  # nobody present in all the observed frames
             continue
         p = pred.predict(m.observed, samples, key, window_id=i)

@@ -329,17 +329,15 @@ def model_of(cfg, pred_len: int | None = None) -> TrajectoryModel:
 def forward(apply_fn, variables, pos, rel, mask, obs_len: int, *,
             train: bool = False, **apply_kw):
     """The forward pass of training, evaluation and prediction alike: the model's ``apply``
-    (``apply_fn``: a train state's ``state.apply_fn``, or ``model_of(cfg).apply``; a
-    ``TrajectoryModel`` is taken for its ``apply``) on the first ``obs_len`` frames of a batch
-    of windows.
+    (``apply_fn``: a train state's ``state.apply_fn``, or ``model_of(cfg).apply``) on the
+    first ``obs_len`` frames of a batch of windows.
 
     ``pos, rel [B, T, N, 2]`` (``T >= obs_len``): positions (relative to each window's origin)
     and displacements; ``mask [B, N]`` -> ``out [B, pred_len, N, 5]``, or ``(out, updated
     collections)`` when ``apply_kw`` names ``mutable`` (``Module.apply``'s keywords pass
     through: ``mutable``, ``bn_weights``, ``capture_intermediates``)."""
-    apply = apply_fn.apply if isinstance(apply_fn, nn.Module) else apply_fn
-    return apply(variables, rel[:, :obs_len], mask, train=train, obs_pos=pos[:, :obs_len],
-                 **apply_kw)
+    return apply_fn(variables, rel[:, :obs_len], mask, train=train, obs_pos=pos[:, :obs_len],
+                    **apply_kw)
 
 
 @functools.lru_cache(maxsize=64)

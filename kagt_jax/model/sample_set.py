@@ -233,7 +233,7 @@ def assign_indices(smp, mask, radius: float = ASSIGN_RADIUS_M):
 def encoder_and_out(model, variables, obs_rel, mask, obs_pos):
     """The frozen model in eval mode: ``(out [B, T', N, 5], enc [B, T, N, C])``, ``enc`` the
     graph encoder's output (the block's last PReLU, the TXP-CNN's input)."""
-    out, inter = forward(model, variables, obs_pos, obs_rel, mask, obs_rel.shape[1],
+    out, inter = forward(model.apply, variables, obs_pos, obs_rel, mask, obs_rel.shape[1],
                          capture_intermediates=lambda m, _: m.name == "prelu",
                          mutable=["intermediates"])
     enc = inter["intermediates"]["prelu"]["__call__"][0] * mask[:, None, :, None]

@@ -17,6 +17,8 @@ import json
 import sys
 import time
 
+from kagt_jax.config import SCENES
+
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
@@ -32,7 +34,7 @@ def main(argv=None) -> int:
                         "(--seed) and score them on the test splits (results/set_search/"
                         "refit/<scene>-s<seed>.json; resumable)")
     p.add_argument("--seed", type=int, default=0, help="with --refit: the runs' seed")
-    p.add_argument("--scenes", default=",".join(("eth", "hotel", "univ", "zara1", "zara2")),
+    p.add_argument("--scenes", default=",".join(SCENES),
                    help="with --refit: a comma list (two processes may split them)")
     a = p.parse_args(argv)
     from kagt_repro import set_search as ss
