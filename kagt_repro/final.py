@@ -183,25 +183,53 @@ def seeds_needed(ci: dict) -> int | None:
     return math.ceil(len(ci["seeds"]) * (half / d) ** 2)
 
 
-def claims(root=RESULTS / "runs", seeds=FINAL_SEEDS, data_root=None) -> list[dict]:
+def claims(root=RESULTS / "runs", seeds=FINAL_SEEDS, data_root=None,
+           with_scv: bool = True) -> list[dict]:
     """``forecaster.judge`` of the final claims at ``seeds``; an undecided row also gives
-    ``seeds_needed``."""
+    ``seeds_needed``. ``with_scv=False`` leaves out the claims against sampled CV (they
+    evaluate it on the test scenes; the others only read the committed per-pedestrian
+    files)."""
     base = per_ped_files("base", "per_ped.npz", seeds, root)
     kagt = per_ped_files("rb", "per_ped.npz", seeds, root)
     sets = per_ped_files("rb", SET_PER_PED, seeds, root)
-    scv = scv_per_seed(seeds, data_root)
     pairs = [("KAGT rb beats the Base", kagt, base)]
     bb = base_augmentation(root)
     if bb is not None:
         pairs.append((f"KAGT rb beats the {BASE_AUG_NAMES[bb].split(' (')[0]}", kagt,
                       per_ped_files(bb, "per_ped.npz", seeds, root)))
-    rows = judge((*pairs,
-                  ("kagt_plus beats KAGT rb", sets, kagt),
-                  ("kagt_plus beats sampled CV", sets, scv),
-                  ("KAGT rb beats sampled CV", kagt, scv)))
+    pairs.append(("kagt_plus beats KAGT rb", sets, kagt))
+    if with_scv:
+        scv = scv_per_seed(seeds, data_root)
+        pairs += [("kagt_plus beats sampled CV", sets, scv),
+                  ("KAGT rb beats sampled CV", kagt, scv)]
+    rows = judge(pairs)
     for r in rows:
         r["seeds_needed"] = seeds_needed(r["ade"]) if r["verdict"].startswith("cannot") else None
     return rows
+
+
+def seeds_label(seeds) -> str:
+    """``"seeds 0-4"`` for a run of consecutive seeds, else ``"seeds 0, 2"``."""
+    seeds = list(seeds)
+    if len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"seeds {seeds[0]}-{seeds[-1]}"
+    return "seeds " + ", ".join(map(str, seeds))
+
+
+def _ci(x: dict) -> str:
+    return f"{x['diff']:+.3f} [{x['lo']:+.3f}, {x['hi']:+.3f}]"
+
+
+def _verdict(r: dict) -> str:
+    return r["verdict"] + (f" (about {r['seeds_needed']} seeds would tell)"
+                           if r.get("seeds_needed") else "")
+
+
+def claim_sentences(rows: list[dict]) -> list[str]:
+    """One bullet per claim (the README, docs/RESULTS.md and docs/guide.md all show these
+    lines, rendered from the same committed files)."""
+    return [f"- **{r['claim']}** at {seeds_label(r['ade']['seeds'])}: ADE {_ci(r['ade'])} m, "
+            f"FDE {_ci(r['fde'])} m (difference, 95% interval): {_verdict(r)}." for r in rows]
 
 
 def add_set_stress(folder, data_root=None) -> dict:
@@ -241,11 +269,7 @@ def section(root=RESULTS / "runs", claim_rows: list[dict] | None = None) -> list
                   "| claim | seeds | ADE difference (m), 95% interval | FDE difference | "
                   "verdict |", "|---|---|---|---|---|"]
         for r in claim_rows:
-            a, f = r["ade"], r["fde"]
-            v = r["verdict"] + (f" (about {r['seeds_needed']} seeds would tell)"
-                                if r.get("seeds_needed") else "")
-            lines.append(f"| {r['claim']} | {', '.join(map(str, a['seeds']))} | "
-                         f"{a['diff']:+.3f} [{a['lo']:+.3f}, {a['hi']:+.3f}] | "
-                         f"{f['diff']:+.3f} [{f['lo']:+.3f}, {f['hi']:+.3f}] | {v} |")
+            lines.append(f"| {r['claim']} | {', '.join(map(str, r['ade']['seeds']))} | "
+                         f"{_ci(r['ade'])} | {_ci(r['fde'])} | {_verdict(r)} |")
         lines.append("")
     return lines

@@ -217,9 +217,9 @@ def claims(data, reading: str | None = CHOSEN) -> list[tuple[str, str]]:
         ok = min(means, key=means.get) == cfgs[-1]
         rest = {c: avg_mean(data, key(c), "ade", seeds, scenes=NO_ETH) for c in cfgs}
         ok_rest = min(rest, key=rest.get) == cfgs[-1]
-        return (("holds" if ok else "does not hold") + f" here ({detail(means, seeds, SCENES)}; "
-                f"seed(s) {', '.join(map(str, seeds))}, each with all five scenes). Without "
-                f"ETH it {'holds' if ok_rest else 'does not hold'} "
+        return (("lower" if ok else "not lower") + f" on average here ("
+                f"{detail(means, seeds, SCENES)}; seed(s) {', '.join(map(str, seeds))}, each "
+                f"with all five scenes). Without ETH {'lower' if ok_rest else 'not lower'} "
                 f"({detail(rest, seeds, NO_ETH)}, the other four scenes)")
 
     def pct(means, seeds, scenes):
@@ -269,8 +269,9 @@ def _coverage(data) -> list[str]:
     return out
 
 
-def render(data: dict, figures: bool = True) -> str:
-    """The whole of docs/RESULTS.md."""
+def render(data: dict, figures: bool = True, lead: list[str] | tuple = ()) -> str:
+    """The whole of docs/RESULTS.md; ``lead``: the lines of its first section (the five-seed
+    claims and models, ``kagt_repro.front.results_lead``)."""
     L = ["# Results: the paper's tables reproduced", "",
          "Written by `python bin/report.py` from the committed results (`results/runs/*/`, "
          "`results/baselines/*.json`); do not edit by hand. Cells: mean ± sd over the seeds "
@@ -287,7 +288,11 @@ def render(data: dict, figures: bool = True) -> str:
          "KAGT's AVG is 0.41 / 0.71 in its Table I and 0.41 / 0.72 in Tables III and IV, "
          "with the same per-scene cells (they average to 0.412 / 0.712); each `paper:` row "
          "here is its own table's.",
-         "", "## What exists", "", *_coverage(data), "", "## Claims", ""]
+         "", *lead, "## What exists", "", *_coverage(data), "",
+         "## The claims' means at seeds 0-2", "",
+         "Whether the claimed model has the lowest mean over the seeds 0-2 of the tables: a "
+         "point estimate, not a verdict (the intervals below and the five-seed claims above "
+         "decide).", ""]
     for reading, name in ((CHOSEN, f"reading {CHOSEN}, the default"), (None, "study reading")):
         for c, v in claims(data, reading):
             L.append(f"- **{c}** ({name}): {v}.")

@@ -51,8 +51,8 @@ def test_cells_are_mean_sd_over_seeds_and_the_claims_follow(fixture):
     assert all(v.startswith("not measurable yet") for _, v in claims(data))  # no rb runs
     verdicts = dict(claims(data, reading=None))
     kagt = next(v for c, v in verdicts.items() if c.startswith("KAGT"))
-    assert kagt.startswith("holds here") and "-8.3%" in kagt
-    assert "Without ETH it holds (AVG ADE 0.550 vs 0.600, -8.3%" in kagt
+    assert kagt.startswith("lower on average here") and "-8.3%" in kagt
+    assert "Without ETH lower (AVG ADE 0.550 vs 0.600, -8.3%" in kagt
     assert all(v.startswith("not measurable yet") for c, v in verdicts.items()
                if not c.startswith("KAGT"))
     # Paired by seed: KAGT - Base = -0.05 ADE on every scene and seed.
@@ -74,12 +74,14 @@ def test_cells_are_mean_sd_over_seeds_and_the_claims_follow(fixture):
 
 def test_bin_report_writes_and_checks(fixture, tmp_path):
     from kagt_repro.commands import report as report_cli  # bin/report.py
-    from kagt_repro.front import BEGIN, END
+    from kagt_repro.front import BEGIN, CLAIMS_BEGIN, CLAIMS_END, END
 
     out = tmp_path / "R.md"
     readme = tmp_path / "README.md"
-    readme.write_text(f"# title\n\n{BEGIN}\nold\n{END}\n\nthe rest\n")
-    args = ["--results", str(fixture), "--out", str(out), "--no-figures", "--readme", str(readme)]
+    readme.write_text(f"# title\n\n{BEGIN}\nold\n{END}\n\n{CLAIMS_BEGIN}\n{CLAIMS_END}\n"
+                      "the rest\n")
+    args = ["--results", str(fixture), "--out", str(out), "--no-figures", "--readme", str(readme),
+            "--guide", str(tmp_path / "no-guide.md"), "--forecaster", str(tmp_path / "no.md")]
     assert report_cli.main(args) == 0
     assert "old" not in readme.read_text() and readme.read_text().endswith("the rest\n")
     assert report_cli.main([*args, "--check"]) == 0
@@ -90,18 +92,19 @@ def test_bin_report_writes_and_checks(fixture, tmp_path):
     assert report_cli.main([*args, "--check"]) == 1  # the README's table is checked too
 
 
-def test_committed_results_md_is_the_render_of_the_committed_results():
-    md = REPO / "docs" / "RESULTS.md"
-    assert md.read_text() == render(load(REPO / "results")), \
-        "docs/RESULTS.md is stale: run python bin/report.py"
+def test_committed_docs_are_the_render_of_the_committed_results():
+    # docs/RESULTS.md, the README's results table and claims, the guide's claims block and
+    # docs/forecaster.md: one render of results/ (bin/report.py --check)
+    from kagt_repro.commands.report import rendered
 
-
-def test_the_readme_results_table_is_the_render_of_the_committed_results():
-    from kagt_repro.front import readme_table, replace_block
-
-    text = (REPO / "README.md").read_text()
-    assert replace_block(text, readme_table(load(REPO / "results"), REPO / "results")) == text, \
-        "README.md's results table is stale: run python bin/report.py"
+    docs = rendered(REPO / "results", REPO / "docs" / "RESULTS.md", REPO / "README.md",
+                    REPO / "docs" / "guide.md", REPO / "docs" / "forecaster.md")
+    assert len(docs) == 4
+    for f, text in docs.items():
+        assert f.read_text() == text, f"{f.name} is stale: run python bin/report.py"
+    claims = [x for x in docs[REPO / "README.md"].splitlines() if x.startswith("- **KAGT rb")]
+    assert claims and all(c in docs[REPO / "docs" / "guide.md"] for c in claims)
+    assert all(c in docs[REPO / "docs" / "RESULTS.md"] for c in claims)
 
 
 def test_the_default_reading_leads_every_table_as_its_runs_land(fixture):

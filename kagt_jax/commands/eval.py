@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from kagt_jax.commands.options import add_conversion, conversion
+from kagt_jax.commands.options import ProgressBar, add_conversion, conversion, files_name
 from kagt_jax.errors import UserError
 from kagt_jax.evaluation.baselines import BASELINES
 from kagt_jax.evaluation.metrics import METRICS, default_metrics
@@ -29,20 +29,22 @@ from kagt_jax.model.rng import STREAMS_VERSION
 from kagt_jax.model.sampling import NOISE_SAMPLERS
 
 
+def _weights_help() -> str:
+    """The ``--weights`` help, from the model registry (``kagt_jax.pretrained``)."""
+    from kagt_jax.pretrained import ALIASES, PRETRAINED
+
+    named = "; ".join(f"{n} ({PRETRAINED[n].label})" for n in PRETRAINED)
+    return ("a comma list of rows. Released weights: social-stgcnn (each ETH/UCY scene with "
+            "its held-out model), social-stgcnn:SCENE (that one model, for any data). Models "
+            "trained here (each ETH/UCY scene with the committed run that held it out, its "
+            f"seed chosen on validation; NAME:SCENE for any data): {named}. Old names "
+            f"{', '.join(ALIASES)} still work; none: no model (default: social-stgcnn "
+            "unless --run)")
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--weights", default=None, metavar="SPEC",
-                   help="a comma list of rows, e.g. social-stgcnn,kagt,base. Released "
-                        "weights: social-stgcnn (each ETH/UCY scene with its held-out "
-                        "model), social-stgcnn:SCENE (that one model, for any data); a model "
-                        "trained here and committed under results/runs/ (each scene with "
-                        "the run that held it out, its seed chosen by val NLL; NAME:SCENE "
-                        "for any data): kagt_plus (kagt + its learned sample set); "
-                        "base; kagt (the chosen reading), kagt_study (the "
-                        "committed study's reading); s_graph, t_graph (the chosen reading), "
-                        "s_graph_study, t_graph_study (old names kagt_rb, s_graph_rb, "
-                        "t_graph_rb still work); or none (default: social-stgcnn unless "
-                        "--run)")
+    p.add_argument("--weights", default=None, metavar="SPEC", help=_weights_help())
     p.add_argument("--weights-dir", default=None,
                    help="folder of social_stgcnn_<scene>.npz (default: the package's copy, "
                         "kagt_jax/assets/social_stgcnn)")
@@ -114,6 +116,8 @@ def parse_args(argv=None):
     p.add_argument("--stress", action="store_true",
                    help="with --run: the stress test on each run's val split (walkers 1.5, 2 "
                         "and 3 times faster; best-of---samples ADE/FDE, NLL, constant velocity)")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar (there is none either when stderr is not a terminal)")
     p.add_argument("--no-compile-cache", action="store_true",
                    help="do not use the persistent compilation cache (kagt_jax.runtime)")
     return p.parse_args(argv)
@@ -251,11 +255,19 @@ def main(argv=None) -> int:
                 else:
                     sources[b] = b
         metrics, kde = metric_names(args)
-        res = evaluate(sources, samples=args.samples, seed=args.seed, data_cfg=data_cfg,
-                       repeats=args.repeats, splits=splits, sampler=args.sampler,
-                       coherence=args.coherence, metrics=metrics,
-                       kde_samples=(args.kde_samples or DEFAULT_KDE_SAMPLES) if kde else 0,
-                       by_category=args.by_category, streams=args.streams)
+        cells = len(splits) * sum(1 if isinstance(s, str) else args.repeats
+                                  for s in sources.values())
+        bar = ProgressBar(cells, f"scoring {len(sources)} rows x {len(splits)} scenes",
+                          args.quiet)
+        try:
+            res = evaluate(sources, samples=args.samples, seed=args.seed, data_cfg=data_cfg,
+                           repeats=args.repeats, splits=splits, sampler=args.sampler,
+                           coherence=args.coherence, metrics=metrics,
+                           kde_samples=(args.kde_samples or DEFAULT_KDE_SAMPLES) if kde else 0,
+                           by_category=args.by_category, streams=args.streams,
+                           progress=bar.step)
+        finally:
+            bar.close()
     except (DataError, WeightsError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -370,18 +382,6 @@ def fan_source(args, splits, data_cfg, root):
         spreads = tuple(float(x) for x in args.fan_spreads.split(","))
     return cv_fan_source(splits, args.samples, data_cfg, root, spreads,
                          log=lambda m: print(m, file=sys.stderr))
-
-
-def files_name(paths) -> str:
-    """The column name of a --files test set: the folder's or file's name, else 'files'."""
-    from kagt_jax.data import SPLITS
-
-    if len(paths) == 1:
-        p = Path(paths[0]).resolve()
-        if p.is_dir():  # a split folder is named after its scene
-            return p.parent.name if p.name in SPLITS else p.name
-        return p.stem
-    return "files"
 
 
 def cli() -> int:

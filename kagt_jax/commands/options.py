@@ -77,3 +77,42 @@ def backend_kw(a) -> dict:
     if a.address is not None and a.backend != "ray":
         raise UserError("--address needs --backend ray")
     return {"backend": a.backend, "address": a.address}
+
+
+class ProgressBar:
+    """A tqdm bar over ``total`` steps on stderr while a command scores (``bin/eval.py``):
+    only on a terminal and without ``--quiet`` (a log file gets the tables alone). Its
+    ``step(label)`` is ``evaluate``'s ``progress`` callback."""
+
+    def __init__(self, total: int, desc: str, quiet: bool = False, stream=None):
+        import sys
+
+        stream = stream or sys.stderr
+        self.bar = None
+        if not quiet and total > 0 and stream.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=desc, unit="cell", file=stream,
+                            dynamic_ncols=True, leave=False)
+
+    def step(self, label: str) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix_str(label, refresh=False)
+            self.bar.update(1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def files_name(paths) -> str:
+    """The column name of a --files test set: the folder's or file's name, else 'files'."""
+    from kagt_jax.data import SPLITS
+
+    if len(paths) == 1:
+        p = Path(paths[0]).resolve()
+        if p.is_dir():  # a split folder is named after its scene
+            return p.parent.name if p.name in SPLITS else p.name
+        return p.stem
+    return "files"

@@ -189,6 +189,8 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
     also gets ``"categories": {scene or "all": {category: summary}}`` (TrajNet++'s types,
     ``categories.CATEGORIES``; "all" pools the scenes' pedestrians). ``streams``: the
     random-stream version of the scene keys (``scene_key``; 1 re-evaluates older results).
+    ``progress(label)``: called after each source's scene (and repeat) is scored, ``label``
+    e.g. ``"kagt hotel"`` (the CLI's progress bar).
     """
     metrics = tuple(METRICS) if metrics is None else tuple(metrics)
     data_cfg = data_cfg or DataConfig()
@@ -222,6 +224,8 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
                                       sampler=sampler, sampler_seed=seed + r,
                                       coherence=coherence, metrics=metrics,
                                       kde_samples=kde_samples)
+                if progress:
+                    progress(f"{name} {scene}" + (f" ({r + 1}/{n_rep})" if n_rep > 1 else ""))
                 per_scene.setdefault(scene, []).append(scene_summary(arrs))
                 raw.append(arrs)
             if raw:
@@ -233,9 +237,6 @@ def evaluate(sources: dict[str, object], scenes: Sequence[str] = SCENES, samples
             summ[scene] = {k: float(np.mean([d[k] for d in lst])) for k in lst[0]}
             summ[scene]["ade_sd"] = float(np.std([d["ade"] for d in lst]))
             summ[scene]["fde_sd"] = float(np.std([d["fde"] for d in lst]))
-            if progress:
-                progress(f"{name} {scene}: ADE {summ[scene]['ade']:.4f} "
-                         f"FDE {summ[scene]['fde']:.4f}")
         keys = ("ade", "fde", "var_ade", "var_fde", "joint_ade", "joint_fde", "mean_ade",
                 "mean_fde", "nll", *metrics, *(("kde_nll",) if kde_samples else ()))
         full = len(covered) == len(scenes)

@@ -13,7 +13,6 @@ stopped.
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,6 +29,7 @@ from kagt_jax.data import Split, eval_plan, load_split, summary_line
 from kagt_jax.errors import TrainingDiverged
 from kagt_jax.names import RunName
 from kagt_jax.training.events import EventLog
+from kagt_jax.training.progress import Progress
 from kagt_jax.training.resume import kept_message, open_run
 from kagt_jax.training.rundir import CheckpointError, RunDir
 from kagt_jax.training.steps import (  # noqa: F401  (re-exported: the trainer's API)
@@ -202,27 +202,6 @@ def history_row(cfg: Config, epoch: int, losses: np.ndarray, val_loss: float, wi
             "devices": devices}
 
 
-class Progress:
-    """A one-line progress bar on a terminal, one line per ``every`` epochs otherwise."""
-
-    def __init__(self, total: int, enabled: bool = True, every: int = 10):
-        self.total, self.enabled, self.every = total, enabled, every
-        self.tty = sys.stderr.isatty()
-
-    def update(self, row: dict) -> None:
-        if not self.enabled:
-            return
-        e = row["epoch"] + 1
-        done = int(30 * e / self.total)
-        msg = (f"[{'#' * done}{'.' * (30 - done)}] epoch {e}/{self.total} "
-               f"loss {row['train_loss']:.4f} val {row['val_loss']:.4f} lr {row['lr']:g} "
-               f"{row['windows_per_s']:.0f} win/s")
-        if self.tty:
-            print("\r" + msg, end="\n" if e == self.total else "", file=sys.stderr, flush=True)
-        elif e % self.every == 0 or e == self.total or e == 1:
-            print(msg, file=sys.stderr, flush=True)
-
-
 # The writes of an epoch, in order (``TrainHooks.after_write`` is called after each):
 # committing the previous epoch's checkpoint (its checksum), best.json when that checkpoint is
 # the best, this epoch's metrics row, and the start of this epoch's save.
@@ -311,10 +290,13 @@ def _train(cfg: Config, run: RunDir, opts: TrainOptions, events: EventLog) -> di
     recompute = cfg.train.also_recompute and cfg.train.bn_eval == "running"
     best_val_recompute = min((h["val_loss_recompute"] for h in history
                               if "val_loss_recompute" in h), default=math.inf)
-    bar = Progress(cfg.train.epochs, opts.progress)
+    bar = Progress(cfg.train.epochs, opts.progress, start=start)
     t_run = time.perf_counter()
     end = cfg.train.epochs if opts.stop_after is None else min(cfg.train.epochs,
                                                                start + opts.stop_after)
+    if start < end:
+        bar.compiling(f"the {cfg.model.variant} training and validation programs",
+                      jax.config.jax_compilation_cache_dir)
     try:
         for epoch in range(start, end):
             t0 = time.perf_counter()
@@ -362,6 +344,7 @@ def _train(cfg: Config, run: RunDir, opts: TrainOptions, events: EventLog) -> di
             if opts.hooks.on_epoch is not None:
                 opts.hooks.on_epoch(row)
     finally:  # the save in flight is complete and valid: commit it, stopped or not
+        bar.close()
         if run.commit() and best["epoch"] == run.latest_epoch():
             run.write_best(best)
     return {"history": history, "best_epoch": best["epoch"], "best_val": best["val_loss"],

@@ -60,14 +60,13 @@ def main(argv=None) -> int:
     configure()
     from kagt_jax.model.sample_set import SetConfig
     from kagt_jax.training.sample_set import SET_JSON
-    from kagt_repro import final, pairing, standing
+    from kagt_repro import final, pairing
     from kagt_repro import forecaster as fc
 
     if a.report:
-        text = fc.render(fc.screen(a.results), fc.claims(a.results),
-                         [*pairing.section(a.results),
-                          *final.section(a.results, final.claims(a.results)),
-                          *standing.section(a.results)])
+        from kagt_repro.front import forecaster_doc
+
+        text = forecaster_doc(Path(a.results).parent)
         out = Path(fc.REPO_ROOT / "docs" / "forecaster.md")
         out.write_text(text)
         print(text)

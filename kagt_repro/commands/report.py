@@ -1,8 +1,9 @@
 """Write docs/RESULTS.md (and its figures) from the committed results; no training.
 
     python bin/report.py [--results results] [--out docs/RESULTS.md] [--no-figures]
-    python bin/report.py --check      # exit 1 when docs/RESULTS.md or the README's results
-                                      # table is not the fresh render
+    python bin/report.py --check      # exit 1 when docs/RESULTS.md, the README's results
+                                      # table and claims or the guide's claims block is not
+                                      # the fresh render
 
 The markdown is a pure function of ``results/runs/*`` and ``results/baselines/*.json``
 (``kagt_repro.report``): the same results give the same bytes.
@@ -24,35 +25,65 @@ def main(argv=None) -> int:
                    help="the README whose results table is rewritten (and checked)")
     p.add_argument("--check", action="store_true",
                    help="compare --out with a fresh render instead of writing it")
+    p.add_argument("--guide", default="docs/guide.md",
+                   help="the guide whose claims block is rewritten (and checked)")
+    p.add_argument("--forecaster", default="docs/forecaster.md",
+                   help="the forecaster's page (bin/forecast.py --report's render), rewritten "
+                        "(and checked) where it exists")
     a = p.parse_args(argv)
-    from kagt_repro.aggregate import load
     from kagt_repro.figures import figures
-    from kagt_repro.front import readme_table, replace_block
-    from kagt_repro.report import render
 
-    data = load(a.results)
-    text = render(data)
-    out = Path(a.out)
-    readme = Path(a.readme)
-    front = replace_block(readme.read_text(), readme_table(data, a.results)) \
-        if readme.is_file() else None
+    docs = rendered(a.results, a.out, a.readme, a.guide, a.forecaster)
     if a.check:
-        same = out.is_file() and out.read_text() == text
-        print(f"{out}: {'up to date' if same else 'differs from the render of ' + a.results}")
-        ok = front is None or front == readme.read_text()
-        print(f"{readme}: results table {'up to date' if ok else 'differs from the render'}")
-        return 0 if same and ok else 1
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
-    print(f"wrote {out}")
-    if front is not None:
-        readme.write_text(front)
-        print(f"wrote the results table of {readme}")
+        stale = [f for f, text in docs.items() if not f.is_file() or f.read_text() != text]
+        for f in docs:
+            state = f"differs from the render of {a.results}" if f in stale else "up to date"
+            print(f"{f}: {state}")
+        return 1 if stale else 0
+    for f, text in docs.items():
+        f.parent.mkdir(parents=True, exist_ok=True)
+        f.write_text(text)
+        print(f"wrote {f}")
     if not a.no_figures:
-        for f in figures(data, out.parent / "figures"):
+        from kagt_repro.aggregate import load
+
+        for f in figures(load(a.results), Path(a.out).parent / "figures"):
             print(f"wrote {f}")
     return 0
 
+
+def rendered(results="results", out="docs/RESULTS.md", readme="README.md",
+             guide="docs/guide.md", forecaster="docs/forecaster.md") -> dict:
+    """``{path: text}``: docs/RESULTS.md, and the README (its results table and claims
+    block), the guide (its claims block) and docs/forecaster.md where those files exist,
+    rendered from ``results``: what ``bin/report.py`` writes and ``--check`` compares."""
+    from kagt_repro.aggregate import load
+    from kagt_repro.front import (
+        CLAIMS_BEGIN,
+        CLAIMS_END,
+        claims_block,
+        forecaster_doc,
+        readme_table,
+        replace_block,
+        results_lead,
+    )
+    from kagt_repro.report import render
+
+    data = load(results)
+    docs = {Path(out): render(data, lead=results_lead(results))}
+    claims = None
+    readme, guide = Path(readme), Path(guide)
+    if readme.is_file():
+        claims = claims_block(results)
+        text = replace_block(readme.read_text(), readme_table(data, results))
+        docs[readme] = replace_block(text, claims, CLAIMS_BEGIN, CLAIMS_END, str(readme))
+    if guide.is_file():
+        claims = claims or claims_block(results)
+        docs[guide] = replace_block(guide.read_text(), claims, CLAIMS_BEGIN, CLAIMS_END,
+                                    str(guide))
+    if Path(forecaster).is_file():
+        docs[Path(forecaster)] = forecaster_doc(results)
+    return docs
 
 
 def cli() -> int:
