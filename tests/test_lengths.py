@@ -54,5 +54,7 @@ def test_predict_takes_the_runs_observation_length(short_run):
     assert (pred.obs_len, pred.pred_len) == (5, 8)
     out = pred.predict(np.cumsum(np.full((3, 5, 2), 0.4, np.float32), axis=1), samples=2)
     assert out.samples.shape == (2, 3, 8, 2)
-    with pytest.raises(ValueError):
-        pred.predict(np.zeros((3, 8, 2), np.float32), samples=2)  # 8 observed: not this run's
+    # a longer history: the run's last 5 steps are used
+    obs8 = np.cumsum(np.full((3, 8, 2), 0.4, np.float32), axis=1) + np.arange(3)[:, None, None]
+    np.testing.assert_array_equal(pred.predict(obs8, samples=2).samples,
+                                  pred.predict(obs8[:, -5:], samples=2).samples)

@@ -203,7 +203,7 @@ def test_predictor_shapes_padding_and_agreement_with_eval(hotel_pred):
     world = split.world(w).transpose(1, 0, 2)  # [n, 20, 2] where the file puts them
     obs, gt = world[:, :8], world[:, 8:]
     key = jax.random.PRNGKey(7)
-    out = hotel_pred.predict(obs, samples=20, key=key, window_id=w)
+    out = hotel_pred.predict(obs, samples=20, key=key, window_id=w, order="given")
     assert out.samples.shape == (20, n, 12, 2) and out.mean.shape == (n, 12, 2)
     assert out.mu.shape == out.sigma.shape == (n, 12, 2) and out.rho.shape == (n, 12)
     assert (out.sigma > 0).all() and (np.abs(out.rho) < 1).all()
@@ -217,7 +217,7 @@ def test_predictor_shapes_padding_and_agreement_with_eval(hotel_pred):
                                ev["mean_ade"][first:first + n], atol=2e-5)
     # Padding invariance: a bigger bucket, and a batch with other scenes and masked slots.
     wide = Predictor(hotel_pred.model_cfg, hotel_pred.variables, buckets=(64,))
-    o2 = wide.predict(obs, samples=20, key=key, window_id=w)
+    o2 = wide.predict(obs, samples=20, key=key, window_id=w, order="given")
     np.testing.assert_allclose(o2.samples, out.samples, atol=2e-5)
     other = np.random.default_rng(0).normal(size=(2, 5, 8, 2)).cumsum(2).astype(np.float32)
     batch = np.zeros((3, n + 2, 8, 2), np.float32)
@@ -229,8 +229,9 @@ def test_predictor_shapes_padding_and_agreement_with_eval(hotel_pred):
     np.testing.assert_allclose(ob.samples[0, :, :n], out.samples, atol=2e-5)
     np.testing.assert_allclose(ob.mu[0, :n], out.mu, atol=2e-6)
     assert not ob.samples[0, :, n:].any()
-    with pytest.raises(ValueError, match=r"observed must be \[N, 8, 2\]"):
-        hotel_pred.predict(obs[:, :7])
+    assert list(hotel_pred.predict(obs[:, :7]).status) == ["padded"] * n  # a short history
+    with pytest.raises(ValueError, match=r"observed must be \[N, T, 2\]"):
+        hotel_pred.predict(obs[:, :, :1])
 
 
 def test_scene_moment_cuts_a_file_at_a_frame():

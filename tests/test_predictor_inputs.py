@@ -17,18 +17,21 @@ def _obs(n=3):
     return np.cumsum(np.full((n, 8, 2), 0.4, np.float32), axis=1)
 
 
-@pytest.mark.parametrize("shape", [(3, 7, 2), (3, 8, 3), (8, 2), (1, 3, 8, 2)])
+@pytest.mark.parametrize("shape", [(3, 8, 3), (8, 2), (1, 3, 8, 2), (3, 0, 2)])
 def test_a_wrong_shape_is_named(kagt, shape):
-    with pytest.raises(UserError, match=r"observed must be \[N, 8, 2\] \(got \("):
+    with pytest.raises(UserError, match=r"observed must be \[N, T, 2\] \(T >= 1 steps, the "
+                                        r"last 8 used; got \("):
         kagt.predict(np.zeros(shape, np.float32))
 
 
-@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
-def test_nan_or_infinite_positions_are_refused(kagt, bad):
+@pytest.mark.parametrize("bad", [np.inf, -np.inf])
+def test_infinite_positions_are_refused(kagt, bad):
     obs = _obs()
     obs[1, 4, 0] = bad
-    with pytest.raises(UserError, match="NaN or infinite"):
+    with pytest.raises(UserError, match=r"infinite values \(NaN marks a position not seen\)"):
         kagt.predict(obs)
+    with pytest.raises(UserError, match="NaN or infinite"):  # predict_batch takes no NaN
+        kagt.predict_batch(obs[None])
 
 
 @pytest.mark.parametrize("samples", [0, -1])

@@ -5,13 +5,15 @@
     out = p.predict(observed, samples=20, key=jax.random.key(0))
     out.samples   # [K, N, 12, 2] sampled future positions (metres)
 
-``observed`` is ``[N, 8, 2]``: the last 8 positions of N pedestrians (0.4 s apart, oldest
-first). ``predict_batch`` takes ``[B, N, 8, 2]`` with a mask ``[B, N]``. Inputs are padded
-to a bucket of pedestrians (``buckets``) and a power-of-two batch, so a new N reuses a
-compiled shape; padded slots never change the real pedestrians' outputs. Sampling is the
-evaluation's (``kagt_jax.model.sampling.pedestrian_noise``): pedestrian ``j`` of batch entry ``b``
-draws from ``fold_in(fold_in(key, b), j)``, so ``predict`` on a test window gives the samples
-``bin/eval.py`` scores for it when given the same key and window index (``window_ids``).
+``observed`` is ``[N, T, 2]``: the positions of N pedestrians (0.4 s apart, oldest first;
+NaN where one was not seen; the last 8 are used, ``kagt_jax.evaluation.histories``), given in
+any order (``canonical_order``). ``predict_batch`` takes ``[B, N, 8, 2]`` with a mask ``[B, N]``.
+Inputs are padded to a bucket of pedestrians (``buckets``) and a power-of-two batch, so a new
+N reuses a compiled shape; padded slots never change the real pedestrians' outputs. Sampling
+is the evaluation's (``kagt_jax.model.sampling.pedestrian_noise``): pedestrian ``j`` of batch
+entry ``b`` draws from ``fold_in(fold_in(key, b), j)``, so ``predict(..., order="given")`` on
+a test window gives the samples ``bin/eval.py`` scores for it when given the same key and
+window index (``window_ids``).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from kagt_jax.config import ModelConfig
 from kagt_jax.data.batching import bucket_size
 from kagt_jax.data.loading import displacements
 from kagt_jax.errors import UserError
+from kagt_jax.evaluation.histories import prepare
 from kagt_jax.evaluation.sources import (
     PRETRAINED,
     parse_pretrained,
@@ -59,11 +62,17 @@ class Prediction:
     mu: np.ndarray
     sigma: np.ndarray
     rho: np.ndarray
+    # ``predict`` only: each pedestrian's ``histories.STATUSES`` entry ("ok", "padded", ...);
+    # a pedestrian that is not forecast has NaN outputs
+    status: np.ndarray | None = None
 
     def to_dict(self, decimals: int = 4) -> dict:
         r = lambda a: np.round(np.asarray(a, np.float64), decimals).tolist()
-        return {"samples": r(self.samples), "mean": r(self.mean), "mu": r(self.mu),
-                "sigma": r(self.sigma), "rho": r(self.rho)}
+        d = {"samples": r(self.samples), "mean": r(self.mean), "mu": r(self.mu),
+             "sigma": r(self.sigma), "rho": r(self.rho)}
+        if self.status is not None:
+            d["status"] = [str(x) for x in self.status]
+        return d
 
 
 def _local(obs: np.ndarray, mask: np.ndarray):
@@ -111,6 +120,15 @@ def _predict_set_fn(model_cfg: ModelConfig, set_cfg: SetConfig, samples: int, pr
                 mu.transpose(0, 2, 1, 3), sigma.transpose(0, 2, 1, 3), rho.transpose(0, 2, 1))
 
     return fn
+
+
+def canonical_order(filled: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """The order ``Predictor.predict`` feeds pedestrians in: the forecast ones first, by their
+    last position (x, then y), ties by the rest of their history; ``filled [N, T, 2]``,
+    ``ok [N]`` as ``histories.prepare`` gives them. A permutation ``[N]``, the same for any
+    order of the same pedestrians (positions rounded to 0.1 mm, as the model sees them)."""
+    h = np.round(filled[:, ::-1].reshape(len(ok), -1), 4)  # the last position first
+    return np.lexsort([*h.T[::-1], ~ok])
 
 
 class Predictor:
@@ -180,14 +198,33 @@ class Predictor:
             self.predict(walk[None] + np.arange(n)[:, None, None], samples)
         return sizes
 
-    def predict(self, observed, samples: int = 20, key=None, window_id: int = 0) -> Prediction:
-        """``observed [N, obs_len, 2]`` -> ``Prediction`` with ``samples [K, N, 12, 2]``."""
-        obs = np.asarray(observed, np.float64)  # float32 at 1e4 m would keep 1 mm
-        if obs.ndim != 3 or obs.shape[1:] != (self.obs_len, 2):
-            raise UserError(f"observed must be [N, {self.obs_len}, 2] (got {obs.shape})")
-        p = self.predict_batch(obs[None], np.ones(obs.shape[:1], np.float32)[None], samples,
+    def predict(self, observed, samples: int = 20, key=None, window_id: int = 0,
+                pad: str = "cv", order: str = "canonical") -> Prediction:
+        """``observed [N, T, 2]`` (oldest first, NaN where a pedestrian was not seen; the last
+        ``obs_len`` steps are used, a shorter history is unseen before its start) ->
+        ``Prediction`` with ``samples [K, N, 12, 2]`` and each pedestrian's ``status``
+        (``kagt_jax.evaluation.histories``): a newcomer seen at least twice up to now is
+        padded backwards (``pad``: ``"cv"``, at its first velocity, or ``"repeat"``); one
+        seen fewer than twice, lost at the last step or with a hole in its history gets NaN
+        outputs and is left out of the others' graph. ``order="canonical"`` (the default)
+        feeds the model the pedestrians sorted by their histories (``canonical_order``), so
+        that the answers do not depend on the order they are given in (the TXP-CNN convolves
+        over the pedestrian index, and each slot draws its own noise); ``"given"`` keeps the
+        caller's order (what ``bin/eval.py`` scores for a window in its file's order)."""
+        filled, ok, status = prepare(observed, self.obs_len, pad)  # float64: 1e4 m keeps 1 mm
+        if order not in ("canonical", "given"):
+            raise UserError(f"order must be 'canonical' or 'given' (got {order!r})")
+        perm = canonical_order(filled, ok) if order == "canonical" else np.arange(len(ok))
+        p = self.predict_batch(filled[perm][None], ok[perm][None].astype(np.float32), samples,
                                key, window_ids=[window_id])
-        return Prediction(*(a[0] for a in (p.samples, p.mean, p.mu, p.sigma, p.rho)))
+        back = np.argsort(perm)
+        out = [a[0] for a in (p.samples, p.mean, p.mu, p.sigma, p.rho)]
+        out = [out[0][:, back]] + [a[back] for a in out[1:]]
+        bad = ~ok
+        out[0][:, bad] = np.nan
+        for a in out[1:]:
+            a[bad] = np.nan
+        return Prediction(*out, status=status)
 
     def predict_batch(self, observed, mask=None, samples: int = 20, key=None,
                       window_ids=None) -> Prediction:
