@@ -11,6 +11,11 @@ from kagt_jax.names import tables_tag
 from kagt_jax.registry import Registry
 
 STUDY_SEEDS = (0, 1, 2)  # the study's seeds (other seeds of some scenes are parity runs)
+# ``NAME:all``: the model trained on all five scenes' training files (the data scene
+# ALL_SCENE of the bundled root pools their train/ and val/ files, no test/), for data from
+# elsewhere; its reading tag is the entry's ``all_tag`` (docs/decisions.md, "One model for
+# new places"). Scoring it on an ETH/UCY test file scores data it trained on.
+ALL, ALL_SCENE = "all", "eth_ucy"
 PRETRAINED = Registry("pretrained model")
 PRETRAINED.register("base", label="Base (Social-STGCNN), trained here", variant="base",
                     alpha=0.0, tag=None, sample_set=False, paired=False)
@@ -21,8 +26,12 @@ PRETRAINED.register("base", label="Base (Social-STGCNN), trained here", variant=
 # ``sample_set``: the model's samples are its runs' learned sets (ranked by their val ADE);
 # ``paired``: those samples paired across pedestrians (``SetConfig.assign``).
 _CHOSEN = tables_tag(DEFAULT_READING)
+# ``all_tag``: the tag of its all-scenes run (``NAME:all``): the reading with rotation / flip
+# augmentation, chosen on the pooled val split (docs/decisions.md, "One model for new places")
+ALL_TAG = "rbrf"
 PRETRAINED.register("kagt", label=f"KAGT (ST-Graph, alpha 0.3), reading {DEFAULT_READING}",
-                    variant="st_graph", alpha=0.3, tag=_CHOSEN, sample_set=False, paired=False)
+                    variant="st_graph", alpha=0.3, tag=_CHOSEN, sample_set=False, paired=False,
+                    all_tag=ALL_TAG)
 PRETRAINED.register("s_graph", label=f"S-Graph, alpha 0.3, reading {DEFAULT_READING}",
                     variant="s_graph", alpha=0.3, tag=_CHOSEN, sample_set=False, paired=False)
 PRETRAINED.register("t_graph", label=f"T-Graph, alpha 0.3, reading {DEFAULT_READING}",
@@ -32,7 +41,8 @@ PRETRAINED.register("t_graph", label=f"T-Graph, alpha 0.3, reading {DEFAULT_READ
 # best-of-20 ADE (sample_set.json), its samples paired across pedestrians (rule 5 of
 # docs/decisions.md chose it on validation).
 PRETRAINED.register("kagt_plus", label=f"KAGT (reading {DEFAULT_READING}) + learned sample set",
-                    variant="st_graph", alpha=0.3, tag=_CHOSEN, sample_set=True, paired=True)
+                    variant="st_graph", alpha=0.3, tag=_CHOSEN, sample_set=True, paired=True,
+                    all_tag=ALL_TAG)
 for _v, _name in (("st_graph", "kagt"), ("s_graph", "s_graph"), ("t_graph", "t_graph")):
     PRETRAINED.register(f"{_name}_study", label=f"{_name}, alpha 0.3, the committed study's "
                         "reading", variant=_v, alpha=0.3, tag=None, sample_set=False,

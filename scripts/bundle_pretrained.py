@@ -26,6 +26,7 @@ from pathlib import Path
 
 from kagt_jax.config import REPO_ROOT, SCENES
 from kagt_jax.evaluation.sources import (
+    ALL,
     BUNDLED,
     CALIBRATED_JSON,
     PRETRAINED,
@@ -43,7 +44,7 @@ def build(out: Path, runs=RESULTS_RUNS) -> list[str]:
     out.mkdir(parents=True, exist_ok=True)
     picked: dict[Path, bool] = {}
     for name in PRETRAINED:
-        for scene in SCENES:
+        for scene in (*SCENES, ALL):
             try:
                 run = pretrained_run(name, scene, runs)
             except WeightsError:

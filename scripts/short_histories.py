@@ -20,9 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from kagt_jax.config import SCENES, DataConfig
-from kagt_jax.data import eval_plan, load_split, make_batch
+from kagt_jax.data import load_split
 from kagt_jax.evaluation.histories import PADDINGS
 from kagt_jax.evaluation.predict import Predictor
+from kagt_jax.evaluation.probes import score_predictor
 from kagt_jax.provenance import provenance
 
 
@@ -38,22 +39,6 @@ def _fill(obs: np.ndarray, seen: int, pad: str) -> np.ndarray:
     for i in range(flat.shape[0]):
         flat[i] = PADDINGS[pad](flat[i], first)
     return flat.reshape(obs.shape)
-
-
-def score(p: Predictor, split, seen: int, pad: str, samples: int = 20) -> tuple[float, float]:
-    ade, fde = [], []
-    for idx, n_pad in eval_plan(split, DataConfig().eval_buckets, 256, cap=False):
-        b = make_batch(split, idx, n_pad)
-        pos, mask = np.asarray(b.pos, np.float64), np.asarray(b.mask)
-        obs = _fill(pos[:, :8].transpose(0, 2, 1, 3), seen, pad)  # [B, N, 8, 2]
-        obs = np.where(mask[:, :, None, None] > 0, obs, 0.0)
-        out = p.predict_batch(obs, mask, samples, window_ids=np.asarray(idx))
-        fut = pos[:, 8:].transpose(0, 2, 1, 3)  # [B, N, 12, 2]
-        d = np.sqrt(((out.samples - fut[:, None]) ** 2).sum(-1))  # [B, K, N, 12]
-        real = mask > 0
-        ade.append(d.mean(-1).min(1)[real])
-        fde.append(d[..., -1].min(1)[real])
-    return float(np.concatenate(ade).mean()), float(np.concatenate(fde).mean())
 
 
 def main(argv=None):
@@ -72,8 +57,9 @@ def main(argv=None):
             split = load_split(scene, "val", DataConfig())
             for k in seen:
                 for pad in (PADDINGS if k < 8 else ["cv"]):
+                    change = (lambda o, f, k=k, pad=pad: (_fill(o, k, pad), f))
                     rows.setdefault(name, {}).setdefault(f"{k}/{pad}", {})[scene] = \
-                        score(p, split, k, pad)
+                        score_predictor(p, split, change)
             print(f"{name}:{scene} {time.time() - t0:.0f} s: " + "; ".join(
                 f"{c} {v[scene][0]:.4f}/{v[scene][1]:.4f}" for c, v in rows[name].items()),
                 flush=True)

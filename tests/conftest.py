@@ -58,3 +58,43 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.xdist_group(item.path.stem))
     rank = {name: i for i, name in enumerate(FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(FIRST)))  # stable: else as found
+
+
+# KAGT_TEST_COMPILE_REPORT=DIR: each test's time in JAX's tracing, lowering and XLA compiles
+# (jax.monitoring's duration events), one JSON per worker in DIR (docs/testing.md, "Where the
+# suite's time goes"; scripts/suite_compile_report.py sums them). Off by default.
+_COMPILE = {"test": None, "by_test": {}}
+
+
+def _on_duration(event, secs, **_):
+    t = _COMPILE["test"]
+    if t is not None and event.startswith("/jax/core/compile/"):
+        d = _COMPILE["by_test"].setdefault(t, {})
+        name = event.rsplit("/", 1)[-1]
+        d[name] = d.get(name, 0.0) + secs
+        if name == "backend_compile_duration":
+            d["programs"] = d.get("programs", 0) + 1
+
+
+def pytest_configure(config):
+    if os.environ.get("KAGT_TEST_COMPILE_REPORT"):
+        import jax
+
+        jax.monitoring.register_event_duration_secs_listener(_on_duration)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    _COMPILE["test"] = item.nodeid
+    yield
+    _COMPILE["test"] = None
+
+
+def pytest_sessionfinish(session, exitstatus):
+    out = os.environ.get("KAGT_TEST_COMPILE_REPORT")
+    if out and _COMPILE["by_test"]:
+        import json
+
+        Path(out).mkdir(parents=True, exist_ok=True)
+        name = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        (Path(out) / f"{name}.json").write_text(json.dumps(_COMPILE["by_test"], indent=1))

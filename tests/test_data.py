@@ -181,10 +181,20 @@ def test_the_bundled_split_is_complete_and_checked(tmp_path, monkeypatch):
     monkeypatch.delenv("KAGT_DATA_ROOT", raising=False)
     root = bundled.bundled_root(tmp_path / "cache")
     entries = bundled.manifest()
-    assert len(entries) == 74 and len({d for d, _ in entries}) == 22
+    assert len(entries) == 90 and len({d for d, _ in entries}) == 22
     for digest, rel in entries:
         assert hashlib.sha256((root / rel).read_bytes()).hexdigest() == digest, rel
-    assert sorted(p.name for p in root.iterdir() if p.is_dir()) == sorted(SCENES)
+    from kagt_jax.pretrained import ALL_SCENE
+
+    assert sorted(p.name for p in root.iterdir() if p.is_dir()) == sorted([*SCENES, ALL_SCENE])
+    # the all-scenes scene: every scene's own train and val files once, and no test split
+    for split in ("train", "val"):
+        pooled = {p.name for p in (root / ALL_SCENE / split).iterdir()}
+        assert pooled == {p.name for sc in SCENES for p in (root / sc / split).iterdir()}
+    assert not (root / ALL_SCENE / "test").exists()
+    from kagt_jax.data import resolve_scenes
+
+    assert resolve_scenes(root, "all", "test") == list(SCENES)  # --scene all: the five
     monkeypatch.setenv("KAGT_CACHE_DIR", str(tmp_path / "cache"))
     assert resolve_data_root() == root  # the default root, found without ../shared
     # A bundled file that does not match its checksum is named, and no layout is left.

@@ -85,3 +85,15 @@ def test_the_input_order_changes_nothing(spec):
     # the caller's order, as bin/eval.py scores a window, does depend on it (the premise)
     given = p.predict(obs[perm], samples=20, order="given")
     assert np.abs(given.mean - ref.mean[perm]).max() > 1e-3
+
+
+def test_planner_outputs_times_and_the_samples_own_spread():
+    p = Predictor.from_spec("kagt_plus:hotel")
+    out = p.predict(_walk(3), samples=20)
+    np.testing.assert_allclose(out.times, 0.4 * np.arange(1, 13))
+    assert out.spread.shape == (3, 12, 2)
+    np.testing.assert_allclose(out.spread[1, 11], out.samples[:, 1, 11].std(0))
+    # the set's own spread grows with the horizon (its samples fan out)
+    assert (out.spread[:, -1].sum(-1) > out.spread[:, 0].sum(-1)).all()
+    d = out.to_dict()
+    assert len(d["times"]) == 12 and np.array(d["spread"]).shape == (3, 12, 2)

@@ -215,3 +215,28 @@ def test_old_names_are_the_new_ones_with_a_notice(capsys, monkeypatch):
     assert parse_pretrained("kagt_rb:hotel") == ("kagt", "hotel")
     assert "kagt_rb is now called kagt" in capsys.readouterr().err
     assert parse_pretrained("kagt") == ("kagt", None)
+
+
+def test_the_all_scenes_models_serve_new_places_and_say_what_they_saw(capsys):
+    """``NAME:all`` (issue 54): one model trained on all five scenes' training files, for data
+    from elsewhere; a name without one says which names have one; evaluating it says that an
+    ETH/UCY test file holds recordings it trained on."""
+    from kagt_jax.pretrained import ALL_SCENE
+
+    for name in ("kagt", "kagt_plus"):
+        run = pretrained_run(name, "all")
+        assert run.name.startswith(f"{ALL_SCENE}-st_graph-a0.3-s0-")
+        assert run.name.endswith(PRETRAINED[name].params["all_tag"])
+        assert (run / "best.npz").is_file()
+    assert (pretrained_run("kagt_plus", "all") / "sample_set.npz").is_file()
+    p = Predictor.from_spec("kagt_plus:all")
+    assert p.sample_set is not None and p.sample_set[1].assign  # paired, as kagt_plus is
+    obs = np.cumsum(np.full((3, 8, 2), 0.4), axis=1) + np.array([[0, 0], [2, 0], [0, 3]])[:, None]
+    out = p.predict(obs, samples=20)
+    assert out.samples.shape == (20, 3, 12, 2) and np.isfinite(out.samples).all()
+    with pytest.raises(WeightsError, match=r"'base' has no all-scenes model \(base:all\); "
+                                           r"those that do: kagt:all, kagt_plus:all"):
+        pretrained_run("base", "all")
+    capsys.readouterr()
+    pretrained_source("kagt:all")
+    assert "scores data it has seen" in capsys.readouterr().err

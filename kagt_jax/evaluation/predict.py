@@ -65,11 +65,25 @@ class Prediction:
     # ``predict`` only: each pedestrian's ``histories.STATUSES`` entry ("ok", "padded", ...);
     # a pedestrian that is not forecast has NaN outputs
     status: np.ndarray | None = None
+    step_s: float = 0.4  # seconds between steps (the shipped models': 2.5 fps)
+
+    @property
+    def times(self) -> np.ndarray:
+        """``[12]`` seconds after the last observed position of each future step."""
+        return self.step_s * np.arange(1, self.mean.shape[-2] + 1)
+
+    @property
+    def spread(self) -> np.ndarray:
+        """``[..., N, 12, 2]`` the samples' own standard deviation of x and y per step: what
+        the K samples say about the uncertainty (for a learned set, ``sigma`` is its
+        backbone's Gaussian, not its samples'). The K samples are equally weighted."""
+        return np.std(self.samples, axis=-4)
 
     def to_dict(self, decimals: int = 4) -> dict:
         r = lambda a: np.round(np.asarray(a, np.float64), decimals).tolist()
         d = {"samples": r(self.samples), "mean": r(self.mean), "mu": r(self.mu),
-             "sigma": r(self.sigma), "rho": r(self.rho)}
+             "sigma": r(self.sigma), "rho": r(self.rho), "times": r(self.times),
+             "spread": r(self.spread)}
         if self.status is not None:
             d["status"] = [str(x) for x in self.status]
         return d

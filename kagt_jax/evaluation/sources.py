@@ -25,7 +25,13 @@ from kagt_jax.evaluation.evaluate import (
 from kagt_jax.model.sample_set import SetConfig
 from kagt_jax.model.weights import RELEASED, WeightsError, released_source
 from kagt_jax.names import RunName
-from kagt_jax.pretrained import ALIASES, PRETRAINED, STUDY_SEEDS  # noqa: F401 (re-exported)
+from kagt_jax.pretrained import (  # noqa: F401 (re-exported)
+    ALIASES,
+    ALL,
+    ALL_SCENE,
+    PRETRAINED,
+    STUDY_SEEDS,
+)
 from kagt_jax.training.rundir import RunDir, load_run_variables
 from kagt_jax.training.sample_set import SET_JSON, load_sample_set
 
@@ -176,10 +182,17 @@ def pretrained_run(name: str, scene: str, root=BUNDLED) -> Path:
     with a learned sample set (``kagt_plus``) ranks its runs by the set's validation
     best-of-20 ADE instead."""
     e = PRETRAINED[name]
+    tag, folder = e.tag, scene
+    if scene == ALL:
+        tag, folder = e.params.get("all_tag"), ALL_SCENE
+        if tag is None:
+            have = [n for n in PRETRAINED if PRETRAINED[n].params.get("all_tag")]
+            raise WeightsError(f"{name!r} has no all-scenes model ({name}:all); those that do: "
+                               f"{', '.join(f'{n}:all' for n in have) or 'none'}")
     found = []
-    for f in sorted(Path(root).glob(f"{scene}-{e.variant}-a{e.alpha:g}-s*")):
+    for f in sorted(Path(root).glob(f"{folder}-{e.variant}-a{e.alpha:g}-s*")):
         rn = RunName.parse(f.name)
-        if rn is None or rn.tag != e.tag or rn.seed not in STUDY_SEEDS \
+        if rn is None or rn.tag != tag or rn.seed not in STUDY_SEEDS \
                 or not (f / "best.json").is_file():
             continue
         if e.sample_set:
@@ -209,6 +222,11 @@ def pretrained_source(spec: str, root=BUNDLED):
     held it out) or ``--weights kagt:SCENE`` (that one run for any data)."""
     name, fixed = parse_pretrained(spec)
     with_set = PRETRAINED[name].sample_set
+    if fixed == ALL:
+        pretrained_run(name, ALL, root)  # a name without one fails here, before any work
+        print(f"note: {spec} was trained on the training files of all five ETH/UCY scenes: on "
+              "an ETH/UCY test file it scores data it has seen (parts of the same "
+              "recordings); use NAME:SCENE there", file=sys.stderr)
     cache: dict = {}
 
     def load(scene):  # -> ((ModelConfig, variables), its learned set or None), read once
