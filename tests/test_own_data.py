@@ -54,7 +54,9 @@ def _same_windows(a, b):
 def test_any_scene_name_under_any_root(own_root, data_root):
     assert scene_names(own_root) == ["mall_2", "pets"]
     assert resolve_scenes(own_root, "all") == ["mall_2", "pets"]
-    assert scene_names(data_root) == ["eth", "hotel", "univ", "zara1", "zara2"]
+    # the bundled root: the five ETH/UCY scenes, then the all-scenes training scene (no test/)
+    assert scene_names(data_root) == ["eth", "hotel", "univ", "zara1", "zara2", "eth_ucy"]
+    assert resolve_scenes(data_root, "all", "test") == ["eth", "hotel", "univ", "zara1", "zara2"]
     _same_windows(load_split("pets", "test", data_root=own_root), load_split("zara1", "test"))
     with pytest.raises(DataError, match=r"scene\(s\) nope not found .* scenes found: mall_2, pets"):
         resolve_scenes(own_root, "pets,nope")
@@ -136,7 +138,8 @@ def test_bin_data_report_prints_the_report(tmp_path, capsys, data_root):
 def test_the_standard_data_has_no_warnings(data_root):
     for scene in scene_names(data_root):
         for split in ("train", "val", "test"):
-            assert load_split(scene, split).report["warnings"] == [], (scene, split)
+            if (data_root / scene / split).is_dir():  # eth_ucy (all scenes) has no test/
+                assert load_split(scene, split).report["warnings"] == [], (scene, split)
 
 
 def test_eval_any_scene_and_files_with_one_released_model(own_root, tmp_path, capsys, data_root):
