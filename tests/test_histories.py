@@ -97,3 +97,32 @@ def test_planner_outputs_times_and_the_samples_own_spread():
     assert (out.spread[:, -1].sum(-1) > out.spread[:, 0].sum(-1)).all()
     d = out.to_dict()
     assert len(d["times"]) == 12 and np.array(d["spread"]).shape == (3, 12, 2)
+
+
+def test_ten_hertz_input_is_resampled_to_the_models_steps():
+    from kagt_jax.evaluation.histories import resample
+
+    # a walker at 1.3 m/s seen at 10 Hz for 2.8 s (29 positions) is the 0.4 s walk
+    t = np.arange(-28, 1) * 0.1
+    walk = np.stack([1.3 * t, 0.2 * t], -1)[None]
+    r = resample(walk, 0.1)
+    assert r.shape == (1, 8, 2)
+    np.testing.assert_allclose(r[0], np.stack([1.3, 0.2]) * (np.arange(-7, 1) * 0.4)[:, None],
+                               atol=1e-12)
+    # a newcomer seen for 0.5 s: only the steps inside what was seen
+    part = walk.copy()
+    part[0, :-6] = np.nan
+    r = resample(part, 0.1)
+    assert np.isnan(r[0, :6]).all() and np.isfinite(r[0, 6:]).all()
+    with pytest.raises(UserError, match="dt must be > 0"):
+        resample(walk, 0.0)
+    p = Predictor.from_spec("kagt_plus:hotel")
+    tracks = np.concatenate([walk, walk + [0.0, 3.0]])
+    at_10hz = p.predict(tracks, samples=5, dt=0.1)
+    at_model = p.predict(resample(tracks, 0.1), samples=5)
+    np.testing.assert_array_equal(at_10hz.samples, at_model.samples)
+    assert list(at_10hz.status) == ["ok", "ok"]
+    # read as 2.5 Hz the same walker would be forecast four times slower
+    slow = p.predict(tracks[:, -8:], samples=5)
+    speed = lambda o: np.linalg.norm(o.mean[:, -1] - o.mean[:, 0], axis=-1) / (11 * 0.4)
+    assert (speed(at_10hz) > 2 * speed(slow)).all()

@@ -11,7 +11,9 @@ is NaN in front), gives each pedestrian a status and fills what the model needs:
 - ``too_short``: fewer than 2 positions; ``not_seen``: not seen at the last step (a lost
   track); ``gap``: unseen in the middle of its history.
 
-Only ``ok`` and ``padded`` pedestrians are forecast (and are in the others' graph); the rest
+``resample(observed, dt)`` first turns a history sampled every ``dt`` seconds into the
+models' 0.4 s steps (``Predictor.predict(..., dt=0.1)`` for 10 Hz). Only ``ok`` and ``padded``
+pedestrians are forecast (and are in the others' graph); the rest
 get NaN outputs. ``STATUSES`` lists the names in that order.
 """
 
@@ -42,6 +44,34 @@ def _pad_repeat(obs: np.ndarray, first: int) -> np.ndarray:
 
 
 PADDINGS = {"cv": _pad_cv, "repeat": _pad_repeat}
+
+
+def resample(observed, dt: float, step: float = 0.4) -> np.ndarray:
+    """``observed [N, T, 2]`` sampled every ``dt`` seconds (the last at time 0) -> the same
+    tracks every ``step`` seconds, as many steps as the history spans (linear interpolation
+    between each pedestrian's seen positions; NaN outside them, so a track seen for less than
+    ``step`` is a newcomer of ``prepare``). ``dt == step`` returns the input."""
+    obs = np.asarray(observed, np.float64)
+    if not dt > 0:
+        raise UserError(f"dt must be > 0 seconds (got {dt})")
+    if obs.ndim != 3 or obs.shape[2] != 2:
+        raise UserError(f"observed must be [N, T, 2] (got {obs.shape})")
+    if abs(dt - step) < 1e-9:
+        return obs
+    N, T, _ = obs.shape
+    t_in = (np.arange(T) - (T - 1)) * dt
+    n_out = int(np.floor((T - 1) * dt / step + 1e-9)) + 1
+    t_out = (np.arange(n_out) - (n_out - 1)) * step
+    out = np.full((N, n_out, 2), np.nan)
+    for i in range(N):
+        seen = ~np.isnan(obs[i]).any(-1)
+        if not seen.any():
+            continue
+        ts = t_in[seen]
+        inside = (t_out >= ts[0] - 1e-9) & (t_out <= ts[-1] + 1e-9)
+        for c in range(2):
+            out[i, inside, c] = np.interp(t_out[inside], ts, obs[i, seen, c])
+    return out
 
 
 def prepare(observed, obs_len: int, pad: str = "cv"):
@@ -81,4 +111,4 @@ def prepare(observed, obs_len: int, pad: str = "cv"):
     return filled, forecast, status.astype(str)
 
 
-__all__ = ["FORECAST", "PADDINGS", "STATUSES", "prepare"]
+__all__ = ["FORECAST", "PADDINGS", "STATUSES", "prepare", "resample"]

@@ -28,7 +28,7 @@ from kagt_jax.config import ModelConfig
 from kagt_jax.data.batching import bucket_size
 from kagt_jax.data.loading import displacements
 from kagt_jax.errors import UserError
-from kagt_jax.evaluation.histories import prepare
+from kagt_jax.evaluation.histories import prepare, resample
 from kagt_jax.evaluation.sources import (
     PRETRAINED,
     parse_pretrained,
@@ -213,7 +213,7 @@ class Predictor:
         return sizes
 
     def predict(self, observed, samples: int = 20, key=None, window_id: int = 0,
-                pad: str = "cv", order: str = "canonical") -> Prediction:
+                pad: str = "cv", order: str = "canonical", dt: float = 0.4) -> Prediction:
         """``observed [N, T, 2]`` (oldest first, NaN where a pedestrian was not seen; the last
         ``obs_len`` steps are used, a shorter history is unseen before its start) ->
         ``Prediction`` with ``samples [K, N, 12, 2]`` and each pedestrian's ``status``
@@ -224,7 +224,11 @@ class Predictor:
         feeds the model the pedestrians sorted by their histories (``canonical_order``), so
         that the answers do not depend on the order they are given in (the TXP-CNN convolves
         over the pedestrian index, and each slot draws its own noise); ``"given"`` keeps the
-        caller's order (what ``bin/eval.py`` scores for a window in its file's order)."""
+        caller's order (what ``bin/eval.py`` scores for a window in its file's order).
+        ``dt``: the seconds between the given positions (10 Hz: 0.1); they are resampled to
+        the model's 0.4 s steps first (``histories.resample``); the outputs keep 0.4 s."""
+        if dt != 0.4:
+            observed = resample(observed, dt)
         filled, ok, status = prepare(observed, self.obs_len, pad)  # float64: 1e4 m keeps 1 mm
         if order not in ("canonical", "given"):
             raise UserError(f"order must be 'canonical' or 'given' (got {order!r})")
