@@ -274,10 +274,26 @@ def add_set_per_ped(folder, data_root=None) -> Path:
     return folder / SET_PER_PED
 
 
+# Sampled CV's per-pedestrian errors on the test scenes, committed so that rendering the
+# docs evaluates nothing (``write_scv_per_ped``; tests/test_forecaster.py checks one scene
+# against a fresh evaluation)
+SCV_PER_PED = RESULTS / "baselines" / "scv_per_ped.npz"
+
+
 @functools.cache  # the report's two claim sections ask for the same draws
 def _scv_per_ped(scene: str, data_root=None) -> dict:
     """Sampled CV's per-pedestrian best-of-20 ADE / FDE on a test scene (the stored spreads,
-    sampling seed 0: the committed baseline evaluation's draw, with its random streams)."""
+    sampling seed 0: the committed baseline evaluation's draw, with its random streams):
+    ``SCV_PER_PED``'s on the default data, else evaluated."""
+    if data_root is None and SCV_PER_PED.is_file():
+        with np.load(SCV_PER_PED) as z:
+            if f"{scene}/ade" in z.files:
+                return {k: z[f"{scene}/{k}"] for k in ("ade", "fde")}
+    return scv_per_ped_evaluated(scene, data_root)
+
+
+def scv_per_ped_evaluated(scene: str, data_root=None) -> dict:
+    """``_scv_per_ped`` evaluated (what ``SCV_PER_PED`` holds)."""
     mc = json.loads((RESULTS / "baselines" / "mc.json").read_text())
     sp = mc["scv_spreads"][scene]
     split = load_split(scene, "test", DataConfig(), data_root)
@@ -285,6 +301,15 @@ def _scv_per_ped(scene: str, data_root=None) -> dict:
                          scene_key(0, scene, mc.get("streams", 1)), DataConfig(), scene=scene,
                          metrics=())
     return {"ade": out["ade"], "fde": out["fde"]}
+
+
+def write_scv_per_ped(path=SCV_PER_PED) -> Path:
+    """Write ``SCV_PER_PED`` (every test scene, evaluated)."""
+    arrs = {f"{sc}/{k}": v for sc in ALL_SCENES
+            for k, v in scv_per_ped_evaluated(sc).items()}
+    with open(path, "wb") as f:
+        np.savez_compressed(f, **arrs)
+    return Path(path)
 
 
 def per_ped_files(backbone: str, file: str, seeds, root=RESULTS / "runs") -> dict:

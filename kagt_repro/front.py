@@ -111,26 +111,28 @@ def readme_table(data, results_root) -> str:
 CLAIMS_BEGIN, CLAIMS_END = "<!-- claims:begin -->", "<!-- claims:end -->"
 
 
-def claims_block(results_root) -> str:
+def claims_block(results_root, rows: list[dict] | None = None) -> str:
     """The five-seed claims (``kagt_repro.final.claims`` without the sampled-CV ones, which
     evaluate it), between ``CLAIMS_BEGIN`` and ``CLAIMS_END``: the same lines in the README,
     docs/RESULTS.md and docs/guide.md."""
     from kagt_repro import final  # the forecaster's comparison (it imports the evaluation)
 
-    rows = final.claims(Path(results_root) / "runs", with_scv=False)
+    if rows is None:
+        rows = final.claims(Path(results_root) / "runs", with_scv=False)
     return "\n".join([CLAIMS_BEGIN, "", *final.claim_sentences(rows), "",
                       "Paired bootstrap over seeds and test pedestrians, AVG over the five "
                       "scenes (negative: the first is better); `python bin/report.py` writes "
                       "these lines from `results/runs/*/per_ped.npz`.", "", CLAIMS_END])
 
 
-def results_lead(results_root) -> list[str]:
+def results_lead(results_root, rows: list[dict] | None = None) -> list[str]:
     """docs/RESULTS.md's first section: the five-seed claims (``claims_block``'s lines) and
     every metric of the models with five seeds (``kagt_repro.final.metric_rows``)."""
     from kagt_repro import final
 
     runs = Path(results_root) / "runs"
-    rows = final.claims(runs, with_scv=False)
+    if rows is None:
+        rows = final.claims(runs, with_scv=False)
     return ["## At five seeds: the claims and the models", "",
             "The seeds 0-4 of the forecaster's runs (docs/forecaster.md), where the tables "
             "below use the study's seeds 0-2; the README shows the same claims.", "",

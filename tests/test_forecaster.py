@@ -237,3 +237,14 @@ def test_the_bases_screened_augmentations_train_the_base_with_kagts_options():
         assert dataclasses.replace(c.train, **same) == dataclasses.replace(base.train, seed=1)
         assert all(getattr(c.train, a) == getattr(k.train, a) for a in aug)
         assert fc.folder_of(bb, "eth", 1).name == spec.name
+
+
+def test_the_committed_sampled_cv_errors_are_a_fresh_evaluation():
+    """results/baselines/scv_per_ped.npz (read by the docs' claims instead of evaluating) is
+    what evaluating sampled CV gives, on one scene."""
+    from kagt_repro.forecaster import SCV_PER_PED, _scv_per_ped, scv_per_ped_evaluated
+
+    assert SCV_PER_PED.is_file()
+    got, fresh = _scv_per_ped("hotel"), scv_per_ped_evaluated("hotel")
+    for k in ("ade", "fde"):
+        np.testing.assert_allclose(got[k], fresh[k], atol=1e-5)

@@ -16,7 +16,7 @@ class Progress:
     def __init__(self, total: int, enabled: bool = True, every: int = 10, start: int = 0):
         self.total, self.enabled, self.every, self.start = total, enabled, every, start
         self.tty = sys.stderr.isatty()
-        self.t0 = time.perf_counter()
+        self.t0 = self.t1 = time.perf_counter()  # t1: the end of the first (compiling) epoch
         self.bar = None
         if enabled and self.tty:
             from tqdm import tqdm  # the one progress-bar library (pyproject)

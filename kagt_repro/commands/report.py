@@ -57,6 +57,7 @@ def rendered(results="results", out="docs/RESULTS.md", readme="README.md",
     """``{path: text}``: docs/RESULTS.md, and the README (its results table and claims
     block), the guide (its claims block) and docs/forecaster.md where those files exist,
     rendered from ``results``: what ``bin/report.py`` writes and ``--check`` compares."""
+    from kagt_repro import final
     from kagt_repro.aggregate import load
     from kagt_repro.front import (
         CLAIMS_BEGIN,
@@ -70,15 +71,14 @@ def rendered(results="results", out="docs/RESULTS.md", readme="README.md",
     from kagt_repro.report import render
 
     data = load(results)
-    docs = {Path(out): render(data, lead=results_lead(results))}
-    claims = None
+    rows = final.claims(Path(results) / "runs", with_scv=False)  # once for every page
+    docs = {Path(out): render(data, lead=results_lead(results, rows))}
+    claims = claims_block(results, rows)
     readme, guide = Path(readme), Path(guide)
     if readme.is_file():
-        claims = claims_block(results)
         text = replace_block(readme.read_text(), readme_table(data, results))
         docs[readme] = replace_block(text, claims, CLAIMS_BEGIN, CLAIMS_END, str(readme))
     if guide.is_file():
-        claims = claims or claims_block(results)
         docs[guide] = replace_block(guide.read_text(), claims, CLAIMS_BEGIN, CLAIMS_END,
                                     str(guide))
     if Path(forecaster).is_file():
