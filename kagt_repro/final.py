@@ -23,16 +23,8 @@ from kagt_jax.evaluation.health import stress_split, stress_test
 from kagt_jax.training.rundir import load_run_variables
 from kagt_jax.training.sample_set import SET_JSON, load_sample_set
 from kagt_repro.aggregate import known_stress
-from kagt_repro.forecaster import (
-    METRIC_COLS,
-    RESULTS,
-    SET_PER_PED,
-    folder_of,
-    judge,
-    per_ped_files,
-    screen,
-    scv_per_seed,
-)
+from kagt_repro.forecaster import METRIC_COLS, RESULTS, folder_of, screen
+from kagt_repro.per_ped import SET_PER_PED, judge, per_ped_files, scv_per_seed
 
 FINAL_SEEDS = (0, 1, 2, 3, 4)
 # model -> (backbone of forecaster.BACKBONES, where its numbers are)
@@ -185,7 +177,7 @@ def seeds_needed(ci: dict) -> int | None:
 
 def claims(root=RESULTS / "runs", seeds=FINAL_SEEDS, data_root=None,
            with_scv: bool = True) -> list[dict]:
-    """``forecaster.judge`` of the final claims at ``seeds``; an undecided row also gives
+    """``per_ped.judge`` of the final claims at ``seeds``; an undecided row also gives
     ``seeds_needed``. ``with_scv=False`` leaves out the claims against sampled CV (they
     evaluate it on the test scenes; the others only read the committed per-pedestrian
     files)."""

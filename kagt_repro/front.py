@@ -146,11 +146,11 @@ def forecaster_doc(results_root) -> str:
     """docs/forecaster.md: the screening, the claims, pairing, the final comparison and the
     field's table (``bin/forecast.py --report`` writes it; the claims against sampled CV
     evaluate it on the test scenes, about 10 s)."""
-    from kagt_repro import final, pairing, standing
+    from kagt_repro import final, pairing, per_ped, standing
     from kagt_repro import forecaster as fc
 
     runs = Path(results_root) / "runs"
-    return fc.render(fc.screen(runs), fc.claims(runs),
+    return fc.render(fc.screen(runs), per_ped.claims(runs),
                      [*pairing.section(runs), *final.section(runs, final.claims(runs)),
                       *standing.section(runs)])
 

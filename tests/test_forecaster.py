@@ -168,25 +168,25 @@ def test_calibrated_choice_is_stored_with_the_run(tmp_path, monkeypatch):
 def test_set_per_pedestrian_errors_average_to_the_committed_result(tmp_path):
     """sample_set_per_ped.npz (the claims' input) is the committed set's evaluation; a
     sample_set.json that its arrays do not reproduce is refused."""
-    from kagt_repro import forecaster
+    from kagt_repro import per_ped
 
     src = REPO / "results" / "runs" / "hotel-st_graph-a0.3-s0-rb_tables"
     dst = tmp_path / src.name
     dst.mkdir()
     for f in ("best.npz", "config.json", "best.json", "sample_set.npz", "sample_set.json"):
         shutil.copy(src / f, dst / f)
-    got = np.load(forecaster.add_set_per_ped(dst))
+    got = np.load(per_ped.add_set_per_ped(dst))
     rep = json.loads((src / "sample_set.json").read_text())["test"]
     assert len(got["ade"]) == rep["n_peds"]
     np.testing.assert_allclose(got["ade"].mean(), rep["ade"], atol=1e-5)
-    if (src / forecaster.SET_PER_PED).is_file():
-        np.testing.assert_allclose(got["ade"], np.load(src / forecaster.SET_PER_PED)["ade"],
+    if (src / per_ped.SET_PER_PED).is_file():
+        np.testing.assert_allclose(got["ade"], np.load(src / per_ped.SET_PER_PED)["ade"],
                                    atol=1e-5)
     bad = json.loads((dst / "sample_set.json").read_text())
     bad["test"]["ade"] += 0.01
     (dst / "sample_set.json").write_text(json.dumps(bad))
     with pytest.raises(ValueError, match="averages to"):
-        forecaster.add_set_per_ped(dst)
+        per_ped.add_set_per_ped(dst)
 
 
 def test_the_final_comparison_counts_a_seed_only_with_all_five_scenes(tmp_path):
@@ -242,7 +242,7 @@ def test_the_bases_screened_augmentations_train_the_base_with_kagts_options():
 def test_the_committed_sampled_cv_errors_are_a_fresh_evaluation():
     """results/baselines/scv_per_ped.npz (read by the docs' claims instead of evaluating) is
     what evaluating sampled CV gives, on one scene."""
-    from kagt_repro.forecaster import SCV_PER_PED, _scv_per_ped, scv_per_ped_evaluated
+    from kagt_repro.per_ped import SCV_PER_PED, _scv_per_ped, scv_per_ped_evaluated
 
     assert SCV_PER_PED.is_file()
     got, fresh = _scv_per_ped("hotel"), scv_per_ped_evaluated("hotel")

@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     configure()
     from kagt_jax.model.sample_set import SetConfig
     from kagt_jax.training.sample_set import SET_JSON
-    from kagt_repro import final, pairing
+    from kagt_repro import final, pairing, per_ped
     from kagt_repro import forecaster as fc
 
     if a.report:
@@ -91,8 +91,8 @@ def main(argv=None) -> int:
                         pairing.pair_folder(f, log=lambda m: print(m, flush=True))
                 elif a.per_ped:
                     if (f / SET_JSON).is_file() and (
-                            not (f / fc.SET_PER_PED).is_file() or a.redo):
-                        print(f"{f.name}: {fc.add_set_per_ped(f).name}", flush=True)
+                            not (f / per_ped.SET_PER_PED).is_file() or a.redo):
+                        print(f"{f.name}: {per_ped.add_set_per_ped(f).name}", flush=True)
                 elif a.stress:
                     if (f / SET_JSON).is_file() and (
                             "stress" not in json.loads((f / SET_JSON).read_text()) or a.redo):

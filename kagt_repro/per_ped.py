@@ -1,0 +1,135 @@
+"""Per-pedestrian error files of the committed runs and the paired claims over them (split out
+of ``kagt_repro.forecaster``, which screens the candidates and renders docs/forecaster.md).
+
+- ``add_set_per_ped``: a run's learned set's per-pedestrian best-of-20 test errors
+  (``sample_set_per_ped.npz``, beside the run's ``per_ped.npz`` of KAGT's own sampler);
+- ``SCV_PER_PED``: sampled CV's, committed so that rendering the docs evaluates nothing;
+- ``judge`` / ``claims``: the paired bootstrap of docs/RESULTS.md over seeds and pedestrians.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+
+import numpy as np
+
+from kagt_jax.config import DataConfig, run_data_config
+from kagt_jax.data import load_split
+from kagt_jax.evaluation.evaluate import SampledCV, SampleSetSource, evaluate_split, scene_key
+from kagt_jax.training.rundir import load_run_variables
+from kagt_jax.training.sample_set import SET_JSON, load_sample_set
+from kagt_repro.claims import paired_bootstrap, verdict
+from kagt_repro.forecaster import ALL_SCENES, RESULTS, SCREEN_SEEDS, folder_of
+
+SET_PER_PED = "sample_set_per_ped.npz"
+
+
+def add_set_per_ped(folder, data_root=None) -> Path:
+    """Write ``<folder>/sample_set_per_ped.npz``: each test pedestrian's best-of-20 ADE / FDE
+    of the run's learned sample set (the arrays ``sample_set.json``'s test numbers average;
+    checked), for the paired bootstrap of ``claims``."""
+    folder = Path(folder)
+    cfg, variables = load_run_variables(folder)
+    data_cfg = run_data_config(cfg)
+    split = load_split(cfg.scene, "test", data_cfg, data_root)
+    src = SampleSetSource((cfg.model, variables), load_sample_set(folder))
+    out = evaluate_split(src, split, 20, scene_key(0, cfg.scene), data_cfg, scene=cfg.scene,
+                         metrics=())
+    want = json.loads((folder / SET_JSON).read_text())["test"]
+    if abs(out["ade"].mean() - want["ade"]) > 1e-5:
+        raise ValueError(f"{folder}: the set's per-pedestrian ADE averages to "
+                         f"{out['ade'].mean():.6f}, sample_set.json says {want['ade']:.6f}")
+    with open(folder / SET_PER_PED, "wb") as f:
+        np.savez_compressed(f, ade=out["ade"].astype(np.float32),
+                            fde=out["fde"].astype(np.float32))
+    return folder / SET_PER_PED
+
+
+# Sampled CV's per-pedestrian errors on the test scenes, committed so that rendering the
+# docs evaluates nothing (``write_scv_per_ped``; tests/test_forecaster.py checks one scene
+# against a fresh evaluation)
+SCV_PER_PED = RESULTS / "baselines" / "scv_per_ped.npz"
+
+
+@functools.cache  # the report's two claim sections ask for the same draws
+def _scv_per_ped(scene: str, data_root=None) -> dict:
+    """Sampled CV's per-pedestrian best-of-20 ADE / FDE on a test scene (the stored spreads,
+    sampling seed 0: the committed baseline evaluation's draw, with its random streams):
+    ``SCV_PER_PED``'s on the default data, else evaluated."""
+    if data_root is None and SCV_PER_PED.is_file():
+        with np.load(SCV_PER_PED) as z:
+            if f"{scene}/ade" in z.files:
+                return {k: z[f"{scene}/{k}"] for k in ("ade", "fde")}
+    return scv_per_ped_evaluated(scene, data_root)
+
+
+def scv_per_ped_evaluated(scene: str, data_root=None) -> dict:
+    """``_scv_per_ped`` evaluated (what ``SCV_PER_PED`` holds)."""
+    mc = json.loads((RESULTS / "baselines" / "mc.json").read_text())
+    sp = mc["scv_spreads"][scene]
+    split = load_split(scene, "test", DataConfig(), data_root)
+    out = evaluate_split(SampledCV((sp["heading_sd"], sp["speed_sd"])), split, 20,
+                         scene_key(0, scene, mc.get("streams", 1)), DataConfig(), scene=scene,
+                         metrics=())
+    return {"ade": out["ade"], "fde": out["fde"]}
+
+
+def write_scv_per_ped(path=SCV_PER_PED) -> Path:
+    """Write ``SCV_PER_PED`` (every test scene, evaluated)."""
+    arrs = {f"{sc}/{k}": v for sc in ALL_SCENES
+            for k, v in scv_per_ped_evaluated(sc).items()}
+    with open(path, "wb") as f:
+        np.savez_compressed(f, **arrs)
+    return Path(path)
+
+
+def per_ped_files(backbone: str, file: str, seeds, root=RESULTS / "runs") -> dict:
+    """``{seed: {scene: {"ade", "fde"}}}`` (float64) from each run's ``file`` (``per_ped.npz``
+    or ``SET_PER_PED``), for the seeds that have it on all five scenes."""
+    out = {}
+    for sd in seeds:
+        arrs = {}
+        for sc in ALL_SCENES:
+            f = folder_of(backbone, sc, sd, root) / file
+            if not f.is_file():
+                break
+            with np.load(f) as z:
+                arrs[sc] = {k: z[k].astype(np.float64) for k in ("ade", "fde")}
+        else:
+            out[sd] = arrs
+    return out
+
+
+def scv_per_seed(seeds, data_root=None) -> dict:
+    """Sampled CV's per-pedestrian errors beside every seed (it has no training seed: its
+    one draw stands beside each)."""
+    one = {sc: _scv_per_ped(sc, data_root) for sc in ALL_SCENES}
+    return {sd: one for sd in seeds}
+
+
+def judge(comparisons) -> list[dict]:
+    """``[(claim, a, b)]`` -> ``[{"claim", "ade": ci, "fde": ci, "verdict"}]``: the paired
+    bootstrap of ``a - b`` over the five scenes (comparisons without a common seed left
+    out)."""
+    out = []
+    for name, a, b in comparisons:
+        ci = paired_bootstrap(a, b, scenes=ALL_SCENES)
+        if ci is not None:
+            out.append({"claim": name, "ade": ci["ade"], "fde": ci["fde"],
+                        "verdict": verdict(ci["ade"])})
+    return out
+
+
+def claims(root=RESULTS / "runs", seeds=SCREEN_SEEDS, data_root=None) -> list[dict]:
+    """The forecaster's claims with the paired bootstrap of docs/RESULTS.md (seeds and
+    pedestrians resampled): the learned set minus KAGT rb (both per run), the set minus
+    sampled CV and KAGT rb minus sampled CV. ``[{"claim", "ade": ci, "fde": ci,
+    "verdict"}]``."""
+    sets = per_ped_files("rb", SET_PER_PED, seeds, root)
+    kagt = per_ped_files("rb", "per_ped.npz", seeds, root)
+    scv = scv_per_seed(seeds, data_root)
+    return judge((("the learned set beats KAGT rb", sets, kagt),
+                  ("the learned set beats sampled CV", sets, scv),
+                  ("KAGT rb beats sampled CV", kagt, scv)))
