@@ -68,7 +68,7 @@ def test_every_named_stream_and_its_descendants_are_distinct(monkeypatch):
                 add(kw, f"window {w} of {scene}/{seed}")
                 for j in range(3):
                     add(jax.random.fold_in(kw, j), f"pedestrian {j} of {w}, {scene}/{seed}")
-        for name in ("calibration", "set_fit", "set_copies", "predict"):
+        for name in ("calibration", "set_fit", "set_copies", "set_finetune", "predict"):
             add(stream(seed, name), f"{name} {seed}")
     assert set(STREAMS) >= {"init", "loss", "evaluation", "calibration", "set_fit",
                             "set_copies", "predict"}

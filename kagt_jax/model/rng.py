@@ -75,6 +75,7 @@ STREAMS = {name: zlib.crc32(name.encode()) & 0x7FFFFFFF for name in (
     "set_fit",      # the learned sample set: its initialisation and shuffles
     "set_copies",   # the learned sample set: its training copies' transforms
     "predict",      # Predictor.predict's default key
+    "set_finetune",  # the encoder's fine-tune with the set: its windows' transforms
 )}
 STREAMS_VERSION = 2  # recorded with results; 1: the legacy PRNGKey/split derivation
 
