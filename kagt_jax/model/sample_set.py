@@ -48,6 +48,12 @@ class SetConfig:
     batch: int = 256  # pedestrians per update
     copies: int = 2  # training windows seen in 1 + (copies - 1) random rotations and flips
     seed: int = 0
+    # Speed: each pedestrian's inputs in units of its own speed (``agent_speed``) and its
+    # offsets scaled back, so a walker twice as fast looks to the head like any other (the
+    # encoder's features stay as they are); ``copy_speed > 1``: the transformed training
+    # copies are also sped up by a log-uniform factor in ``[1 / copy_speed, copy_speed]``.
+    speed_norm: bool = False
+    copy_speed: float = 1.0
     # Inference only (no refit): pair the K samples of the pedestrians of a window so that
     # the joint scene samples collide less (``assign_indices``; docs/decisions.md, rule 5).
     assign: bool = False
@@ -82,10 +88,21 @@ def agent_frame(obs_rel):
     return jnp.where(still, jnp.array([1.0, 0.0], d.dtype), d / jnp.where(still, 1.0, n))
 
 
-def _nearest(obs_pos, obs_rel, mask, cs):
+# The least speed ``agent_speed`` gives (m a step): a pedestrian standing still is read at it.
+SPEED_FLOOR_M = 0.1
+
+
+def agent_speed(obs_rel):
+    """``obs_rel [B, T, N, 2]`` -> ``[B, N]``: each pedestrian's mean step length over its
+    last three observed steps, at least ``SPEED_FLOOR_M``."""
+    step = jnp.sqrt(jnp.sum(jnp.square(obs_rel[:, -3:]), -1) + 1e-12)  # [B, 3, N]
+    return jnp.maximum(jnp.mean(step, axis=1), SPEED_FLOOR_M)
+
+
+def _nearest(obs_pos, obs_rel, mask, cs, scale=None):
     """The nearest other real pedestrian at the last observed frame, in each pedestrian's
-    frame: ``[B, N, 5]`` (relative position, relative velocity, 1 / (1 + distance)); zeros
-    for a pedestrian alone."""
+    frame: ``[B, N, 5]`` (relative position, relative velocity, 1 / (1 + distance); lengths
+    divided by ``scale [B, N]`` when given); zeros for a pedestrian alone."""
     p, v = obs_pos[:, -1], obs_rel[:, -1]  # [B, N, 2]
     dp = p[:, None, :, :] - p[:, :, None, :]  # [B, i, j, 2]: j relative to i
     d2 = jnp.sum(dp * dp, -1)
@@ -95,26 +112,33 @@ def _nearest(obs_pos, obs_rel, mask, cs):
     j = jnp.argmin(d2, axis=-1)  # [B, N]
     has = jnp.isfinite(jnp.min(d2, axis=-1))[..., None]
     take = lambda a: jnp.take_along_axis(a, j[..., None, None], axis=2)[:, :, 0]
-    rp = rotate(take(dp), cs)
-    rv = rotate(take(v[:, None, :, :] - v[:, :, None, :]), cs)
-    inv = 1.0 / (1.0 + jnp.sqrt(jnp.maximum(jnp.min(d2, -1), 0.0)))[..., None]
+    u = 1.0 if scale is None else 1.0 / scale[..., None]
+    rp = rotate(take(dp), cs) * u
+    rv = rotate(take(v[:, None, :, :] - v[:, :, None, :]), cs) * u
+    inv = 1.0 / (1.0 + jnp.sqrt(jnp.maximum(jnp.min(d2, -1), 0.0))[..., None] * u)
     return jnp.where(has, jnp.concatenate([rp, rv, inv], -1), 0.0)
 
 
-def set_features(obs_rel, obs_pos, mask, out, enc):
+def set_features(obs_rel, obs_pos, mask, out, enc, speed_norm: bool = False):
     """Per-pedestrian inputs of the head, ``[B, N, F]`` with ``F = 2 (T - 1) + 3 T' + T C + 5``
     (95 for 8 observed and 12 predicted steps and C = 5): the observed steps, the predicted
     means (both in the pedestrian's frame), each predicted Gaussian's log area
     (``log sqrt(det Sigma)``, the same in any frame), the encoder's features and the nearest
-    neighbour (``_nearest``)."""
+    neighbour (``_nearest``). ``speed_norm``: every length in units of ``agent_speed`` (the
+    log areas less ``2 log speed``; the encoder's features as they are)."""
     cs = agent_frame(obs_rel)
     B, T, N, _ = obs_rel.shape
-    obs = rotate(obs_rel[:, 1:].transpose(0, 2, 1, 3), cs[:, :, None])  # [B, N, T-1, 2]
+    sp = agent_speed(obs_rel) if speed_norm else None
+    u = 1.0 if sp is None else 1.0 / sp[:, :, None, None]
+    obs = rotate(obs_rel[:, 1:].transpose(0, 2, 1, 3), cs[:, :, None]) * u  # [B, N, T-1, 2]
     mu, sigma, rho = gaussian_params(out)
-    mu_a = rotate(mu.transpose(0, 2, 1, 3), cs[:, :, None])  # [B, N, T', 2]
+    mu_a = rotate(mu.transpose(0, 2, 1, 3), cs[:, :, None]) * u  # [B, N, T', 2]
     logarea = (jnp.sum(jnp.log(sigma), -1) + 0.5 * jnp.log(jnp.maximum(1 - rho * rho, 1e-6)))
+    if sp is not None:
+        logarea = logarea - 2.0 * jnp.log(sp)[:, None, :]
     parts = [obs.reshape(B, N, -1), mu_a.reshape(B, N, -1), logarea.transpose(0, 2, 1),
-             enc.transpose(0, 2, 1, 3).reshape(B, N, -1), _nearest(obs_pos, obs_rel, mask, cs)]
+             enc.transpose(0, 2, 1, 3).reshape(B, N, -1),
+             _nearest(obs_pos, obs_rel, mask, cs, sp)]
     return jnp.concatenate(parts, -1) * mask[..., None]
 
 
@@ -145,9 +169,18 @@ def cv_plus(offsets, v):
     return v[..., None, None, :] * t + offsets
 
 
-def agent_tracks(offsets, obs_rel):
+def offset_scale(obs_rel, speed_norm: bool):
+    """What the head's offsets are multiplied by: ``agent_speed [B, N]`` or 1."""
+    B, _, N, _ = obs_rel.shape
+    return agent_speed(obs_rel) if speed_norm else jnp.ones((B, N), obs_rel.dtype)
+
+
+def agent_tracks(offsets, obs_rel, speed_norm: bool = False):
     """Offsets ``[B, N, K, T', 2]`` -> tracks relative to the last observed position, in the
-    pedestrian's frame (``cv_plus`` with the last observed step in that frame)."""
+    pedestrian's frame (``cv_plus`` with the last observed step in that frame; the offsets
+    times ``offset_scale``)."""
+    if speed_norm:
+        offsets = offsets * offset_scale(obs_rel, True)[..., None, None, None]
     return cv_plus(offsets, rotate(obs_rel[:, -1], agent_frame(obs_rel)))
 
 
@@ -243,15 +276,16 @@ def encoder_and_out(model, variables, obs_rel, mask, obs_pos):
 def sample_set(model, variables, set_vars, obs_rel, mask, obs_pos, cfg: SetConfig):
     """The K set trajectories ``[K, B, T', N, 2]`` and the backbone's ``out``."""
     out, enc = encoder_and_out(model, variables, obs_rel, mask, obs_pos)
-    feats = set_features(obs_rel, obs_pos, mask, out, enc)
+    feats = set_features(obs_rel, obs_pos, mask, out, enc, cfg.speed_norm)
     net = SampleSetNet(cfg.k, cfg.hidden, out.shape[1], cfg.depth)
     off = net.apply({"params": set_vars["params"]}, feats, set_vars["mean"], set_vars["std"])
-    tracks = agent_tracks(off, obs_rel)
+    tracks = agent_tracks(off, obs_rel, cfg.speed_norm)
     smp = set_trajectories(tracks, obs_rel, obs_pos[:, -1])
     return (assign_indices(smp, mask) if cfg.assign else smp), out
 
 
-__all__ = ["ASSIGN_RADIUS_M", "SetConfig", "SampleSetNet", "agent_frame", "agent_tracks",
+__all__ = ["ASSIGN_RADIUS_M", "SPEED_FLOOR_M", "SetConfig", "SampleSetNet", "agent_frame",
+           "agent_speed", "agent_tracks", "offset_scale",
            "assign_indices", "cv_plus",
            "encoder_and_out",
            "rotate", "sample_set", "set_features", "set_loss", "set_trajectories", "unrotate"]

@@ -37,6 +37,7 @@ from kagt_jax.model.sample_set import (
     agent_frame,
     cv_plus,
     encoder_and_out,
+    offset_scale,
     rotate,
     set_features,
     set_loss,
@@ -46,58 +47,74 @@ from kagt_jax.training.rundir import load_run_variables
 SET_NPZ, SET_JSON = "sample_set.npz", "sample_set.json"
 
 
-def _transform(key, pos, rel):
+def _transform(key, pos, rel, speed: float = 1.0):
     """Each window of ``pos, rel [B, T, N, 2]`` rotated by a uniform angle and mirrored
-    (y -> -y first) with probability 1/2."""
+    (y -> -y first) with probability 1/2; ``speed > 1``: also scaled by a log-uniform factor
+    in ``[1 / speed, speed]`` (its own stream: the angles and flips stay as they were)."""
     B = pos.shape[0]
     ka, kf = jax.random.split(key)
     th = jax.random.uniform(ka, (B,), pos.dtype, 0.0, 2 * jnp.pi)
     f = jnp.where(jax.random.bernoulli(kf, 0.5, (B,)), -1.0, 1.0).astype(pos.dtype)
     c, s = jnp.cos(th), jnp.sin(th)
+    if speed > 1.0:
+        ls = jnp.log(jnp.asarray(speed, pos.dtype))
+        g = jnp.exp(jax.random.uniform(jax.random.fold_in(key, 3), (B,), pos.dtype, -ls, ls))
+        c, s = c * g, s * g
     m = jnp.stack([jnp.stack([c, s], -1), jnp.stack([-s * f, c * f], -1)], -2)  # x @ m
     g = lambda x: jnp.einsum("btnk,bkl->btnl", x, m)
     return g(pos), g(rel)
 
 
-def _extract_fn(model, obs_len):
+def _extract_fn(model, obs_len, speed_norm: bool = False, copy_speed: float = 1.0):
     @jax.jit
     def extract(variables, pos, rel, mask, key, transform):
-        pos, rel = jax.lax.cond(transform, lambda: _transform(key, pos, rel), lambda: (pos, rel))
+        pos, rel = jax.lax.cond(transform, lambda: _transform(key, pos, rel, copy_speed),
+                                lambda: (pos, rel))
         obs_rel, obs_pos = rel[:, :obs_len], pos[:, :obs_len]
         out, enc = encoder_and_out(model, variables, obs_rel, mask, obs_pos)
-        feats = set_features(obs_rel, obs_pos, mask, out, enc)
+        feats = set_features(obs_rel, obs_pos, mask, out, enc, speed_norm)
         cs = agent_frame(obs_rel)
         fut = (pos[:, obs_len:] - pos[:, obs_len - 1:obs_len]).transpose(0, 2, 1, 3)
         gt = rotate(fut, cs[:, :, None])  # [B, N, T', 2]
         v = rotate(obs_rel[:, -1], cs)  # [B, N, 2] the last step in the agent frame
-        return feats, gt, v
+        return feats, gt, v, offset_scale(obs_rel, speed_norm)
 
     return extract
 
 
-def extract(model_cfg, variables, split, data_cfg, copies: int = 1, seed: int = 0):
+def extract(model_cfg, variables, split, data_cfg, copies: int = 1, seed: int = 0,
+            speed_norm: bool = False, copy_speed: float = 1.0):
     """Flat per-pedestrian arrays of one split: ``feats [P, F]``, ``gt [P, T', 2]`` (the
-    future relative to the last observed position, in the pedestrian's frame) and ``v [P, 2]``
-    (its last observed step, same frame). ``copies > 1`` adds transformed versions."""
+    future relative to the last observed position, in the pedestrian's frame), ``v [P, 2]``
+    (its last observed step, same frame) and ``s [P]`` (what its offsets are multiplied by:
+    ``offset_scale``). ``copies > 1`` adds transformed versions (``copy_speed``: sped up
+    too); ``speed_norm``: ``SetConfig.speed_norm``'s features."""
     obs_len = data_cfg.obs_len
-    fn = _extract_fn(model_of(model_cfg, data_cfg.pred_len), obs_len)
-    acc = {"feats": [], "gt": [], "v": []}
+    fn = _extract_fn(model_of(model_cfg, data_cfg.pred_len), obs_len, speed_norm, copy_speed)
+    acc = {"feats": [], "gt": [], "v": [], "s": []}
     key = stream(seed, "set_copies")
     for c in range(copies):
         for bi, (idx, n_pad) in enumerate(eval_plan(split, data_cfg.eval_buckets, 1024,
                                                     cap=False)):
             b = make_batch(split, idx, n_pad)
             k = jax.random.fold_in(jax.random.fold_in(key, c), bi)
-            f, g, v = jax.device_get(fn(variables, b.pos, b.rel, b.mask, k, c > 0))
+            f, g, v, sc = jax.device_get(fn(variables, b.pos, b.rel, b.mask, k, c > 0))
             real = np.asarray(b.mask) > 0
             acc["feats"].append(f[real])
             acc["gt"].append(g[real])
             acc["v"].append(v[real])
+            acc["s"].append(sc[real])
     return {k: np.concatenate(v).astype(np.float32) for k, v in acc.items()}
 
 
-def _tracks(net, params, mean, std, feats, v):
-    return cv_plus(net.apply({"params": params}, feats, mean, std), v)  # [P, K, T', 2]
+def _tracks(net, params, mean, std, feats, v, s):
+    off = net.apply({"params": params}, feats, mean, std) * s[:, None, None, None]
+    return cv_plus(off, v)  # [P, K, T', 2]
+
+
+def _scale(data: dict) -> np.ndarray:
+    """``data["s"]``, or ones for arrays extracted before it existed (the search's cache)."""
+    return data["s"] if "s" in data else np.ones(len(data["gt"]), np.float32)
 
 
 def best_of_k(tracks, gt, k: int):
@@ -116,9 +133,10 @@ def fit_sample_set(run_folder, set_cfg: SetConfig | None = None, data_root=None,
     data_cfg = run_data_config(cfg)
     t0 = time.time()
     tr = load_split(cfg.scene, "train", data_cfg, data_root)
-    train_data = extract(cfg.model, variables, tr, data_cfg, set_cfg.copies, set_cfg.seed)
+    train_data = extract(cfg.model, variables, tr, data_cfg, set_cfg.copies, set_cfg.seed,
+                         set_cfg.speed_norm, set_cfg.copy_speed)
     va = load_split(cfg.scene, "val", data_cfg, data_root)
-    val_data = extract(cfg.model, variables, va, data_cfg, 1, set_cfg.seed)
+    val_data = extract(cfg.model, variables, va, data_cfg, 1, set_cfg.seed, set_cfg.speed_norm)
     if log:
         log(f"sample set {Path(run_folder).name}: {len(train_data['gt'])} training and "
             f"{len(val_data['gt'])} validation pedestrians ({time.time() - t0:.1f} s)")
@@ -147,17 +165,17 @@ def fit_epochs(train_data: dict, val_data: dict, set_cfg: SetConfig):
     opt = tx.init(params)
 
     @jax.jit
-    def update(params, opt, f, g, v):
+    def update(params, opt, f, g, v, s):
         def loss(p):
-            return jnp.mean(set_loss(_tracks(net, p, mean, std, f, v), g, set_cfg))
+            return jnp.mean(set_loss(_tracks(net, p, mean, std, f, v, s), g, set_cfg))
 
         val, grad = jax.value_and_grad(loss)(params)
         upd, opt = tx.update(grad, opt, params)
         return optax.apply_updates(params, upd), opt, val
 
     @jax.jit
-    def score(params, f, g, v, w):
-        tr = _tracks(net, params, mean, std, f, v)
+    def score(params, f, g, v, s, w):
+        tr = _tracks(net, params, mean, std, f, v, s)
         a, fd = best_of_k(tr, g, set_cfg.k)
         a0 = jnp.mean(jnp.sqrt(jnp.sum(jnp.square(tr[:, 0] - g), -1)), -1)
         return jnp.stack([jnp.sum(a * w), jnp.sum(fd * w), jnp.sum(a0 * w)])
@@ -165,8 +183,9 @@ def fit_epochs(train_data: dict, val_data: dict, set_cfg: SetConfig):
     def val_scores(params, chunk=4096):
         n = len(val_data["gt"])
         tot = np.zeros(3)
+        cols = [val_data["feats"], val_data["gt"], val_data["v"], _scale(val_data)]
         for i in range(0, n, chunk):  # fixed chunks, the last one padded: one compilation
-            part = [val_data[k][i:i + chunk] for k in ("feats", "gt", "v")]
+            part = [c[i:i + chunk] for c in cols]
             pad = chunk - len(part[1])
             w = np.r_[np.ones(len(part[1])), np.zeros(pad)].astype(np.float32)
             part = [np.concatenate([x, np.zeros((pad,) + x.shape[1:], x.dtype)]) for x in part]
@@ -174,13 +193,14 @@ def fit_epochs(train_data: dict, val_data: dict, set_cfg: SetConfig):
         return tot / n
 
     rng = np.random.default_rng(set_cfg.seed)
+    train_s = _scale(train_data)
     for epoch in range(set_cfg.epochs):
         perm = rng.permutation(P)
         losses = []
         for s in range(steps_per_epoch):
             i = perm[s * set_cfg.batch:(s + 1) * set_cfg.batch]
             params, opt, lv = update(params, opt, feats[i], train_data["gt"][i],
-                                     train_data["v"][i])
+                                     train_data["v"][i], train_s[i])
             losses.append(lv)
         ade, fde, ade0 = val_scores(params)
         yield ({"epoch": epoch, "train_loss": float(np.mean(jax.device_get(losses))),

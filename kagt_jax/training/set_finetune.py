@@ -74,12 +74,13 @@ def window_batches(split, data_cfg, nodes: int) -> list:
                                                               nodes, cap=False)]
 
 
-def _tracks_and_truth(model, net, obs_len, variables, head, mean, std, pos, rel, mask):
+def _tracks_and_truth(model, net, obs_len, variables, head, mean, std, pos, rel, mask,
+                      speed_norm: bool):
     """Agent-frame tracks ``[B, N, K, T', 2]`` and truth ``[B, N, T', 2]`` of a batch."""
     obs_rel, obs_pos = rel[:, :obs_len], pos[:, :obs_len]
     out, enc = encoder_and_out(model, variables, obs_rel, mask, obs_pos)
-    feats = set_features(obs_rel, obs_pos, mask, out, enc)
-    tracks = agent_tracks(net.apply({"params": head}, feats, mean, std), obs_rel)
+    feats = set_features(obs_rel, obs_pos, mask, out, enc, speed_norm)
+    tracks = agent_tracks(net.apply({"params": head}, feats, mean, std), obs_rel, speed_norm)
     fut = (pos[:, obs_len:] - pos[:, obs_len - 1:obs_len]).transpose(0, 2, 1, 3)
     return tracks, rotate(fut, agent_frame(obs_rel)[:, :, None])
 
@@ -98,7 +99,7 @@ def _programs(model, net, obs_len, set_cfg: SetConfig, ft: FinetuneConfig, mean,
     def loss(p, pos, rel, mask):
         v = {"params": p["backbone"], "batch_stats": batch_stats}
         tr, gt = _tracks_and_truth(model, net, obs_len, v, p["head"], mean, std, pos, rel,
-                                   mask)
+                                   mask, set_cfg.speed_norm)
         per = set_loss(tr, gt, set_cfg)  # [B, N]
         return jnp.sum(per * mask) / jnp.maximum(jnp.sum(mask), 1.0)
 
@@ -116,7 +117,7 @@ def _programs(model, net, obs_len, set_cfg: SetConfig, ft: FinetuneConfig, mean,
     def score(p, pos, rel, mask):
         v = {"params": p["backbone"], "batch_stats": batch_stats}
         tr, gt = _tracks_and_truth(model, net, obs_len, v, p["head"], mean, std, pos, rel,
-                                   mask)
+                                   mask, set_cfg.speed_norm)
         d = jnp.sqrt(jnp.sum(jnp.square(tr[:, :, :set_cfg.k] - gt[:, :, None]), -1))
         ade, fde = jnp.min(jnp.mean(d, -1), -1), jnp.min(d[..., -1], -1)  # [B, N]
         return jnp.stack([jnp.sum(ade * mask), jnp.sum(fde * mask), jnp.sum(mask)])

@@ -3,6 +3,10 @@
 
     python bin/finetune.py --labels control,ft1e-4 --cells eth:0,hotel:0   # run cells
     python bin/finetune.py --report                                      # the table, the rule
+    python bin/finetune.py --screen speed --labels control,sn            # the speed heads
+
+--screen speed: the set heads that read pedestrians in units of their speed and training
+copies sped up (``kagt_repro.set_speed``; results/set_speed/<scene>-s<seed>-<label>.json).
 
 Each (cell, candidate) writes results/finetune/screen/<scene>-s<seed>-<label>.json as it
 ends; a rerun skips what is there (two processes may take different cells).
@@ -14,30 +18,35 @@ import argparse
 
 
 def main(argv=None) -> int:
-    from kagt_repro import finetune as F
+    from kagt_repro import finetune, set_speed
 
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--labels", default=",".join(F.CANDIDATES),
-                   help=f"candidates, a comma list of {', '.join(F.CANDIDATES)}")
-    p.add_argument("--cells", default=",".join(f"{s}:{d}" for s, d in F.SCREEN_CELLS),
+    p.add_argument("--screen", choices=("finetune", "speed"), default="finetune",
+                   help="which screening (default: the encoder's fine-tune)")
+    p.add_argument("--labels", default=None,
+                   help=f"candidates, a comma list (default all): finetune: "
+                        f"{', '.join(finetune.CANDIDATES)}; speed: "
+                        f"{', '.join(set_speed.CANDIDATES)}")
+    p.add_argument("--cells", default=",".join(f"{s}:{d}" for s, d in finetune.SCREEN_CELLS),
                    help="SCENE:SEED, a comma list (default: the screening cells)")
     p.add_argument("--weights", action="store_true",
                    help="also keep each fine-tuned pair (results/finetune/runs/)")
     p.add_argument("--report", action="store_true", help="print the table and the rule's choice")
     a = p.parse_args(argv)
+    F = finetune if a.screen == "finetune" else set_speed
     if a.report:
         print(F.screen_table())
         return 0
-    labels = [x for x in a.labels.split(",") if x]
+    labels = [x for x in (a.labels or ",".join(F.CANDIDATES)).split(",") if x]
     unknown = sorted(set(labels) - set(F.CANDIDATES))
     if unknown:
         p.error(f"unknown candidates {unknown} (known: {', '.join(F.CANDIDATES)})")
     for cell in a.cells.split(","):
         scene, _, seed = cell.partition(":")
         for lab in labels:
-            F.screen_cell(scene, int(seed or 0), lab, weights=a.weights,
-                          log=lambda m: print(m, flush=True))
+            kw = {"weights": a.weights} if F is finetune else {}
+            F.screen_cell(scene, int(seed or 0), lab, log=lambda m: print(m, flush=True), **kw)
     print(F.screen_table())
     return 0
 

@@ -1,0 +1,119 @@
+"""Issue 49, a direction: a set head that reads each pedestrian in units of its own speed
+(``SetConfig.speed_norm``) and training copies sped up (``SetConfig.copy_speed``), screened
+on validation at the recorded speed and on the val stress test (the val windows sped up,
+``evaluation.health.stress_test``): docs/decisions.md, "Sets that travel between speeds".
+
+``screen_cell(scene, seed, label)`` fits candidate ``label`` on the frozen committed KAGT rb
+run of the cell and writes ``results/set_speed/<scene>-s<seed>-<label>.json``: the fit's
+report (val curve, chosen epoch), the stress test (val best of 20 at speeds x1, x1.5, x2),
+and the test numbers (shown, never used). ``choose`` applies the rule written before the runs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+from kagt_jax.config import REPO_ROOT
+from kagt_jax.evaluation.evaluate import SampleSetSource
+from kagt_jax.evaluation.health import stress_split, stress_test
+from kagt_jax.model.sample_set import SetConfig
+from kagt_jax.provenance import loaded_commit
+from kagt_jax.training.rundir import load_run_variables
+from kagt_jax.training.sample_set import fit_sample_set
+
+OUT = REPO_ROOT / "results" / "set_speed"
+RUNS = REPO_ROOT / "results" / "runs"
+SCREEN_CELLS = (("eth", 0), ("hotel", 0), ("zara1", 0))
+SCALES = (1.0, 1.5, 2.0)
+MARGIN_M = 0.005  # how much worse than control at x1 a candidate may be (val ADE + FDE)
+GAIN = 0.05  # how much better than control at x2 the chosen one must be (relative)
+CANDIDATES = {
+    "control": SetConfig(),
+    "sn": SetConfig(speed_norm=True),
+    "saug": SetConfig(copy_speed=2.0),
+    "sn_saug": SetConfig(speed_norm=True, copy_speed=2.0),
+}
+
+
+def run_folder(scene: str, seed: int, runs=RUNS) -> Path:
+    return Path(runs) / f"{scene}-st_graph-a0.3-s{seed}-rb_tables"
+
+
+def screen_cell(scene: str, seed: int, label: str, out: Path = OUT, runs=RUNS,
+                data_root=None, log=print) -> dict:
+    """Fit, stress and score one candidate on one cell (module docstring); a cell whose
+    file exists is read, not fitted again."""
+    from kagt_repro.forecaster import _test
+
+    path = Path(out) / f"{scene}-s{seed}-{label}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    set_cfg = CANDIDATES[label]
+    folder = run_folder(scene, seed, runs)
+    cfg, variables = load_run_variables(folder)
+    set_vars, rep = fit_sample_set(folder, set_cfg, data_root, log, run=(cfg, variables))
+    src = SampleSetSource((cfg.model, variables), (set_vars, set_cfg))
+    stress = stress_test(cfg, variables, stress_split(cfg, data_root), SCALES, source=src)
+    test = _test(src, cfg, data_root)
+    rec = {"scene": scene, "seed": seed, "label": label, "set": dataclasses.asdict(set_cfg),
+           **{k: rep[k] for k in ("best_epoch", "val_ade", "val_fde", "history")},
+           "stress": stress, "test": test, "commit": loaded_commit(), "run": folder.name}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(rec, indent=1) + "\n")
+    x2 = stress["scales"]["2"]
+    log(f"{scene} s{seed} {label}: val {rep['val_ade']:.4f} / {rep['val_fde']:.4f}, x2 "
+        f"{x2['ade']:.4f} / {x2['fde']:.4f}; test {test['ade']:.4f} / {test['fde']:.4f}")
+    return rec
+
+
+def _cells(out: Path = OUT) -> dict:
+    got: dict = {}
+    for p in sorted(Path(out).glob("*.json")):
+        r = json.loads(p.read_text())
+        got.setdefault(r["label"], {})[(r["scene"], r["seed"])] = r
+    return got
+
+
+def _mean(rs, cells, scale: str) -> float:
+    s = [rs[c]["stress"]["scales"][scale] for c in cells]
+    return sum(x["ade"] + x["fde"] for x in s) / len(s)
+
+
+def choose(out: Path = OUT, cells=SCREEN_CELLS) -> dict:
+    """The rule: among the candidates whose mean val ADE + FDE at x1 over ``cells`` is at
+    most control's + ``MARGIN_M``, the one of the lowest mean at x2 is chosen if it is at
+    least ``GAIN`` below control's there; else control (today's head)."""
+    got = {lab: rs for lab, rs in _cells(out).items() if all(c in rs for c in cells)}
+    if "control" not in got:
+        return {"chosen": None, "complete": sorted(got)}
+    x1 = {lab: _mean(rs, cells, "1") for lab, rs in got.items()}
+    x2 = {lab: _mean(rs, cells, "2") for lab, rs in got.items()}
+    ok = [lab for lab in got if lab != "control" and x1[lab] <= x1["control"] + MARGIN_M]
+    best = min(ok, key=x2.get, default=None)
+    win = best is not None and x2[best] <= (1 - GAIN) * x2["control"]
+    return {"x1": x1, "x2": x2, "eligible": ok, "best": best,
+            "chosen": best if win else "control", "complete": sorted(got)}
+
+
+def screen_table(out: Path = OUT) -> str:
+    got = _cells(out)
+    lines = ["| candidate | cell | epoch | val x1 ADE / FDE | val x1.5 | val x2 | test ADE / FDE |",
+             "|---|---|---|---|---|---|---|"]
+    for lab in sorted(got):
+        for (sc, sd), r in sorted(got[lab].items()):
+            st = r["stress"]["scales"]
+            f = lambda k, st=st: f"{st[k]['ade']:.4f} / {st[k]['fde']:.4f}"
+            lines.append(f"| {lab} | {sc} s{sd} | {r['best_epoch']} | {f('1')} | {f('1.5')} | "
+                         f"{f('2')} | {r['test']['ade']:.4f} / {r['test']['fde']:.4f} |")
+    c = choose(out)
+    if c.get("x1"):
+        lines += ["", "Mean val ADE + FDE over the cells, x1 / x2: " + ", ".join(
+            f"{k} {c['x1'][k]:.4f} / {c['x2'][k]:.4f}" for k in sorted(c["x1"]))
+            + f". Chosen by the rule: **{c['chosen']}**."]
+    return "\n".join(lines)
+
+
+__all__ = ["CANDIDATES", "OUT", "SCALES", "SCREEN_CELLS", "choose", "screen_cell",
+           "screen_table"]

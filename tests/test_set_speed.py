@@ -1,0 +1,78 @@
+"""Issue 49: the set head that reads each pedestrian in units of its own speed
+(``SetConfig.speed_norm``) and the sped-up training copies (``SetConfig.copy_speed``)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from kagt_jax.config import DataConfig, ModelConfig
+from kagt_jax.data import load_split
+from kagt_jax.evaluation.evaluate import SampleSetSource, evaluate_split
+from kagt_jax.model.sample_set import (
+    SPEED_FLOOR_M,
+    SetConfig,
+    agent_speed,
+    agent_tracks,
+    set_features,
+)
+from kagt_jax.model.weights import load_social_stgcnn
+from kagt_jax.training.sample_set import extract, fit_arrays
+
+BASE = ModelConfig(variant="base", reshape="reference")
+
+
+def _scene(seed=0, B=2, N=4):
+    rng = np.random.default_rng(seed)
+    th = rng.uniform(0, 2 * np.pi, size=(B, 1, N))
+    head = np.stack([np.cos(th), np.sin(th)], -1) * rng.uniform(0.3, 1.2, size=(B, 1, N, 1))
+    step = head + rng.normal(size=(B, 8, N, 2)) * 0.05
+    rel = np.concatenate([np.zeros((B, 1, N, 2)), step[:, 1:]], 1).astype(np.float32)
+    pos = (np.cumsum(rel, 1) + rng.normal(size=(B, 1, N, 2)) * 3).astype(np.float32)
+    out = rng.normal(size=(B, 12, N, 5)).astype(np.float32) * 0.3
+    enc = rng.normal(size=(B, 8, N, 5)).astype(np.float32)
+    return pos, rel, np.ones((B, N), np.float32), out, enc
+
+
+def test_in_speed_units_a_scene_twice_as_fast_reads_the_same():
+    """The whole scene twice as fast and twice as far apart (the backbone's means doubled,
+    its sigmas too): with ``speed_norm`` every feature is what it was, and the same offsets
+    give tracks twice as long; without it the features change."""
+    pos, rel, mask, out, enc = _scene()
+    assert float(agent_speed(jnp.asarray(rel)).min()) > 2 * SPEED_FLOOR_M  # above the floor
+    out2 = out.copy()
+    out2[..., 0:2] *= 2
+    out2[..., 2:4] += np.log(2.0)
+    f1 = set_features(rel, pos, mask, out, enc, speed_norm=True)
+    f2 = set_features(2 * rel, 2 * pos, mask, out2, enc, speed_norm=True)
+    np.testing.assert_allclose(f1, f2, atol=1e-5)
+    g1 = set_features(rel, pos, mask, out, enc)
+    g2 = set_features(2 * rel, 2 * pos, mask, out2, enc)
+    assert float(jnp.abs(g1 - g2).max()) > 0.1
+    off = jnp.asarray(np.random.default_rng(1).normal(size=(2, 4, 3, 12, 2)), jnp.float32)
+    t1 = agent_tracks(off, jnp.asarray(rel), speed_norm=True)
+    t2 = agent_tracks(off, jnp.asarray(2 * rel), speed_norm=True)
+    np.testing.assert_allclose(2 * t1, t2, atol=1e-5)
+
+
+def test_a_standing_walker_is_read_at_the_floor_speed():
+    rel = jnp.zeros((1, 8, 1, 2))
+    assert float(agent_speed(rel)[0, 0]) == pytest.approx(SPEED_FLOOR_M)
+
+
+@pytest.mark.parametrize("cfg", [SetConfig(k=6, hidden=32, epochs=4, batch=128,
+                                           speed_norm=True, copy_speed=2.0)], ids=["sn_saug"])
+def test_a_speed_head_evaluates_as_its_fit_measured(cfg):
+    """Fitted on flat arrays (its offsets times ``s``), served through the evaluation's
+    batched sampler (``agent_tracks`` with ``speed_norm``): the same val best-of-K."""
+    v = load_social_stgcnn("hotel")
+    dc = DataConfig()
+    tr = extract(BASE, v, load_split("hotel", "train").subset(np.arange(200)), dc, copies=2,
+                 speed_norm=True, copy_speed=2.0)
+    val = load_split("hotel", "val").subset(np.arange(100))
+    va = extract(BASE, v, val, dc, speed_norm=True)
+    assert va["s"].min() >= SPEED_FLOOR_M and va["s"].max() > SPEED_FLOOR_M
+    sv, rep = fit_arrays(tr, va, cfg, log=None)
+    got = evaluate_split(SampleSetSource((BASE, v), (sv, cfg)), val, 6, jax.random.PRNGKey(0),
+                         metrics=())
+    np.testing.assert_allclose(got["ade"].mean(), rep["val_ade"], atol=1e-5)
