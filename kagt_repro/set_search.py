@@ -30,7 +30,7 @@ import numpy as np
 
 from kagt_jax.config import REPO_ROOT, SCENES, run_data_config
 from kagt_jax.data import load_split
-from kagt_jax.model.sample_set import FIRST_SETTINGS, SetConfig
+from kagt_jax.model.sample_set import BEFORE_SPEED, FIRST_SETTINGS, SetConfig
 from kagt_jax.training.rundir import load_run_variables
 from kagt_jax.training.sample_set import extract, fit_epochs
 
@@ -99,7 +99,10 @@ def cell_data(scene: str, seed: int, copies: int, cache: Path, runs=RUNS) -> tup
 
 
 def set_config(point: dict) -> SetConfig:
-    return SetConfig(**{k: type(getattr(SetConfig(), k))(point[k]) for k in SEARCHED})
+    """A search point as a ``SetConfig``: the searched fields, and the speed options as the
+    search ran them (off: ``BEFORE_SPEED``)."""
+    return SetConfig(**BEFORE_SPEED,
+                     **{k: type(getattr(SetConfig(), k))(point[k]) for k in SEARCHED})
 
 
 def score_epochs(point: dict, cells, cache: Path, runs=RUNS):

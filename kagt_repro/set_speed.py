@@ -29,10 +29,11 @@ SCREEN_CELLS = (("eth", 0), ("hotel", 0), ("zara1", 0))
 SCALES = (1.0, 1.5, 2.0)
 MARGIN_M = 0.005  # how much worse than control at x1 a candidate may be (val ADE + FDE)
 GAIN = 0.05  # how much better than control at x2 the chosen one must be (relative)
+# (written when the defaults were the control's; sn_saug is today's SetConfig())
 CANDIDATES = {
-    "control": SetConfig(),
-    "sn": SetConfig(speed_norm=True),
-    "saug": SetConfig(copy_speed=2.0),
+    "control": SetConfig(speed_norm=False, copy_speed=1.0),
+    "sn": SetConfig(speed_norm=True, copy_speed=1.0),
+    "saug": SetConfig(speed_norm=False, copy_speed=2.0),
     "sn_saug": SetConfig(speed_norm=True, copy_speed=2.0),
 }
 

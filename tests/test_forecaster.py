@@ -117,10 +117,11 @@ def test_a_fitted_set_beats_its_start_and_evaluates_like_its_fit(hotel, tmp_path
     from kagt_jax.config import DataConfig
 
     dc = DataConfig()
-    tr = extract(BASE, v, load_split("hotel", "train").subset(np.arange(300)), dc, copies=2)
-    va = extract(BASE, v, val, dc)
+    cfg = SetConfig(k=6, hidden=32, epochs=8, batch=128)  # the speed options as by default
+    tr = extract(BASE, v, load_split("hotel", "train").subset(np.arange(300)), dc, copies=2,
+                 speed_norm=cfg.speed_norm, copy_speed=cfg.copy_speed)
+    va = extract(BASE, v, val, dc, speed_norm=cfg.speed_norm)
     assert tr["feats"].shape[1] == 95 and len(tr["gt"]) == len(tr["v"])
-    cfg = SetConfig(k=6, hidden=32, epochs=8, batch=128)
     sv, rep = fit_arrays(tr, va, cfg, log=None)
     # the untrained head's tracks are constant velocity (small offsets): the fit must beat
     # constant velocity's val ADE by a margin, not merely its own first epoch

@@ -52,8 +52,10 @@ class SetConfig:
     # offsets scaled back, so a walker twice as fast looks to the head like any other (the
     # encoder's features stay as they are); ``copy_speed > 1``: the transformed training
     # copies are also sped up by a log-uniform factor in ``[1 / copy_speed, copy_speed]``.
-    speed_norm: bool = False
-    copy_speed: float = 1.0
+    # Both chosen on validation (docs/decisions.md, "Sets that travel between speeds"); a set
+    # saved before they existed had neither (``BEFORE_SPEED``).
+    speed_norm: bool = True
+    copy_speed: float = 2.0
     # Inference only (no refit): pair the K samples of the pedestrians of a window so that
     # the joint scene samples collide less (``assign_indices``; docs/decisions.md, rule 5).
     assign: bool = False
@@ -63,6 +65,8 @@ class SetConfig:
 # sets fitted before the search used them, and their sample_set.json records them.
 FIRST_SETTINGS = dict(hidden=256, depth=2, relax=0.05, mean_weight=1.0, fde_weight=0.5,
                       epochs=30, lr=1e-3, batch=512, copies=2)
+# What a set saved before the speed options (and the search's points) had.
+BEFORE_SPEED = dict(speed_norm=False, copy_speed=1.0)
 
 
 def rotate(x, cs):
@@ -284,8 +288,7 @@ def sample_set(model, variables, set_vars, obs_rel, mask, obs_pos, cfg: SetConfi
     return (assign_indices(smp, mask) if cfg.assign else smp), out
 
 
-__all__ = ["ASSIGN_RADIUS_M", "SPEED_FLOOR_M", "SetConfig", "SampleSetNet", "agent_frame",
-           "agent_speed", "agent_tracks", "offset_scale",
-           "assign_indices", "cv_plus",
-           "encoder_and_out",
-           "rotate", "sample_set", "set_features", "set_loss", "set_trajectories", "unrotate"]
+__all__ = ["ASSIGN_RADIUS_M", "BEFORE_SPEED", "SPEED_FLOOR_M", "SetConfig", "SampleSetNet",
+           "agent_frame", "agent_speed", "agent_tracks", "assign_indices", "cv_plus",
+           "encoder_and_out", "offset_scale", "rotate", "sample_set", "set_features",
+           "set_loss", "set_trajectories", "unrotate"]

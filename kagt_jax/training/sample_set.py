@@ -31,6 +31,7 @@ from kagt_jax.data import eval_plan, load_split, make_batch
 from kagt_jax.model.network import model_of
 from kagt_jax.model.rng import stream
 from kagt_jax.model.sample_set import (
+    BEFORE_SPEED,
     FIRST_SETTINGS,
     SampleSetNet,
     SetConfig,
@@ -247,8 +248,8 @@ def load_sample_set(folder) -> tuple[dict, SetConfig] | None:
         return None
     saved = json.loads((folder / SET_JSON).read_text())["config"]
     # a field the record lacks did not exist when it was fitted (``depth``, added by the
-    # search): it had the first settings' value
-    cfg = SetConfig(**{**FIRST_SETTINGS, **saved})
+    # search; the speed options): it had the first settings' value
+    cfg = SetConfig(**{**FIRST_SETTINGS, **BEFORE_SPEED, **saved})
     params: dict = {}
     with np.load(folder / SET_NPZ) as z:
         for k in z.files:
