@@ -15,6 +15,8 @@ import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
+
 from kagt_jax.config import REPO_ROOT
 from kagt_jax.evaluation.evaluate import SampleSetSource
 from kagt_jax.evaluation.health import stress_split, stress_test
@@ -69,9 +71,72 @@ def screen_cell(scene: str, seed: int, label: str, out: Path = OUT, runs=RUNS,
     return rec
 
 
+# kagt_plus's per-pedestrian test errors before the speed options (each run's
+# sample_set_per_ped.npz at 09556d2, seeds 0-4, keys "s<seed>/<scene>/ade|fde"): the paired
+# claims of the refitted sets are made against them.
+PREVIOUS = OUT / "previous_per_ped.npz"
+SEEDS = (0, 1, 2, 3, 4)
+
+
+def previous_per_ped(seeds=SEEDS) -> dict:
+    """``{seed: {scene: {"ade", "fde"}}}`` of ``PREVIOUS``."""
+    from kagt_repro.forecaster import ALL_SCENES
+
+    with np.load(PREVIOUS) as z:
+        return {sd: {sc: {k: z[f"s{sd}/{sc}/{k}"].astype(np.float64) for k in ("ade", "fde")}
+                     for sc in ALL_SCENES} for sd in seeds}
+
+
+# The chosen head (sn_saug) refitted on every KAGT rb run, seeds 0-4 (at 6febbe6):
+# ``sets.json`` (each set's sample_set.json less its curve) and ``per_ped/<run>.npz``.
+REFIT = OUT / "refit"
+
+
+def refit_per_ped(seeds=SEEDS) -> dict:
+    """``{seed: {scene: {"ade", "fde"}}}`` of the refitted sets (``REFIT/per_ped``)."""
+    from kagt_repro.forecaster import ALL_SCENES
+
+    def one(sc, sd):
+        with np.load(REFIT / "per_ped" / f"{run_folder(sc, sd).name}.npz") as z:
+            return {k: z[k].astype(np.float64) for k in ("ade", "fde")}
+
+    return {sd: {sc: one(sc, sd) for sc in ALL_SCENES} for sd in seeds}
+
+
+def claims(seeds=SEEDS) -> list[dict]:
+    """The refitted sets against the previous kagt_plus (the served sets), the paired
+    bootstrap over seeds and pedestrians (``per_ped.judge``)."""
+    from kagt_repro.per_ped import judge
+
+    return judge((("the speed set beats kagt_plus", refit_per_ped(seeds),
+                   previous_per_ped(seeds)),))
+
+
+def refit_table(seeds=SEEDS) -> str:
+    """Markdown: five-seed means per scene and AVG (test, best of 20) of the refitted sets
+    and of the served kagt_plus sets, with the other metrics' means."""
+    from kagt_repro.forecaster import ALL_SCENES
+
+    sets = json.loads((REFIT / "sets.json").read_text())
+    new = {(sc, sd): sets[run_folder(sc, sd).name]["test"] for sc in ALL_SCENES for sd in seeds}
+    old = {(sc, sd): json.loads((run_folder(sc, sd) / "sample_set.json").read_text())["test"]
+           for sc in ALL_SCENES for sd in seeds}
+    keys = ("joint_ade", "joint_fde", "mean_ade", "kde_nll", "col1")
+    lines = ["| model | " + " | ".join(ALL_SCENES) + " | AVG | joint ADE / FDE | K=1 ADE | "
+             "KDE-NLL | Col-I (unpaired) |", "|---" * (len(ALL_SCENES) + 6) + "|"]
+    for label, t in (("speed set (sn_saug)", new), ("kagt_plus (served)", old)):
+        m = {k: np.mean([t[c][k] for c in t]) for k in ("ade", "fde", *keys)}
+        per = [f"{np.mean([t[(sc, sd)]['ade'] for sd in seeds]):.3f} / "
+               f"{np.mean([t[(sc, sd)]['fde'] for sd in seeds]):.3f}" for sc in ALL_SCENES]
+        lines.append(f"| {label} | " + " | ".join(per) + f" | {m['ade']:.4f} / {m['fde']:.4f} "
+                     f"| {m['joint_ade']:.3f} / {m['joint_fde']:.3f} | {m['mean_ade']:.3f} | "
+                     f"{m['kde_nll']:.3f} | {m['col1']:.3f} |")
+    return "\n".join(lines)
+
+
 def _cells(out: Path = OUT) -> dict:
     got: dict = {}
-    for p in sorted(Path(out).glob("*.json")):
+    for p in sorted(Path(out).glob("*-s*-*.json")):
         r = json.loads(p.read_text())
         got.setdefault(r["label"], {})[(r["scene"], r["seed"])] = r
     return got
@@ -116,5 +181,6 @@ def screen_table(out: Path = OUT) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["CANDIDATES", "OUT", "SCALES", "SCREEN_CELLS", "choose", "screen_cell",
+__all__ = ["CANDIDATES", "OUT", "PREVIOUS", "REFIT", "SCALES", "SCREEN_CELLS", "claims",
+           "choose", "previous_per_ped", "refit_per_ped", "refit_table", "screen_cell",
            "screen_table"]

@@ -76,3 +76,24 @@ def test_a_speed_head_evaluates_as_its_fit_measured(cfg):
     got = evaluate_split(SampleSetSource((BASE, v), (sv, cfg)), val, 6, jax.random.PRNGKey(0),
                          metrics=())
     np.testing.assert_allclose(got["ade"].mean(), rep["val_ade"], atol=1e-5)
+
+
+def test_the_committed_refit_files_agree_and_the_claim_is_computed_from_them():
+    """Each refitted set's per-pedestrian errors average to its recorded test numbers, and
+    the claim's difference is the mean of the per-seed differences it bootstraps."""
+    import json
+
+    from kagt_repro import set_speed as S
+    from kagt_repro.forecaster import ALL_SCENES
+
+    sets = json.loads((S.REFIT / "sets.json").read_text())
+    new, old = S.refit_per_ped(), S.previous_per_ped()
+    for sd in S.SEEDS:
+        for sc in ALL_SCENES:
+            t = sets[S.run_folder(sc, sd).name]["test"]
+            assert new[sd][sc]["ade"].mean() == pytest.approx(t["ade"], abs=1e-5)
+            assert new[sd][sc]["fde"].mean() == pytest.approx(t["fde"], abs=1e-5)
+            assert len(old[sd][sc]["ade"]) == len(new[sd][sc]["ade"])
+    c = S.claims()[0]
+    lo, hi = c["ade"]["lo"], c["ade"]["hi"]
+    assert lo <= c["ade"]["diff"] <= hi and c["ade"]["seeds"] == list(S.SEEDS)

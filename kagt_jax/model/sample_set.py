@@ -52,10 +52,11 @@ class SetConfig:
     # offsets scaled back, so a walker twice as fast looks to the head like any other (the
     # encoder's features stay as they are); ``copy_speed > 1``: the transformed training
     # copies are also sped up by a log-uniform factor in ``[1 / copy_speed, copy_speed]``.
-    # Both chosen on validation (docs/decisions.md, "Sets that travel between speeds"); a set
-    # saved before they existed had neither (``BEFORE_SPEED``).
-    speed_norm: bool = True
-    copy_speed: float = 2.0
+    # Off by default: chosen by the screening on validation (sn_saug), but its five-seed
+    # refit did not hold its claim against the served sets (docs/decisions.md, "Sets that
+    # travel between speeds"); a set saved before they existed had neither (``BEFORE_SPEED``).
+    speed_norm: bool = False
+    copy_speed: float = 1.0
     # Inference only (no refit): pair the K samples of the pedestrians of a window so that
     # the joint scene samples collide less (``assign_indices``; docs/decisions.md, rule 5).
     assign: bool = False

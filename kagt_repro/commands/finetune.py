@@ -37,6 +37,13 @@ def main(argv=None) -> int:
     F = finetune if a.screen == "finetune" else set_speed
     if a.report:
         print(F.screen_table())
+        if F is set_speed and set_speed.REFIT.is_dir():
+            print("\nThe chosen head refitted on every scene, seeds 0-4 (test, best of 20):\n")
+            print(set_speed.refit_table())
+            for c in set_speed.claims():
+                print(f"\n{c['claim']}: ADE {c['ade']['diff']:+.4f} [{c['ade']['lo']:+.4f}, "
+                      f"{c['ade']['hi']:+.4f}], FDE {c['fde']['diff']:+.4f} "
+                      f"[{c['fde']['lo']:+.4f}, {c['fde']['hi']:+.4f}]: {c['verdict']}")
         return 0
     labels = [x for x in (a.labels or ",".join(F.CANDIDATES)).split(",") if x]
     unknown = sorted(set(labels) - set(F.CANDIDATES))
