@@ -6,8 +6,10 @@
     python bin/predict.py --weights kagt:hotel --file scenes.ndjson --trajnet-out pred.ndjson
     python bin/predict.py --weights kagt_plus:zara1 --file tracks.txt --all-frames --out preds.csv
 
-The pedestrians present in all 8 frame ids ending at --frame are predicted 12 frame ids
-ahead (0.4 s apart for the shipped models). pred.json holds the frames, pedestrian ids,
+The pedestrians present in all 8 frame ids ending at --frame (with --min-seen 2, also those
+seen at 2 or more of them up to --frame: newcomers, padded backwards) are predicted 12 frame
+ids ahead (0.4 s apart for the shipped models); the others of those frames are named with
+the reason they are left out. pred.json holds the frames, pedestrian ids,
 observed positions, the samples [K][N][12][2], the mean trajectory, the per-step Gaussians of
 the displacements (mu, sigma, rho) and the ground truth where the file has it (else null).
 
@@ -58,6 +60,9 @@ def parse_args(argv=None):
                    help="with a TrajNet++ --file (.ndjson): predict every scene and write "
                         "TrajNet++ prediction records here")
     p.add_argument("--samples", type=int, default=20)
+    p.add_argument("--min-seen", type=int, default=None, metavar="K",
+                   help="keep pedestrians seen at K or more of the 8 observed frames "
+                        "(default 8; 2 forecasts newcomers; Predictor.predict pads them)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None, metavar="PATH", help="write the prediction as JSON")
     p.add_argument("--plot", default=None, metavar="PNG", help="draw it (needs matplotlib)")
@@ -127,21 +132,27 @@ def main(argv=None) -> int:
         except (UserError, FileNotFoundError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
-        n = write_all_frames(pred, rows, a.file, a.out, a.samples, a.seed)
+        n = write_all_frames(pred, rows, a.file, a.out, a.samples, a.seed, a.min_seen)
         print(f"{pred.name}: {n} frame(s) of {a.file}, {a.samples} samples -> {a.out}")
         return 0
     try:
         pred = Predictor.from_spec(a.weights or a.run, a.weights_dir)
-        m = scene_moment(rows, a.frame, pred.obs_len, pred.pred_len, name=a.file)
+        m = scene_moment(rows, a.frame, pred.obs_len, pred.pred_len, name=a.file,
+                         min_seen=a.min_seen)
     except (UserError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    for pid, why in m.dropped.items():
+        print(f"note: pedestrian {pid:g} left out ({why})", file=sys.stderr)
     steps = np.unique(np.diff(m.obs_frames))
     if len(steps) > 1:
         print(f"warning: the observed frame ids {m.obs_frames[0]:g}..{m.obs_frames[-1]:g} are "
               f"not evenly spaced (steps {', '.join(f'{s:g}' for s in steps)})", file=sys.stderr)
     out = pred.predict(m.observed, a.samples, jax.random.PRNGKey(a.seed))
-    known = np.isfinite(m.ground_truth).all(axis=(1, 2))
+    for pid, st in zip(m.ids, out.status, strict=True):
+        if st not in ("ok", "padded"):
+            print(f"note: pedestrian {pid:g} not forecast ({st})", file=sys.stderr)
+    known = np.isfinite(m.ground_truth).all(axis=(1, 2)) & np.isfinite(out.mean).all((1, 2))
     ade = None
     if known.any():
         err = np.linalg.norm(out.samples[:, known] - m.ground_truth[None, known], axis=-1)
@@ -159,9 +170,10 @@ def main(argv=None) -> int:
                "seed": a.seed, **out.to_dict(),
                "ground_truth": [r(g) if k else None for g, k in zip(m.ground_truth, known,
                                                                     strict=True)],
-               "best_of_k": ade}
+               "best_of_k": ade,
+               "dropped": {f"{k:g}": v for k, v in m.dropped.items()}}
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).write_text(json.dumps(doc))
+        Path(a.out).write_text(json.dumps(_nulls(doc), allow_nan=False))
         print(f"wrote {a.out}")
     if a.plot:
         from kagt_jax.evaluation.plots import plot_moment
@@ -193,7 +205,18 @@ def _rows(a):
     return rows
 
 
-def write_all_frames(pred, rows, name, out, samples: int, seed: int) -> int:
+def _nulls(x):
+    """``x`` with every NaN float as None (JSON's null: a position not seen or a pedestrian
+    not forecast)."""
+    if isinstance(x, dict):
+        return {k: _nulls(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_nulls(v) for v in x]
+    return None if isinstance(x, float) and x != x else x
+
+
+def write_all_frames(pred, rows, name, out, samples: int, seed: int,
+                     min_seen: int | None = None) -> int:
     """Predict at every frame of ``rows`` where some pedestrian has ``obs_len`` observed frame
     ids (``scene_moment``) and write ``out`` (.csv rows or .ndjson lines, see the module
     docstring); the noise of frame number ``i`` is the stream of window ``i``. Returns the
@@ -217,18 +240,23 @@ def write_all_frames(pred, rows, name, out, samples: int, seed: int) -> int:
     for i in range(pred.obs_len - 1, len(frames)):
         near = rows[lo[i - pred.obs_len + 1]: hi[min(i - pred.obs_len + span, len(frames) - 1)]]
         try:
-            m = scene_moment(near, frames[i], pred.obs_len, pred.pred_len, name=name)
-        except UserError:  # nobody present in all the observed frames
+            m = scene_moment(near, frames[i], pred.obs_len, pred.pred_len, name=name,
+                             min_seen=min_seen)
+        except UserError:  # nobody present in enough of the observed frames
             continue
         p = pred.predict(m.observed, samples, key, window_id=i)
         done += 1
         f = f"{frames[i]:g}"
         if not csv:
-            lines.append(json.dumps({"frame": frames[i], "pedestrians": m.ids.tolist(),
-                                     "samples": np.round(p.samples, 4).tolist(),
-                                     "mean": np.round(p.mean, 4).tolist()}))
+            lines.append(json.dumps(_nulls({"frame": frames[i], "pedestrians": m.ids.tolist(),
+                                            "samples": np.round(p.samples, 4).tolist(),
+                                            "mean": np.round(p.mean, 4).tolist(),
+                                            "status": [str(x) for x in p.status]}),
+                                    allow_nan=False))
             continue
         for j, pid in enumerate(m.ids):
+            if not np.isfinite(p.mean[j]).all():  # not forecast (a gap, lost): no rows
+                continue
             for k, track in [(-1, p.mean[j]), *enumerate(p.samples[:, j])]:
                 lines.extend(f"{f},{pid:g},{k},{t + 1},{x:.4f},{y:.4f}"
                              for t, (x, y) in enumerate(track))

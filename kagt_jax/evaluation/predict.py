@@ -38,7 +38,12 @@ from kagt_jax.evaluation.sources import (
 from kagt_jax.model.network import forward, gaussian_params, model_of
 from kagt_jax.model.rng import stream
 from kagt_jax.model.sample_set import SetConfig, sample_set
-from kagt_jax.model.sampling import mean_trajectory, sample_trajectories
+from kagt_jax.model.sampling import (
+    mean_trajectory,
+    pedestrian_noise,
+    sample_displacements,
+    to_absolute,
+)
 from kagt_jax.model.weights import RELEASED, WeightsError, parse_weights_spec, released_source
 from kagt_jax.registry import cached_by_declarations
 from kagt_jax.training.rundir import load_run_variables
@@ -54,7 +59,8 @@ class Prediction:
     relative to the scene's centre in float32, and the centre is added back in float64);
     ``mean [N, 12, 2]`` the mean-displacement trajectory (the K = 1 protocol); per future
     step the bivariate Gaussian of the *displacement* from the previous position:
-    ``mu [N, 12, 2]``, ``sigma [N, 12, 2]``, ``rho [N, 12]``.
+    ``mu [N, 12, 2]``, ``sigma [N, 12, 2]``, ``rho [N, 12]``; ``ids [N]`` the caller's
+    pedestrian ids when given to ``predict`` (else None).
     """
 
     samples: np.ndarray
@@ -66,6 +72,14 @@ class Prediction:
     # a pedestrian that is not forecast has NaN outputs
     status: np.ndarray | None = None
     step_s: float = 0.4  # seconds between steps (the shipped models': 2.5 fps)
+    ids: np.ndarray | None = None
+
+    @property
+    def joint(self) -> np.ndarray:
+        """``[..., K, 12, N, 2]``: sample k of every pedestrian as one scene (the joint view a
+        collision check reads; a set model's samples are paired across pedestrians only where
+        its ``SetConfig.assign`` says so)."""
+        return np.swapaxes(self.samples, -3, -2)
 
     @property
     def times(self) -> np.ndarray:
@@ -86,6 +100,8 @@ class Prediction:
              "spread": r(self.spread)}
         if self.status is not None:
             d["status"] = [str(x) for x in self.status]
+        if self.ids is not None:
+            d["ids"] = [int(x) for x in self.ids]
         return d
 
 
@@ -109,10 +125,12 @@ def _predict_fn(model_cfg: ModelConfig, samples: int, obs_len: int, pred_len: in
     model = model_of(model_cfg, pred_len)
 
     @jax.jit
-    def fn(variables, pos, rel, mask, key, ids):
+    def fn(variables, pos, rel, mask, key, ids, slots):
         out = forward(model.apply, variables, pos, rel, mask, obs_len)  # [B, T, N, 5]
         last = pos[:, -1]
-        smp = sample_trajectories(key, out, last, samples, ids)  # [K, B, T, N, 2]
+        B, T, N, _ = out.shape  # the evaluation's mc draws, each slot's stream from slots
+        noise = pedestrian_noise(key, ids, N, samples, T, slots)
+        smp = to_absolute(sample_displacements(key, out, samples, noise), last)  # [K, B, T, N, 2]
         mu, sigma, rho = gaussian_params(out)
         return (smp.transpose(1, 0, 3, 2, 4), mean_trajectory(out, last).transpose(0, 2, 1, 3),
                 mu.transpose(0, 2, 1, 3), sigma.transpose(0, 2, 1, 3), rho.transpose(0, 2, 1))
@@ -127,13 +145,30 @@ def _predict_set_fn(model_cfg: ModelConfig, set_cfg: SetConfig, samples: int, pr
     model = model_of(model_cfg, pred_len)
 
     @jax.jit
-    def fn(variables, set_vars, pos, rel, mask, key, ids):
+    def fn(variables, set_vars, pos, rel, mask, key, ids, slots):
         smp, out = sample_set(model, variables, set_vars, rel, mask, pos, set_cfg)
         mu, sigma, rho = gaussian_params(out)
         return (smp[:samples].transpose(1, 0, 3, 2, 4), smp[0].transpose(0, 2, 1, 3),
                 mu.transpose(0, 2, 1, 3), sigma.transpose(0, 2, 1, 3), rho.transpose(0, 2, 1))
 
     return fn
+
+
+def check_ids(ids, n: int) -> np.ndarray:
+    """The caller's pedestrian ids as ``int32 [n]``, or a ``UserError`` that says what is
+    wrong (length, not whole, out of ``[0, 2**31)``, repeated)."""
+    a = np.asarray(ids)
+    if a.shape != (n,):
+        raise UserError(f"ids must be one per pedestrian, [N] = [{n}] (got shape {a.shape})")
+    if a.dtype.kind not in "iuf" or (a.dtype.kind == "f" and not np.all(np.mod(a, 1) == 0)):
+        raise UserError("ids must be whole numbers (the caller's pedestrian ids)")
+    if n and (a.min() < 0 or a.max() >= 2**31):
+        raise UserError(f"ids must lie in [0, 2**31) (got {a.min():g} .. {a.max():g})")
+    a = a.astype(np.int64).astype(np.int32)
+    u, c = np.unique(a, return_counts=True)
+    if (c > 1).any():
+        raise UserError(f"ids must be unique (repeated: {', '.join(map(str, u[c > 1][:5]))})")
+    return a
 
 
 def canonical_order(filled: np.ndarray, ok: np.ndarray) -> np.ndarray:
@@ -213,7 +248,8 @@ class Predictor:
         return sizes
 
     def predict(self, observed, samples: int = 20, key=None, window_id: int = 0,
-                pad: str = "cv", order: str = "canonical", dt: float = 0.4) -> Prediction:
+                pad: str = "cv", order: str = "canonical", dt: float = 0.4,
+                ids=None) -> Prediction:
         """``observed [N, T, 2]`` (oldest first, NaN where a pedestrian was not seen; the last
         ``obs_len`` steps are used, a shorter history is unseen before its start) ->
         ``Prediction`` with ``samples [K, N, 12, 2]`` and each pedestrian's ``status``
@@ -226,7 +262,13 @@ class Predictor:
         over the pedestrian index, and each slot draws its own noise); ``"given"`` keeps the
         caller's order (what ``bin/eval.py`` scores for a window in its file's order).
         ``dt``: the seconds between the given positions (10 Hz: 0.1); they are resampled to
-        the model's 0.4 s steps first (``histories.resample``); the outputs keep 0.4 s."""
+        the model's 0.4 s steps first (``histories.resample``); the outputs keep 0.4 s.
+        ``ids [N]``: the caller's pedestrian ids (whole numbers in ``[0, 2**31)``, unique):
+        returned with the outputs, and each pedestrian draws its samples from the stream of
+        its id, so a person keeps its noise from tick to tick whoever else comes and goes
+        (without ids, the stream of its place in ``canonical_order``)."""
+        if ids is not None:
+            ids = check_ids(ids, len(np.asarray(observed)))
         if dt != 0.4:
             observed = resample(observed, dt)
         filled, ok, status = prepare(observed, self.obs_len, pad)  # float64: 1e4 m keeps 1 mm
@@ -234,7 +276,8 @@ class Predictor:
             raise UserError(f"order must be 'canonical' or 'given' (got {order!r})")
         perm = canonical_order(filled, ok) if order == "canonical" else np.arange(len(ok))
         p = self.predict_batch(filled[perm][None], ok[perm][None].astype(np.float32), samples,
-                               key, window_ids=[window_id])
+                               key, window_ids=[window_id],
+                               ped_ids=None if ids is None else ids[perm][None])
         back = np.argsort(perm)
         out = [a[0] for a in (p.samples, p.mean, p.mu, p.sigma, p.rho)]
         out = [out[0][:, back]] + [a[back] for a in out[1:]]
@@ -242,13 +285,14 @@ class Predictor:
         out[0][:, bad] = np.nan
         for a in out[1:]:
             a[bad] = np.nan
-        return Prediction(*out, status=status)
+        return Prediction(*out, status=status, ids=ids)
 
     def predict_batch(self, observed, mask=None, samples: int = 20, key=None,
-                      window_ids=None) -> Prediction:
+                      window_ids=None, ped_ids=None) -> Prediction:
         """``observed [B, N, obs_len, 2]``, ``mask [B, N]`` (1 = real; default all) ->
         ``Prediction`` with a leading ``B`` (``samples [B, K, N, 12, 2]``); the outputs of
-        masked slots are zeros. ``window_ids [B]``: the sampling streams (default 0..B-1)."""
+        masked slots are zeros. ``window_ids [B]``: the sampling streams (default 0..B-1);
+        ``ped_ids [B, N]``: each pedestrian's stream within its window (default its slot)."""
         obs = np.asarray(observed, np.float64)
         if obs.ndim != 4 or obs.shape[2:] != (self.obs_len, 2):
             raise UserError(f"observed must be [B, N, {self.obs_len}, 2] (got {obs.shape})")
@@ -274,6 +318,12 @@ class Predictor:
         ids = np.arange(b_pad, dtype=np.int32)
         if window_ids is not None:
             ids[:B] = np.asarray(window_ids, np.int32)
+        slots = np.broadcast_to(np.arange(n_pad, dtype=np.int32), (b_pad, n_pad)).copy()
+        if ped_ids is not None:
+            pid = np.asarray(ped_ids)
+            if pid.shape != (B, N):
+                raise UserError(f"ped_ids must be [B, N] = {(B, N)} (got {pid.shape})")
+            slots[:B, :N] = pid
         key = stream(0, "predict") if key is None else key
         if self.sample_set is not None:
             set_vars, set_cfg = self.sample_set
@@ -281,10 +331,10 @@ class Predictor:
                 raise UserError(f"the learned sample set has {set_cfg.k} samples (asked for "
                                  f"{samples})")
             fn = _predict_set_fn(self.model_cfg, set_cfg, int(samples), self.pred_len)
-            outs = jax.device_get(fn(self.variables, set_vars, pos, rel, m, key, ids))
+            outs = jax.device_get(fn(self.variables, set_vars, pos, rel, m, key, ids, slots))
         else:
             fn = _predict_fn(self.model_cfg, int(samples), self.obs_len, self.pred_len)
-            outs = jax.device_get(fn(self.variables, pos, rel, m, key, ids))
+            outs = jax.device_get(fn(self.variables, pos, rel, m, key, ids, slots))
         keep = mask[:, :, None, None]
         smp, mean, mu, sigma, rho = (np.asarray(a)[:B] for a in outs)
         o = origin[:B, None, None]  # positions go back to the caller's frame, in float64
@@ -293,53 +343,8 @@ class Predictor:
                           sigma[:, :N] * keep, rho[:, :N] * mask[:, :, None])
 
 
-# ----------------------------------------------------------------------------- from a file
+# scene_moment lives in kagt_jax.evaluation.moments; kept importable from here
+from kagt_jax.evaluation.moments import SceneMoment, scene_moment  # noqa: E402
 
-
-@dataclass
-class SceneMoment:
-    """The pedestrians of one file present in the ``obs_len`` frame ids ending at ``frame``.
-
-    ``ids [N]`` pedestrian ids, ``observed [N, obs_len, 2]``, ``obs_frames [obs_len]``,
-    ``future_frames`` (up to ``pred_len`` frame ids after ``frame``), ``ground_truth``:
-    ``[N, pred_len, 2]`` with NaN rows for pedestrians not present in every future frame
-    (all NaN when the file ends before ``pred_len`` more frames).
-    """
-
-    ids: np.ndarray
-    observed: np.ndarray
-    obs_frames: np.ndarray
-    future_frames: np.ndarray
-    ground_truth: np.ndarray
-
-
-def scene_moment(rows: np.ndarray, frame: float, obs_len: int = 8, pred_len: int = 12,
-                 name: str = "<rows>") -> SceneMoment:
-    """Cut ``rows [R, 4]`` (frame, ped, x, y) at ``frame`` (a ``ValueError`` says why not)."""
-    frames = np.unique(rows[:, 0])
-    i = int(np.searchsorted(frames, frame))
-    if i >= len(frames) or frames[i] != frame:
-        near = frames[max(0, i - 2): i + 2]
-        raise UserError(f"{name}: frame {frame:g} is not a frame id of the file (they run "
-                         f"from {frames[0]:g} to {frames[-1]:g}; nearest: "
-                         f"{', '.join(f'{f:g}' for f in near)})")
-    if i < obs_len - 1:
-        raise UserError(f"{name}: frame {frame:g} is the file's frame number {i + 1}; "
-                         f"predicting needs {obs_len} observed frames (the first possible "
-                         f"frame is {frames[obs_len - 1]:g})")
-    obs_f = frames[i - obs_len + 1: i + 1]
-    fut_f = frames[i + 1: i + 1 + pred_len]
-    sel = rows[np.isin(rows[:, 0], obs_f)]
-    ids, cnt = np.unique(sel[:, 1], return_counts=True)
-    ids = ids[cnt == obs_len]
-    if len(ids) == 0:
-        raise UserError(f"{name}: no pedestrian is present in all {obs_len} frames "
-                         f"{obs_f[0]:g}..{obs_f[-1]:g}")
-    observed = np.zeros((len(ids), obs_len, 2))
-    gt = np.full((len(ids), pred_len, 2), np.nan)
-    lookup = {(f, p): (x, y) for f, p, x, y in rows}
-    for j, p in enumerate(ids):
-        observed[j] = [lookup[(f, p)] for f in obs_f]
-        if len(fut_f) == pred_len and all((f, p) in lookup for f in fut_f):
-            gt[j] = [lookup[(f, p)] for f in fut_f]
-    return SceneMoment(ids, observed, obs_f, fut_f, gt)
+__all__ = ["Prediction", "Predictor", "SceneMoment", "canonical_order", "check_ids",
+           "scene_moment"]

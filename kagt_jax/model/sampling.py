@@ -22,15 +22,20 @@ from kagt_jax.model.network import gaussian_params
 from kagt_jax.registry import Registry
 
 
-def pedestrian_noise(key, ids, n: int, k: int, steps: int):
+def pedestrian_noise(key, ids, n: int, k: int, steps: int, slots=None):
     """Standard normals ``[k, B, steps, n, 2]`` for windows ``ids [B]`` (global window
-    indices), one independent stream per (window, pedestrian slot)."""
+    indices), one independent stream per (window, pedestrian slot). ``slots [B, n]`` (int):
+    the number each slot's stream is folded from instead of its index (``Predictor``: the
+    caller's pedestrian ids, so that a person keeps its stream wherever it sits)."""
 
     def one(w, j):
         return rng.normal(jax.random.fold_in(jax.random.fold_in(key, w), j), (k, steps, 2))
 
-    z = jax.vmap(lambda w: jax.vmap(lambda j: one(w, j))(jnp.arange(n)))(ids)  # [B, n, k, T, 2]
-    return z.transpose(2, 0, 3, 1, 4)
+    if slots is None:
+        z = jax.vmap(lambda w: jax.vmap(lambda j: one(w, j))(jnp.arange(n)))(ids)
+    else:
+        z = jax.vmap(lambda w, js: jax.vmap(lambda j: one(w, j))(js))(ids, slots)
+    return z.transpose(2, 0, 3, 1, 4)  # from [B, n, k, T, 2]
 
 
 def sample_displacements(key, out, k: int, noise=None, tau=1.0):

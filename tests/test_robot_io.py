@@ -1,0 +1,105 @@
+"""Issue 54, planner-ready inputs and outputs: the caller's ids key the random streams and come
+back with the outputs, a joint-scene view, and a file's moment that drops nothing silently."""
+
+import numpy as np
+import pytest
+
+from kagt_jax import Predictor
+from kagt_jax.errors import UserError
+from kagt_jax.evaluation.moments import scene_moment
+
+
+def _walk(n, t=8, v=(0.4, 0.1), dy=1.5, x0=0.0):
+    base = np.arange(n)[:, None, None] * np.array([0.0, dy]) + [x0, 0.0]
+    return base + np.arange(1, t + 1)[None, :, None] * np.array(v)
+
+
+def _first_noise(p, obs):
+    """Each pedestrian's standard-normal x draw of its first step, ``[K, N]``: the sample's
+    first displacement less the Gaussian's mean, over its sigma."""
+    dx = p.samples[:, :, 0, 0] - obs[None, :, -1, 0]
+    return (dx - p.mu[None, :, 0, 0]) / p.sigma[None, :, 0, 0]
+
+
+@pytest.fixture(scope="module")
+def kagt():
+    return Predictor.from_spec("kagt:zara1")
+
+
+def test_a_pedestrian_keeps_its_stream_when_a_newcomer_takes_the_first_place(kagt):
+    two = _walk(2, x0=5.0)
+    three = np.concatenate([_walk(1, x0=-20.0), two])  # sorted first by its last x
+    z = {}
+    for label, obs, ids in (("a", two, [4, 9]), ("b", three, [30, 4, 9])):
+        p = kagt.predict(obs, samples=6, ids=ids)
+        z[label] = _first_noise(p, obs)
+        assert list(p.ids) == ids and p.to_dict()["ids"] == ids
+    np.testing.assert_allclose(z["b"][:, 1:], z["a"], atol=1e-4)
+    # without ids the stream is the place in the canonical order: the newcomer takes slot 0
+    # and the others' draws move
+    a = _first_noise(kagt.predict(two, samples=6), two)
+    b = _first_noise(kagt.predict(three, samples=6), three)[:, 1:]
+    assert np.abs(a - b).max() > 0.1
+
+
+def test_ids_order_free_and_checked(kagt):
+    obs = _walk(4)
+    ref = kagt.predict(obs, samples=5, ids=[7, 3, 11, 0])
+    perm = [2, 0, 3, 1]
+    out = kagt.predict(obs[perm], samples=5, ids=np.array([7, 3, 11, 0])[perm])
+    np.testing.assert_allclose(out.samples, ref.samples[:, perm], atol=1e-5)
+    assert list(out.ids) == [11, 7, 0, 3]
+    assert out.joint.shape == (5, 12, 4, 2)
+    np.testing.assert_array_equal(out.joint[2, :, 1], out.samples[2, 1])
+    for bad, msg in (([1, 1, 2, 3], "unique"), ([1, 2, 3], r"one per pedestrian"),
+                     ([0, 1, 2, -4], r"\[0, 2\*\*31\)"), ([0, 1.5, 2, 3], "whole numbers")):
+        with pytest.raises(UserError, match=msg):
+            kagt.predict(obs, samples=5, ids=bad)
+
+
+def _rows():
+    """Pedestrian 1: every frame 0..70 and on; 2: frames 40..70 (a newcomer seen 4 times);
+    3: only frame 70; 4: frame 30 twice and frame 40 missing (the old KeyError)."""
+    r = [(f, 1, f / 10, 0.0) for f in range(0, 200, 10)]
+    r += [(f, 2, f / 10, 2.0) for f in range(40, 200, 10)]
+    r += [(70, 3, 3.0, 3.0)]
+    r += [(f, 4, f / 10, 4.0) for f in range(0, 80, 10) if f != 40] + [(30, 4, 3.05, 4.0)]
+    return np.array(r, float)
+
+
+def test_a_moment_names_what_it_leaves_out_and_keeps_newcomers_on_request():
+    strict = scene_moment(_rows(), 70.0)
+    assert list(strict.ids) == [1.0]
+    assert strict.dropped == {2.0: "seen at 4 of the 8 observed frames",
+                              3.0: "seen at 1 of the 8 observed frames",
+                              4.0: "2 rows at frame 30"}
+    m = scene_moment(_rows(), 70.0, min_seen=2)
+    assert list(m.ids) == [1.0, 2.0] and list(m.seen) == [8, 4]
+    assert np.isnan(m.observed[1, :4]).all() and np.isfinite(m.observed[1, 4:]).all()
+    assert np.isfinite(m.ground_truth).all()
+    p = Predictor.from_spec("kagt:zara1").predict(m.observed, samples=3)
+    assert list(p.status) == ["ok", "padded"] and np.isfinite(p.samples).all()
+    with pytest.raises(UserError, match="min_seen must be in 1..8"):
+        scene_moment(_rows(), 70.0, min_seen=0)
+    with pytest.raises(UserError, match=r"no pedestrian .* 8 frames 0..70 \(3 dropped"):
+        scene_moment(_rows()[_rows()[:, 1] != 1], 70.0)
+
+
+def test_the_cli_keeps_newcomers_with_min_seen_and_says_who_is_left_out(tmp_path, capsys):
+    import json
+
+    from kagt_jax.commands.predict import main
+
+    f = tmp_path / "t.txt"
+    rows = _rows()
+    np.savetxt(f, rows[:-1], fmt="%g")  # the reader refuses a repeated row (file and line)
+    out = tmp_path / "p.json"
+    assert main(["--weights", "kagt:zara1", "--file", str(f), "--frame", "70", "--samples",
+                 "3", "--min-seen", "2", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "pedestrian 3 left out (seen at 1 of the 8" in err
+    assert "pedestrian 4 not forecast (gap)" in err  # frame 40 missing: a hole
+    doc = json.loads(out.read_text())
+    assert doc["pedestrians"] == [1.0, 2.0, 4.0] and doc["status"] == ["ok", "padded", "gap"]
+    assert doc["samples"][0][2][0] == [None, None]  # not forecast: null, not NaN
+    assert doc["observed"][1][0] == [None, None] and doc["dropped"]["3"].startswith("seen at 1")
