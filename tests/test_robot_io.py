@@ -103,3 +103,43 @@ def test_the_cli_keeps_newcomers_with_min_seen_and_says_who_is_left_out(tmp_path
     assert doc["pedestrians"] == [1.0, 2.0, 4.0] and doc["status"] == ["ok", "padded", "gap"]
     assert doc["samples"][0][2][0] == [None, None]  # not forecast: null, not NaN
     assert doc["observed"][1][0] == [None, None] and doc["dropped"]["3"].startswith("seen at 1")
+
+
+@pytest.mark.parametrize("spec", ["kagt:zara1", "kagt_plus:zara1"])
+def test_someone_beyond_the_radius_changes_nothing(spec):
+    """With ``radius``, a pedestrian 100 m away is its own scene: the others' forecasts are
+    those of the scene without it, and its own is its forecast alone; without a radius it
+    moves them (the premise). One group is the call without a radius."""
+    p = Predictor.from_spec(spec)
+    near = _walk(3)
+    far = _walk(1, x0=100.0)
+    both = np.concatenate([near, far])
+    ids = [5, 6, 7, 8]
+    ref = p.predict(near, samples=6, ids=ids[:3])
+    alone = p.predict(far, samples=6, ids=ids[3:])
+    out = p.predict(both, samples=6, ids=ids, radius=10.0)
+    np.testing.assert_allclose(out.samples[:, :3], ref.samples, atol=1e-5)
+    np.testing.assert_allclose(out.samples[:, 3:], alone.samples, atol=1e-5)
+    np.testing.assert_allclose(out.mean[:3], ref.mean, atol=1e-5)
+    whole = p.predict(both, samples=6, ids=ids)
+    assert np.abs(whole.mean[:3] - ref.mean).max() > 1e-3
+    np.testing.assert_allclose(p.predict(both, samples=6, ids=ids, radius=500.0).samples,
+                               whole.samples, atol=1e-6)
+    one = p.predict(near, samples=6, radius=500.0)  # no ids: one group, the plain call
+    np.testing.assert_array_equal(one.samples, p.predict(near, samples=6).samples)
+    with pytest.raises(UserError, match="radius must be > 0"):
+        p.predict(near, radius=0.0)
+
+
+def test_pairing_is_optional_and_only_reorders_each_pedestrians_samples():
+    p = Predictor.from_spec("kagt_plus:zara1")  # served paired (rule 5)
+    assert p.sample_set[1].assign
+    obs = _walk(5, dy=0.6)
+    on, off = p.predict(obs, samples=20), p.predict(obs, samples=20, pair=False)
+    assert not np.array_equal(on.samples, off.samples)  # the premise: pairing moved some
+    for j in range(5):  # the same 20 tracks per pedestrian, sample 0 (the mean) in place
+        a = np.sort(on.samples[:, j].reshape(20, -1), axis=0)
+        b = np.sort(off.samples[:, j].reshape(20, -1), axis=0)
+        np.testing.assert_allclose(a, b, atol=1e-6)
+    np.testing.assert_allclose(on.samples[0], off.samples[0], atol=1e-6)
+    np.testing.assert_array_equal(p.predict(obs, samples=20, pair=True).samples, on.samples)

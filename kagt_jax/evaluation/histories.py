@@ -111,4 +111,27 @@ def prepare(observed, obs_len: int, pad: str = "cv"):
     return filled, forecast, status.astype(str)
 
 
-__all__ = ["FORECAST", "PADDINGS", "STATUSES", "prepare", "resample"]
+def radius_groups(last: np.ndarray, radius: float) -> np.ndarray:
+    """``last [n, 2]`` positions -> ``[n]`` group labels ``0, 1, ...`` (numbered in order of
+    first appearance): the connected components of "within ``radius`` m of each other", so
+    two pedestrians share a graph when a chain of neighbours closer than ``radius`` links
+    them (``Predictor.predict(radius=...)``)."""
+    n = len(last)
+    d2 = np.sum(np.square(last[:, None] - last[None]), -1)
+    near = d2 <= radius * radius
+    lab = np.full(n, -1)
+    g = 0
+    for i in range(n):
+        if lab[i] >= 0:
+            continue
+        todo, lab[i] = [i], g
+        while todo:
+            j = todo.pop()
+            for k in np.flatnonzero(near[j] & (lab < 0)):
+                lab[k] = g
+                todo.append(k)
+        g += 1
+    return lab
+
+
+__all__ = ["FORECAST", "PADDINGS", "STATUSES", "prepare", "radius_groups", "resample"]

@@ -18,6 +18,7 @@ window index (``window_ids``).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass
 
@@ -28,7 +29,7 @@ from kagt_jax.config import ModelConfig
 from kagt_jax.data.batching import bucket_size
 from kagt_jax.data.loading import displacements
 from kagt_jax.errors import UserError
-from kagt_jax.evaluation.histories import prepare, resample
+from kagt_jax.evaluation.histories import prepare, radius_groups, resample
 from kagt_jax.evaluation.sources import (
     PRETRAINED,
     parse_pretrained,
@@ -249,7 +250,7 @@ class Predictor:
 
     def predict(self, observed, samples: int = 20, key=None, window_id: int = 0,
                 pad: str = "cv", order: str = "canonical", dt: float = 0.4,
-                ids=None) -> Prediction:
+                ids=None, radius: float | None = None, pair: bool | None = None) -> Prediction:
         """``observed [N, T, 2]`` (oldest first, NaN where a pedestrian was not seen; the last
         ``obs_len`` steps are used, a shorter history is unseen before its start) ->
         ``Prediction`` with ``samples [K, N, 12, 2]`` and each pedestrian's ``status``
@@ -266,7 +267,13 @@ class Predictor:
         ``ids [N]``: the caller's pedestrian ids (whole numbers in ``[0, 2**31)``, unique):
         returned with the outputs, and each pedestrian draws its samples from the stream of
         its id, so a person keeps its noise from tick to tick whoever else comes and goes
-        (without ids, the stream of its place in ``canonical_order``)."""
+        (without ids, the stream of its place in ``canonical_order``). ``radius`` (m): only
+        pedestrians linked by neighbours closer than this at the last step share a graph
+        (``histories.radius_groups``); each group is forecast as a scene of its own, so
+        someone far away changes nothing (None: everyone in one graph, as in training).
+        ``pair`` (learned-set models): pair the samples across pedestrians so the joint
+        scenes collide less (``SetConfig.assign``), or not (faster for a crowd, the same
+        per-pedestrian samples in another order); None: as the model is served."""
         if ids is not None:
             ids = check_ids(ids, len(np.asarray(observed)))
         if dt != 0.4:
@@ -275,12 +282,33 @@ class Predictor:
         if order not in ("canonical", "given"):
             raise UserError(f"order must be 'canonical' or 'given' (got {order!r})")
         perm = canonical_order(filled, ok) if order == "canonical" else np.arange(len(ok))
-        p = self.predict_batch(filled[perm][None], ok[perm][None].astype(np.float32), samples,
-                               key, window_ids=[window_id],
-                               ped_ids=None if ids is None else ids[perm][None])
-        back = np.argsort(perm)
-        out = [a[0] for a in (p.samples, p.mean, p.mu, p.sigma, p.rho)]
-        out = [out[0][:, back]] + [a[back] for a in out[1:]]
+        if radius is None:
+            groups, wids = [perm], [window_id]
+        else:
+            if not radius > 0:
+                raise UserError(f"radius must be > 0 m (got {radius})")
+            fore = perm[ok[perm]]
+            lab = radius_groups(filled[fore, -1], float(radius))
+            groups = [fore[lab == g] for g in range(lab.max() + 1)] or [perm]
+            # with ids each pedestrian's stream is its own; else each group its own window
+            wids = [window_id if ids is not None else window_id + g for g in range(len(groups))]
+        width = max(len(g) for g in groups)
+        obs = np.zeros((len(groups), width, self.obs_len, 2))
+        msk = np.zeros((len(groups), width), np.float32)
+        pid = np.zeros((len(groups), width), np.int64)
+        for g, idx in enumerate(groups):
+            obs[g, :len(idx)], msk[g, :len(idx)] = filled[idx], ok[idx]
+            pid[g, :len(idx)] = ids[idx] if ids is not None else np.arange(len(idx))
+        p = self.predict_batch(obs, msk, samples, key, window_ids=wids,
+                               ped_ids=None if ids is None and radius is None else pid,
+                               pair=pair)
+        n = len(ok)
+        out = [np.full((samples, n, self.pred_len, 2), np.nan, p.samples.dtype)] + [
+            np.full((n,) + a.shape[2:], np.nan, a.dtype) for a in (p.mean, p.mu, p.sigma, p.rho)]
+        for g, idx in enumerate(groups):
+            out[0][:, idx] = p.samples[g][:, :len(idx)]
+            for a, b in zip(out[1:], (p.mean, p.mu, p.sigma, p.rho), strict=True):
+                a[idx] = b[g][:len(idx)]
         bad = ~ok
         out[0][:, bad] = np.nan
         for a in out[1:]:
@@ -288,11 +316,12 @@ class Predictor:
         return Prediction(*out, status=status, ids=ids)
 
     def predict_batch(self, observed, mask=None, samples: int = 20, key=None,
-                      window_ids=None, ped_ids=None) -> Prediction:
+                      window_ids=None, ped_ids=None, pair: bool | None = None) -> Prediction:
         """``observed [B, N, obs_len, 2]``, ``mask [B, N]`` (1 = real; default all) ->
         ``Prediction`` with a leading ``B`` (``samples [B, K, N, 12, 2]``); the outputs of
         masked slots are zeros. ``window_ids [B]``: the sampling streams (default 0..B-1);
-        ``ped_ids [B, N]``: each pedestrian's stream within its window (default its slot)."""
+        ``ped_ids [B, N]``: each pedestrian's stream within its window (default its slot);
+        ``pair``: as ``predict``'s."""
         obs = np.asarray(observed, np.float64)
         if obs.ndim != 4 or obs.shape[2:] != (self.obs_len, 2):
             raise UserError(f"observed must be [B, N, {self.obs_len}, 2] (got {obs.shape})")
@@ -327,6 +356,8 @@ class Predictor:
         key = stream(0, "predict") if key is None else key
         if self.sample_set is not None:
             set_vars, set_cfg = self.sample_set
+            if pair is not None:
+                set_cfg = dataclasses.replace(set_cfg, assign=bool(pair))
             if samples > set_cfg.k:
                 raise UserError(f"the learned sample set has {set_cfg.k} samples (asked for "
                                  f"{samples})")
