@@ -127,6 +127,10 @@ def test_someone_beyond_the_radius_changes_nothing(spec):
                                whole.samples, atol=1e-6)
     one = p.predict(near, samples=6, radius=500.0)  # no ids: one group, the plain call
     np.testing.assert_array_equal(one.samples, p.predict(near, samples=6).samples)
+    first = np.full((2, 8, 2), np.nan)
+    first[:, -1] = near[:2, -1]  # two pedestrians seen once: nobody to forecast, NaN for all
+    got = p.predict(first, samples=6, radius=10.0)
+    assert list(got.status) == ["too_short"] * 2 and np.isnan(got.samples).all()
     with pytest.raises(UserError, match="radius must be > 0"):
         p.predict(near, radius=0.0)
 

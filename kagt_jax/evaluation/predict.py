@@ -289,7 +289,8 @@ class Predictor:
                 raise UserError(f"radius must be > 0 m (got {radius})")
             fore = perm[ok[perm]]
             lab = radius_groups(filled[fore, -1], float(radius))
-            groups = [fore[lab == g] for g in range(lab.max() + 1)] or [perm]
+            groups = [fore[lab == g] for g in range(lab.max() + 1 if len(lab) else 0)] \
+                or [perm]  # nobody to forecast: one masked scene, NaN for all
             # with ids each pedestrian's stream is its own; else each group its own window
             wids = [window_id if ids is not None else window_id + g for g in range(len(groups))]
         width = max(len(g) for g in groups)
