@@ -45,15 +45,16 @@ def run_folder(scene: str, seed: int, runs=RUNS) -> Path:
 
 
 def screen_cell(scene: str, seed: int, label: str, out: Path = OUT, runs=RUNS,
-                data_root=None, log=print) -> dict:
+                data_root=None, log=print, set_cfg: SetConfig | None = None) -> dict:
     """Fit, stress and score one candidate on one cell (module docstring); a cell whose
-    file exists is read, not fitted again."""
+    file exists is read, not fitted again. ``set_cfg``: another screening's candidate
+    (``kagt_repro.set_copies``) instead of ``CANDIDATES[label]``."""
     from kagt_repro.forecaster import _test
 
     path = Path(out) / f"{scene}-s{seed}-{label}.json"
     if path.is_file():
         return json.loads(path.read_text())
-    set_cfg = CANDIDATES[label]
+    set_cfg = set_cfg or CANDIDATES[label]
     folder = run_folder(scene, seed, runs)
     cfg, variables = load_run_variables(folder)
     set_vars, rep = fit_sample_set(folder, set_cfg, data_root, log, run=(cfg, variables))
@@ -163,7 +164,7 @@ def choose(out: Path = OUT, cells=SCREEN_CELLS) -> dict:
             "chosen": best if win else "control", "complete": sorted(got)}
 
 
-def screen_table(out: Path = OUT) -> str:
+def screen_table(out: Path = OUT, chooser=None) -> str:
     got = _cells(out)
     lines = ["| candidate | cell | epoch | val x1 ADE / FDE | val x1.5 | val x2 | test ADE / FDE |",
              "|---|---|---|---|---|---|---|"]
@@ -173,7 +174,7 @@ def screen_table(out: Path = OUT) -> str:
             f = lambda k, st=st: f"{st[k]['ade']:.4f} / {st[k]['fde']:.4f}"
             lines.append(f"| {lab} | {sc} s{sd} | {r['best_epoch']} | {f('1')} | {f('1.5')} | "
                          f"{f('2')} | {r['test']['ade']:.4f} / {r['test']['fde']:.4f} |")
-    c = choose(out)
+    c = (chooser or choose)(out)
     if c.get("x1"):
         lines += ["", "Mean val ADE + FDE over the cells, x1 / x2: " + ", ".join(
             f"{k} {c['x1'][k]:.4f} / {c['x2'][k]:.4f}" for k in sorted(c["x1"]))
