@@ -97,3 +97,33 @@ def test_the_committed_refit_files_agree_and_the_claim_is_computed_from_them():
     c = S.claims()[0]
     lo, hi = c["ade"]["lo"], c["ade"]["hi"]
     assert lo <= c["ade"]["diff"] <= hi and c["ade"]["seeds"] == list(S.SEEDS)
+
+
+def test_the_screening_rules_choose_by_their_margins(tmp_path):
+    """``set_speed.choose`` (x1 within 0.005 m of control, x2 5% below it) and
+    ``set_copies.choose`` (x1 0.005 m below copies2) on hand-made cell files."""
+    import json
+
+    from kagt_repro import set_copies, set_speed
+
+    def cell(out, label, x1, x2):
+        for sc, sd in set_speed.SCREEN_CELLS:
+            st = {"1": {"ade": x1 / 2, "fde": x1 / 2}, "2": {"ade": x2 / 2, "fde": x2 / 2}}
+            (out / f"{sc}-s{sd}-{label}.json").write_text(json.dumps(
+                {"scene": sc, "seed": sd, "label": label, "stress": {"scales": st}}))
+
+    a = tmp_path / "speed"
+    a.mkdir()
+    cell(a, "control", 0.46, 1.10)
+    cell(a, "sn", 0.464, 1.04)  # x1 +0.004: eligible; x2 -5.5%: chosen
+    cell(a, "saug", 0.47, 0.90)  # x1 +0.01: not eligible, however good at x2
+    assert set_speed.choose(a)["chosen"] == "sn"
+    cell(a, "sn", 0.464, 1.06)  # x2 only -3.6%
+    assert set_speed.choose(a)["chosen"] == "control"
+    b = tmp_path / "copies"
+    b.mkdir()
+    cell(b, "copies2", 0.46, 1.1)
+    cell(b, "copies4", 0.456, 1.0)  # 0.004 better: within the margin
+    assert set_copies.choose(b)["chosen"] == "copies2"
+    cell(b, "copies8", 0.454, 1.2)
+    assert set_copies.choose(b)["chosen"] == "copies8"
