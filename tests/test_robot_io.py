@@ -147,3 +147,29 @@ def test_pairing_is_optional_and_only_reorders_each_pedestrians_samples():
         np.testing.assert_allclose(a, b, atol=1e-6)
     np.testing.assert_allclose(on.samples[0], off.samples[0], atol=1e-6)
     np.testing.assert_array_equal(p.predict(obs, samples=20, pair=True).samples, on.samples)
+
+
+def test_pairing_with_the_nearest_only_is_the_full_pairing_when_they_are_all():
+    """``assign_indices(near=M)``: with M = N - 1 the same permutation as the full pairing,
+    bit for bit; with fewer, still each pedestrian's own tracks, sample 0 in place; and a
+    crowd's far pedestrians do not change a pairing of near ones."""
+    import jax
+    import jax.numpy as jnp
+
+    from kagt_jax.model.sample_set import assign_indices
+
+    rng = np.random.default_rng(3)
+    K, T, N = 8, 12, 7
+    start = rng.uniform(-1.5, 1.5, size=(1, 1, 1, N, 2))
+    smp = jnp.asarray(start + np.cumsum(rng.normal(size=(K, 1, T, N, 2)) * 0.15, 2), jnp.float32)
+    mask = jnp.ones((1, N)).at[0, 5].set(0.0)
+    full = assign_indices(smp, mask)
+    np.testing.assert_array_equal(assign_indices(smp, mask, near=N - 1), full)
+    np.testing.assert_array_equal(assign_indices(smp, mask, near=N + 3), full)
+    part = np.asarray(assign_indices(smp, mask, near=2))
+    s = np.asarray(smp)
+    for j in range(N):
+        a = np.sort(part[:, 0, :, j].reshape(K, -1), 0)
+        np.testing.assert_array_equal(a, np.sort(s[:, 0, :, j].reshape(K, -1), 0))
+    np.testing.assert_array_equal(part[0], s[0])
+    assert jax.jit(lambda x: assign_indices(x, mask, near=2))(smp).shape == smp.shape

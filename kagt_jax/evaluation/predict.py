@@ -250,7 +250,8 @@ class Predictor:
 
     def predict(self, observed, samples: int = 20, key=None, window_id: int = 0,
                 pad: str = "cv", order: str = "canonical", dt: float = 0.4,
-                ids=None, radius: float | None = None, pair: bool | None = None) -> Prediction:
+                ids=None, radius: float | None = None,
+                pair: bool | int | None = None) -> Prediction:
         """``observed [N, T, 2]`` (oldest first, NaN where a pedestrian was not seen; the last
         ``obs_len`` steps are used, a shorter history is unseen before its start) ->
         ``Prediction`` with ``samples [K, N, 12, 2]`` and each pedestrian's ``status``
@@ -273,7 +274,9 @@ class Predictor:
         someone far away changes nothing (None: everyone in one graph, as in training).
         ``pair`` (learned-set models): pair the samples across pedestrians so the joint
         scenes collide less (``SetConfig.assign``), or not (faster for a crowd, the same
-        per-pedestrian samples in another order); None: as the model is served."""
+        per-pedestrian samples in another order); a number M: pair, counting each one's
+        collisions with its M nearest others only (``assign_near``: cheap for a crowd);
+        None: as the model is served."""
         if ids is not None:
             ids = check_ids(ids, len(np.asarray(observed)))
         if dt != 0.4:
@@ -317,7 +320,7 @@ class Predictor:
         return Prediction(*out, status=status, ids=ids)
 
     def predict_batch(self, observed, mask=None, samples: int = 20, key=None,
-                      window_ids=None, ped_ids=None, pair: bool | None = None) -> Prediction:
+                      window_ids=None, ped_ids=None, pair: bool | int | None = None) -> Prediction:
         """``observed [B, N, obs_len, 2]``, ``mask [B, N]`` (1 = real; default all) ->
         ``Prediction`` with a leading ``B`` (``samples [B, K, N, 12, 2]``); the outputs of
         masked slots are zeros. ``window_ids [B]``: the sampling streams (default 0..B-1);
@@ -357,8 +360,9 @@ class Predictor:
         key = stream(0, "predict") if key is None else key
         if self.sample_set is not None:
             set_vars, set_cfg = self.sample_set
-            if pair is not None:
-                set_cfg = dataclasses.replace(set_cfg, assign=bool(pair))
+            if pair is not None:  # True / False, or a number: pair with that many nearest
+                near = 0 if isinstance(pair, bool | np.bool_) else int(pair)
+                set_cfg = dataclasses.replace(set_cfg, assign=bool(pair), assign_near=near)
             if samples > set_cfg.k:
                 raise UserError(f"the learned sample set has {set_cfg.k} samples (asked for "
                                  f"{samples})")

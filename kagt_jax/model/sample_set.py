@@ -60,6 +60,7 @@ class SetConfig:
     # Inference only (no refit): pair the K samples of the pedestrians of a window so that
     # the joint scene samples collide less (``assign_indices``; docs/decisions.md, rule 5).
     assign: bool = False
+    assign_near: int = 0  # > 0: the pairing looks at that many nearest others only (crowds)
 
 
 # The set head's first settings (chosen by hand; the search's starting point): the committed
@@ -217,10 +218,12 @@ def _with_midpoints(x):
     return jnp.concatenate([x, mid], axis=-3)
 
 
-def _assign_window(tr, mask, radius):
+def _assign_window(tr, mask, radius, near: int = 0):
     """One window: ``tr [K, T, N, 2]`` -> ``perm [N, K]``, ``perm[i, k]`` the sample of
-    pedestrian i placed at index k (see ``assign_indices``)."""
+    pedestrian i placed at index k (see ``assign_indices``). ``near > 0``: collisions are
+    counted with the ``near`` pedestrians whose sample-0 tracks come closest only."""
     K, _, N, _ = tr.shape
+    M = near if 0 < near < N else 0
     # x and y apart, the points (steps and midpoints) on the minor axis: [K, N, S] each. The
     # same distances as a sum over a coordinate axis, bit for bit, but XLA's CPU code for
     # this layout is much faster (bench/pairing_cost.py measures it).
@@ -228,15 +231,21 @@ def _assign_window(tr, mask, radius):
     real = mask > 0
     # A tie (most costs are 0) goes to the sample's own index: no change without a reason.
     moved = 1e-3 * (1.0 - jnp.eye(K, dtype=tr.dtype))
+    if M:  # [N, M]: each pedestrian's nearest others by their sample-0 tracks
+        gap = jnp.min(jnp.sum(jnp.square(tr[0][:, :, None] - tr[0][:, None]), -1), 0)
+        gap = jnp.where(real[None] & ~jnp.eye(N, dtype=bool), gap, jnp.inf)
+        nbr = jax.lax.top_k(-gap, M)[1]
 
     def place(slots_done, i):
         slots, done = slots_done  # slots [2, K, N, S]: the placed tracks; done [N]
         cand = x[:, :, i]  # [2, K (sample), S]
-        d2 = (jnp.square(cand[0][:, None, None, :] - slots[0][None])
-              + jnp.square(cand[1][:, None, None, :] - slots[1][None]))  # [Ks, Kk, N, S]
-        near = jnp.min(d2, axis=-1) <= radius * radius  # [Ks, Kk, N]
-        other = done & real & (jnp.arange(N) != i)
-        cost = jnp.sum(near & other, -1).astype(tr.dtype) + moved  # [Ks, Kk]
+        js = nbr[i] if M else jnp.arange(N)
+        sl = jnp.take(slots, js, axis=2) if M else slots  # [2, K, N or M, S]
+        d2 = (jnp.square(cand[0][:, None, None, :] - sl[0][None])
+              + jnp.square(cand[1][:, None, None, :] - sl[1][None]))  # [Ks, Kk, N or M, S]
+        hit = jnp.min(d2, axis=-1) <= radius * radius  # [Ks, Kk, N or M]
+        other = done[js] & real[js] & (js != i)
+        cost = jnp.sum(hit & other, -1).astype(tr.dtype) + moved  # [Ks, Kk]
         big = jnp.asarray(1e9, tr.dtype)
         cost = cost.at[0, :].set(big).at[:, 0].set(big)  # sample 0 stays at index 0
 
@@ -255,15 +264,18 @@ def _assign_window(tr, mask, radius):
     return perms  # [N, K]
 
 
-def assign_indices(smp, mask, radius: float = ASSIGN_RADIUS_M):
+def assign_indices(smp, mask, radius: float = ASSIGN_RADIUS_M, near: int = 0):
     """Re-pair the pedestrians' samples ``smp [K, B, T, N, 2]`` across a window: pedestrian
     by pedestrian (index order), its samples 1..K-1 go to the indices 1..K-1 greedily, the pair
     (sample, index) with the fewest collisions (within ``radius`` at a step or a segment's
     midpoint) with the pedestrians already placed first; sample 0 (the K = 1 prediction)
     stays. Each pedestrian keeps its own K tracks, only their order changes: per-agent
     best-of-K, K = 1 and the KDE are unchanged; the joint scene samples (sample k of every
-    pedestrian) and so Col-I and the joint ADE / FDE change. ``mask [B, N]``."""
-    perms = jax.vmap(_assign_window, in_axes=(1, 0, None))(smp, mask, radius)  # [B, N, K]
+    pedestrian) and so Col-I and the joint ADE / FDE change. ``mask [B, N]``. ``near > 0``
+    (``SetConfig.assign_near``): each pedestrian's collisions counted with its ``near``
+    closest others only (by their sample-0 tracks), for crowds; with ``near >= N - 1`` the
+    same pairing as all."""
+    perms = jax.vmap(_assign_window, in_axes=(1, 0, None, None))(smp, mask, radius, near)
     idx = jnp.transpose(perms, (2, 0, 1))[:, :, None, :, None]  # [K, B, 1, N, 1]
     return jnp.take_along_axis(smp, idx, axis=0)
 
@@ -286,7 +298,7 @@ def sample_set(model, variables, set_vars, obs_rel, mask, obs_pos, cfg: SetConfi
     off = net.apply({"params": set_vars["params"]}, feats, set_vars["mean"], set_vars["std"])
     tracks = agent_tracks(off, obs_rel, cfg.speed_norm)
     smp = set_trajectories(tracks, obs_rel, obs_pos[:, -1])
-    return (assign_indices(smp, mask) if cfg.assign else smp), out
+    return (assign_indices(smp, mask, near=cfg.assign_near) if cfg.assign else smp), out
 
 
 __all__ = ["ASSIGN_RADIUS_M", "BEFORE_SPEED", "SPEED_FLOOR_M", "SetConfig", "SampleSetNet",
