@@ -86,9 +86,10 @@ def main(argv=None) -> int:
         missed += int((want & ~forecast).sum())
         total += int(want.sum())
         counts = {str(s): int((out.status == s).sum()) for s in np.unique(out.status)}
+        ends = np.linalg.norm(local[:, forecast, -1], axis=-1)  # [K, forecast ones]
+        near = f"{ends.min():.1f} m from the robot" if ends.size else "none yet"
         print(f"tick {tick:3d}: {len(ids):2d} visible, {int(forecast.sum()):2d} forecast "
-              f"{counts}, {ms:5.1f} ms, nearest forecast end "
-              f"{np.nanmin(np.linalg.norm(local[:, :, -1], axis=-1)):.1f} m from the robot")
+              f"{counts}, {ms:5.1f} ms, nearest forecast end {near}")
     print(f"every pedestrian seen 2+ ticks in a row forecast: {missed == 0} ({total - missed} of "
           f"{total} pedestrian-ticks)")
     return 0 if missed == 0 else 1
