@@ -39,12 +39,7 @@ from kagt_jax.evaluation.sources import (
 from kagt_jax.model.network import forward, gaussian_params, model_of
 from kagt_jax.model.rng import stream
 from kagt_jax.model.sample_set import SetConfig, sample_set
-from kagt_jax.model.sampling import (
-    mean_trajectory,
-    pedestrian_noise,
-    sample_displacements,
-    to_absolute,
-)
+from kagt_jax.model.sampling import mean_trajectory, sample_trajectories
 from kagt_jax.model.weights import RELEASED, WeightsError, parse_weights_spec, released_source
 from kagt_jax.registry import cached_by_declarations
 from kagt_jax.training.rundir import load_run_variables
@@ -129,9 +124,8 @@ def _predict_fn(model_cfg: ModelConfig, samples: int, obs_len: int, pred_len: in
     def fn(variables, pos, rel, mask, key, ids, slots):
         out = forward(model.apply, variables, pos, rel, mask, obs_len)  # [B, T, N, 5]
         last = pos[:, -1]
-        B, T, N, _ = out.shape  # the evaluation's mc draws, each slot's stream from slots
-        noise = pedestrian_noise(key, ids, N, samples, T, slots)
-        smp = to_absolute(sample_displacements(key, out, samples, noise), last)  # [K, B, T, N, 2]
+        # the evaluation's mc draws, each slot's stream numbered by slots: [K, B, T, N, 2]
+        smp = sample_trajectories(key, out, last, samples, ids, slots=slots)
         mu, sigma, rho = gaussian_params(out)
         return (smp.transpose(1, 0, 3, 2, 4), mean_trajectory(out, last).transpose(0, 2, 1, 3),
                 mu.transpose(0, 2, 1, 3), sigma.transpose(0, 2, 1, 3), rho.transpose(0, 2, 1))

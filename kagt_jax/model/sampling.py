@@ -58,12 +58,18 @@ def to_absolute(rel, last_pos):
 
 
 def sample_trajectories(key, out, last_pos, k: int, ids=None, sampler: str = "mc", base=None,
-                        coherence: float = 1.0, tau=1.0):
+                        coherence: float = 1.0, tau=1.0, slots=None):
     """``k`` absolute trajectories ``[k, B, T, N, 2]``; with ``ids [B]`` (window indices) the
     noise is ``sampler_noise`` of ``sampler`` (independent of batching); ``tau`` scales the
-    spread (``sample_displacements``)."""
+    spread (``sample_displacements``). ``slots [B, N]`` (``mc`` only): each pedestrian's
+    stream number within its window instead of its index (``pedestrian_noise``)."""
     noise = None
-    if ids is not None:
+    if slots is not None:
+        if sampler != "mc" or ids is None:
+            raise ValueError("slots are for the 'mc' sampler with window ids")
+        B, T, N, _ = out.shape
+        noise = pedestrian_noise(key, ids, N, k, T, slots)
+    elif ids is not None:
         B, T, N, _ = out.shape
         noise = sampler_noise(sampler, key, ids, N, k, T, base, coherence)
     elif sampler != "mc":
