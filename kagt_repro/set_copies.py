@@ -5,12 +5,11 @@
 The cells and the fit are ``kagt_repro.set_speed``'s (``screen_cell``: the head fitted on
 the frozen committed KAGT rb run, val stress test, test numbers shown, never used);
 ``copies2``, today's head, is that screening's ``control`` (the same ``SetConfig()``, whose
-fit has not changed since: its files are read from ``results/set_speed``).
+fit has not changed since: read from ``results/set_speed``, not copied).
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from kagt_jax.config import REPO_ROOT
@@ -24,30 +23,25 @@ CANDIDATES = {"copies2": SetConfig(), "copies4": SetConfig(copies=4),
               "copies8": SetConfig(copies=8)}
 
 
+def cells(out: Path = OUT) -> dict:
+    """``{label: {(scene, seed): record}}``: this screening's files and, as ``copies2`` unless
+    ``out`` has its own, the speed screening's ``control`` (the same config)."""
+    return {"copies2": set_speed._cells(set_speed.OUT)["control"], **set_speed._cells(out)}
+
+
 def screen_cell(scene: str, seed: int, label: str, out: Path = OUT, log=print) -> dict:
-    out = Path(out)
-    if label == "copies2":  # the speed screening's control: the same config, read
-        src = set_speed.OUT / f"{scene}-s{seed}-control.json"
-        dst = out / f"{scene}-s{seed}-copies2.json"
-        if not dst.is_file():
-            out.mkdir(parents=True, exist_ok=True)
-            rec = json.loads(src.read_text())
-            dst.write_text(json.dumps({**rec, "label": "copies2",
-                                       "from": str(src.relative_to(REPO_ROOT))}, indent=1)
-                           + "\n")
-        return json.loads(dst.read_text())
+    if label == "copies2":  # the speed screening's control: read, not fitted again
+        return cells(out)["copies2"][(scene, seed)]
     return set_speed.screen_cell(scene, seed, label, out=out, log=log,
                                  set_cfg=CANDIDATES[label])
 
 
-def choose(out: Path = OUT, cells=SCREEN_CELLS) -> dict:
-    """The rule: the candidate of the lowest mean val ADE + FDE (x1) over ``cells`` is chosen
+def choose(out: Path = OUT, cells_=SCREEN_CELLS) -> dict:
+    """The rule: the candidate of the lowest mean val ADE + FDE (x1) over ``cells_`` is chosen
     if it is at least ``MARGIN_M`` below ``copies2``'s; else ``copies2`` stays."""
-    got = {lab: rs for lab, rs in set_speed._cells(out).items() if all(c in rs for c in cells)}
-    if "copies2" not in got:
-        return {"chosen": None, "complete": sorted(got)}
-    x1 = {lab: set_speed._mean(rs, cells, "1") for lab, rs in got.items()}
-    x2 = {lab: set_speed._mean(rs, cells, "2") for lab, rs in got.items()}
+    got = {lab: rs for lab, rs in cells(out).items() if all(c in rs for c in cells_)}
+    x1 = {lab: set_speed._mean(rs, cells_, "1") for lab, rs in got.items()}
+    x2 = {lab: set_speed._mean(rs, cells_, "2") for lab, rs in got.items()}
     best = min(x1, key=x1.get)
     ok = best != "copies2" and x1[best] <= x1["copies2"] - MARGIN_M
     return {"x1": x1, "x2": x2, "best": best, "chosen": best if ok else "copies2",
@@ -55,7 +49,7 @@ def choose(out: Path = OUT, cells=SCREEN_CELLS) -> dict:
 
 
 def screen_table(out: Path = OUT) -> str:
-    return set_speed.screen_table(out, chooser=choose)
+    return set_speed.screen_table(out, chooser=choose, cells=cells(out))
 
 
 __all__ = ["CANDIDATES", "OUT", "choose", "screen_cell", "screen_table"]

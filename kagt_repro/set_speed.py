@@ -164,8 +164,10 @@ def choose(out: Path = OUT, cells=SCREEN_CELLS) -> dict:
             "chosen": best if win else "control", "complete": sorted(got)}
 
 
-def screen_table(out: Path = OUT, chooser=None) -> str:
-    got = _cells(out)
+def screen_table(out: Path = OUT, chooser=None, cells=None) -> str:
+    """Markdown of the cells (``cells``: ``{label: {(scene, seed): record}}``, default those
+    in ``out``) and the rule's choice (``chooser(out)``, default ``choose``)."""
+    got = _cells(out) if cells is None else cells
     lines = ["| candidate | cell | epoch | val x1 ADE / FDE | val x1.5 | val x2 | test ADE / FDE |",
              "|---|---|---|---|---|---|---|"]
     for lab in sorted(got):
