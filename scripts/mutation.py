@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tomllib
@@ -43,11 +44,17 @@ STATUS = {1: "killed", 3: "killed", 0: "survived", 5: "no tests", 33: "no tests"
 ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 
+def mutmut() -> str:
+    """mutmut beside this interpreter (a venv that is not activated), else the one on PATH."""
+    own = Path(sys.executable).parent / "mutmut"
+    return str(own) if own.is_file() else (shutil.which("mutmut") or "mutmut")
+
+
 def run(children: int, only=()) -> int:
     """``mutmut run`` (``only``: mutant-name patterns, e.g. ``kagt_jax.model.graph*``)."""
     env = {**os.environ, "KAGT_TEST_COMPILE_CACHE": str(ROOT / "runs" / "mutation" / "xla"),
            "XLA_FLAGS": ONE_THREAD}
-    return subprocess.call(["mutmut", "run", "--max-children", str(children), *only], cwd=ROOT,
+    return subprocess.call([mutmut(), "run", "--max-children", str(children), *only], cwd=ROOT,
                            env=env)
 
 
@@ -62,7 +69,7 @@ def statuses() -> dict[str, str]:
 
 def diff(name: str) -> str:
     """The mutant's change as ``-``/``+`` lines (``mutmut show``)."""
-    text = subprocess.run(["mutmut", "show", name], cwd=ROOT, capture_output=True,
+    text = subprocess.run([mutmut(), "show", name], cwd=ROOT, capture_output=True,
                           text=True).stdout
     return "\n".join(ln for ln in text.splitlines()
                      if ln[:1] in "-+" and not ln.startswith(("---", "+++")))
@@ -72,31 +79,70 @@ def module_of(name: str) -> str:
     return name.rsplit(".x_", 1)[0]
 
 
+def git(*args: str) -> str:
+    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+
+
+def source_of(mod: str) -> str:
+    """The git blob id of a mutated module's file as it is now (``git hash-object``)."""
+    return git("hash-object", mod.replace(".", "/") + ".py")
+
+
+def carried(previous: dict, st: dict) -> tuple[dict, list]:
+    """The modules of ``previous`` (the committed summary) that this run did not check and
+    whose source is unchanged since ``previous`` checked them: ``({module: entry}, survivors)``.
+
+    A module counts as unchanged when its file's blob id now equals the one recorded with the
+    entry (``source``; for a summary written before ids were recorded, the blob at the summary's
+    commit). Each carried entry keeps ``run_at``, the commit its mutants were checked at.
+    """
+    out, survivors = {}, []
+    for mod, entry in previous.get("modules", {}).items():
+        mine = [s for n, s in st.items() if module_of(n) == mod]
+        if mine and any(s != "not checked" for s in mine):
+            continue  # checked by this run
+        run_at = entry.get("run_at", previous.get("commit", ""))
+        was = entry.get("source") or git("rev-parse", f"{run_at}:{mod.replace('.', '/')}.py")
+        if was and was == source_of(mod):
+            out[mod] = {**entry, "run_at": run_at, "source": was}
+            survivors += [v for v in previous.get("survivors", []) if module_of(v["name"]) == mod]
+    return out, survivors
+
+
 def summarize() -> dict:
     st = statuses()
     if not st:
         raise SystemExit(f"no mutmut results under {MUTANTS}: run python scripts/mutation.py")
+    previous = json.loads(SUMMARY.read_text()) if SUMMARY.is_file() else {}
+    keep, kept_survivors = carried(previous, st)
     eq = tomllib.loads(EQUIVALENT.read_text()) if EQUIVALENT.is_file() else {}
     reasons = {n: r for section in eq.values() for n, r in section.items()}
     survivors = []
     for name, s in st.items():
         if s == "survived":
             survivors.append({"name": name, "diff": diff(name), "equivalent": reasons.get(name)})
+    commit = git("rev-parse", "--short", "HEAD")
     modules = {}
-    for mod in sorted({module_of(n) for n in st}):
+    for mod in sorted({module_of(n) for n in st} | set(keep)):
+        if mod in keep:
+            modules[mod] = keep[mod]
+            for v in kept_survivors:  # today's reasons, as for this run's survivors
+                if module_of(v["name"]) == mod:
+                    survivors.append({**v, "equivalent": reasons.get(v["name"])})
+            continue
         c = Counter(s for n, s in st.items() if module_of(n) == mod)
         n_eq = sum(1 for v in survivors if module_of(v["name"]) == mod and v["equivalent"])
         total = sum(c.values())
         live = total - n_eq - c["no tests"] - c["not checked"]
         modules[mod] = {**dict(c), "mutants": total, "equivalent": n_eq,
-                        "score": (c["killed"] + c["timeout"]) / live if live else None}
+                        "score": (c["killed"] + c["timeout"]) / live if live else None,
+                        "run_at": commit, "source": source_of(mod)}
+    survivors.sort(key=lambda v: v["name"])
     tot = Counter()
     for m in modules.values():
         tot.update({k: v for k, v in m.items() if isinstance(v, int)})
     live = tot["mutants"] - tot["equivalent"] - tot["no tests"] - tot["not checked"]
     all_ = {**dict(tot), "score": (tot["killed"] + tot["timeout"]) / live if live else None}
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
-                            capture_output=True, text=True).stdout.strip()
     unexplained = [v["name"] for v in survivors if not v["equivalent"]]
     return {"commit": commit, "modules": modules, "all": all_, "survivors": survivors,
             "unexplained": unexplained, "stale_reasons": sorted(set(reasons) - set(
@@ -110,14 +156,16 @@ def render(s: dict, note: str = "") -> str:
              f"{s['commit']}. Score: (killed + timeout) / (mutants - equivalent - no tests); "
              f"the goal is {GOAL:.0%}. The reasons for the equivalent mutants are "
              "docs/mutation_equivalent.toml." + (f" {note}" if note else ""), "",
-             "| module | " + " | ".join(keys) + " | score |",
-             "|---|" + "---|" * (len(keys) + 1)]
+             "A module whose source has not changed since an earlier run is not checked again: "
+             "its row comes from that run (the commit in *checked at*).", "",
+             "| module | " + " | ".join(keys) + " | score | checked at |",
+             "|---|" + "---|" * (len(keys) + 2)]
     for mod, m in [*s["modules"].items(), ("all", s["all"])]:
         score = "-" if m["score"] is None else f"{m['score']:.1%}"
         if m.get("not checked") and m["score"] is not None:
             score += " (of those checked)"
         lines.append(f"| {mod} | " + " | ".join(str(m.get(k, 0)) for k in keys)
-                     + f" | {score} |")
+                     + f" | {score} | {m.get('run_at', '')} |")
     unrun = [mod for mod, m in s["modules"].items() if m.get("not checked")]
     if unrun:
         lines += ["", f"**Not complete:** {s['all'].get('not checked', 0)} mutants are not "

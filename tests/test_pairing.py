@@ -61,3 +61,88 @@ def test_it_only_reorders_each_pedestrians_own_samples_and_lowers_col1():
     assert c_after < c_before
     np.testing.assert_allclose(np.asarray(col2(out, gt, mask)), np.asarray(col2(smp, gt, mask)),
                                atol=1e-6)
+
+
+def _greedy_by_hand(count):
+    """The docstring's greedy, as loops: repeatedly the cheapest (sample, index) pair, cost =
+    count + 1e-3 off the diagonal, the first in row-major order among ties; sample 0 stays."""
+    K = count.shape[0]
+    cost = count.astype(np.float64) + 1e-3 * (1.0 - np.eye(K))
+    rows, cols, perm = set(range(1, K)), set(range(1, K)), np.zeros(K, int)
+    while rows:
+        s, k = min(((s, k) for s in sorted(rows) for k in sorted(cols)),
+                   key=lambda sk: cost[sk])
+        perm[k] = s
+        rows.discard(s)
+        cols.discard(k)
+    return perm
+
+
+def _pairing_by_hand(tr, mask, radius, near=0):
+    """``assign_window`` as loops over numpy: ``tr [K, T, N, 2]`` -> ``perm [N, K]``."""
+    K, _, N, _ = tr.shape
+    pts = np.concatenate([tr, 0.5 * (tr[:, 1:] + tr[:, :-1])], axis=1)  # [K, S, N, 2]
+    if 0 < near < N:
+        d = np.min(np.sum(np.square(tr[0][:, :, None] - tr[0][:, None]), -1), 0)
+        d[~(mask[None] > 0) | np.eye(N, dtype=bool)] = np.inf
+        nbr = [set(np.argsort(d[i], kind="stable")[:near]) for i in range(N)]
+    perms = np.tile(np.arange(K), (N, 1))
+    for i in np.flatnonzero(mask > 0):  # a padded pedestrian keeps its order
+        count = np.zeros((K, K))
+        for j in range(i):
+            if mask[j] <= 0 or (0 < near < N and j not in nbr[i]):
+                continue
+            for s in range(K):
+                for k in range(K):
+                    a, b = pts[s, :, i], pts[perms[j, k], :, j]
+                    d2 = np.square(a[:, 0] - b[:, 0]) + np.square(a[:, 1] - b[:, 1])
+                    count[s, k] += bool(np.any(d2 <= np.float32(radius * radius)))
+        perms[i] = _greedy_by_hand(count)
+    return perms
+
+
+def test_the_greedy_is_the_docstring_s_rule_on_random_counts():
+    from kagt_jax.model.pairing import greedy_perm
+    rng = np.random.default_rng(0)
+    for trial in range(40):
+        K = int(rng.integers(2, 9))
+        count = rng.integers(0, 3, size=(K, K)) * (rng.random((K, K)) < 0.3 * (trial % 4))
+        got = np.asarray(greedy_perm(jnp.asarray(count, jnp.float32)))
+        np.testing.assert_array_equal(got, _greedy_by_hand(count))
+
+
+def _crowd(n, k, spread, seed):
+    """``[K, T, N, 2]`` random walks from starts in a square of side ``spread * sqrt(n)``."""
+    rng = np.random.default_rng(seed)
+    start = rng.uniform(0.0, spread * n ** 0.5, size=(1, 1, n, 2))
+    return (start + np.cumsum(rng.normal(0.0, 0.2, size=(k, 12, n, 2)), 1)).astype(np.float32)
+
+
+def test_the_pairing_is_its_rule_by_hand_in_dense_and_sparse_crowds():
+    """Dense crowds (every pair computed) and sparse ones (only the pairs whose boxes come
+    within the radius), a padded pedestrian, and the nearest-M variant: the permutations are
+    the loops' of the rule, exactly."""
+    from kagt_jax.model.pairing import assign_window
+    K = 6
+    for n, spread, near in ((9, 0.3, 0), (9, 3.0, 0), (14, 1.0, 0), (14, 3.0, 3), (3, 1.0, 0)):
+        tr = _crowd(n, K, spread, seed=n)
+        mask = np.ones(n, np.float32)
+        mask[n // 2] = 0.0
+        fn = jax.jit(assign_window, static_argnums=(2, 3))
+        got = np.asarray(fn(jnp.asarray(tr), jnp.asarray(mask), ASSIGN_RADIUS_M, near))
+        np.testing.assert_array_equal(got, _pairing_by_hand(tr, mask, ASSIGN_RADIUS_M, near))
+
+
+def test_skipping_far_pairs_gives_the_hits_of_every_pair():
+    """``pair_hits``: the pruned computation (pairs whose boxes are apart skipped) equals the
+    whole one, hit for hit, and the sparse case does take the pruned branch."""
+    from kagt_jax.model.pairing import pair_hits, with_midpoints
+    for spread in (0.5, 2.0, 6.0):
+        tr = jnp.asarray(_crowd(24, 8, spread, seed=int(spread * 10)))
+        xs = jnp.transpose(with_midpoints(tr), (1, 3, 2, 0))
+        h_all, r_all = pair_hits(xs, ASSIGN_RADIUS_M, share=1.0)  # every pair
+        h, r = pair_hits(xs, ASSIGN_RADIUS_M)
+        np.testing.assert_array_equal(np.asarray(h[r]), np.asarray(h_all[r_all]))
+        skipped = np.asarray(r) == len(r)  # a skipped pair reads the empty row
+        assert skipped.any() == (spread > 0.5)  # dense: every pair computed
+        assert np.asarray(h_all).sum() > 0

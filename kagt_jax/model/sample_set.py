@@ -24,10 +24,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import flax.linen as nn
-import jax
 import jax.numpy as jnp
 
 from kagt_jax.model.network import forward, gaussian_params
+from kagt_jax.model.pairing import ASSIGN_RADIUS_M, assign_indices
 
 
 @dataclass(frozen=True)
@@ -205,79 +205,6 @@ def set_loss(tracks, gt_agent, cfg: SetConfig):
     err = jnp.mean(d, -1) + cfg.fde_weight * d[..., -1]  # [..., K]
     wta = (1.0 - cfg.relax) * jnp.min(err, -1) + cfg.relax * jnp.mean(err, -1)
     return wta + cfg.mean_weight * err[..., 0]
-
-
-# Two pedestrians of radius 0.1 m touch (TrajNet++); the same threshold as the evaluation's
-# Col-I (``kagt_jax.evaluation.metrics.COLLISION_M``, checked by a test).
-ASSIGN_RADIUS_M = 0.2
-
-
-def _with_midpoints(x):
-    """``[..., T, N, 2]`` -> ``[..., 2T - 1, N, 2]``: the steps and the segments' midpoints."""
-    mid = 0.5 * (x[..., 1:, :, :] + x[..., :-1, :, :])
-    return jnp.concatenate([x, mid], axis=-3)
-
-
-def _assign_window(tr, mask, radius, near: int = 0):
-    """One window: ``tr [K, T, N, 2]`` -> ``perm [N, K]``, ``perm[i, k]`` the sample of
-    pedestrian i placed at index k (see ``assign_indices``). ``near > 0``: collisions are
-    counted with the ``near`` pedestrians whose sample-0 tracks come closest only."""
-    K, _, N, _ = tr.shape
-    M = near if 0 < near < N else 0
-    # x and y apart, the points (steps and midpoints) on the minor axis: [K, N, S] each. The
-    # same distances as a sum over a coordinate axis, bit for bit, but XLA's CPU code for
-    # this layout is much faster (bench/pairing_cost.py measures it).
-    x = jnp.transpose(_with_midpoints(tr), (3, 0, 2, 1))  # [2, K, N, S]
-    real = mask > 0
-    # A tie (most costs are 0) goes to the sample's own index: no change without a reason.
-    moved = 1e-3 * (1.0 - jnp.eye(K, dtype=tr.dtype))
-    if M:  # [N, M]: each pedestrian's nearest others by their sample-0 tracks
-        gap = jnp.min(jnp.sum(jnp.square(tr[0][:, :, None] - tr[0][:, None]), -1), 0)
-        gap = jnp.where(real[None] & ~jnp.eye(N, dtype=bool), gap, jnp.inf)
-        nbr = jax.lax.top_k(-gap, M)[1]
-
-    def place(slots_done, i):
-        slots, done = slots_done  # slots [2, K, N, S]: the placed tracks; done [N]
-        cand = x[:, :, i]  # [2, K (sample), S]
-        js = nbr[i] if M else jnp.arange(N)
-        sl = jnp.take(slots, js, axis=2) if M else slots  # [2, K, N or M, S]
-        d2 = (jnp.square(cand[0][:, None, None, :] - sl[0][None])
-              + jnp.square(cand[1][:, None, None, :] - sl[1][None]))  # [Ks, Kk, N or M, S]
-        hit = jnp.min(d2, axis=-1) <= radius * radius  # [Ks, Kk, N or M]
-        other = done[js] & real[js] & (js != i)
-        cost = jnp.sum(hit & other, -1).astype(tr.dtype) + moved  # [Ks, Kk]
-        big = jnp.asarray(1e9, tr.dtype)
-        cost = cost.at[0, :].set(big).at[:, 0].set(big)  # sample 0 stays at index 0
-
-        def pick(_, c_perm):
-            c, perm = c_perm
-            f = jnp.argmin(c)
-            s_, k_ = f // K, f % K
-            return c.at[s_, :].set(big).at[:, k_].set(big), perm.at[k_].set(s_)
-
-        _, perm = jax.lax.fori_loop(1, K, pick, (cost, jnp.zeros((K,), jnp.int32)))
-        slots = slots.at[:, :, i].set(cand[:, perm])
-        return (slots, done.at[i].set(real[i])), perm
-
-    init = (jnp.zeros_like(x), jnp.zeros((N,), bool))
-    _, perms = jax.lax.scan(place, init, jnp.arange(N))
-    return perms  # [N, K]
-
-
-def assign_indices(smp, mask, radius: float = ASSIGN_RADIUS_M, near: int = 0):
-    """Re-pair the pedestrians' samples ``smp [K, B, T, N, 2]`` across a window: pedestrian
-    by pedestrian (index order), its samples 1..K-1 go to the indices 1..K-1 greedily, the pair
-    (sample, index) with the fewest collisions (within ``radius`` at a step or a segment's
-    midpoint) with the pedestrians already placed first; sample 0 (the K = 1 prediction)
-    stays. Each pedestrian keeps its own K tracks, only their order changes: per-agent
-    best-of-K, K = 1 and the KDE are unchanged; the joint scene samples (sample k of every
-    pedestrian) and so Col-I and the joint ADE / FDE change. ``mask [B, N]``. ``near > 0``
-    (``SetConfig.assign_near``): each pedestrian's collisions counted with its ``near``
-    closest others only (by their sample-0 tracks), for crowds; with ``near >= N - 1`` the
-    same pairing as all."""
-    perms = jax.vmap(_assign_window, in_axes=(1, 0, None, None))(smp, mask, radius, near)
-    idx = jnp.transpose(perms, (2, 0, 1))[:, :, None, :, None]  # [K, B, 1, N, 1]
-    return jnp.take_along_axis(smp, idx, axis=0)
 
 
 def encoder_and_out(model, variables, obs_rel, mask, obs_pos):
