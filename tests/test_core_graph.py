@@ -196,6 +196,48 @@ def test_attention_aggregate_and_its_gradients_against_numpy(M):
             np.testing.assert_allclose(float(gx[idx]), fd, rtol=2e-3, atol=2e-4)
 
 
+def test_gradients_through_a_distance_bias_against_numpy():
+    """The batched route's backward pass with a logit bias (the spatial graph's distance
+    term): the gradients with respect to q, the positions and the distance weights against
+    central differences of the numpy formula; two pedestrians at one spot (distance 0, whose
+    gradient is defined as 0) keep every gradient finite."""
+    M = at.SMALL_GROUP + 2
+    q, k, v, mask = _qkv(9, M=M)
+    rng = np.random.default_rng(10)
+    pos = rng.normal(size=(3, M, 2)) * 2.0
+    pos[1, 2] = pos[1, 1]  # two at one spot
+    w = np.array([0.5, 2.0])
+    g = rng.normal(size=v.shape)
+    mj = jnp.asarray(mask, jnp.float32)
+
+    def f(q_, pos_, w_):
+        bias = at.distance_bias(pos_, mj, w_)
+        out = at.attention_aggregate(q_, jnp.asarray(k, jnp.float32),
+                                     jnp.asarray(v, jnp.float32), mj, bias)
+        return jnp.sum(out * jnp.asarray(g, jnp.float32))
+
+    def f_np(q_, pos_, w_):
+        dist = np.sqrt(np.sum((pos_[:, :, None] - pos_[:, None]) ** 2, -1))
+        bias = -w_[None, :, None, None] * (dist * _np_pair_mask(mask))[:, None]
+        return float(np.sum(np.einsum("ghmn,gnhc->gmhc",
+                                      _np_adjacency(q_, k, mask, bias), v) * g))
+
+    grads = jax.grad(f, argnums=(0, 1, 2))(*_j(q, pos, w))
+    assert all(np.isfinite(np.asarray(gx)).all() for gx in grads)
+    points = ([(0, 1, 0, 2), (1, M - 1, 1, 1)], [(0, 0, 1), (1, 4, 0), (1, M - 1, 1)],
+              [(0,), (1,)])
+    for which, (x, gx, idxs) in enumerate(zip((q, pos, w), grads, points, strict=True)):
+        for idx in idxs:
+            e = np.zeros_like(x)
+            e[idx] = 1e-6
+            args = [q, pos, w]
+            args[which] = x + e
+            up = f_np(*args)
+            args[which] = x - e
+            fd = (up - f_np(*args)) / 2e-6
+            np.testing.assert_allclose(float(gx[idx]), fd, rtol=2e-3, atol=2e-4)
+
+
 def test_attention_layer_against_numpy_with_its_own_weights():
     """``AttentionGraphConv``: ``out = PReLU(concat_h(A_h X W_h^V) W^O)`` masked, with
     ``Q = X W^Q`` and ``K = X W^K`` split into heads, and the distance-aware logits."""
@@ -262,6 +304,16 @@ def test_graphs_keep_the_input_dtype_and_any_leading_axes():
         m = mask[0] if not lead else np.broadcast_to(mask[0], (3, 4))
         _close(gr.base_kernel(*(jnp.asarray(x, jnp.float32) for x in (r, m))),
                _np_base_kernel(r, m))
+
+
+@pytest.mark.parametrize("M", [5, at.SMALL_GROUP + 2])  # the small route and the batched one
+def test_attention_keeps_the_input_dtype_forward_and_backward(M):
+    """Half precision in, half precision out, on both routes of ``attention_aggregate`` and
+    for its gradients (the small route's scale once promoted it to float32)."""
+    q, k, v, mask = (jnp.asarray(x, jnp.bfloat16) for x in _qkv(11, M=M))
+    assert at.attention_aggregate(q, k, v, mask).dtype == jnp.bfloat16
+    f = lambda *a: jnp.sum(at.attention_aggregate(*a, mask).astype(jnp.float32))
+    assert all(g.dtype == jnp.bfloat16 for g in jax.grad(f, argnums=(0, 1, 2))(q, k, v))
 
 
 def test_kernel_and_normalisation_each_honour_the_segments():

@@ -153,19 +153,23 @@ def test_tcc_against_loops(case):
             assert got[b, n] == pytest.approx(np.mean(rs), rel=1e-4, abs=1e-5)
 
 
-def test_kde_nll_against_loops(case):
+@pytest.mark.parametrize("S", [K, 2])  # 2: the unbiased covariance's S - 1 is 1
+def test_kde_nll_against_loops(case, S):
     pred, gt, mask, mean = case
+    pred = pred[:S]
     got = np.asarray(me.kde_nll_per_ped(*_j(pred, gt, mask)), np.float64)
     for b, n in _real_slots(got, mask):
         lp = []
         for t in range(T):
             s = pred[:, b, t, n]
-            cov = np.cov(s.T) * K ** (-1 / 3) + np.eye(2) * me.KDE_COV_FLOOR
+            cov = np.cov(s.T) * S ** (-1 / 3) + np.eye(2) * me.KDE_COV_FLOOR
             r = gt[b, t, n] - s
             q = np.einsum("ki,ij,kj->k", r, np.linalg.inv(cov), r)
             dens = np.mean(np.exp(-0.5 * q)) / (2 * math.pi * math.sqrt(np.linalg.det(cov)))
             lp.append(max(math.log(dens) if dens > 0 else -np.inf, me.KDE_LOG_FLOOR))
-        assert got[b, n] == pytest.approx(-np.mean(lp), rel=1e-4, abs=1e-4)
+        # two samples: a covariance of rank one plus the floor, ill-conditioned in float32
+        tol = 1e-4 if S > 2 else 2e-3
+        assert got[b, n] == pytest.approx(-np.mean(lp), rel=tol, abs=tol)
 
 
 def test_gathering_and_summaries_against_numpy(case):
@@ -215,3 +219,58 @@ def test_a_metric_declared_without_by_default_is_a_default_one():
     finally:
         me.METRICS.unregister("_probe")
     assert "_probe" not in me.default_metrics()
+
+
+def test_per_pedestrian_errors_compute_the_metrics_asked_for_from_the_mean_given(case):
+    """``pedestrian_errors(..., mean, metrics)``: exactly the base errors and the metrics
+    named, and a K = 1 metric reads the ``mean`` given, not sample 0: pedestrians 100 m apart
+    collide nowhere, two on one spot do."""
+    pred, gt, mask, mean = case
+    apart = pred[0] + 100.0 * np.arange(N)[None, None, :, None]
+    together = apart.copy()
+    together[1, :, 1] = together[1, :, 0]
+    got = {}
+    for name, m in (("apart", apart), ("together", together)):
+        out = me.pedestrian_errors(*_j(pred, gt, mask, m), metrics=("col1_k1",))
+        assert set(out) == {"ade", "fde", "sq", "fde_sq", "joint_ade", "joint_fde", "col1_k1"}
+        _close(out["col1_k1"], np.asarray(me.col1_k1(*_j(pred, gt, mask, m))))
+        got[name] = np.asarray(out["col1_k1"])
+    assert got["apart"].sum() == 0.0
+    assert got["together"][1, 0] == got["together"][1, 1] == 1.0
+
+
+def test_a_final_error_of_exactly_the_threshold_is_no_miss():
+    """A miss is a best-of-K final error *over* the threshold; the rate keeps the inputs'
+    dtype."""
+    gt = np.zeros((1, 3, 2, 2), np.float32)
+    gt[..., 0] = 0.5
+    pred = np.repeat(gt[None], 2, axis=0)
+    pred[:, 0, -1, 0, 0] += me.MISS_THRESHOLD_M  # 2.0 m off: the threshold exactly
+    pred[:, 0, -1, 1, 0] += me.MISS_THRESHOLD_M + 0.01
+    mask = np.ones((1, 2), np.float32)
+    got = me.miss_rate(*_j(pred, gt, mask))
+    np.testing.assert_array_equal(np.asarray(got), [[0.0, 1.0]])
+    half = [jnp.asarray(x, jnp.float16) for x in (pred, gt, mask)]
+    assert me.miss_rate(*half).dtype == jnp.float16
+
+
+def test_summaries_are_computed_in_float64_and_quietly():
+    """Var, VarAll and the summaries of float32 inputs as of their float64 values (float32
+    arithmetic loses the digits of a small spread around a large mean), and a metric with no
+    finite value gives NaN without a warning."""
+    import warnings
+
+    v = np.float32([1e4 + 0.1, 1e4 + 0.2, 1e4 + 0.4, 1e4 + 0.7])
+    assert me.cross_scene_variance(v) == np.var(np.asarray(v, np.float64))
+    rng = np.random.default_rng(1)
+    ade = np.float32(rng.normal(30.0, 0.01, 500))
+    part = {"ade": ade, "fde": ade * 2, "sq": ade * ade, "fde_sq": 4 * ade * ade}
+    a64 = np.asarray(ade, np.float64)
+    sq64 = np.asarray(part["sq"], np.float64)
+    want = math.sqrt(max(sq64.mean() - a64.mean() ** 2, 0.0))
+    assert me.var_all([part, part])["ade"] == pytest.approx(want, rel=1e-9, abs=1e-12)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        s = me.summarize({**{k: np.asarray(x, np.float64) for k, x in part.items()},
+                          "tcc": np.full(500, np.nan)})
+    assert math.isnan(s["tcc"])

@@ -127,3 +127,35 @@ def test_drawn_displacements_have_the_predicted_mean_and_covariance():
     for i in range(4):
         r = np.corrcoef(x[:, i, 0], x[:, i, 1])[0, 1]
         assert abs(r - rho[i]) < 5 * se * (1 - rho[i] ** 2) + 1e-3, (i, r, rho[i])
+
+
+@pytest.mark.core
+def test_slots_draw_each_pedestrian_from_the_stream_of_its_number():
+    """``sample_trajectories(..., ids, slots=)``: pedestrian j of window w draws the standard
+    normals of the stream ``fold_in(fold_in(key, ids[w]), slots[w, j])``, the same draws
+    wherever it sits, turned into samples by the Gaussians of its own slot; slots are only
+    for the ``mc`` sampler with window ids."""
+    from kagt_jax.model.sampling import sample_trajectories
+
+    B, T, N, K = 2, 3, 4, 5
+    out = jax.random.normal(jax.random.PRNGKey(1), (B, T, N, 5)) * 0.3
+    last = jax.random.normal(jax.random.PRNGKey(2), (B, N, 2))
+    key, ids = jax.random.PRNGKey(7), jnp.array([3, 11], jnp.int32)
+    slots = jnp.array([[5, 0, 9, 2], [1, 4, 8, 6]], jnp.int32)
+    got = np.asarray(sample_trajectories(key, out, last, K, ids=ids, slots=slots), np.float64)
+    mu, sd = np.asarray(out[..., :2], np.float64), np.exp(np.asarray(out[..., 2:4], np.float64))
+    r = np.tanh(np.asarray(out[..., 4], np.float64))
+    for w in range(B):
+        for j in range(N):
+            kk = jax.random.fold_in(jax.random.fold_in(key, int(ids[w])), int(slots[w, j]))
+            z = np.asarray(jax.random.normal(kk, (K, T, 2)), np.float64)
+            dx = sd[w, :, j, 0] * z[..., 0]
+            rw = r[w, :, j]
+            dy = sd[w, :, j, 1] * (rw * z[..., 0] + np.sqrt(1 - rw ** 2) * z[..., 1])
+            step = mu[w, :, j] + np.stack([dx, dy], -1)  # [K, T, 2]
+            want = np.asarray(last, np.float64)[w, j] + np.cumsum(step, 1)
+            np.testing.assert_allclose(got[:, w, :, j], want, rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="slots are for"):
+        sample_trajectories(key, out, last, K, slots=slots)
+    with pytest.raises(ValueError, match="slots are for"):
+        sample_trajectories(key, out, last, K, ids=ids, sampler="qmc", slots=slots)

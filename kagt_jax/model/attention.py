@@ -12,10 +12,11 @@ rows: the window of each node) restricts every softmax and degree to the node's 
 
 from __future__ import annotations
 
+import math
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from kagt_jax.model.graph import normalized_adjacency, pair_mask, pair_sqdist
 from kagt_jax.model.rng import torch_kernel_init
@@ -169,7 +170,7 @@ def _small_forward(q, k, v, mask):
     G, M, H, d = q.shape
     C = v.shape[-1]
     kbd = jnp.swapaxes(_block_heads(k), 1, 2)  # [G, H * d, M * H]: columns (n, h)
-    logits = jnp.matmul(q.reshape(G, M, H * d), kbd).reshape(G, M, M, H) / np.sqrt(d)
+    logits = jnp.matmul(q.reshape(G, M, H * d), kbd).reshape(G, M, M, H) / math.sqrt(d)
     keys = mask[:, None, :, None]
     pm = mask[:, :, None, None] * keys  # [G, M, N, 1]: both nodes real
     p = jax.nn.softmax(jnp.where(keys > 0, logits, NEG), axis=2)
@@ -211,7 +212,7 @@ def _small_backward(res, g):
     x = jnp.matmul(a.reshape(G, M, H * C), jnp.swapaxes(_block_heads(u), 1, 2))
     x = x.reshape(G, M, M, H)  # x[m, n, h] = a[m, h] . u[n, h]
     ds = (0.5 * (x + jnp.swapaxes(x, 1, 2)) + dc[:, None]) * pm
-    dl = p * (ds - jnp.sum(ds * p, axis=2, keepdims=True)) / np.sqrt(d)
+    dl = p * (ds - jnp.sum(ds * p, axis=2, keepdims=True)) / math.sqrt(d)
     dq = jnp.matmul(dl.reshape(G, M, M * H), _block_heads(k)).reshape(G, M, H, d)
     dk = jnp.matmul(jnp.swapaxes(dl, 1, 2).reshape(G, M, M * H), _block_heads(q))
     return dq, dk.reshape(G, M, H, d), r[..., None] * du, jnp.zeros_like(mask)
