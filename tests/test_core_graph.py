@@ -170,6 +170,21 @@ def test_attention_with_a_distance_bias_and_segments_against_numpy():
     _close(got, expect_out)
 
 
+def _against_central_differences(f_np, args, grads, points, h=1e-6):
+    """Each gradient ``grads[i]`` at the entries ``points[i]`` against central differences
+    of the float64 function ``f_np(*args)``."""
+    for which, (x, gx, idxs) in enumerate(zip(args, grads, points, strict=True)):
+        for idx in idxs:
+            e = np.zeros_like(x)
+            e[idx] = h
+            moved = list(args)
+            moved[which] = x + e
+            up = f_np(*moved)
+            moved[which] = x - e
+            fd = (up - f_np(*moved)) / (2 * h)
+            np.testing.assert_allclose(float(gx[idx]), fd, rtol=2e-3, atol=2e-4)
+
+
 @pytest.mark.parametrize("M", [5, at.SMALL_GROUP + 2])  # the small route and the batched one
 def test_attention_aggregate_and_its_gradients_against_numpy(M):
     q, k, v, mask = _qkv(6, M=M)
@@ -184,16 +199,8 @@ def test_attention_aggregate_and_its_gradients_against_numpy(M):
     grads = jax.grad(f, argnums=(0, 1, 2))(*_j(q, k, v))
     f_np = lambda q_, k_, v_: float(np.sum(np.einsum(
         "ghmn,gnhc->gmhc", _np_adjacency(q_, k_, mask), v_) * g))
-    for which, (x, gx) in enumerate(zip((q, k, v), grads, strict=True)):
-        for idx in [(0, 1, 0, 2), (1, 0, 1, 1), (0, 4, 1, 0), (1, M - 1, 0, 0)]:
-            e = np.zeros_like(x)
-            e[idx] = 1e-6
-            args = [q, k, v]
-            args[which] = x + e
-            up = f_np(*args)
-            args[which] = x - e
-            fd = (up - f_np(*args)) / 2e-6
-            np.testing.assert_allclose(float(gx[idx]), fd, rtol=2e-3, atol=2e-4)
+    idxs = [(0, 1, 0, 2), (1, 0, 1, 1), (0, 4, 1, 0), (1, M - 1, 0, 0)]
+    _against_central_differences(f_np, (q, k, v), grads, [idxs] * 3)
 
 
 def test_gradients_through_a_distance_bias_against_numpy():
@@ -226,16 +233,7 @@ def test_gradients_through_a_distance_bias_against_numpy():
     assert all(np.isfinite(np.asarray(gx)).all() for gx in grads)
     points = ([(0, 1, 0, 2), (1, M - 1, 1, 1)], [(0, 0, 1), (1, 4, 0), (1, M - 1, 1)],
               [(0,), (1,)])
-    for which, (x, gx, idxs) in enumerate(zip((q, pos, w), grads, points, strict=True)):
-        for idx in idxs:
-            e = np.zeros_like(x)
-            e[idx] = 1e-6
-            args = [q, pos, w]
-            args[which] = x + e
-            up = f_np(*args)
-            args[which] = x - e
-            fd = (up - f_np(*args)) / 2e-6
-            np.testing.assert_allclose(float(gx[idx]), fd, rtol=2e-3, atol=2e-4)
+    _against_central_differences(f_np, (q, pos, w), grads, points)
 
 
 def test_attention_layer_against_numpy_with_its_own_weights():
