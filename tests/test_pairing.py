@@ -140,7 +140,7 @@ def test_skipping_far_pairs_gives_the_hits_of_every_pair():
     for spread in (0.5, 2.0, 6.0):
         tr = jnp.asarray(_crowd(24, 8, spread, seed=int(spread * 10)))
         xs = jnp.transpose(with_midpoints(tr), (1, 3, 2, 0))
-        h_all, r_all = pair_hits(xs, ASSIGN_RADIUS_M, share=1.0)  # every pair
+        h_all, r_all = pair_hits(xs, ASSIGN_RADIUS_M, shares=())  # every pair
         h, r = pair_hits(xs, ASSIGN_RADIUS_M)
         np.testing.assert_array_equal(np.asarray(h[r]), np.asarray(h_all[r_all]))
         skipped = np.asarray(r) == len(r)  # a skipped pair reads the empty row

@@ -8,9 +8,9 @@ order; what it costs and how it is computed:
 
 1. ``pair_hits``: for every pair of pedestrians (i, j), j < i, and every pair of samples
    (s, k), whether sample s of i and sample k of j come within ``radius`` at one step or at a
-   segment's midpoint (``[P, K, K]``, P = N (N - 1) / 2). The pairs whose samples' boxes are
-   more than ``radius`` apart at every point cannot collide; when they are at least half of
-   all pairs, only the others are computed (the same booleans, bit for bit).
+   segment's midpoint (``[P, K]`` words of K bits, P = N (N - 1) / 2). The pairs whose
+   samples' boxes are more than ``radius`` apart at every point cannot collide: only the
+   others are computed (the same hits, bit for bit).
 2. ``greedy_perm``: one pedestrian's permutation from its collision counts with the
    pedestrians already placed (``scan`` over pedestrians).
 
@@ -32,6 +32,9 @@ ASSIGN_RADIUS_M = 0.2
 BOX_MARGIN_M = 1e-3
 # Pairs whose hits are computed at once (one chunk's points stay in the CPU's cache).
 PAIR_CHUNK = 256
+# The shares of all pairs that the pairs near each other are padded to (the least that holds
+# them; more: every pair).
+PRUNE_SHARES = (1 / 16, 1 / 8, 1 / 4, 1 / 2)
 
 
 def with_midpoints(x):
@@ -42,15 +45,19 @@ def with_midpoints(x):
 
 def _hits(xs, ii, jj, radius):
     """``xs [S, 2, N, K]`` (points, coordinate, pedestrian, sample), pairs ``(ii, jj) [P']``
-    -> ``[P', K, K]``: sample s of ``ii[p]`` within ``radius`` of sample k of ``jj[p]`` at a
-    point."""
+    -> ``[P', K]`` uint32: bit s of entry ``[p, k]`` is set when sample s of ``ii[p]`` comes
+    within ``radius`` of sample k of ``jj[p]`` at a point (K <= 32)."""
     ii, jj = jnp.asarray(ii), jnp.asarray(jj)
+    K = xs.shape[-1]
+    bit = jnp.left_shift(jnp.uint32(1), jnp.arange(K, dtype=jnp.uint32))  # [K (s)]
 
     def chunk(ij):
         ai, aj = xs[:, :, ij[0]], xs[:, :, ij[1]]  # [S, 2, P', K]
         d2 = (jnp.square(ai[:, 0, :, :, None] - aj[:, 0, :, None, :])
               + jnp.square(ai[:, 1, :, :, None] - aj[:, 1, :, None, :]))  # [S, P', K, K]
-        return jnp.any(d2 <= radius * radius, axis=0)
+        hit = jnp.any(d2 <= radius * radius, axis=0)  # [P', K (s), K (k)]
+        return jnp.sum(jnp.where(hit, bit[None, :, None], jnp.uint32(0)), axis=1,
+                       dtype=jnp.uint32)  # distinct bits: the sum is their OR
 
     p = ii.shape[0]
     if p <= PAIR_CHUNK:
@@ -59,25 +66,28 @@ def _hits(xs, ii, jj, radius):
     pad = jnp.zeros((n * PAIR_CHUNK - p,), ii.dtype)
     ij = (jnp.concatenate([ii, pad]).reshape(n, PAIR_CHUNK),
           jnp.concatenate([jj, pad]).reshape(n, PAIR_CHUNK))
-    return jax.lax.map(chunk, ij).reshape(n * PAIR_CHUNK, *xs.shape[-1:] * 2)[:p]
+    return jax.lax.map(chunk, ij).reshape(n * PAIR_CHUNK, K)[:p]
 
 
-def pair_hits(xs, radius, share: float = 0.5, real=None):
-    """``xs [S, 2, N, K]`` -> ``(hit [P + 1, K, K], row [P])``: the hits of pair p (the pairs
-    (i, j), j < i, in ``np.tril_indices(N, -1)`` order) are ``hit[row[p]]``; ``hit[P]`` is all
-    False. When at most ``share`` of the pairs have boxes (over the samples, at one point)
-    within ``radius`` of each other, only those pairs are computed. ``real [N]`` (bool): a pair
-    with a padded pedestrian may be skipped (its hits are then all False)."""
+def pair_hits(xs, radius, shares=PRUNE_SHARES, real=None):
+    """``xs [S, 2, N, K]`` -> ``(hit [P + 1, K], row [P])``: the hits of pair p (the pairs
+    (i, j), j < i, in ``np.tril_indices(N, -1)`` order) are ``hit[row[p]]`` (``_hits``' bits);
+    ``hit[P]`` is 0. The pairs whose boxes (over the samples, at one point) come within
+    ``radius`` of each other are computed, padded to the least of ``shares`` (of all pairs)
+    that holds them; when none does, every pair. ``real [N]`` (bool): a pair with a padded
+    pedestrian may be skipped (its hits are then 0)."""
     _, _, n, k = xs.shape
+    if k > 32:
+        raise ValueError(f"the pairing packs a pedestrian's samples into 32 bits (K = {k})")
     ii, jj = np.tril_indices(n, -1)
     p = len(ii)
-    cap = int(p * share)
-    none = jnp.zeros((1, k, k), bool)
+    caps = sorted({c for c in (int(p * f) for f in shares) if 1 <= c < p})
+    none = jnp.zeros((1, k), jnp.uint32)
 
     def every():
         return jnp.concatenate([_hits(xs, ii, jj, radius), none]), jnp.arange(p)
 
-    if cap < 1 or cap >= p:
+    if not caps:
         return every()
     lo, hi = jnp.min(xs, -1), jnp.max(xs, -1)  # [S, 2, N]
     gap = jnp.maximum(lo[:, :, ii] - hi[:, :, jj], lo[:, :, jj] - hi[:, :, ii])  # [S, 2, P]
@@ -85,13 +95,17 @@ def pair_hits(xs, radius, share: float = 0.5, real=None):
     if real is not None:
         near = near & real[ii] & real[jj]
 
-    def some():
-        (idx,) = jnp.nonzero(near, size=cap, fill_value=0)
-        h = _hits(xs, jnp.asarray(ii)[idx], jnp.asarray(jj)[idx], radius)
-        return (jnp.concatenate([h, jnp.zeros((p + 1 - cap, k, k), bool)]),
-                jnp.where(near, jnp.cumsum(near) - 1, p))
+    def some(cap):
+        def run():
+            (idx,) = jnp.nonzero(near, size=cap, fill_value=0)
+            h = _hits(xs, jnp.asarray(ii)[idx], jnp.asarray(jj)[idx], radius)
+            return (jnp.concatenate([h, jnp.zeros((p + 1 - cap, k), jnp.uint32)]),
+                    jnp.where(near, jnp.cumsum(near) - 1, p))
+        return run
 
-    return jax.lax.cond(jnp.sum(near) <= cap, some, every)
+    count = jnp.sum(near)
+    which = jnp.sum(count > jnp.asarray(caps))  # the first cap that holds them; len: none
+    return jax.lax.switch(which, [some(c) for c in caps] + [every])
 
 
 def greedy_perm(count, big=1e9):
@@ -141,13 +155,17 @@ def assign_window(tr, mask, radius, near: int = 0):
         nbr = jax.lax.top_k(-gap, M)[1]
         counted = counted & jnp.zeros((N, N), bool).at[js[:, None], nbr].set(True)
 
+    bits = jnp.arange(K, dtype=jnp.uint32)
+
     def place(perms, i):
         # The pairs (i, j), j < i, are rows i (i - 1) / 2 ... of the pair list, in j order.
         rows = jnp.where(counted[i], jax.lax.dynamic_slice_in_dim(row, i * (i - 1) // 2, N),
                          none)
-        # Slot k of pedestrian j holds its sample perms[j, k].
-        h = jnp.take_along_axis(hit[rows], perms[:, None, :], axis=2)  # [N, Ks, Kk]
-        perm = greedy_perm(jnp.sum(h, 0).astype(tr.dtype))
+        # Slot k of pedestrian j holds its sample perms[j, k]: h[j, k] has bit s set when
+        # sample s of i hits it.
+        h = hit[rows[:, None], perms]  # [N, K (k)]
+        count = jnp.sum(jnp.right_shift(h[:, :, None], bits) & 1, axis=0)  # [K (k), K (s)]
+        perm = greedy_perm(count.T.astype(tr.dtype))
         return perms.at[i].set(perm), perm
 
     init = jnp.broadcast_to(jnp.arange(K, dtype=jnp.int32), (N, K))
@@ -173,5 +191,5 @@ def assign_indices(smp, mask, radius: float = ASSIGN_RADIUS_M, near: int = 0):
     return jnp.take_along_axis(smp, idx, axis=0)
 
 
-__all__ = ["ASSIGN_RADIUS_M", "BOX_MARGIN_M", "PAIR_CHUNK", "assign_indices", "assign_window",
-           "greedy_perm", "pair_hits", "with_midpoints"]
+__all__ = ["ASSIGN_RADIUS_M", "BOX_MARGIN_M", "PAIR_CHUNK", "PRUNE_SHARES", "assign_indices",
+           "assign_window", "greedy_perm", "pair_hits", "with_midpoints"]
