@@ -123,8 +123,8 @@ def test_the_pairing_is_its_rule_by_hand_in_dense_and_sparse_crowds():
     within the radius), a padded pedestrian, and the nearest-M variant: the permutations are
     the loops' of the rule, exactly."""
     from kagt_jax.model.pairing import assign_window
-    K = 6
-    for n, spread, near in ((9, 0.3, 0), (9, 3.0, 0), (14, 1.0, 0), (14, 3.0, 3), (3, 1.0, 0)):
+    for n, spread, near, K in ((9, 0.3, 0, 6), (9, 3.0, 0, 6), (14, 1.0, 0, 6), (14, 3.0, 3, 6),
+                               (3, 1.0, 0, 6), (5, 0.3, 0, 35)):  # 35: two words of bits
         tr = _crowd(n, K, spread, seed=n)
         mask = np.ones(n, np.float32)
         mask[n // 2] = 0.0

@@ -8,9 +8,9 @@ order; what it costs and how it is computed:
 
 1. ``pair_hits``: for every pair of pedestrians (i, j), j < i, and every pair of samples
    (s, k), whether sample s of i and sample k of j come within ``radius`` at one step or at a
-   segment's midpoint (``[P, K]`` words of K bits, P = N (N - 1) / 2). The pairs whose
-   samples' boxes are more than ``radius`` apart at every point cannot collide: only the
-   others are computed (the same hits, bit for bit).
+   segment's midpoint, packed as bits (``[P, K, W]``: W = ceil(K / 32) words, P = N (N - 1)
+   / 2 pairs). The pairs whose samples' boxes are more than ``radius`` apart at every point
+   cannot collide: only the others are computed (the same hits, bit for bit).
 2. ``greedy_perm``: one pedestrian's permutation from its collision counts with the
    pedestrians already placed (``scan`` over pedestrians).
 
@@ -45,19 +45,23 @@ def with_midpoints(x):
 
 def _hits(xs, ii, jj, radius):
     """``xs [S, 2, N, K]`` (points, coordinate, pedestrian, sample), pairs ``(ii, jj) [P']``
-    -> ``[P', K]`` uint32: bit s of entry ``[p, k]`` is set when sample s of ``ii[p]`` comes
-    within ``radius`` of sample k of ``jj[p]`` at a point (K <= 32)."""
+    -> ``[P', K, W]`` uint32, ``W = ceil(K / 32)`` words: bit b of word w of entry
+    ``[p, k]`` is set when sample ``32 w + b`` of ``ii[p]`` comes within ``radius`` of sample
+    k of ``jj[p]`` at a point."""
     ii, jj = jnp.asarray(ii), jnp.asarray(jj)
     K = xs.shape[-1]
-    bit = jnp.left_shift(jnp.uint32(1), jnp.arange(K, dtype=jnp.uint32))  # [K (s)]
+    W = -(-K // 32)
+    bit = jnp.left_shift(jnp.uint32(1), jnp.arange(32, dtype=jnp.uint32))  # [32]
 
     def chunk(ij):
         ai, aj = xs[:, :, ij[0]], xs[:, :, ij[1]]  # [S, 2, P', K]
         d2 = (jnp.square(ai[:, 0, :, :, None] - aj[:, 0, :, None, :])
               + jnp.square(ai[:, 1, :, :, None] - aj[:, 1, :, None, :]))  # [S, P', K, K]
         hit = jnp.any(d2 <= radius * radius, axis=0)  # [P', K (s), K (k)]
-        return jnp.sum(jnp.where(hit, bit[None, :, None], jnp.uint32(0)), axis=1,
-                       dtype=jnp.uint32)  # distinct bits: the sum is their OR
+        hit = jnp.pad(hit, ((0, 0), (0, 32 * W - K), (0, 0))).reshape(-1, W, 32, K)
+        words = jnp.sum(jnp.where(hit, bit[None, None, :, None], jnp.uint32(0)), axis=2,
+                        dtype=jnp.uint32)  # distinct bits: the sum is their OR; [P', W, K]
+        return jnp.swapaxes(words, 1, 2)
 
     p = ii.shape[0]
     if p <= PAIR_CHUNK:
@@ -66,23 +70,22 @@ def _hits(xs, ii, jj, radius):
     pad = jnp.zeros((n * PAIR_CHUNK - p,), ii.dtype)
     ij = (jnp.concatenate([ii, pad]).reshape(n, PAIR_CHUNK),
           jnp.concatenate([jj, pad]).reshape(n, PAIR_CHUNK))
-    return jax.lax.map(chunk, ij).reshape(n * PAIR_CHUNK, K)[:p]
+    return jax.lax.map(chunk, ij).reshape(n * PAIR_CHUNK, K, W)[:p]
 
 
 def pair_hits(xs, radius, shares=PRUNE_SHARES, real=None):
-    """``xs [S, 2, N, K]`` -> ``(hit [P + 1, K], row [P])``: the hits of pair p (the pairs
-    (i, j), j < i, in ``np.tril_indices(N, -1)`` order) are ``hit[row[p]]`` (``_hits``' bits);
-    ``hit[P]`` is 0. The pairs whose boxes (over the samples, at one point) come within
+    """``xs [S, 2, N, K]`` -> ``(hit [P + 1, K, W], row [P])``: the hits of pair p (the
+    pairs (i, j), j < i, in ``np.tril_indices(N, -1)`` order) are ``hit[row[p]]`` (``_hits``'
+    bits); ``hit[P]`` is 0. The pairs whose boxes (over the samples, at one point) come within
     ``radius`` of each other are computed, padded to the least of ``shares`` (of all pairs)
     that holds them; when none does, every pair. ``real [N]`` (bool): a pair with a padded
     pedestrian may be skipped (its hits are then 0)."""
     _, _, n, k = xs.shape
-    if k > 32:
-        raise ValueError(f"the pairing packs a pedestrian's samples into 32 bits (K = {k})")
+    w = -(-k // 32)
     ii, jj = np.tril_indices(n, -1)
     p = len(ii)
     caps = sorted({c for c in (int(p * f) for f in shares) if 1 <= c < p})
-    none = jnp.zeros((1, k), jnp.uint32)
+    none = jnp.zeros((1, k, w), jnp.uint32)
 
     def every():
         return jnp.concatenate([_hits(xs, ii, jj, radius), none]), jnp.arange(p)
@@ -99,7 +102,7 @@ def pair_hits(xs, radius, shares=PRUNE_SHARES, real=None):
         def run():
             (idx,) = jnp.nonzero(near, size=cap, fill_value=0)
             h = _hits(xs, jnp.asarray(ii)[idx], jnp.asarray(jj)[idx], radius)
-            return (jnp.concatenate([h, jnp.zeros((p + 1 - cap, k), jnp.uint32)]),
+            return (jnp.concatenate([h, jnp.zeros((p + 1 - cap, k, w), jnp.uint32)]),
                     jnp.where(near, jnp.cumsum(near) - 1, p))
         return run
 
@@ -155,7 +158,7 @@ def assign_window(tr, mask, radius, near: int = 0):
         nbr = jax.lax.top_k(-gap, M)[1]
         counted = counted & jnp.zeros((N, N), bool).at[js[:, None], nbr].set(True)
 
-    bits = jnp.arange(K, dtype=jnp.uint32)
+    bits = jnp.arange(32, dtype=jnp.uint32)
 
     def place(perms, i):
         # The pairs (i, j), j < i, are rows i (i - 1) / 2 ... of the pair list, in j order.
@@ -163,9 +166,9 @@ def assign_window(tr, mask, radius, near: int = 0):
                          none)
         # Slot k of pedestrian j holds its sample perms[j, k]: h[j, k] has bit s set when
         # sample s of i hits it.
-        h = hit[rows[:, None], perms]  # [N, K (k)]
-        count = jnp.sum(jnp.right_shift(h[:, :, None], bits) & 1, axis=0)  # [K (k), K (s)]
-        perm = greedy_perm(count.T.astype(tr.dtype))
+        h = hit[rows[:, None], perms]  # [N, K (k), W]
+        count = jnp.sum(jnp.right_shift(h[..., None], bits) & 1, axis=0)  # [K (k), W, 32]
+        perm = greedy_perm(count.reshape(K, -1)[:, :K].T.astype(tr.dtype))
         return perms.at[i].set(perm), perm
 
     init = jnp.broadcast_to(jnp.arange(K, dtype=jnp.int32), (N, K))
