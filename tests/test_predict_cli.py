@@ -45,6 +45,29 @@ def test_all_frames_csv_matches_the_predictor_frame_by_frame(tracks, tmp_path, c
         np.testing.assert_allclose(s2, want.samples[2, j], atol=1e-4)
 
 
+def test_all_frames_shows_a_bar_on_a_terminal_only(tracks, tmp_path, monkeypatch):
+    """On a terminal a progress bar over the frames; with --quiet (or not on a terminal)
+    none; the file written is the same either way."""
+    import io
+    import sys
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    texts = {}
+    for flags in ([], ["--quiet"]):
+        err = Terminal()
+        monkeypatch.setattr(sys, "stderr", err)
+        out = tmp_path / f"p{len(flags)}.csv"
+        assert main(["--weights", "kagt:zara1", "--file", str(tracks), "--all-frames",
+                     "--samples", "2", "--out", str(out), *flags]) == 0
+        texts[len(flags)] = (err.getvalue(), out.read_text())
+    assert "predicting" in texts[0][0] and "frame" in texts[0][0]
+    assert "predicting" not in texts[1][0]
+    assert texts[0][1] == texts[1][1]
+
+
 def test_requests_that_cannot_work_stop_first(tracks, capsys):
     assert main(["--weights", "kagt:zara1", "--file", str(tracks), "--all-frames"]) == 2
     assert "--all-frames writes --out as .csv or .ndjson" in capsys.readouterr().err

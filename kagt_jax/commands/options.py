@@ -84,7 +84,8 @@ class ProgressBar:
     only on a terminal and without ``--quiet`` (a log file gets the tables alone). Its
     ``step(label)`` is ``evaluate``'s ``progress`` callback."""
 
-    def __init__(self, total: int, desc: str, quiet: bool = False, stream=None):
+    def __init__(self, total: int, desc: str, quiet: bool = False, stream=None,
+                 unit: str = "cell"):
         import sys
 
         stream = stream or sys.stderr
@@ -92,7 +93,7 @@ class ProgressBar:
         if not quiet and total > 0 and stream.isatty():
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, desc=desc, unit="cell", file=stream,
+            self.bar = tqdm(total=total, desc=desc, unit=unit, file=stream,
                             dynamic_ncols=True, leave=False)
 
     def step(self, label: str) -> None:

@@ -64,6 +64,8 @@ def parse_args(argv=None):
                    help="keep pedestrians seen at K or more of the 8 observed frames "
                         "(default 8; 2 forecasts newcomers; Predictor.predict pads them)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar over the frames of --all-frames (shown on a terminal)")
     p.add_argument("--out", default=None, metavar="PATH", help="write the prediction as JSON")
     p.add_argument("--plot", default=None, metavar="PNG", help="draw it (needs matplotlib)")
     p.add_argument("--no-compile-cache", action="store_true")
@@ -132,7 +134,8 @@ def main(argv=None) -> int:
         except (UserError, FileNotFoundError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
-        n = write_all_frames(pred, rows, a.file, a.out, a.samples, a.seed, a.min_seen)
+        n = write_all_frames(pred, rows, a.file, a.out, a.samples, a.seed, a.min_seen,
+                             a.quiet)
         print(f"{pred.name}: {n} frame(s) of {a.file}, {a.samples} samples -> {a.out}")
         return 0
     try:
@@ -216,14 +219,15 @@ def _nulls(x):
 
 
 def write_all_frames(pred, rows, name, out, samples: int, seed: int,
-                     min_seen: int | None = None) -> int:
+                     min_seen: int | None = None, quiet: bool = False) -> int:
     """Predict at every frame of ``rows`` where some pedestrian has ``obs_len`` observed frame
     ids (``scene_moment``) and write ``out`` (.csv rows or .ndjson lines, see the module
     docstring); the noise of frame number ``i`` is the stream of window ``i``. Returns the
-    number of frames predicted."""
+    number of frames predicted. A progress bar over the frames on a terminal (not ``quiet``)."""
     import jax
     import numpy as np
 
+    from kagt_jax.commands.options import ProgressBar
     from kagt_jax.errors import UserError
     from kagt_jax.evaluation.predict import scene_moment
 
@@ -237,7 +241,9 @@ def write_all_frames(pred, rows, name, out, samples: int, seed: int,
     csv = out.lower().endswith(".csv")
     lines = ["frame,pedestrian,sample,step,x,y"] if csv else []
     done = 0
+    bar = ProgressBar(max(len(frames) - pred.obs_len + 1, 0), "predicting", quiet, unit="frame")
     for i in range(pred.obs_len - 1, len(frames)):
+        bar.step(f"frame {frames[i]:g}")
         near = rows[lo[i - pred.obs_len + 1]: hi[min(i - pred.obs_len + span, len(frames) - 1)]]
         try:
             m = scene_moment(near, frames[i], pred.obs_len, pred.pred_len, name=name,
@@ -260,6 +266,7 @@ def write_all_frames(pred, rows, name, out, samples: int, seed: int,
             for k, track in [(-1, p.mean[j]), *enumerate(p.samples[:, j])]:
                 lines.extend(f"{f},{pid:g},{k},{t + 1},{x:.4f},{y:.4f}"
                              for t, (x, y) in enumerate(track))
+    bar.close()
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     Path(out).write_text("\n".join(lines) + "\n")
     return done
