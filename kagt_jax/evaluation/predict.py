@@ -19,6 +19,7 @@ window index (``window_ids``).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from dataclasses import dataclass
 
@@ -114,6 +115,13 @@ def _local(obs: np.ndarray, mask: np.ndarray):
     m = mask[:, None, :, None]
     pos = (obs - origin[:, None, None]) * m
     return pos.astype(np.float32), (rel * m).astype(np.float32), origin
+
+
+@functools.cache
+def _default_key():
+    """``predict``'s default key, derived once (an eager ``fold_in`` costs a millisecond a
+    call)."""
+    return stream(0, "predict")
 
 
 @cached_by_declarations(16)
@@ -351,7 +359,7 @@ class Predictor:
             if pid.shape != (B, N):
                 raise UserError(f"ped_ids must be [B, N] = {(B, N)} (got {pid.shape})")
             slots[:B, :N] = pid
-        key = stream(0, "predict") if key is None else key
+        key = _default_key() if key is None else key
         if self.sample_set is not None:
             set_vars, set_cfg = self.sample_set
             if pair is not None:  # True / False, or a number: pair with that many nearest
