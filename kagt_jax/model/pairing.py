@@ -73,13 +73,14 @@ def _hits(xs, ii, jj, radius):
     return jax.lax.map(chunk, ij).reshape(n * PAIR_CHUNK, K, W)[:p]
 
 
-def pair_hits(xs, radius, shares=PRUNE_SHARES, real=None):
+def pair_hits(xs, radius, shares=PRUNE_SHARES, needed=None):
     """``xs [S, 2, N, K]`` -> ``(hit [P + 1, K, W], row [P])``: the hits of pair p (the
     pairs (i, j), j < i, in ``np.tril_indices(N, -1)`` order) are ``hit[row[p]]`` (``_hits``'
     bits); ``hit[P]`` is 0. The pairs whose boxes (over the samples, at one point) come within
     ``radius`` of each other are computed, padded to the least of ``shares`` (of all pairs)
-    that holds them; when none does, every pair. ``real [N]`` (bool): a pair with a padded
-    pedestrian may be skipped (its hits are then 0)."""
+    that holds them; when none does, every pair. ``needed [N, N]`` (bool, read below the
+    diagonal): the pairs (i, j) whose hits are read; the others may be skipped (their hits
+    are then 0)."""
     _, _, n, k = xs.shape
     w = -(-k // 32)
     ii, jj = np.tril_indices(n, -1)
@@ -95,8 +96,8 @@ def pair_hits(xs, radius, shares=PRUNE_SHARES, real=None):
     lo, hi = jnp.min(xs, -1), jnp.max(xs, -1)  # [S, 2, N]
     gap = jnp.maximum(lo[:, :, ii] - hi[:, :, jj], lo[:, :, jj] - hi[:, :, ii])  # [S, 2, P]
     near = jnp.any(jnp.all(gap <= radius + BOX_MARGIN_M, axis=1), axis=0)  # [P]
-    if real is not None:
-        near = near & real[ii] & real[jj]
+    if needed is not None:
+        near = near & needed[ii, jj]
 
     def some(cap):
         def run():
@@ -146,9 +147,6 @@ def assign_window(tr, mask, radius, near: int = 0):
     M = near if 0 < near < N else 0
     xs = jnp.transpose(with_midpoints(tr), (1, 3, 2, 0))  # [S, 2, N, K]
     real = mask > 0
-    hit, row = pair_hits(xs, radius, real=real)
-    none = hit.shape[0] - 1
-    row = jnp.concatenate([row, jnp.full((N,), none, row.dtype)])  # room for the last slice
     js = jnp.arange(N)
     # [N (i), N (j)]: j placed before i, both real (a padded pedestrian keeps its order)
     counted = real[None, :] & real[:, None] & (js[None, :] < js[:, None])
@@ -157,6 +155,9 @@ def assign_window(tr, mask, radius, near: int = 0):
         gap = jnp.where(real[None] & ~jnp.eye(N, dtype=bool), gap, jnp.inf)
         nbr = jax.lax.top_k(-gap, M)[1]
         counted = counted & jnp.zeros((N, N), bool).at[js[:, None], nbr].set(True)
+    hit, row = pair_hits(xs, radius, needed=counted)  # only the pairs counted are computed
+    none = hit.shape[0] - 1
+    row = jnp.concatenate([row, jnp.full((N,), none, row.dtype)])  # room for the last slice
 
     bits = jnp.arange(32, dtype=jnp.uint32)
 
