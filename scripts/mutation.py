@@ -116,11 +116,13 @@ def summarize() -> dict:
     previous = json.loads(SUMMARY.read_text()) if SUMMARY.is_file() else {}
     keep, kept_survivors = carried(previous, st)
     eq = tomllib.loads(EQUIVALENT.read_text()) if EQUIVALENT.is_file() else {}
+    since = eq.pop("killed_since", {})  # survivors that a test added after the run kills
     reasons = {n: r for section in eq.values() for n, r in section.items()}
     survivors = []
     for name, s in st.items():
         if s == "survived":
-            survivors.append({"name": name, "diff": diff(name), "equivalent": reasons.get(name)})
+            survivors.append({"name": name, "diff": diff(name), "equivalent": reasons.get(name),
+                              "killed_since": since.get(name)})
     commit = git("rev-parse", "--short", "HEAD")
     modules = {}
     for mod in sorted({module_of(n) for n in st} | set(keep)):
@@ -128,7 +130,8 @@ def summarize() -> dict:
             modules[mod] = keep[mod]
             for v in kept_survivors:  # today's reasons, as for this run's survivors
                 if module_of(v["name"]) == mod:
-                    survivors.append({**v, "equivalent": reasons.get(v["name"])})
+                    survivors.append({**v, "equivalent": reasons.get(v["name"]),
+                                      "killed_since": since.get(v["name"])})
             continue
         c = Counter(s for n, s in st.items() if module_of(n) == mod)
         n_eq = sum(1 for v in survivors if module_of(v["name"]) == mod and v["equivalent"])
@@ -143,9 +146,10 @@ def summarize() -> dict:
         tot.update({k: v for k, v in m.items() if isinstance(v, int)})
     live = tot["mutants"] - tot["equivalent"] - tot["no tests"] - tot["not checked"]
     all_ = {**dict(tot), "score": (tot["killed"] + tot["timeout"]) / live if live else None}
-    unexplained = [v["name"] for v in survivors if not v["equivalent"]]
+    unexplained = [v["name"] for v in survivors
+                   if not v["equivalent"] and not v.get("killed_since")]
     return {"commit": commit, "modules": modules, "all": all_, "survivors": survivors,
-            "unexplained": unexplained, "stale_reasons": sorted(set(reasons) - set(
+            "unexplained": unexplained, "stale_reasons": sorted((set(reasons) | set(since)) - set(
                 v["name"] for v in survivors))}
 
 
@@ -173,22 +177,55 @@ def render(s: dict, note: str = "") -> str:
                   "'<module>*'` for them."]
     lines += ["", "## The surviving mutants", ""]
     for v in s["survivors"]:
-        why = v["equivalent"] or "**not explained: a test should kill it**"
+        why = v["equivalent"] or (
+            f"not equivalent; killed by `{v['killed_since']}`, a test added after this run "
+            "(scored as a survivor here; `python scripts/mutation.py --verify` checks it)"
+            if v.get("killed_since") else "**not explained: a test should kill it**")
         lines += [f"- `{v['name']}`: {why}", "", "  ```diff",
                   *("  " + ln for ln in v["diff"].splitlines()), "  ```", ""]
     return "\n".join(lines) + "\n"
+
+
+def verify(killed: dict[str, str]) -> int:
+    """Each ``{mutant name: test id}`` of ``[killed_since]`` (tests added after the run that
+    left the mutant alive): in a copy of the repository, ``mutmut apply`` the mutant and run
+    the test, which must fail; the tree here is left as it is. Returns the number that the
+    test does not kill."""
+    import tempfile
+
+    missed = 0
+    for name, test in killed.items():
+        with tempfile.TemporaryDirectory() as tmp:
+            copy = Path(tmp) / "repo"
+            shutil.copytree(ROOT, copy, ignore=shutil.ignore_patterns(
+                ".venv", ".git", "runs", "__pycache__", "*.egg-info"))
+            subprocess.run([mutmut(), "apply", name], cwd=copy, check=True,
+                           capture_output=True)
+            rc = subprocess.call([sys.executable, "-m", "pytest", "-q", "-n", "0", "-p",
+                                  "no:cacheprovider", "-o", "pythonpath=.", test], cwd=copy,
+                                 env={**os.environ, "PYTHONPATH": str(copy)},
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        ok = rc != 0
+        missed += not ok
+        print(f"{'killed' if ok else 'NOT KILLED'}: {name} by {test}")
+    return missed
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--summary", action="store_true", help="only summarize mutants/")
+    p.add_argument("--verify", action="store_true",
+                   help="apply each mutant of docs/mutation_equivalent.toml's [killed_since] "
+                        "to a copy of the repository and check that its test fails")
     p.add_argument("--children", type=int, default=os.cpu_count() or 2)
     p.add_argument("--note", default="", help="a sentence for the summary's header")
     p.add_argument("--only", nargs="*", default=(), metavar="PATTERN",
                    help="mutant-name patterns to run (default: all), e.g. "
                         "'kagt_jax.model.graph*'; the summary covers what has run")
     a = p.parse_args(argv)
+    if a.verify:
+        return 1 if verify(tomllib.loads(EQUIVALENT.read_text()).get("killed_since", {})) else 0
     if not a.summary:
         rc = run(a.children, a.only)
         if rc != 0:

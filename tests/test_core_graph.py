@@ -304,6 +304,15 @@ def test_graphs_keep_the_input_dtype_and_any_leading_axes():
                _np_base_kernel(r, m))
 
 
+def test_segments_without_a_bias_in_a_small_group_against_numpy():
+    """Packed rows (``seg``) of a small group and no logit bias: a query's keys are its own
+    window's real nodes (the route that honours ``seg``)."""
+    q, k, v, mask = _qkv(12, M=at.SMALL_GROUP - 1)
+    seg = np.array([[0, 0, 0, 1, 1, 1]] * 3)
+    expect = np.einsum("ghmn,gnhc->gmhc", _np_adjacency(q, k, mask, None, seg), v)
+    _close(at.attention_aggregate(*_j(q, k, v, mask), seg=jnp.asarray(seg)), expect)
+
+
 @pytest.mark.parametrize("M", [5, at.SMALL_GROUP + 2])  # the small route and the batched one
 def test_attention_keeps_the_input_dtype_forward_and_backward(M):
     """Half precision in, half precision out, on both routes of ``attention_aggregate`` and

@@ -274,3 +274,20 @@ def test_summaries_are_computed_in_float64_and_quietly():
         s = me.summarize({**{k: np.asarray(x, np.float64) for k, x in part.items()},
                           "tcc": np.full(500, np.nan)})
     assert math.isnan(s["tcc"])
+
+
+def test_two_pedestrians_exactly_the_collision_distance_apart_collide():
+    """Col-I counts a distance of exactly ``COLLISION_M`` as a collision (within, as the
+    pairing's ``d2 <= r^2``), one a little over it as none; the rates keep the inputs'
+    dtype."""
+    T = 3
+    gap = np.float32(me.COLLISION_M)
+    a = np.zeros((1, 1, T, 2, 2), np.float32)  # [K, B, T, N, 2]: two standing still
+    a[..., 1, 0] = gap
+    b = a.copy()
+    b[..., 1, 0] = np.nextafter(gap, np.float32(1.0))
+    gt, mask = a[0], np.ones((1, 2), np.float32)
+    np.testing.assert_array_equal(np.asarray(me.col1(*_j(a, gt, mask))), [[1.0, 1.0]])
+    np.testing.assert_array_equal(np.asarray(me.col1(*_j(b, gt, mask))), [[0.0, 0.0]])
+    half = [jnp.asarray(x, jnp.float16) for x in (a, gt, mask)]
+    assert me.col1(*half).dtype == jnp.float16
