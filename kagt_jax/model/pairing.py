@@ -14,8 +14,9 @@ order; what it costs and how it is computed:
 2. ``greedy_perm``: one pedestrian's permutation from its collision counts with the
    pedestrians already placed (``scan`` over pedestrians).
 
-Pure functions; the measurements behind the layout are bench/pairing_latency.py's
-(docs/benchmarks.md).
+Pure functions; the measurements behind the layout: ``python bench/pairing_latency.py``
+(docs/decisions.md, "The same pairing, computed faster"); ``python scripts/pairing_check.py``
+compares the permutations with an earlier commit's code.
 """
 
 from __future__ import annotations
