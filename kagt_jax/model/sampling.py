@@ -31,10 +31,9 @@ def pedestrian_noise(key, ids, n: int, k: int, steps: int, slots=None):
     def one(w, j):
         return rng.normal(jax.random.fold_in(jax.random.fold_in(key, w), j), (k, steps, 2))
 
-    if slots is None:
-        z = jax.vmap(lambda w: jax.vmap(lambda j: one(w, j))(jnp.arange(n)))(ids)
-    else:
-        z = jax.vmap(lambda w, js: jax.vmap(lambda j: one(w, j))(js))(ids, slots)
+    if slots is None:  # each slot's stream is its index
+        slots = jnp.broadcast_to(jnp.arange(n), (jnp.shape(ids)[0], n))
+    z = jax.vmap(lambda w, js: jax.vmap(lambda j: one(w, j))(js))(ids, slots)
     return z.transpose(2, 0, 3, 1, 4)  # from [B, n, k, T, 2]
 
 
