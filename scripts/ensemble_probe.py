@@ -29,9 +29,10 @@ from kagt_jax.config import SCENES, run_data_config
 from kagt_jax.data import eval_plan, load_split, make_batch
 from kagt_jax.model.network import model_of
 from kagt_jax.model.sample_set import (
-    SampleSetNet,
     agent_frame,
+    basis_of,
     encoder_and_out,
+    head_net,
     rotate,
     set_features,
 )
@@ -52,7 +53,7 @@ def _tracks_fn(model, net, obs_len):
         out, enc = encoder_and_out(model, variables, obs_rel, mask, obs_pos)
         feats = set_features(obs_rel, obs_pos, mask, out, enc)
         off = net.apply({"params": set_vars["params"]}, feats, set_vars["mean"],
-                        set_vars["std"])  # [B, N, K, T', 2]
+                        set_vars["std"], basis_of(set_vars))  # [B, N, K, T', 2]
         v = rotate(obs_rel[:, -1], agent_frame(obs_rel))
         t = jnp.arange(1, off.shape[-2] + 1, dtype=off.dtype)[:, None]
         tracks = v[:, :, None, None, :] * t + off
@@ -76,7 +77,7 @@ def candidates(scene: str, seeds, views, split_name: str):
         data_cfg = run_data_config(cfg)
         split = load_split(scene, split_name, data_cfg)
         model = model_of(cfg.model, data_cfg.pred_len)
-        net = SampleSetNet(set_cfg.k, set_cfg.hidden, data_cfg.pred_len, set_cfg.depth)
+        net = head_net(set_cfg, data_cfg.pred_len)
         fn = _tracks_fn(model, net, data_cfg.obs_len)
         views_out, g_all = [], []
         for theta, flip in views:

@@ -61,6 +61,16 @@ class SetConfig:
     # the joint scene samples collide less (``assign_indices``; docs/decisions.md, rule 5).
     assign: bool = False
     assign_near: int = 0  # > 0: the pairing looks at that many nearest others only (crowds)
+    # Anchors and a trajectory basis (EigenTrajectory's ideas, our code; docs/decisions.md,
+    # "Anchors and a trajectory basis for the set"): ``basis = r > 0``: each sample's offsets
+    # are r coefficients on the first r principal directions of the training offsets
+    # (``set_vars["basis"] [r, 2 T']``, ``set_vars["basis_mean"] [2 T']``), a smooth low-rank
+    # track; ``anchors``: the output layer's bias starts at K k-means centres of the training
+    # offsets (in the basis's coefficients when there is one), so each sample starts at its
+    # own mode instead of all at constant velocity. Off by default (a set saved before them
+    # had neither).
+    basis: int = 0
+    anchors: bool = False
 
 
 # The set head's first settings (chosen by hand; the search's starting point): the committed
@@ -69,6 +79,8 @@ FIRST_SETTINGS = dict(hidden=256, depth=2, relax=0.05, mean_weight=1.0, fde_weig
                       epochs=30, lr=1e-3, batch=512, copies=2)
 # What a set saved before the speed options (and the search's points) had.
 BEFORE_SPEED = dict(speed_norm=False, copy_speed=1.0)
+# What a set saved before anchors and the basis had.
+BEFORE_BASIS = dict(basis=0, anchors=False)
 
 
 def rotate(x, cs):
@@ -150,22 +162,48 @@ def set_features(obs_rel, obs_pos, mask, out, enc, speed_norm: bool = False):
 
 class SampleSetNet(nn.Module):
     """``feats [..., F]`` (standardised by ``mean``/``std``) -> K offsets ``[..., K, T', 2]``
-    from constant velocity, in the pedestrian's frame."""
+    from constant velocity, in the pedestrian's frame. ``basis > 0``: the output layer gives
+    ``basis`` coefficients a sample, mapped by ``basis_vecs = (vecs [r, 2 T'], mean [2 T'])``
+    to its offsets."""
 
     k: int = 20
     hidden: int = 256
     pred_len: int = 12
     depth: int = 2  # hidden layers ("in", "mid", then "mid2", "mid3", ...)
+    basis: int = 0
 
     @nn.compact
-    def __call__(self, feats, mean, std):
+    def __call__(self, feats, mean, std, basis_vecs=None):
         h = (feats - mean) / std
         h = nn.gelu(nn.Dense(self.hidden, name="in")(h))
         for i in range(1, self.depth):
             h = nn.gelu(nn.Dense(self.hidden, name="mid" if i == 1 else f"mid{i}")(h))
-        o = nn.Dense(self.k * self.pred_len * 2, name="out",
+        width = self.basis or self.pred_len * 2
+        o = nn.Dense(self.k * width, name="out",
                      kernel_init=nn.initializers.variance_scaling(0.1, "fan_in", "normal"))(h)
-        return o.reshape(o.shape[:-1] + (self.k, self.pred_len, 2))
+        o = o.reshape(o.shape[:-1] + (self.k, width))
+        if self.basis:
+            vecs, bmean = basis_vecs
+            o = o @ vecs + bmean
+        return o.reshape(o.shape[:-2] + (self.k, self.pred_len, 2))
+
+
+def head_net(cfg: SetConfig, pred_len: int) -> SampleSetNet:
+    """The head of a set of config ``cfg``."""
+    return SampleSetNet(cfg.k, cfg.hidden, pred_len, cfg.depth, cfg.basis)
+
+
+def basis_of(set_vars: dict):
+    """``(vecs, mean)`` of a set's trajectory basis, or None for a set without one."""
+    return (set_vars["basis"], set_vars["basis_mean"]) if "basis" in set_vars else None
+
+
+def head_offsets(set_vars: dict, feats, cfg: SetConfig, pred_len: int, params=None):
+    """The head's offsets ``[..., K, T', 2]`` for ``feats [..., F]`` (``params``: other
+    parameters than ``set_vars["params"]``, e.g. while fitting)."""
+    p = set_vars["params"] if params is None else params
+    return head_net(cfg, pred_len).apply({"params": p}, feats, set_vars["mean"],
+                                         set_vars["std"], basis_of(set_vars))
 
 
 def cv_plus(offsets, v):
@@ -221,14 +259,14 @@ def sample_set(model, variables, set_vars, obs_rel, mask, obs_pos, cfg: SetConfi
     """The K set trajectories ``[K, B, T', N, 2]`` and the backbone's ``out``."""
     out, enc = encoder_and_out(model, variables, obs_rel, mask, obs_pos)
     feats = set_features(obs_rel, obs_pos, mask, out, enc, cfg.speed_norm)
-    net = SampleSetNet(cfg.k, cfg.hidden, out.shape[1], cfg.depth)
-    off = net.apply({"params": set_vars["params"]}, feats, set_vars["mean"], set_vars["std"])
+    off = head_offsets(set_vars, feats, cfg, out.shape[1])
     tracks = agent_tracks(off, obs_rel, cfg.speed_norm)
     smp = set_trajectories(tracks, obs_rel, obs_pos[:, -1])
     return (assign_indices(smp, mask, near=cfg.assign_near) if cfg.assign else smp), out
 
 
-__all__ = ["ASSIGN_RADIUS_M", "BEFORE_SPEED", "SPEED_FLOOR_M", "SetConfig", "SampleSetNet",
-           "agent_frame", "agent_speed", "agent_tracks", "assign_indices", "cv_plus",
-           "encoder_and_out", "offset_scale", "rotate", "sample_set", "set_features",
-           "set_loss", "set_trajectories", "unrotate"]
+__all__ = ["ASSIGN_RADIUS_M", "BEFORE_BASIS", "BEFORE_SPEED", "SPEED_FLOOR_M", "SetConfig",
+           "SampleSetNet", "agent_frame", "agent_speed", "agent_tracks", "assign_indices",
+           "basis_of", "cv_plus", "encoder_and_out", "head_net", "head_offsets",
+           "offset_scale", "rotate", "sample_set", "set_features", "set_loss",
+           "set_trajectories", "unrotate"]

@@ -31,13 +31,14 @@ from kagt_jax.data import eval_plan, load_split, make_batch
 from kagt_jax.model.network import model_of
 from kagt_jax.model.rng import stream
 from kagt_jax.model.sample_set import (
+    BEFORE_BASIS,
     BEFORE_SPEED,
     FIRST_SETTINGS,
-    SampleSetNet,
     SetConfig,
     agent_frame,
     cv_plus,
     encoder_and_out,
+    head_net,
     offset_scale,
     rotate,
     set_features,
@@ -46,6 +47,7 @@ from kagt_jax.model.sample_set import (
 from kagt_jax.training.rundir import load_run_variables
 
 SET_NPZ, SET_JSON = "sample_set.npz", "sample_set.json"
+BASIS_KEYS = ("basis", "basis_mean")  # a set's fixed arrays beside mean and std, if any
 
 
 def _transform(key, pos, rel, speed: float = 1.0):
@@ -108,9 +110,61 @@ def extract(model_cfg, variables, split, data_cfg, copies: int = 1, seed: int = 
     return {k: np.concatenate(v).astype(np.float32) for k, v in acc.items()}
 
 
-def _tracks(net, params, mean, std, feats, v, s):
-    off = net.apply({"params": params}, feats, mean, std) * s[:, None, None, None]
+def _tracks(net, params, mean, std, feats, v, s, basis=None):
+    off = net.apply({"params": params}, feats, mean, std, basis) * s[:, None, None, None]
     return cv_plus(off, v)  # [P, K, T', 2]
+
+
+# How many training pedestrians the basis and the anchors are computed from (a random
+# subset when there are more; the fit's own seed).
+SHAPE_SAMPLE = 20000
+
+
+def target_offsets(data: dict) -> np.ndarray:
+    """What the head's offsets should be for each pedestrian of ``extract``'s arrays:
+    ``[P, 2 T']``, the future less constant velocity, in units of ``offset_scale``."""
+    gt, v, s = data["gt"], data["v"], _scale(data)
+    t = np.arange(1, gt.shape[1] + 1, dtype=np.float32)[:, None]
+    return ((gt - v[:, None, :] * t) / s[:, None, None]).reshape(len(gt), -1)
+
+
+def kmeans(x: np.ndarray, k: int, rng, iters: int = 25) -> np.ndarray:
+    """Lloyd's k-means of ``x [P, D]`` from a k-means++ start: ``[k, D]`` centres, sorted
+    by their norm (the first the nearest to no offset: sample 0 starts nearest constant
+    velocity)."""
+    c = [x[rng.integers(len(x))]]
+    d2 = np.sum((x - c[0]) ** 2, -1)
+    for _ in range(1, k):
+        c.append(x[rng.choice(len(x), p=d2 / d2.sum())])
+        d2 = np.minimum(d2, np.sum((x - c[-1]) ** 2, -1))
+    c = np.stack(c)
+    for _ in range(iters):
+        a = np.argmin(((x[:, None] - c[None]) ** 2).sum(-1), -1)
+        c = np.stack([x[a == j].mean(0) if np.any(a == j) else c[j] for j in range(k)])
+    return c[np.argsort(np.sum(c * c, -1), kind="stable")].astype(np.float32)
+
+
+def head_shape(train_data: dict, set_cfg: SetConfig) -> dict:
+    """The fixed parts of a head that ``set_cfg`` asks for, from the training arrays:
+    ``{"basis" [r, 2 T'], "basis_mean" [2 T']}`` (the first r principal directions of
+    ``target_offsets`` and their mean) when ``set_cfg.basis``, and ``{"anchors" [K, W]}``
+    (k-means centres of the offsets, or of their coefficients on the basis) when
+    ``set_cfg.anchors``; ``{}`` for neither."""
+    if not (set_cfg.basis or set_cfg.anchors):
+        return {}
+    rng = np.random.default_rng(set_cfg.seed)
+    x = target_offsets(train_data)
+    if len(x) > SHAPE_SAMPLE:
+        x = x[rng.choice(len(x), SHAPE_SAMPLE, replace=False)]
+    got = {}
+    if set_cfg.basis:
+        m = x.mean(0)
+        _, _, vt = np.linalg.svd(x - m, full_matrices=False)
+        got = {"basis": vt[:set_cfg.basis].astype(np.float32), "basis_mean": m}
+        x = (x - m) @ got["basis"].T
+    if set_cfg.anchors:
+        got["anchors"] = kmeans(x, set_cfg.k, rng)
+    return got
 
 
 def _scale(data: dict) -> np.ndarray:
@@ -156,9 +210,14 @@ def fit_epochs(train_data: dict, val_data: dict, set_cfg: SetConfig):
     feats = train_data["feats"]
     mean, std = feature_norm(feats)
     T = train_data["gt"].shape[1]
-    net = SampleSetNet(set_cfg.k, set_cfg.hidden, T, set_cfg.depth)
+    net = head_net(set_cfg, T)
+    shape = head_shape(train_data, set_cfg)
+    basis = (shape["basis"], shape["basis_mean"]) if "basis" in shape else None
     key = stream(set_cfg.seed, "set_fit")
-    params = net.init(key, feats[:1], mean, std)["params"]
+    params = net.init(key, feats[:1], mean, std, basis)["params"]
+    if "anchors" in shape:  # each sample starts at its own centre
+        params = {**params, "out": {**params["out"],
+                                    "bias": jnp.asarray(shape["anchors"].reshape(-1))}}
     P = len(feats)
     steps_per_epoch = max(P // set_cfg.batch, 1)
     sched = optax.cosine_decay_schedule(set_cfg.lr, steps_per_epoch * set_cfg.epochs)
@@ -168,7 +227,7 @@ def fit_epochs(train_data: dict, val_data: dict, set_cfg: SetConfig):
     @jax.jit
     def update(params, opt, f, g, v, s):
         def loss(p):
-            return jnp.mean(set_loss(_tracks(net, p, mean, std, f, v, s), g, set_cfg))
+            return jnp.mean(set_loss(_tracks(net, p, mean, std, f, v, s, basis), g, set_cfg))
 
         val, grad = jax.value_and_grad(loss)(params)
         upd, opt = tx.update(grad, opt, params)
@@ -176,7 +235,7 @@ def fit_epochs(train_data: dict, val_data: dict, set_cfg: SetConfig):
 
     @jax.jit
     def score(params, f, g, v, s, w):
-        tr = _tracks(net, params, mean, std, f, v, s)
+        tr = _tracks(net, params, mean, std, f, v, s, basis)
         a, fd = best_of_k(tr, g, set_cfg.k)
         a0 = jnp.mean(jnp.sqrt(jnp.sum(jnp.square(tr[:, 0] - g), -1)), -1)
         return jnp.stack([jnp.sum(a * w), jnp.sum(fd * w), jnp.sum(a0 * w)])
@@ -222,7 +281,8 @@ def fit_arrays(train_data: dict, val_data: dict, set_cfg: SetConfig, log=print):
         if log and (epoch % 10 == 9 or epoch == set_cfg.epochs - 1):
             log(f"  epoch {epoch + 1}: train {row['train_loss']:.4f}, val best-of-"
                 f"{set_cfg.k} ADE {ade:.4f} FDE {fde:.4f}, sample-0 ADE {row['val_ade_k1']:.4f}")
-    set_vars = {"params": jax.device_get(best[2]), "mean": mean, "std": std}
+    set_vars = {"params": jax.device_get(best[2]), "mean": mean, "std": std,
+                **{k: v for k, v in head_shape(train_data, set_cfg).items() if k != "anchors"}}
     report = {"config": dataclasses.asdict(set_cfg), "best_epoch": best[1],
               "val_ade": best[0], "val_fde": history[best[1]]["val_fde"],
               "val_ade_k1": history[best[1]]["val_ade_k1"], "history": history,
@@ -233,7 +293,7 @@ def fit_arrays(train_data: dict, val_data: dict, set_cfg: SetConfig, log=print):
 def save_sample_set(folder, set_vars: dict, report: dict, extra: dict | None = None) -> None:
     """Write ``sample_set.npz`` and ``sample_set.json`` into ``folder``."""
     folder = Path(folder)
-    flat = {"mean": np.asarray(set_vars["mean"]), "std": np.asarray(set_vars["std"])}
+    flat = {k: np.asarray(set_vars[k]) for k in ("mean", "std", *BASIS_KEYS) if k in set_vars}
     for path, x in jax.tree_util.tree_leaves_with_path(set_vars["params"]):
         flat["params/" + "/".join(p.key for p in path)] = np.asarray(x)
     with open(folder / SET_NPZ, "wb") as f:
@@ -249,7 +309,7 @@ def load_sample_set(folder) -> tuple[dict, SetConfig] | None:
     saved = json.loads((folder / SET_JSON).read_text())["config"]
     # a field the record lacks did not exist when it was fitted (``depth``, added by the
     # search; the speed options): it had the first settings' value
-    cfg = SetConfig(**{**FIRST_SETTINGS, **BEFORE_SPEED, **saved})
+    cfg = SetConfig(**{**FIRST_SETTINGS, **BEFORE_SPEED, **BEFORE_BASIS, **saved})
     params: dict = {}
     with np.load(folder / SET_NPZ) as z:
         for k in z.files:
@@ -259,9 +319,10 @@ def load_sample_set(folder) -> tuple[dict, SetConfig] | None:
                 for p in path:
                     d = d.setdefault(p, {})
                 d[leaf] = jnp.asarray(z[k])
-        mean, std = jnp.asarray(z["mean"]), jnp.asarray(z["std"])
-    return {"params": params, "mean": mean, "std": std}, cfg
+        fixed = {k: jnp.asarray(z[k]) for k in ("mean", "std", *BASIS_KEYS) if k in z.files}
+    return {"params": params, **fixed}, cfg
 
 
-__all__ = ["SET_JSON", "SET_NPZ", "best_of_k", "extract", "feature_norm", "fit_arrays",
-           "fit_epochs", "fit_sample_set", "load_sample_set", "save_sample_set"]
+__all__ = ["BASIS_KEYS", "SET_JSON", "SET_NPZ", "best_of_k", "extract", "feature_norm",
+           "fit_arrays", "fit_epochs", "fit_sample_set", "head_shape", "kmeans",
+           "load_sample_set", "save_sample_set", "target_offsets"]

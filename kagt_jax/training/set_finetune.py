@@ -38,11 +38,11 @@ from kagt_jax.data import eval_plan, make_batch
 from kagt_jax.model.network import model_of
 from kagt_jax.model.rng import stream
 from kagt_jax.model.sample_set import (
-    SampleSetNet,
     SetConfig,
     agent_frame,
     agent_tracks,
     encoder_and_out,
+    head_offsets,
     rotate,
     set_features,
     set_loss,
@@ -74,19 +74,20 @@ def window_batches(split, data_cfg, nodes: int) -> list:
                                                               nodes, cap=False)]
 
 
-def _tracks_and_truth(model, net, obs_len, variables, head, mean, std, pos, rel, mask,
-                      speed_norm: bool):
-    """Agent-frame tracks ``[B, N, K, T', 2]`` and truth ``[B, N, T', 2]`` of a batch."""
+def _tracks_and_truth(model, set_cfg, obs_len, variables, head, fixed, pos, rel, mask):
+    """Agent-frame tracks ``[B, N, K, T', 2]`` and truth ``[B, N, T', 2]`` of a batch
+    (``fixed``: the set's arrays other than its parameters, ``mean``, ``std``, a basis)."""
     obs_rel, obs_pos = rel[:, :obs_len], pos[:, :obs_len]
     out, enc = encoder_and_out(model, variables, obs_rel, mask, obs_pos)
-    feats = set_features(obs_rel, obs_pos, mask, out, enc, speed_norm)
-    tracks = agent_tracks(net.apply({"params": head}, feats, mean, std), obs_rel, speed_norm)
+    feats = set_features(obs_rel, obs_pos, mask, out, enc, set_cfg.speed_norm)
+    off = head_offsets(fixed, feats, set_cfg, out.shape[1], params=head)
+    tracks = agent_tracks(off, obs_rel, set_cfg.speed_norm)
     fut = (pos[:, obs_len:] - pos[:, obs_len - 1:obs_len]).transpose(0, 2, 1, 3)
     return tracks, rotate(fut, agent_frame(obs_rel)[:, :, None])
 
 
-def _programs(model, net, obs_len, set_cfg: SetConfig, ft: FinetuneConfig, mean, std,
-              batch_stats, steps: int):
+def _programs(model, obs_len, set_cfg: SetConfig, ft: FinetuneConfig, fixed, batch_stats,
+              steps: int):
     def adam(lr):
         if lr <= 0:
             return optax.set_to_zero()
@@ -98,8 +99,8 @@ def _programs(model, net, obs_len, set_cfg: SetConfig, ft: FinetuneConfig, mean,
 
     def loss(p, pos, rel, mask):
         v = {"params": p["backbone"], "batch_stats": batch_stats}
-        tr, gt = _tracks_and_truth(model, net, obs_len, v, p["head"], mean, std, pos, rel,
-                                   mask, set_cfg.speed_norm)
+        tr, gt = _tracks_and_truth(model, set_cfg, obs_len, v, p["head"], fixed, pos, rel,
+                                   mask)
         per = set_loss(tr, gt, set_cfg)  # [B, N]
         return jnp.sum(per * mask) / jnp.maximum(jnp.sum(mask), 1.0)
 
@@ -116,8 +117,8 @@ def _programs(model, net, obs_len, set_cfg: SetConfig, ft: FinetuneConfig, mean,
     @jax.jit
     def score(p, pos, rel, mask):
         v = {"params": p["backbone"], "batch_stats": batch_stats}
-        tr, gt = _tracks_and_truth(model, net, obs_len, v, p["head"], mean, std, pos, rel,
-                                   mask, set_cfg.speed_norm)
+        tr, gt = _tracks_and_truth(model, set_cfg, obs_len, v, p["head"], fixed, pos, rel,
+                                   mask)
         d = jnp.sqrt(jnp.sum(jnp.square(tr[:, :, :set_cfg.k] - gt[:, :, None]), -1))
         ade, fde = jnp.min(jnp.mean(d, -1), -1), jnp.min(d[..., -1], -1)  # [B, N]
         return jnp.stack([jnp.sum(ade * mask), jnp.sum(fde * mask), jnp.sum(mask)])
@@ -134,12 +135,11 @@ def finetune_set(cfg, variables: dict, set_vars: dict, set_cfg: SetConfig,
     data_cfg = run_data_config(cfg)
     obs_len = data_cfg.obs_len
     model = model_of(cfg.model, data_cfg.pred_len)
-    net = SampleSetNet(set_cfg.k, set_cfg.hidden, data_cfg.pred_len, set_cfg.depth)
-    mean, std = jnp.asarray(set_vars["mean"]), jnp.asarray(set_vars["std"])
+    fixed = {k: jnp.asarray(x) for k, x in set_vars.items() if k != "params"}
     tb = window_batches(train, data_cfg, ft.nodes)
     vb = window_batches(val, data_cfg, 2048)
-    tx, update, score = _programs(model, net, obs_len, set_cfg, ft, mean, std,
-                                  variables["batch_stats"], len(tb) * ft.epochs)
+    tx, update, score = _programs(model, obs_len, set_cfg, ft, fixed, variables["batch_stats"],
+                                  len(tb) * ft.epochs)
     p = {"backbone": variables["params"], "head": set_vars["params"]}
     opt = tx.init(p)
 
@@ -176,7 +176,7 @@ def finetune_set(cfg, variables: dict, set_vars: dict, set_cfg: SetConfig,
                 f"{ade:.4f} FDE {fde:.4f} ({time.time() - t0:.0f} s)")
     pb = best[2]
     out_vars = {"params": pb["backbone"], "batch_stats": jax.device_get(variables["batch_stats"])}
-    out_set = {"params": pb["head"], "mean": np.asarray(mean), "std": np.asarray(std)}
+    out_set = {"params": pb["head"], **{k: np.asarray(x) for k, x in fixed.items()}}
     row = history[best[1]]
     report = {"finetune": dataclasses.asdict(ft), "config": dataclasses.asdict(set_cfg),
               "best_epoch": best[1], "val_ade": row["val_ade"], "val_fde": row["val_fde"],
