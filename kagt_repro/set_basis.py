@@ -28,26 +28,17 @@ CANDIDATES = {"control": SetConfig(), "anchors": SetConfig(anchors=True),
 def cells(out: Path = OUT) -> dict:
     """``{label: {(scene, seed): record}}``: this screening's files and, as ``control``, the
     speed screening's ``control`` (the same config)."""
-    return {"control": set_speed._cells(set_speed.OUT)["control"], **set_speed._cells(out)}
+    return set_speed.with_control(out, "control")
 
 
 def screen_cell(scene: str, seed: int, label: str, out: Path = OUT, log=print) -> dict:
-    if label == "control":  # the speed screening's control: read, not fitted again
-        return cells(out)["control"][(scene, seed)]
-    return set_speed.screen_cell(scene, seed, label, out=out, log=log,
-                                 set_cfg=CANDIDATES[label])
+    return set_speed.control_or_fit(scene, seed, label, "control", out, CANDIDATES, log)
 
 
 def choose(out: Path = OUT, cells_=SCREEN_CELLS) -> dict:
     """The rule: the candidate of the lowest mean val ADE + FDE (x1) over ``cells_`` is chosen
     if it is at least ``MARGIN_M`` below ``control``'s; else ``control`` stays."""
-    got = {lab: rs for lab, rs in cells(out).items() if all(c in rs for c in cells_)}
-    x1 = {lab: set_speed._mean(rs, cells_, "1") for lab, rs in got.items()}
-    x2 = {lab: set_speed._mean(rs, cells_, "2") for lab, rs in got.items()}
-    best = min(x1, key=x1.get)
-    ok = best != "control" and x1[best] <= x1["control"] - MARGIN_M
-    return {"x1": x1, "x2": x2, "best": best, "chosen": best if ok else "control",
-            "complete": sorted(got)}
+    return set_speed.margin_choose(cells(out), "control", cells_, MARGIN_M)
 
 
 def screen_table(out: Path = OUT) -> str:

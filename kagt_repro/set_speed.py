@@ -164,6 +164,35 @@ def choose(out: Path = OUT, cells=SCREEN_CELLS) -> dict:
             "chosen": best if win else "control", "complete": sorted(got)}
 
 
+def with_control(out: Path, label: str) -> dict:
+    """``{label: {(scene, seed): record}}`` of the cells in ``out`` and, as ``label`` unless
+    ``out`` has its own, this screening's ``control`` (another screening's baseline when it
+    is today's ``SetConfig()``, whose fit has not changed: read, not fitted again)."""
+    return {label: _cells(OUT)["control"], **_cells(out)}
+
+
+def control_or_fit(scene: str, seed: int, label: str, control: str, out: Path,
+                   candidates: dict, log=print) -> dict:
+    """``screen_cell`` for another screening (``out``, ``candidates``), its ``control``
+    read from this screening's cells (``with_control``)."""
+    if label == control:
+        return with_control(out, control)[control][(scene, seed)]
+    return screen_cell(scene, seed, label, out=out, log=log, set_cfg=candidates[label])
+
+
+def margin_choose(got: dict, control: str, cells=SCREEN_CELLS, margin: float = MARGIN_M):
+    """The set search's rule on screened cells ``got`` (``with_control``'s form): the
+    candidate of the lowest mean val ADE + FDE (x1) over ``cells`` is chosen if it is at
+    least ``margin`` below ``control``'s; else ``control`` stays."""
+    got = {lab: rs for lab, rs in got.items() if all(c in rs for c in cells)}
+    x1 = {lab: _mean(rs, cells, "1") for lab, rs in got.items()}
+    x2 = {lab: _mean(rs, cells, "2") for lab, rs in got.items()}
+    best = min(x1, key=x1.get)
+    ok = best != control and x1[best] <= x1[control] - margin
+    return {"x1": x1, "x2": x2, "best": best, "chosen": best if ok else control,
+            "complete": sorted(got)}
+
+
 def screen_table(out: Path = OUT, chooser=None, cells=None) -> str:
     """Markdown of the cells (``cells``: ``{label: {(scene, seed): record}}``, default those
     in ``out``) and the rule's choice (``chooser(out)``, default ``choose``)."""
@@ -185,5 +214,5 @@ def screen_table(out: Path = OUT, chooser=None, cells=None) -> str:
 
 
 __all__ = ["CANDIDATES", "OUT", "PREVIOUS", "REFIT", "SCALES", "SCREEN_CELLS", "claims",
-           "choose", "previous_per_ped", "refit_per_ped", "refit_table", "screen_cell",
-           "screen_table"]
+           "choose", "control_or_fit", "margin_choose", "previous_per_ped", "refit_per_ped",
+           "refit_table", "screen_cell", "screen_table", "with_control"]

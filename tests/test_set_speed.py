@@ -101,10 +101,11 @@ def test_the_committed_refit_files_agree_and_the_claim_is_computed_from_them():
 
 def test_the_screening_rules_choose_by_their_margins(tmp_path):
     """``set_speed.choose`` (x1 within 0.005 m of control, x2 5% below it) and
-    ``set_copies.choose`` (x1 0.005 m below copies2) on hand-made cell files."""
+    ``set_copies.choose`` and ``set_basis.choose`` (x1 0.005 m below their control) on
+    hand-made cell files."""
     import json
 
-    from kagt_repro import set_copies, set_speed
+    from kagt_repro import set_basis, set_copies, set_speed
 
     def cell(out, label, x1, x2):
         for sc, sd in set_speed.SCREEN_CELLS:
@@ -127,3 +128,10 @@ def test_the_screening_rules_choose_by_their_margins(tmp_path):
     assert set_copies.choose(b)["chosen"] == "copies2"
     cell(b, "copies8", 0.454, 1.2)
     assert set_copies.choose(b)["chosen"] == "copies8"
+    c = tmp_path / "basis"
+    c.mkdir()
+    cell(c, "control", 0.46, 1.1)  # the file in ``out`` wins over the speed screening's
+    cell(c, "anchors", 0.4555, 1.3)
+    assert set_basis.choose(c)["chosen"] == "control"
+    cell(c, "basis6", 0.4549, 1.3)
+    assert set_basis.choose(c)["chosen"] == "basis6"
