@@ -27,7 +27,9 @@ UNRECORDED = "2-core x86_64 dev box of 2026-12-15/16 (an Intel Xeon; the file re
 
 def _machine(d: dict) -> str:
     cpu = d.get("cpu")
-    return f"{cpu}, {d.get('machine', '?')}" if cpu else UNRECORDED
+    if not cpu:
+        return UNRECORDED
+    return f"{cpu}, {d['machine']}" if d.get("machine") else cpu
 
 
 def rows(res: dict) -> list[tuple[str, str, str, str, str]]:
@@ -98,6 +100,34 @@ def rows(res: dict) -> list[tuple[str, str, str, str, str]]:
         out.append((f"`Predictor.predict`, {ps['model']}, {ps['samples']} samples, worst "
                     "median over 1-16 pedestrians", f"{ps['worst_median_ms_n_le_16']:.2f} ms",
                     "-", "`python bench/predict_speed.py`", _machine(ps)))
+    fc = res.get("forecaster_cost")
+    if fc:
+        cmd = "`python bench/forecaster_cost.py`"
+        pr = fc["params"]
+        out.append(("parameters: social-stgcnn / kagt / kagt_plus (its KAGT + the set head)",
+                    f"{pr['social-stgcnn']:,} / {pr['kagt']:,} / {pr['kagt_plus']:,}", "-", cmd,
+                    _machine(fc)))
+        for r in fc["rows"]:
+            goal = "kagt_plus 5 ms (issue 49)" if r["n"] == 50 else "-"
+            out.append((f"`Predictor.predict`, one window of {r['n']} pedestrians, 20 samples, "
+                        f"warm ({fc['scene']}): social-stgcnn / kagt / kagt_plus",
+                        f"{r['social-stgcnn']:.1f} / {r['kagt']:.1f} / {r['kagt_plus']:.1f} ms",
+                        goal, cmd, _machine(fc)))
+            out.append((f"kagt_plus at {r['n']} pedestrians: backbone + set head + pairing",
+                        f"{r['backbone']:.1f} + {r['set']:.1f} + {r['pairing']:.1f} ms", "-",
+                        cmd, _machine(fc)))
+        for scene, sec in fc.get("fit_s", {}).items():
+            out.append((f"the learned set's fit on {scene} (features, 20 epochs)",
+                        f"{sec:.0f} s", "-", cmd, _machine(fc)))
+    pl = res.get("pairing_latency")
+    if pl:
+        for r in pl["rows"]:
+            v = [k for k in r if k != "n"]
+            out.append((f"kagt_plus `Predictor.predict` at {r['n']} pedestrians: "
+                        + " / ".join(v), " / ".join(f"{r[k]['ms']:.1f}" for k in v) + " ms",
+                        "5 ms paired (issue 54)" if r["n"] == 100 else "-",
+                        f"`python bench/pairing_latency.py --calls {pl['calls']}`",
+                        _machine(pl)))
     cc = res.get("compile_cache")
     if cc:
         by = {r["case"]: r for r in cc["rows"]}
