@@ -220,3 +220,27 @@ def test_the_bundled_weights_match_their_readme_checksums():
     assert {n for _, n in sums} >= {f"social_stgcnn_{s}.npz" for s in SCENES}
     for digest, name in sums:
         assert hashlib.sha256((d / name).read_bytes()).hexdigest() == digest, name
+
+
+def test_eval_min_peds_scores_the_windows_of_pedestrians_alone_too(tmp_path, capsys):
+    """``bin/eval.py --min-peds 1`` (the field's other window rule) keeps windows with one
+    pedestrian: more windows and pedestrians than the benchmark's 2; 0 is a user error
+    (the CLI's exit 2)."""
+    import json
+
+    from kagt_jax.commands.eval import main
+
+    got = {}
+    for mp in (None, 1):
+        out = tmp_path / f"mp{mp}.json"
+        argv = ["--baselines", "cv", "--no-compile-cache", "--scene", "eth", "--metrics", "none",
+                "--quiet", "--json", str(out)] + ([] if mp is None else ["--min-peds", str(mp)])
+        assert main(argv) == 0
+        got[mp] = json.loads(out.read_text())["models"]["cv"]["scenes"]["eth"]
+    assert got[1]["n_windows"] > got[None]["n_windows"]
+    assert got[1]["n_peds"] > got[None]["n_peds"]
+    assert got[None]["n_windows"] == load_split("eth", "test").num_windows
+    from kagt_jax.errors import UserError
+
+    with pytest.raises(UserError, match="--min-peds must be >= 1"):
+        main(["--baselines", "cv", "--scene", "eth", "--min-peds", "0"])

@@ -16,6 +16,7 @@ model for any data.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -108,6 +109,9 @@ def parse_args(argv=None):
                    help="also every metric per TrajNet++ category (static, linear, "
                         "interacting, non-linear; from the ground truth), pooled over scenes")
     p.add_argument("--data-root", default=None)
+    p.add_argument("--min-peds", type=int, default=None, metavar="N",
+                   help="a window needs N pedestrians present in all its frames (default 2, "
+                        "the benchmark's windows; 1 also scores pedestrians alone)")
     add_conversion(p)
     p.add_argument("--json", default=None, metavar="PATH", help="also write the results here")
     p.add_argument("--health", action="store_true",
@@ -210,6 +214,10 @@ def main(argv=None) -> int:
     from kagt_jax.model.weights import WeightsError
 
     data_cfg = DataConfig(**conversion(args))
+    if args.min_peds is not None:
+        if args.min_peds < 1:
+            raise UserError(f"--min-peds must be >= 1 (got {args.min_peds})")
+        data_cfg = dataclasses.replace(data_cfg, min_peds=args.min_peds)
     t0 = time.perf_counter()
     if args.health or args.stress:
         return health_main(args)
