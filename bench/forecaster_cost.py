@@ -6,13 +6,14 @@ goes, beside the released Social-STGCNN and KAGT; and the learned set's fit time
     python bench/forecaster_cost.py [--scene zara1] [--sizes 8,50] [--calls 50]
                                     [--fit-scenes hotel] [--json PATH]
 
-Latency: the median of ``--calls`` warm calls (one call first, which compiles), on synthetic
-walkers crossing a 12 m square (``bench/pairing_latency.crowd``). kagt_plus is timed as
-served (its samples paired across pedestrians), unpaired (``pair=False``) and its KAGT
-backbone alone (``kagt``, the same weights): backbone, set = unpaired - kagt, pairing =
-paired - unpaired. Fit: ``fit_sample_set`` on the committed seed-0 KAGT rb run of each of
-``--fit-scenes`` with today's ``SetConfig()`` (features extracted, 20 epochs); the KAGT
-backbone's own training time is ``bench/train_speed.py``'s epoch time times 250 epochs.
+Latency: the median of ``--calls`` warm calls (one call first, which compiles), on
+synthetic walkers crossing a 12 m square (``kagt_jax.evaluation.probes.crossing_crowd``).
+kagt_plus is timed as served (its samples paired across pedestrians), unpaired
+(``pair=False``) and its KAGT backbone alone (``kagt``, the same weights): backbone, set =
+unpaired - kagt, pairing = paired - unpaired. Fit: ``fit_sample_set`` on the committed
+seed-0 KAGT rb run of each of ``--fit-scenes`` with today's ``SetConfig()`` (features
+extracted, 20 epochs); the KAGT backbone's own training time is ``bench/train_speed.py``'s
+epoch time times 250 epochs.
 Machine: the CPU named in the output.
 """
 
@@ -20,18 +21,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pairing_latency import crowd  # noqa: E402
-
-from kagt_jax import Predictor  # noqa: E402
-from kagt_jax.provenance import cpu_label, loaded_commit  # noqa: E402
+from kagt_jax import Predictor
+from kagt_jax.evaluation.probes import crossing_crowd as crowd
+from kagt_jax.provenance import cpu_label, loaded_commit
 
 
 def n_params(tree) -> int:

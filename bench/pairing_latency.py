@@ -20,16 +20,8 @@ import time
 import numpy as np
 
 from kagt_jax import Predictor
+from kagt_jax.evaluation.probes import crossing_crowd as crowd
 from kagt_jax.provenance import cpu_label
-
-
-def crowd(n: int, seed: int = 0) -> np.ndarray:
-    """``[n, 8, 2]``: walkers crossing a 12 m square in random directions at 1.0-1.6 m/s."""
-    rng = np.random.default_rng(seed)
-    th = rng.uniform(0, 2 * np.pi, n)
-    v = rng.uniform(0.4, 0.65, n)[:, None] * np.stack([np.cos(th), np.sin(th)], -1)
-    p0 = rng.uniform(-6, 6, size=(n, 2))
-    return p0[:, None] + np.arange(-7, 1)[None, :, None] * v[:, None]
 
 
 def col1(samples: np.ndarray, r: float = 0.2) -> float:

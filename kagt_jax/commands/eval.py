@@ -16,7 +16,6 @@ model for any data.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
@@ -109,9 +108,8 @@ def parse_args(argv=None):
                    help="also every metric per TrajNet++ category (static, linear, "
                         "interacting, non-linear; from the ground truth), pooled over scenes")
     p.add_argument("--data-root", default=None)
-    p.add_argument("--min-peds", type=int, default=None, metavar="N",
-                   help="a window needs N pedestrians present in all its frames (default 2, "
-                        "the benchmark's windows; 1 also scores pedestrians alone)")
+    p.add_argument("--min-peds", type=int, default=None, metavar="N", help="a window needs N "
+                   "pedestrians in all its frames (default 2; 1 scores pedestrians alone too)")
     add_conversion(p)
     p.add_argument("--json", default=None, metavar="PATH", help="also write the results here")
     p.add_argument("--health", action="store_true",
@@ -198,6 +196,7 @@ def main(argv=None) -> int:
     from kagt_jax.runtime import configure
 
     configure(cache=not args.no_compile_cache)
+    from kagt_jax.commands.options import window_rule
     from kagt_jax.config import DataConfig
     from kagt_jax.data import (
         DataError,
@@ -213,11 +212,7 @@ def main(argv=None) -> int:
     from kagt_jax.evaluation.tables import format_category_tables, format_tables
     from kagt_jax.model.weights import WeightsError
 
-    data_cfg = DataConfig(**conversion(args))
-    if args.min_peds is not None:
-        if args.min_peds < 1:
-            raise UserError(f"--min-peds must be >= 1 (got {args.min_peds})")
-        data_cfg = dataclasses.replace(data_cfg, min_peds=args.min_peds)
+    data_cfg = DataConfig(**conversion(args), **window_rule(args))
     t0 = time.perf_counter()
     if args.health or args.stress:
         return health_main(args)

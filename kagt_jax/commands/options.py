@@ -58,6 +58,15 @@ def conversion(a) -> dict:
     return out
 
 
+def window_rule(a) -> dict:
+    """``{"min_peds": N}`` for ``--min-peds N`` (checked), else ``{}``."""
+    if getattr(a, "min_peds", None) is None:
+        return {}
+    if a.min_peds < 1:
+        raise UserError(f"--min-peds must be >= 1 (got {a.min_peds})")
+    return {"min_peds": int(a.min_peds)}
+
+
 def add_backend(p: argparse.ArgumentParser) -> None:
     """``--backend local|ray`` and ``--address`` (``kagt_jax.training.backends``)."""
     from kagt_jax.training.backends import BACKENDS

@@ -14,6 +14,17 @@ from kagt_jax.config import DataConfig
 from kagt_jax.data import eval_plan, make_batch
 
 
+def crossing_crowd(n: int, seed: int = 0) -> np.ndarray:
+    """``[n, 8, 2]`` observed tracks of walkers crossing a 12 m square in random directions at
+    1.0-1.6 m/s (0.4 s steps): the synthetic crowd the latency benchmarks time
+    (bench/pairing_latency.py, bench/forecaster_cost.py)."""
+    rng = np.random.default_rng(seed)
+    th = rng.uniform(0, 2 * np.pi, n)
+    v = rng.uniform(0.4, 0.65, n)[:, None] * np.stack([np.cos(th), np.sin(th)], -1)
+    p0 = rng.uniform(-6, 6, size=(n, 2))
+    return p0[:, None] + np.arange(-7, 1)[None, :, None] * v[:, None]
+
+
 def rotation(degrees: float) -> Callable:
     """A ``change`` that rotates every window about its origin by ``degrees``."""
     t = np.deg2rad(degrees)

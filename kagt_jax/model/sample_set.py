@@ -28,6 +28,7 @@ import jax.numpy as jnp
 
 from kagt_jax.model.network import forward, gaussian_params
 from kagt_jax.model.pairing import ASSIGN_RADIUS_M, assign_indices
+from kagt_jax.model.social_set import SocialBlock
 
 
 @dataclass(frozen=True)
@@ -71,6 +72,13 @@ class SetConfig:
     # had neither).
     basis: int = 0
     anchors: bool = False
+    # The social set decoder (``kagt_jax.model.social_set``; docs/decisions.md, "A social set
+    # decoder"): ``social = L > 0`` residual blocks of attention across the window's
+    # pedestrians after the hidden layers (the fit then runs on whole windows,
+    # ``kagt_jax.training.social_fit``), and ``joint_weight`` times the joint (scene-level)
+    # relaxed best-of-K loss added to the per-pedestrian one. Off by default.
+    social: int = 0
+    joint_weight: float = 0.0
 
 
 # The set head's first settings (chosen by hand; the search's starting point): the committed
@@ -80,7 +88,7 @@ FIRST_SETTINGS = dict(hidden=256, depth=2, relax=0.05, mean_weight=1.0, fde_weig
 # What a set saved before the speed options (and the search's points) had.
 BEFORE_SPEED = dict(speed_norm=False, copy_speed=1.0)
 # What a set saved before anchors and the basis had.
-BEFORE_BASIS = dict(basis=0, anchors=False)
+BEFORE_BASIS = dict(basis=0, anchors=False, social=0, joint_weight=0.0)
 
 
 def rotate(x, cs):
@@ -137,6 +145,19 @@ def _nearest(obs_pos, obs_rel, mask, cs, scale=None):
     return jnp.where(has, jnp.concatenate([rp, rv, inv], -1), 0.0)
 
 
+def scene_geometry(obs_pos, obs_rel):
+    """``obs_pos, obs_rel [B, T, N, 2]`` -> ``geom [B, N, N, 6]``: pedestrian j at the last
+    observed frame as pedestrian i sees it, for the social decoder: j's position and velocity
+    relative to i's in i's frame (``agent_frame``), ``log(0.1 + distance)`` and a 1."""
+    cs = agent_frame(obs_rel)[:, :, None, :]
+    p, v = obs_pos[:, -1], obs_rel[:, -1]  # [B, N, 2]
+    dp = p[:, None, :, :] - p[:, :, None, :]  # [B, i, j, 2]: j relative to i
+    dv = v[:, None, :, :] - v[:, :, None, :]
+    d = jnp.sqrt(jnp.sum(dp * dp, -1, keepdims=True) + 1e-12)
+    return jnp.concatenate([rotate(dp, cs), rotate(dv, cs), jnp.log(0.1 + d),
+                            jnp.ones_like(d)], -1)
+
+
 def set_features(obs_rel, obs_pos, mask, out, enc, speed_norm: bool = False):
     """Per-pedestrian inputs of the head, ``[B, N, F]`` with ``F = 2 (T - 1) + 3 T' + T C + 5``
     (95 for 8 observed and 12 predicted steps and C = 5): the observed steps, the predicted
@@ -164,20 +185,25 @@ class SampleSetNet(nn.Module):
     """``feats [..., F]`` (standardised by ``mean``/``std``) -> K offsets ``[..., K, T', 2]``
     from constant velocity, in the pedestrian's frame. ``basis > 0``: the output layer gives
     ``basis`` coefficients a sample, mapped by ``basis_vecs = (vecs [r, 2 T'], mean [2 T'])``
-    to its offsets."""
+    to its offsets. ``social > 0``: ``feats [B, N, F]`` are whole windows and ``scene =
+    (geom [B, N, N, G], mask [B, N])`` (``scene_geometry``) feeds ``social`` blocks of
+    attention across their pedestrians (``social_set.SocialBlock``)."""
 
     k: int = 20
     hidden: int = 256
     pred_len: int = 12
     depth: int = 2  # hidden layers ("in", "mid", then "mid2", "mid3", ...)
     basis: int = 0
+    social: int = 0
 
     @nn.compact
-    def __call__(self, feats, mean, std, basis_vecs=None):
+    def __call__(self, feats, mean, std, basis_vecs=None, scene=None):
         h = (feats - mean) / std
         h = nn.gelu(nn.Dense(self.hidden, name="in")(h))
         for i in range(1, self.depth):
             h = nn.gelu(nn.Dense(self.hidden, name="mid" if i == 1 else f"mid{i}")(h))
+        for i in range(self.social):
+            h = SocialBlock(self.hidden, name=f"social{i}")(h, *scene)
         width = self.basis or self.pred_len * 2
         o = nn.Dense(self.k * width, name="out",
                      kernel_init=nn.initializers.variance_scaling(0.1, "fan_in", "normal"))(h)
@@ -190,7 +216,7 @@ class SampleSetNet(nn.Module):
 
 def head_net(cfg: SetConfig, pred_len: int) -> SampleSetNet:
     """The head of a set of config ``cfg``."""
-    return SampleSetNet(cfg.k, cfg.hidden, pred_len, cfg.depth, cfg.basis)
+    return SampleSetNet(cfg.k, cfg.hidden, pred_len, cfg.depth, cfg.basis, cfg.social)
 
 
 def basis_of(set_vars: dict):
@@ -198,12 +224,14 @@ def basis_of(set_vars: dict):
     return (set_vars["basis"], set_vars["basis_mean"]) if "basis" in set_vars else None
 
 
-def head_offsets(set_vars: dict, feats, cfg: SetConfig, pred_len: int, params=None):
+def head_offsets(set_vars: dict, feats, cfg: SetConfig, pred_len: int, params=None,
+                 scene=None):
     """The head's offsets ``[..., K, T', 2]`` for ``feats [..., F]`` (``params``: other
-    parameters than ``set_vars["params"]``, e.g. while fitting)."""
+    parameters than ``set_vars["params"]``, e.g. while fitting; ``scene``: the social
+    decoder's ``(geom, mask)``)."""
     p = set_vars["params"] if params is None else params
     return head_net(cfg, pred_len).apply({"params": p}, feats, set_vars["mean"],
-                                         set_vars["std"], basis_of(set_vars))
+                                         set_vars["std"], basis_of(set_vars), scene)
 
 
 def cv_plus(offsets, v):
@@ -259,7 +287,8 @@ def sample_set(model, variables, set_vars, obs_rel, mask, obs_pos, cfg: SetConfi
     """The K set trajectories ``[K, B, T', N, 2]`` and the backbone's ``out``."""
     out, enc = encoder_and_out(model, variables, obs_rel, mask, obs_pos)
     feats = set_features(obs_rel, obs_pos, mask, out, enc, cfg.speed_norm)
-    off = head_offsets(set_vars, feats, cfg, out.shape[1])
+    scene = (scene_geometry(obs_pos, obs_rel), mask) if cfg.social else None
+    off = head_offsets(set_vars, feats, cfg, out.shape[1], scene=scene)
     tracks = agent_tracks(off, obs_rel, cfg.speed_norm)
     smp = set_trajectories(tracks, obs_rel, obs_pos[:, -1])
     return (assign_indices(smp, mask, near=cfg.assign_near) if cfg.assign else smp), out
@@ -268,5 +297,5 @@ def sample_set(model, variables, set_vars, obs_rel, mask, obs_pos, cfg: SetConfi
 __all__ = ["ASSIGN_RADIUS_M", "BEFORE_BASIS", "BEFORE_SPEED", "SPEED_FLOOR_M", "SetConfig",
            "SampleSetNet", "agent_frame", "agent_speed", "agent_tracks", "assign_indices",
            "basis_of", "cv_plus", "encoder_and_out", "head_net", "head_offsets",
-           "offset_scale", "rotate", "sample_set", "set_features", "set_loss",
+           "offset_scale", "rotate", "sample_set", "scene_geometry", "set_features", "set_loss",
            "set_trajectories", "unrotate"]

@@ -27,62 +27,23 @@ import numpy as np
 import optax
 
 from kagt_jax.config import run_data_config
-from kagt_jax.data import eval_plan, load_split, make_batch
-from kagt_jax.model.network import model_of
+from kagt_jax.data import load_split
 from kagt_jax.model.rng import stream
 from kagt_jax.model.sample_set import (
     BEFORE_BASIS,
     BEFORE_SPEED,
     FIRST_SETTINGS,
     SetConfig,
-    agent_frame,
     cv_plus,
-    encoder_and_out,
     head_net,
-    offset_scale,
-    rotate,
-    set_features,
     set_loss,
 )
 from kagt_jax.training.rundir import load_run_variables
+from kagt_jax.training.set_arrays import best_of_k, extracted_batches, feature_norm
+from kagt_jax.training.social_fit import extract_windows, fit_windows
 
 SET_NPZ, SET_JSON = "sample_set.npz", "sample_set.json"
 BASIS_KEYS = ("basis", "basis_mean")  # a set's fixed arrays beside mean and std, if any
-
-
-def _transform(key, pos, rel, speed: float = 1.0):
-    """Each window of ``pos, rel [B, T, N, 2]`` rotated by a uniform angle and mirrored
-    (y -> -y first) with probability 1/2; ``speed > 1``: also scaled by a log-uniform factor
-    in ``[1 / speed, speed]`` (its own stream: the angles and flips stay as they were)."""
-    B = pos.shape[0]
-    ka, kf = jax.random.split(key)
-    th = jax.random.uniform(ka, (B,), pos.dtype, 0.0, 2 * jnp.pi)
-    f = jnp.where(jax.random.bernoulli(kf, 0.5, (B,)), -1.0, 1.0).astype(pos.dtype)
-    c, s = jnp.cos(th), jnp.sin(th)
-    if speed > 1.0:
-        ls = jnp.log(jnp.asarray(speed, pos.dtype))
-        g = jnp.exp(jax.random.uniform(jax.random.fold_in(key, 3), (B,), pos.dtype, -ls, ls))
-        c, s = c * g, s * g
-    m = jnp.stack([jnp.stack([c, s], -1), jnp.stack([-s * f, c * f], -1)], -2)  # x @ m
-    g = lambda x: jnp.einsum("btnk,bkl->btnl", x, m)
-    return g(pos), g(rel)
-
-
-def _extract_fn(model, obs_len, speed_norm: bool = False, copy_speed: float = 1.0):
-    @jax.jit
-    def extract(variables, pos, rel, mask, key, transform):
-        pos, rel = jax.lax.cond(transform, lambda: _transform(key, pos, rel, copy_speed),
-                                lambda: (pos, rel))
-        obs_rel, obs_pos = rel[:, :obs_len], pos[:, :obs_len]
-        out, enc = encoder_and_out(model, variables, obs_rel, mask, obs_pos)
-        feats = set_features(obs_rel, obs_pos, mask, out, enc, speed_norm)
-        cs = agent_frame(obs_rel)
-        fut = (pos[:, obs_len:] - pos[:, obs_len - 1:obs_len]).transpose(0, 2, 1, 3)
-        gt = rotate(fut, cs[:, :, None])  # [B, N, T', 2]
-        v = rotate(obs_rel[:, -1], cs)  # [B, N, 2] the last step in the agent frame
-        return feats, gt, v, offset_scale(obs_rel, speed_norm)
-
-    return extract
 
 
 def extract(model_cfg, variables, split, data_cfg, copies: int = 1, seed: int = 0,
@@ -92,21 +53,12 @@ def extract(model_cfg, variables, split, data_cfg, copies: int = 1, seed: int = 
     (its last observed step, same frame) and ``s [P]`` (what its offsets are multiplied by:
     ``offset_scale``). ``copies > 1`` adds transformed versions (``copy_speed``: sped up
     too); ``speed_norm``: ``SetConfig.speed_norm``'s features."""
-    obs_len = data_cfg.obs_len
-    fn = _extract_fn(model_of(model_cfg, data_cfg.pred_len), obs_len, speed_norm, copy_speed)
-    acc = {"feats": [], "gt": [], "v": [], "s": []}
-    key = stream(seed, "set_copies")
-    for c in range(copies):
-        for bi, (idx, n_pad) in enumerate(eval_plan(split, data_cfg.eval_buckets, 1024,
-                                                    cap=False)):
-            b = make_batch(split, idx, n_pad)
-            k = jax.random.fold_in(jax.random.fold_in(key, c), bi)
-            f, g, v, sc = jax.device_get(fn(variables, b.pos, b.rel, b.mask, k, c > 0))
-            real = np.asarray(b.mask) > 0
-            acc["feats"].append(f[real])
-            acc["gt"].append(g[real])
-            acc["v"].append(v[real])
-            acc["s"].append(sc[real])
+    acc: dict = {"feats": [], "gt": [], "v": [], "s": []}
+    for _, got in extracted_batches(model_cfg, variables, split, data_cfg, copies, seed,
+                                    speed_norm, copy_speed):
+        real = got["mask"] > 0
+        for k, x in acc.items():
+            x.append(got[k][real])
     return {k: np.concatenate(v).astype(np.float32) for k, v in acc.items()}
 
 
@@ -172,12 +124,6 @@ def _scale(data: dict) -> np.ndarray:
     return data["s"] if "s" in data else np.ones(len(data["gt"]), np.float32)
 
 
-def best_of_k(tracks, gt, k: int):
-    """Per-pedestrian best-of-``k`` ADE and FDE of agent-frame ``tracks [P, K, T', 2]``."""
-    d = jnp.sqrt(jnp.sum(jnp.square(tracks[:, :k] - gt[:, None]), -1))
-    return jnp.min(jnp.mean(d, -1), -1), jnp.min(d[..., -1], -1)
-
-
 def fit_sample_set(run_folder, set_cfg: SetConfig | None = None, data_root=None,
                    log=print, run=None) -> tuple[dict, dict]:
     """Fit the head on the run's frozen model; returns ``(set_vars, report)``, ``set_vars =
@@ -188,19 +134,23 @@ def fit_sample_set(run_folder, set_cfg: SetConfig | None = None, data_root=None,
     data_cfg = run_data_config(cfg)
     t0 = time.time()
     tr = load_split(cfg.scene, "train", data_cfg, data_root)
+    va = load_split(cfg.scene, "val", data_cfg, data_root)
+    if set_cfg.social:  # the social decoder: fitted on whole windows
+        args = (set_cfg.speed_norm, set_cfg.copy_speed)
+        tw = extract_windows(cfg.model, variables, tr, data_cfg, set_cfg.copies, set_cfg.seed,
+                             *args)
+        vw = extract_windows(cfg.model, variables, va, data_cfg, 1, set_cfg.seed, *args)
+        if log:
+            log(f"sample set {Path(run_folder).name} (social): {len(tr.n)} training and "
+                f"{len(va.n)} validation windows ({time.time() - t0:.1f} s)")
+        return fit_windows(tw, vw, set_cfg, log)
     train_data = extract(cfg.model, variables, tr, data_cfg, set_cfg.copies, set_cfg.seed,
                          set_cfg.speed_norm, set_cfg.copy_speed)
-    va = load_split(cfg.scene, "val", data_cfg, data_root)
     val_data = extract(cfg.model, variables, va, data_cfg, 1, set_cfg.seed, set_cfg.speed_norm)
     if log:
         log(f"sample set {Path(run_folder).name}: {len(train_data['gt'])} training and "
             f"{len(val_data['gt'])} validation pedestrians ({time.time() - t0:.1f} s)")
     return fit_arrays(train_data, val_data, set_cfg, log)
-
-
-def feature_norm(feats) -> tuple[np.ndarray, np.ndarray]:
-    """``(mean [F], std [F])`` the head standardises its features with (training split)."""
-    return feats.mean(0), feats.std(0) + 1e-3
 
 
 def fit_epochs(train_data: dict, val_data: dict, set_cfg: SetConfig):

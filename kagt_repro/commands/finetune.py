@@ -5,6 +5,7 @@
     python bin/finetune.py --report                                      # the table, the rule
     python bin/finetune.py --screen speed --labels control,sn            # the speed heads
 
+--screen social: the social set decoder (``kagt_repro.set_social``).
 --screen basis: the set head with anchors and a trajectory basis (``kagt_repro.set_basis``).
 --screen copies: the set head with 4 or 8 rotated training copies (``kagt_repro.set_copies``).
 --screen speed: the set heads that read pedestrians in units of their speed and training
@@ -20,18 +21,20 @@ import argparse
 
 
 def main(argv=None) -> int:
-    from kagt_repro import finetune, set_basis, set_copies, set_speed
+    from kagt_repro import finetune, set_basis, set_copies, set_social, set_speed
 
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--screen", choices=("finetune", "speed", "copies", "basis"), default="finetune",
+    p.add_argument("--screen", choices=("finetune", "speed", "copies", "basis", "social"),
+                   default="finetune",
                    help="which screening (default: the encoder's fine-tune)")
     p.add_argument("--labels", default=None,
                    help=f"candidates, a comma list (default all): finetune: "
                         f"{', '.join(finetune.CANDIDATES)}; speed: "
                         f"{', '.join(set_speed.CANDIDATES)}; copies: "
                         f"{', '.join(set_copies.CANDIDATES)}; basis: "
-                        f"{', '.join(set_basis.CANDIDATES)}")
+                        f"{', '.join(set_basis.CANDIDATES)}; social: "
+                        f"{', '.join(set_social.CANDIDATES)}")
     p.add_argument("--cells", default=",".join(f"{s}:{d}" for s, d in finetune.SCREEN_CELLS),
                    help="SCENE:SEED, a comma list (default: the screening cells)")
     p.add_argument("--weights", action="store_true",
@@ -39,7 +42,7 @@ def main(argv=None) -> int:
     p.add_argument("--report", action="store_true", help="print the table and the rule's choice")
     a = p.parse_args(argv)
     F = {"finetune": finetune, "speed": set_speed, "copies": set_copies,
-         "basis": set_basis}[a.screen]
+         "basis": set_basis, "social": set_social}[a.screen]
     if a.report:
         print(F.screen_table())
         if F is set_speed and set_speed.REFIT.is_dir():
