@@ -24,7 +24,7 @@ from kagt_jax.training.rundir import load_run_variables
 from kagt_jax.training.sample_set import SET_JSON, load_sample_set
 from kagt_repro.aggregate import known_stress
 from kagt_repro.forecaster import METRIC_COLS, RESULTS, folder_of, screen
-from kagt_repro.per_ped import SET_PER_PED, judge, per_ped_files, scv_per_seed
+from kagt_repro.per_ped import SET_PER_PED, fan_per_seed, judge, per_ped_files, scv_per_seed
 
 FINAL_SEEDS = (0, 1, 2, 3, 4)
 # model -> (backbone of forecaster.BACKBONES, where its numbers are)
@@ -95,7 +95,13 @@ def metric_rows(data: dict) -> list[str]:
     lines = ["| model | seeds | " + " | ".join(h for _, h in METRIC_COLS) + " |",
              "|---|---|" + "---|" * len(METRIC_COLS)]
     base = json.loads((RESULTS / "baselines" / "mc.json").read_text())["models"]
-    for key, label in (("scv", "sampled constant velocity"), ("cv", "constant velocity")):
+    fan = RESULTS / "baselines" / "fan_all.json"  # the CV fan, every metric (issue 49 item 3)
+    if fan.is_file():
+        base = {**base, "fan": json.loads(fan.read_text())["models"]["fan"]}
+    for key, label in (("scv", "sampled constant velocity"),
+                       ("fan", "a fan of constant-velocity tracks"), ("cv", "constant velocity")):
+        if key not in base:
+            continue
         a = base[key]["avg"]
         lines.append(f"| {label} | - | " + " | ".join(
             "-" if a.get(k) is None or a[k] != a[k] else f"{a[k]:.3f}"
@@ -178,9 +184,9 @@ def seeds_needed(ci: dict) -> int | None:
 def claims(root=RESULTS / "runs", seeds=FINAL_SEEDS, data_root=None,
            with_scv: bool = True) -> list[dict]:
     """``per_ped.judge`` of the final claims at ``seeds``; an undecided row also gives
-    ``seeds_needed``. ``with_scv=False`` leaves out the claims against sampled CV (they
-    evaluate it on the test scenes; the others only read the committed per-pedestrian
-    files)."""
+    ``seeds_needed``. ``with_scv=False`` leaves out the claims against sampled CV and the CV
+    fan (they evaluate them on the test scenes; the others only read the committed
+    per-pedestrian files)."""
     base = per_ped_files("base", "per_ped.npz", seeds, root)
     kagt = per_ped_files("rb", "per_ped.npz", seeds, root)
     sets = per_ped_files("rb", SET_PER_PED, seeds, root)
@@ -193,7 +199,8 @@ def claims(root=RESULTS / "runs", seeds=FINAL_SEEDS, data_root=None,
     if with_scv:
         scv = scv_per_seed(seeds, data_root)
         pairs += [("kagt_plus beats sampled CV", sets, scv),
-                  ("KAGT rb beats sampled CV", kagt, scv)]
+                  ("KAGT rb beats sampled CV", kagt, scv),
+                  ("kagt_plus beats the CV fan", sets, fan_per_seed(seeds, data_root))]
     rows = judge(pairs)
     for r in rows:
         r["seeds_needed"] = seeds_needed(r["ade"]) if r["verdict"].startswith("cannot") else None

@@ -17,7 +17,13 @@ import numpy as np
 
 from kagt_jax.config import DataConfig, run_data_config
 from kagt_jax.data import load_split
-from kagt_jax.evaluation.evaluate import SampledCV, SampleSetSource, evaluate_split, scene_key
+from kagt_jax.evaluation.evaluate import (
+    CVFan,
+    SampledCV,
+    SampleSetSource,
+    evaluate_split,
+    scene_key,
+)
 from kagt_jax.training.rundir import load_run_variables
 from kagt_jax.training.sample_set import SET_JSON, load_sample_set
 from kagt_repro.claims import paired_bootstrap, verdict
@@ -106,6 +112,20 @@ def scv_per_seed(seeds, data_root=None) -> dict:
     """Sampled CV's per-pedestrian errors beside every seed (it has no training seed: its
     one draw stands beside each)."""
     one = {sc: _scv_per_ped(sc, data_root) for sc in ALL_SCENES}
+    return {sd: one for sd in seeds}
+
+
+def fan_per_seed(seeds, data_root=None) -> dict:
+    """The CV fan's per-pedestrian best-of-20 ADE / FDE on every test scene (its headings and
+    speed steps chosen on each scene's val split, ``results/baselines/fan.json``), beside
+    every seed (it is deterministic)."""
+    spreads = json.loads((RESULTS / "baselines" / "fan.json").read_text())["fan_spreads"]
+    one = {}
+    for sc in ALL_SCENES:
+        split = load_split(sc, "test", DataConfig(), data_root)
+        out = evaluate_split(CVFan({sc: tuple(spreads[sc])}), split, 20, None, DataConfig(),
+                             scene=sc, metrics=())
+        one[sc] = {"ade": out["ade"], "fde": out["fde"]}
     return {sd: one for sd in seeds}
 
 
