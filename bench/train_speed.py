@@ -69,7 +69,8 @@ def time_training(cfg, members=None, epochs=3, devices=None):
     train_s, val_s, spe, comp = su.train, su.val, su.steps, su.programs
     dtrain, dval = su.dtrain_all, su.dval
     if members:
-        state, alpha, root = stack_members(cfg, members, spe)
+        mem = stack_members(cfg, members, spe)
+        state, alpha, root = mem.state, mem.alpha, mem.loss_root
     else:
         state = init_state(cfg, spe)
         alpha = jnp.asarray(cfg.train.alpha, jnp.float32)

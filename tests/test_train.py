@@ -161,3 +161,106 @@ def test_an_unwritable_cache_folder_does_not_stop_training(tmp_path):
     lines = [x for x in r.stderr.splitlines() if "/proc/kagt-jax-cache cannot be written" in x]
     assert len(lines) == 1 and "KAGT_CACHE_DIR" in lines[0], r.stderr[-2000:]
     assert (tmp_path / "run" / "best.json").is_file()
+
+
+def test_vmapped_init_is_each_member_initialised_alone():
+    """``stack_members`` initialises all members in one ``jax.vmap``: the same numbers as
+    ``init_state`` member by member."""
+    from kagt_jax.training.steps import init_state
+    from kagt_jax.training.sweep import stack_members
+
+    mem = stack_members(SMALL, [(0.3, 0), (0.0, 2)], 5)
+    np.testing.assert_array_equal(mem.alpha, np.float32([0.3, 0.0]))
+    assert mem.loss_root.shape == (2,)
+    for m, seed in enumerate((0, 2)):
+        one = init_state(SMALL, 5, seed=seed)
+        for x, y in zip(_leaves(mem.state), _leaves(one), strict=True):
+            np.testing.assert_array_equal(x[m], y)
+
+
+def _interrupt_after(monkeypatch, n: int):
+    """Make the sweep's n-th next epoch raise KeyboardInterrupt (a kill between epochs)."""
+    import kagt_jax.training.sweep as sw
+
+    real, calls = sw.train_epoch, []
+
+    def epoch(*a, **k):
+        calls.append(1)
+        if len(calls) > n:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(sw, "train_epoch", epoch)
+
+
+def test_vmapped_sweep_saves_every_member_and_resumes(tmp_path, monkeypatch):
+    """With a root each member is a run folder, saved every epoch; an interrupted sweep
+    called again resumes and ends as the uninterrupted one (histories, best epochs, states)."""
+    cfg = SMALL.replace(train={"epochs": 3})
+    full = train_sweep(cfg, alphas=[0.3], seeds=[0, 1], mode="vmap", root=tmp_path / "a")
+    _interrupt_after(monkeypatch, 1)
+    with pytest.raises(KeyboardInterrupt):
+        train_sweep(cfg, alphas=[0.3], seeds=[0, 1], mode="vmap", root=tmp_path / "b")
+    monkeypatch.undo()
+    for p in (tmp_path / "b").iterdir():
+        assert [h["epoch"] for h in RunDir(p).read_history()] == [0]
+    again = train_sweep(cfg, alphas=[0.3], seeds=[0, 1], mode="vmap", root=tmp_path / "b")
+    for m0, m1 in zip(full["members"], again["members"], strict=True):
+        assert m1["diverged"] is None
+        assert [h["epoch"] for h in m1["history"]] == [0, 1, 2]
+        assert m1["best_epoch"] == m0["best_epoch"]
+        np.testing.assert_allclose([h["val_loss"] for h in m1["history"]],
+                                   [h["val_loss"] for h in m0["history"]], rtol=1e-5)
+        for x, y in zip(_leaves(m1["best_state"]), _leaves(m0["best_state"]), strict=True):
+            np.testing.assert_allclose(x, y, atol=1e-5)
+        cfg_r, v = load_run_variables(m1["path"])  # each folder a run bin/eval.py reads
+        assert cfg_r.train.seed == m1["seed"] and "params" in v
+
+
+def test_a_diverged_member_is_masked_and_the_others_go_on(tmp_path, monkeypatch):
+    """A member whose loss turns NaN is reported and keeps its best epoch; the other member
+    trains on as if alone in the sweep; when every member diverges the sweep stops."""
+    import kagt_jax.training.sweep as sw
+
+    cfg = SMALL.replace(train={"epochs": 2})
+    clean = train_sweep(cfg, alphas=[0.3], seeds=[0, 1], mode="vmap")
+    real = sw.train_epoch
+
+    def nan_member(members):
+        def epoch(ctx, state, e, *a, **k):
+            state, losses, val, took = real(ctx, state, e, *a, **k)
+            if e == 1:
+                loss = np.array(losses.loss)
+                loss[:, members] = np.nan
+                losses = losses._replace(loss=loss)
+            return state, losses, val, took
+        return epoch
+
+    monkeypatch.setattr(sw, "train_epoch", nan_member([1]))
+    res = train_sweep(cfg, alphas=[0.3], seeds=[0, 1], mode="vmap", root=tmp_path / "s")
+    m0, m1 = res["members"]
+    assert m0["diverged"] is None and m1["diverged"]["epoch"] == 1
+    assert "non-finite loss at epoch 1" in m1["diverged"]["reason"]
+    assert [h["epoch"] for h in m1["history"]] == [0] and m1["best_epoch"] == 0
+    assert json.loads((Path(m1["path"]) / "diverged.json").read_text())["epoch"] == 1
+    np.testing.assert_allclose([h["val_loss"] for h in m0["history"]],
+                               [h["val_loss"] for h in clean["members"][0]["history"]],
+                               rtol=1e-6)
+    monkeypatch.setattr(sw, "train_epoch", nan_member([0, 1]))
+    with pytest.raises(TrainingDiverged, match="every member of the sweep diverged"):
+        train_sweep(cfg, alphas=[0.3], seeds=[0, 1], mode="vmap")
+
+
+def test_sweep_cli_vmap_mode_writes_run_folders(tmp_path, capsys):
+    """``bin/sweep.py --mode vmap``: the members in one program, each a run folder bin/eval.py
+    reads; ``--mode vmap`` with the Ray backend is a user error."""
+    from kagt_jax.commands.sweep import main
+
+    argv = ["--config", str(REPO / "configs" / "smoke.toml"), "--scene", "eth", "--alphas",
+            "0.3", "--seeds", "0,1", "--epochs", "1", "--root", str(tmp_path), "--mode", "vmap"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "alpha 0.3 seed 1: best epoch 0" in out
+    folders = sorted(p.name for p in tmp_path.iterdir())
+    assert len(folders) == 2 and all(load_run_variables(tmp_path / f)[1] for f in folders)
+    assert main(argv + ["--backend", "ray"]) == 2

@@ -5,13 +5,17 @@
     python bin/sweep.py --scene hotel --alphas 0.1,0.3,0.5 --seeds 0,1,2 --status
     python bin/sweep.py --scene hotel --alphas 0.1,0.3,0.5 --seeds 0,1,2 --backend ray \
         --address auto --root /shared/kagt/sweep-hotel          # each member a Ray task
+    python bin/sweep.py --scene hotel --alphas 0.1,0.3,0.5 --seeds 0,1 --mode vmap  # one program
 
 Each member is the config (``--config``, default the paper's) with ``train.alpha`` and
 ``train.seed`` replaced, trained as ``bin/train.py`` in ``<root>/<scene>-<model>-a<alpha>-s<seed>``
 (default root ``runs/sweep-<scene>``), ``--workers`` at a time (default: the cores this
 process may use), each pinned to its own core. Run it again after an interruption: finished
 members are skipped and interrupted ones continue from their latest checkpoint. Evaluate
-with ``python bin/eval.py --run <root>/*``.
+with ``python bin/eval.py --run <root>/*``. ``--mode vmap`` trains every member in one
+vmapped program on this process's device instead (an accelerator's choice; ``auto`` picks it
+there), the same folders saved every epoch and resumed alike, a member that diverges masked
+while the others go on (``kagt_jax.training.sweep``).
 """
 
 from __future__ import annotations
@@ -37,6 +41,8 @@ def parse_args(argv=None):
     p.add_argument("--workers", type=int, default=None, help="default: available cores")
     p.add_argument("--root", default=None, help="default runs/sweep-<scene>")
     p.add_argument("--status", action="store_true", help="only print the members' status")
+    p.add_argument("--mode", default="processes", choices=("processes", "vmap", "auto"),
+                   help="processes (default): one process a member; vmap: all in one program")
     add_backend(p)
     return p.parse_args(argv)
 
@@ -49,7 +55,7 @@ def main(argv=None) -> int:
         return 2
     from kagt_jax.config import load_config, validate
     from kagt_jax.training.queue import best_vals, run_queue, status, status_table
-    from kagt_jax.training.sweep import sweep_specs
+    from kagt_jax.training.sweep import sweep_mode, sweep_specs, train_sweep
 
     try:
         cfg = load_config(a.config)
@@ -67,6 +73,8 @@ def main(argv=None) -> int:
         if a.workers is not None and a.workers < 1:
             raise UserError(f"--workers must be >= 1 (got {a.workers})")
         kw = backend_kw(a)
+        if a.mode == "vmap" and kw.get("backend", "local") != "local":
+            raise UserError("--mode vmap trains on this process's device: no --backend ray")
         specs = sweep_specs(cfg, a.alphas, a.seeds)
         for spec in specs:  # every member's config, before any worker starts
             validate(spec.cfg())
@@ -79,6 +87,14 @@ def main(argv=None) -> int:
         return 0
     print(f"sweep of {len(specs)} members ({cfg.model.variant}, {cfg.scene}) -> {root}",
           flush=True)
+    if sweep_mode(a.mode) == "vmap":
+        res = train_sweep(cfg, a.alphas, a.seeds, mode="vmap", root=root, progress=True)
+        for m in res["members"]:
+            d = m["diverged"]
+            print(f"alpha {m['alpha']:g} seed {m['seed']}: best epoch {m['best_epoch']}, val "
+                  f"{m['best_val']:.4f}" + (f" (diverged: {d['reason']})" if d else ""))
+        print(f"evaluate with: python bin/eval.py --run {root}/*")
+        return 0 if not any(m["diverged"] for m in res["members"]) else 1
     st = run_queue(specs, root, None, a.workers, log=lambda m: print(m, flush=True),
                    table_every_s=60.0, **kw)
     print(status_table(st, best_vals(specs, root)))
