@@ -63,10 +63,9 @@ class ModelConfig:
     # Social-STGCNN runs were trained with: their BatchNorm scales are spread over (0, 1)) or
     # "ones" (PyTorch >= 1.2). docs/decisions.md, "Training parity".
     bn_scale_init: str = "uniform"
-    # The KAGT readings (docs/decisions.md, "KAGT readings"; ``READINGS`` below); the defaults
-    # are the reading the screening chose, "rb" (docs/screening.md). The committed study's
-    # reading is "study" (configs/kagt_study.toml), and a run's config.json written before
-    # these fields existed is read as that reading.
+    # The KAGT readings (docs/decisions.md, "KAGT readings"; their names are the paper
+    # reproduction's, kagt_repro.readings); the defaults are the reading the screening chose,
+    # "rb" (docs/screening.md); the committed study's is configs/kagt_study.toml.
     attn_act: str = "block"  # "inner" (PReLU inside each attention graph conv) or "block"
     attn_distance: bool = True  # spatial attention logits get -w_h * distance (metres)
     spatial_norm: str = "residual"  # after the spatial attention: "bn", "residual" or "layer"
@@ -120,24 +119,12 @@ class TrainConfig:
     checkpoint_every: int = 1
 
 
-# The KAGT readings (docs/decisions.md, "KAGT readings"), by name: the fields
-# each one sets. "study": the committed study's (configs/kagt_study.toml); "ra"/"rb": the
-# screened candidates (configs/screen_ra.toml, screen_rb.toml); the defaults are
-# READINGS[DEFAULT_READING] (tested).
-READINGS = {
-    "study": {"model": {"attn_act": "inner", "attn_distance": False, "spatial_norm": "bn"},
-              "train": {"mmd_form": "squared"}},
-    "ra": {"model": {"attn_act": "block", "attn_distance": False, "spatial_norm": "residual"},
-           "train": {"mmd_form": "unsquared"}},
-    "rb": {"model": {"attn_act": "block", "attn_distance": True, "spatial_norm": "residual"},
-           "train": {"mmd_form": "unsquared"}},
-}
-DEFAULT_READING = "rb"
-# A config.json written before the readings were options lacks their fields: it was trained
-# with this reading.
-LEGACY_READING = "study"
-# ... and one written before packed rows (2026-12-22) trained with these.
-LEGACY_TRAIN = {"packing": "buckets"}
+# Fields a config.json must have to be read as it was trained: a run folder written before
+# they existed was trained with other values than today's defaults (the committed study's
+# KAGT reading; the bucketed trainer before packed rows) and is refused until
+# scripts/migrate_runs.py has written them in.
+REQUIRED_RUN_FIELDS = (("model", "attn_act"), ("model", "attn_distance"),
+                       ("model", "spatial_norm"), ("train", "mmd_form"), ("train", "packing"))
 
 
 @dataclass(frozen=True)
@@ -226,17 +213,17 @@ def load_json_config(path: str | os.PathLike) -> Config:
 
 
 def config_from_json(table: dict, where: str = "config") -> Config:
-    """A config as ``Config.to_dict`` wrote it, at any version: a table written before the
-    KAGT readings existed gets the study's reading (``LEGACY_READING``), one written before
-    packed rows trained with ``train.packing = "buckets"`` (``LEGACY_TRAIN``), and fields
-    added since (e.g. ``data.frame_step``) take their defaults."""
-    table = dict(table)
-    for sec, fields in READINGS[LEGACY_READING].items():  # written before the readings
-        if isinstance(table.get(sec), dict):
-            table[sec] = {**fields, **table[sec]}
-    if isinstance(table.get("train"), dict):
-        table["train"] = {**LEGACY_TRAIN, **table["train"]}
-    return config_from_dict(table, where)
+    """A config as ``Config.to_dict`` wrote it: fields added since it was written (e.g.
+    ``data.frame_step``) take their defaults, except ``REQUIRED_RUN_FIELDS``, whose defaults
+    are not what such a run was trained with: a table without them is refused with the
+    command that migrates its folder."""
+    missing = [f"{sec}.{k}" for sec, k in REQUIRED_RUN_FIELDS
+               if isinstance(table.get(sec), dict) and k not in table[sec]]
+    if missing:
+        raise UserError(f"{where}: written by an older version (no {', '.join(missing)}); "
+                        "migrate its run folder first: python scripts/migrate_runs.py "
+                        "FOLDER (its config then says what the run was trained with)")
+    return config_from_dict(dict(table), where)
 
 
 def load_config(path: str | os.PathLike | None = None) -> Config:

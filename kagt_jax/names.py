@@ -48,9 +48,3 @@ class RunName:
         except ValueError:
             return None
         return cls(m["scene"], m["variant"], alpha, int(m["seed"]), m["tag"])
-
-
-def tables_tag(reading: str) -> str:
-    """The name suffix of the study runs trained for KAGT reading ``reading`` after the
-    committed study (``<scene>-<variant>-a<alpha>-s<seed>-<reading>_tables``)."""
-    return f"{reading}_tables"

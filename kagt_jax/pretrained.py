@@ -6,8 +6,6 @@ without importing jax.
 
 from __future__ import annotations
 
-from kagt_jax.config import DEFAULT_READING
-from kagt_jax.names import tables_tag
 from kagt_jax.registry import Registry
 
 STUDY_SEEDS = (0, 1, 2)  # the study's seeds (other seeds of some scenes are parity runs)
@@ -19,28 +17,29 @@ ALL, ALL_SCENE = "all", "eth_ucy"
 PRETRAINED = Registry("pretrained model")
 PRETRAINED.register("base", label="Base (Social-STGCNN), trained here", variant="base",
                     alpha=0.0, tag=None, sample_set=False, paired=False)
-# The reading the screening chose (docs/decisions.md, "KAGT readings") is DEFAULT_READING;
-# its Tables 1 and 4 runs (bin/study.py --chosen) carry the tag _CHOSEN. A plain name
-# ("kagt") is the chosen reading once all 15 of its runs are committed; "<name>_study" is
-# the committed study's reading.
+# The KAGT reading the screening chose (docs/decisions.md, "KAGT readings"; today's
+# ModelConfig defaults) is READING; its committed runs (bin/study.py --chosen) are the run
+# folders of tag _CHOSEN. A plain name ("kagt") serves them; "<name>_study" the committed
+# study's reading (untagged folders).
 # ``sample_set``: the model's samples are its runs' learned sets (ranked by their val ADE);
 # ``paired``: those samples paired across pedestrians (``SetConfig.assign``).
-_CHOSEN = tables_tag(DEFAULT_READING)
+READING = "rb"
+_CHOSEN = "rb_tables"
 # ``all_tag``: the tag of its all-scenes run (``NAME:all``): the reading with rotation / flip
 # augmentation, chosen on the pooled val split (docs/decisions.md, "One model for new places")
 ALL_TAG = "rbrf"
-PRETRAINED.register("kagt", label=f"KAGT (ST-Graph, alpha 0.3), reading {DEFAULT_READING}",
+PRETRAINED.register("kagt", label=f"KAGT (ST-Graph, alpha 0.3), reading {READING}",
                     variant="st_graph", alpha=0.3, tag=_CHOSEN, sample_set=False, paired=False,
                     all_tag=ALL_TAG)
-PRETRAINED.register("s_graph", label=f"S-Graph, alpha 0.3, reading {DEFAULT_READING}",
+PRETRAINED.register("s_graph", label=f"S-Graph, alpha 0.3, reading {READING}",
                     variant="s_graph", alpha=0.3, tag=_CHOSEN, sample_set=False, paired=False)
-PRETRAINED.register("t_graph", label=f"T-Graph, alpha 0.3, reading {DEFAULT_READING}",
+PRETRAINED.register("t_graph", label=f"T-Graph, alpha 0.3, reading {READING}",
                     variant="t_graph", alpha=0.3, tag=_CHOSEN, sample_set=False, paired=False)
 # The forecaster (docs/decisions.md, "A forecaster worth using"): KAGT rb with its learned
 # sample set (kagt_jax.model.sample_set), each scene's seed chosen by the set's validation
 # best-of-20 ADE (sample_set.json), its samples paired across pedestrians (rule 5 of
 # docs/decisions.md chose it on validation).
-PRETRAINED.register("kagt_plus", label=f"KAGT (reading {DEFAULT_READING}) + learned sample set",
+PRETRAINED.register("kagt_plus", label=f"KAGT (reading {READING}) + learned sample set",
                     variant="st_graph", alpha=0.3, tag=_CHOSEN, sample_set=True, paired=True,
                     all_tag=ALL_TAG)
 for _v, _name in (("st_graph", "kagt"), ("s_graph", "s_graph"), ("t_graph", "t_graph")):
@@ -49,4 +48,4 @@ for _v, _name in (("st_graph", "kagt"), ("s_graph", "s_graph"), ("t_graph", "t_g
                         paired=False)
 # Old names, still accepted with a one-line notice: "<name>_rb" is "<name>" (one scheme: a
 # plain name is the default reading, "_study" the study's; README, "Pretrained models").
-ALIASES = {f"{n}_{DEFAULT_READING}": n for n in ("kagt", "s_graph", "t_graph")}
+ALIASES = {f"{n}_{READING}": n for n in ("kagt", "s_graph", "t_graph")}

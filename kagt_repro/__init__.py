@@ -2,7 +2,7 @@
 the report, parity, screening, the forecaster study (issue 32) and the fault probe.
 
 It imports ``kagt_jax`` (any layer) and ``kagt_jax`` never imports it
-(``tests/test_layout.py``); its commands are ``kagt_repro.commands`` (``bin/study.py``,
+(``tests/lib/test_layout.py``); its commands are ``kagt_repro.commands`` (``bin/study.py``,
 ``bin/screen.py``, ``bin/report.py``, ``bin/forecast.py``, ``scripts/fault_probe.py``).
 Most of it reads and writes the checkout's ``results/`` and ``docs/``.
 

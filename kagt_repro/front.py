@@ -86,7 +86,7 @@ def readme_table(data, results_root) -> str:
                   *head(None), *served_rows(job), "",
                   f"Its output is committed as `results/{MAIN_JOB.as_posix()}` (commit "
                   f"{p.get('commit', '?')}, jax {p.get('jax', '?')}, CPU); "
-                  "`tests/test_readme.py` reruns it on HOTEL and compares.", ""]
+                  "`tests/lib/test_readme.py` reruns it on HOTEL and compares.", ""]
     lines += ["The runs trained here, mean ± sd over seeds (each seed a run per scene), and "
               "the paper's rows:", "", *head(None)]
     lines.append(row("Base, trained here (seeds 0-2)", ours(data, "base", "ade", "fde",

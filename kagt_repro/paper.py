@@ -10,9 +10,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from kagt_jax.config import DEFAULT_READING, LEGACY_TRAIN, SCENES
-from kagt_jax.names import RunName, tables_tag
+from kagt_jax.config import SCENES
+from kagt_jax.names import RunName
 from kagt_jax.training.queue import RunSpec
+from kagt_repro.readings import DEFAULT_READING, LEGACY_TRAIN, reading_fields, tables_tag
 
 # Table I: (ADE, FDE) per scene and AVG; "Var" the paper's column (population variance).
 TABLE1 = {
@@ -108,7 +109,7 @@ def label(key: str) -> str:
     return LABELS[cfg].replace(" (ours)", ", study reading (ours)")
 
 
-# The committed study was trained with the "study" reading (config.READINGS); its runs are
+# The committed study was trained with the "study" reading (readings.READINGS); its runs are
 # named without a tag. Tables 1 and 4 again for the reading the screening chose (issue 18):
 # these configurations, the Base runs kept, named with CHOSEN_TAG.
 STUDY_READING = "study"
@@ -161,7 +162,8 @@ def study_specs(tables: Sequence[int] = (1, 3, 4), seeds: Sequence[int] = (0, 1,
     for c, s in order:
         path, alpha = STUDY[c]
         for sc in scenes:
-            spec = RunSpec(path, sc, s, tag, alpha, reading, TABLES_TRAIN)
+            model, train = reading_fields(reading)
+            spec = RunSpec(path, sc, s, tag, alpha, model=model, train=train + TABLES_TRAIN)
             if spec.name not in seen:
                 seen.add(spec.name)
                 out.append(spec)

@@ -54,7 +54,7 @@ def add_set_per_ped(folder, data_root=None) -> Path:
 
 
 # Sampled CV's per-pedestrian errors on the test scenes, committed so that rendering the
-# docs evaluates nothing (``write_scv_per_ped``; tests/test_forecaster.py checks one scene
+# docs evaluates nothing (``write_scv_per_ped``; tests/repro/test_forecaster.py checks one scene
 # against a fresh evaluation)
 SCV_PER_PED = RESULTS / "baselines" / "scv_per_ped.npz"
 

@@ -1,6 +1,6 @@
 """The screening of KAGT readings (issue 18): candidates, their runs, the selection rule.
 
-A candidate is a config (``configs/screen_<tag>.toml``) trained as ST-Graph, alpha 0.3, on
+A candidate is a config (``configs/repro/screen_<tag>.toml``) trained as ST-Graph, alpha 0.3, on
 eth, hotel and zara1 with seeds 0, 1, 2; its runs are committed as
 ``results/runs/<scene>-st_graph-a0.3-s<seed>-<tag>``. The committed study's own runs (no tag)
 are the candidate ``study``. The rule (docs/decisions.md, "KAGT readings: the selection
@@ -17,24 +17,25 @@ import numpy as np
 
 from kagt_jax.config import REPO_ROOT
 from kagt_jax.evaluation.health import run_health
-from kagt_jax.names import RunName, tables_tag
+from kagt_jax.names import RunName
 from kagt_jax.training.queue import RunSpec
 from kagt_jax.training.rundir import load_run_variables
 from kagt_repro.aggregate import known_stress
 from kagt_repro.paper import STRESS_GOAL
+from kagt_repro.readings import tables_tag
 
 SCREEN_SCENES = ("eth", "hotel", "zara1")
 SCREEN_SEEDS = (0, 1, 2)
 # tag -> config; "study" is the committed reading (its runs exist, untagged).
 CANDIDATES = {
-    "ra": "configs/screen_ra.toml",
-    "rb": "configs/screen_rb.toml",
+    "ra": "configs/repro/screen_ra.toml",
+    "rb": "configs/repro/screen_rb.toml",
 }
 # Screened the same way and reported beside the candidates, but never chosen: options beyond
 # the paper (the issue keeps them out of the default reading).
 OPTIONS = {
-    "rbaug": "configs/screen_rbaug.toml",  # rb + training-time speed augmentation x[1/2, 2]
-    "rbrf": "configs/screen_rbrf.toml",  # rb + random rotation and mirror flips (issue 32)
+    "rbaug": "configs/repro/screen_rbaug.toml",  # rb + training-time speed augmentation x[1/2, 2]
+    "rbrf": "configs/repro/screen_rbrf.toml",  # rb + random rotation and mirror flips (issue 32)
 }
 SCREENED = {**CANDIDATES, **OPTIONS}
 # A candidate whose runs live under another tag: rb's nine screening runs are the same

@@ -10,8 +10,6 @@ whose fit has not changed since: read from ``results/set_speed``, not fitted aga
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from kagt_jax.config import REPO_ROOT
 from kagt_jax.model.sample_set import SetConfig
 from kagt_repro import set_speed
@@ -25,24 +23,12 @@ CANDIDATES = {"control": SetConfig(), "anchors": SetConfig(anchors=True),
               "basis10_anchors": SetConfig(basis=10, anchors=True)}
 
 
-def cells(out: Path = OUT) -> dict:
-    """``{label: {(scene, seed): record}}``: this screening's files and, as ``control``, the
-    speed screening's ``control`` (the same config)."""
-    return set_speed.with_control(out, "control")
-
-
-def screen_cell(scene: str, seed: int, label: str, out: Path = OUT, log=print) -> dict:
-    return set_speed.control_or_fit(scene, seed, label, "control", out, CANDIDATES, log)
-
-
-def choose(out: Path = OUT, cells_=SCREEN_CELLS) -> dict:
-    """The rule: the candidate of the lowest mean val ADE + FDE (x1) over ``cells_`` is chosen
-    if it is at least ``MARGIN_M`` below ``control``'s; else ``control`` stays."""
-    return set_speed.margin_choose(cells(out), "control", cells_, MARGIN_M)
-
-
-def screen_table(out: Path = OUT) -> str:
-    return set_speed.screen_table(out, chooser=choose, cells=cells(out))
+# the speed screening's ``control`` is this one's ``control`` (the same config); the rule: the
+# candidate of the lowest mean val ADE + FDE (x1) over the cells is chosen if it is at least
+# ``MARGIN_M`` below ``control``'s, else ``control`` stays
+SCREENING = set_speed.MarginScreening(OUT, "control", CANDIDATES, MARGIN_M)
+cells, screen_cell = SCREENING.cells, SCREENING.screen_cell
+choose, screen_table = SCREENING.choose, SCREENING.screen_table
 
 
 __all__ = ["CANDIDATES", "OUT", "choose", "screen_cell", "screen_table"]

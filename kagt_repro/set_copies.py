@@ -10,8 +10,6 @@ fit has not changed since: read from ``results/set_speed``, not copied).
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from kagt_jax.config import REPO_ROOT
 from kagt_jax.model.sample_set import SetConfig
 from kagt_repro import set_speed
@@ -23,24 +21,12 @@ CANDIDATES = {"copies2": SetConfig(), "copies4": SetConfig(copies=4),
               "copies8": SetConfig(copies=8)}
 
 
-def cells(out: Path = OUT) -> dict:
-    """``{label: {(scene, seed): record}}``: this screening's files and, as ``copies2``, the
-    speed screening's ``control`` (the same config)."""
-    return set_speed.with_control(out, "copies2")
-
-
-def screen_cell(scene: str, seed: int, label: str, out: Path = OUT, log=print) -> dict:
-    return set_speed.control_or_fit(scene, seed, label, "copies2", out, CANDIDATES, log)
-
-
-def choose(out: Path = OUT, cells_=SCREEN_CELLS) -> dict:
-    """The rule: the candidate of the lowest mean val ADE + FDE (x1) over ``cells_`` is chosen
-    if it is at least ``MARGIN_M`` below ``copies2``'s; else ``copies2`` stays."""
-    return set_speed.margin_choose(cells(out), "copies2", cells_, MARGIN_M)
-
-
-def screen_table(out: Path = OUT) -> str:
-    return set_speed.screen_table(out, chooser=choose, cells=cells(out))
+# the speed screening's ``copies2`` is this one's ``copies2`` (the same config); the rule: the
+# candidate of the lowest mean val ADE + FDE (x1) over the cells is chosen if it is at least
+# ``MARGIN_M`` below ``copies2``'s, else ``copies2`` stays
+SCREENING = set_speed.MarginScreening(OUT, "copies2", CANDIDATES, MARGIN_M)
+cells, screen_cell = SCREENING.cells, SCREENING.screen_cell
+choose, screen_table = SCREENING.choose, SCREENING.screen_table
 
 
 __all__ = ["CANDIDATES", "OUT", "choose", "screen_cell", "screen_table"]

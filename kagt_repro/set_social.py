@@ -16,14 +16,16 @@ import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
+
 from kagt_jax.config import REPO_ROOT, run_data_config
 from kagt_jax.data import load_split
-from kagt_jax.evaluation.evaluate import SampleSetSource, evaluate
+from kagt_jax.evaluation.evaluate import SampleSetSource, evaluate, evaluate_split, scene_key
 from kagt_jax.evaluation.health import stress_split, stress_test
 from kagt_jax.model.sample_set import SetConfig
 from kagt_jax.provenance import loaded_commit
 from kagt_jax.training.rundir import load_run_variables
-from kagt_jax.training.sample_set import fit_sample_set
+from kagt_jax.training.sample_set import fit_sample_set, save_sample_set
 from kagt_repro import set_speed
 
 OUT = REPO_ROOT / "results" / "set_social"
@@ -133,4 +135,114 @@ def screen_table(out: Path = OUT) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["CANDIDATES", "OUT", "choose", "screen_cell", "screen_table"]
+# The chosen decoder refitted on every KAGT rb run, seeds 0-4, for the five-seed tables and
+# the paired claims against the served kagt_plus (``refit_cell``): ``<run>.json`` (the fit's
+# report less its curve, test numbers as the samples come and paired), ``per_ped/<run>.npz``
+# (each test pedestrian's best-of-20 ADE / FDE) and ``sets/<run>/`` (sample_set.npz / .json:
+# the fitted decoder, loadable by ``load_sample_set``).
+REFIT = OUT / "refit"
+REFIT_SEEDS = (0, 1, 2, 3, 4)
+
+
+def refit_cell(scene: str, seed: int, label: str = "social1", out: Path = REFIT,
+               runs=set_speed.RUNS, data_root=None, log=print) -> dict:
+    """Fit candidate ``label`` on the committed KAGT rb run of ``(scene, seed)`` and write
+    ``REFIT``'s three files for it (a cell whose json exists is read, not fitted again)."""
+    from kagt_repro.forecaster import _test
+
+    folder = set_speed.run_folder(scene, seed, runs)
+    path = Path(out) / f"{folder.name}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    set_cfg = CANDIDATES[label]
+    cfg, variables = load_run_variables(folder)
+    set_vars, rep = fit_sample_set(folder, set_cfg, data_root, log, run=(cfg, variables))
+    src = SampleSetSource((cfg.model, variables), (set_vars, set_cfg))
+    paired = SampleSetSource((cfg.model, variables),
+                             (set_vars, dataclasses.replace(set_cfg, assign=True)))
+    rec = {"scene": scene, "seed": seed, "label": label, "set": dataclasses.asdict(set_cfg),
+           "run": folder.name, **{k: rep[k] for k in ("best_epoch", "val_ade", "val_fde")},
+           "test": _test(src, cfg, data_root), "test_paired": _test(paired, cfg, data_root),
+           "commit": loaded_commit()}
+    data_cfg = run_data_config(cfg)
+    split = load_split(cfg.scene, "test", data_cfg, data_root)
+    per = evaluate_split(src, split, 20, scene_key(0, cfg.scene), data_cfg, scene=cfg.scene,
+                         metrics=())
+    if abs(float(per["ade"].mean()) - rec["test"]["ade"]) > 1e-5:
+        raise ValueError(f"{folder.name}: per-pedestrian ADE {per['ade'].mean():.6f} against "
+                         f"the evaluation's {rec['test']['ade']:.6f}")
+    (Path(out) / "per_ped").mkdir(parents=True, exist_ok=True)
+    with open(Path(out) / "per_ped" / f"{folder.name}.npz", "wb") as f:
+        np.savez_compressed(f, ade=per["ade"].astype(np.float32),
+                            fde=per["fde"].astype(np.float32))
+    sets = Path(out) / "sets" / folder.name
+    sets.mkdir(parents=True, exist_ok=True)
+    save_sample_set(sets, set_vars, {**rep, "config": dataclasses.asdict(set_cfg)},
+                    {"test": rec["test"], "commit": rec["commit"]})
+    path.write_text(json.dumps(rec, indent=1) + "\n")
+    t, tp = rec["test"], rec["test_paired"]
+    log(f"refit {folder.name} {label}: val {rep['val_ade']:.4f} / {rep['val_fde']:.4f}; test "
+        f"{t['ade']:.4f} / {t['fde']:.4f}, joint {t['joint_ade']:.4f} / {t['joint_fde']:.4f} "
+        f"(paired {tp['joint_ade']:.4f} / {tp['joint_fde']:.4f})")
+    return rec
+
+
+def refit_per_ped(seeds=REFIT_SEEDS, out: Path = REFIT) -> dict:
+    """``{seed: {scene: {"ade", "fde"}}}`` of the refitted decoders, for the seeds that have
+    all five scenes."""
+    from kagt_repro.forecaster import ALL_SCENES
+
+    got = {}
+    for sd in seeds:
+        files = {sc: Path(out) / "per_ped" / f"{set_speed.run_folder(sc, sd).name}.npz"
+                 for sc in ALL_SCENES}
+        if all(f.is_file() for f in files.values()):
+            got[sd] = {}
+            for sc, f in files.items():
+                with np.load(f) as z:
+                    got[sd][sc] = {k: z[k].astype(np.float64) for k in ("ade", "fde")}
+    return got
+
+
+def refit_claims(seeds=REFIT_SEEDS, out: Path = REFIT) -> list[dict]:
+    """The refitted decoder against the served kagt_plus sets (each run's
+    ``sample_set_per_ped.npz``), the paired bootstrap over seeds and pedestrians."""
+    from kagt_repro.per_ped import SET_PER_PED, judge, per_ped_files
+
+    return judge((("the social decoder beats kagt_plus", refit_per_ped(seeds, out),
+                   per_ped_files("rb", SET_PER_PED, seeds)),))
+
+
+def refit_table(seeds=REFIT_SEEDS, out: Path = REFIT) -> str:
+    """Markdown: over the seeds whose five scenes are all refitted, the test means per scene
+    and AVG (best of 20) of the refitted decoder and of the served kagt_plus (its sets
+    paired: ``sample_set.json``'s ``pairing.test``), with the joint numbers and Col-I."""
+    from kagt_repro.forecaster import ALL_SCENES
+
+    done = sorted(refit_per_ped(seeds, out))
+    if not done:
+        return "(no seed has all five scenes refitted yet)"
+    new, old = {}, {}
+    for sc in ALL_SCENES:
+        for sd in done:
+            f = set_speed.run_folder(sc, sd)
+            new[(sc, sd)] = json.loads((Path(out) / f"{f.name}.json").read_text())
+            old[(sc, sd)] = json.loads((f / "sample_set.json").read_text())["pairing"]["test"]
+    rows = {"social decoder (as sampled)": {c: r["test"] for c, r in new.items()},
+            "social decoder (paired)": {c: r["test_paired"] for c, r in new.items()},
+            "kagt_plus (served, paired)": old}
+    lines = [f"Seeds {', '.join(map(str, done))}; test, best of 20.", "",
+             "| model | " + " | ".join(ALL_SCENES) + " | AVG | joint ADE / FDE | Col-I |",
+             "|---" * (len(ALL_SCENES) + 4) + "|"]
+    for label, t in rows.items():
+        m = {k: np.mean([t[c][k] for c in t]) for k in ("ade", "fde", "joint_ade", "joint_fde",
+                                                        "col1")}
+        per = [f"{np.mean([t[(sc, sd)]['ade'] for sd in done]):.3f} / "
+               f"{np.mean([t[(sc, sd)]['fde'] for sd in done]):.3f}" for sc in ALL_SCENES]
+        lines.append(f"| {label} | " + " | ".join(per) + f" | {m['ade']:.4f} / {m['fde']:.4f} "
+                     f"| {m['joint_ade']:.3f} / {m['joint_fde']:.3f} | {m['col1']:.3f} |")
+    return "\n".join(lines)
+
+
+__all__ = ["CANDIDATES", "OUT", "REFIT", "choose", "refit_cell", "refit_claims",
+           "refit_per_ped", "refit_table", "screen_cell", "screen_table"]

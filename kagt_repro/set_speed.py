@@ -193,6 +193,33 @@ def margin_choose(got: dict, control: str, cells=SCREEN_CELLS, margin: float = M
             "complete": sorted(got)}
 
 
+@dataclasses.dataclass(frozen=True)
+class MarginScreening:
+    """A screening of set heads against ``control`` (a label of ``candidates`` whose cells are
+    this screening's ``control`` here): ``cells``, ``screen_cell``, ``choose`` (the lowest mean
+    val ADE + FDE over the cells, chosen if at least ``margin`` below ``control``'s) and
+    ``screen_table``, as the CLI reads them from a screening's module."""
+
+    out: Path
+    control: str
+    candidates: dict
+    margin: float = MARGIN_M
+
+    def cells(self, out: Path | None = None) -> dict:
+        return with_control(out or self.out, self.control)
+
+    def screen_cell(self, scene: str, seed: int, label: str, out: Path | None = None,
+                    log=print) -> dict:
+        return control_or_fit(scene, seed, label, self.control, out or self.out,
+                              self.candidates, log)
+
+    def choose(self, out: Path | None = None, cells_=SCREEN_CELLS) -> dict:
+        return margin_choose(self.cells(out), self.control, cells_, self.margin)
+
+    def screen_table(self, out: Path | None = None) -> str:
+        return screen_table(out or self.out, chooser=self.choose, cells=self.cells(out))
+
+
 def screen_table(out: Path = OUT, chooser=None, cells=None) -> str:
     """Markdown of the cells (``cells``: ``{label: {(scene, seed): record}}``, default those
     in ``out``) and the rule's choice (``chooser(out)``, default ``choose``)."""
@@ -213,6 +240,6 @@ def screen_table(out: Path = OUT, chooser=None, cells=None) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["CANDIDATES", "OUT", "PREVIOUS", "REFIT", "SCALES", "SCREEN_CELLS", "claims",
-           "choose", "control_or_fit", "margin_choose", "previous_per_ped", "refit_per_ped",
-           "refit_table", "screen_cell", "screen_table", "with_control"]
+__all__ = ["CANDIDATES", "OUT", "PREVIOUS", "REFIT", "SCALES", "SCREEN_CELLS", "MarginScreening",
+           "claims", "choose", "control_or_fit", "margin_choose", "previous_per_ped",
+           "refit_per_ped", "refit_table", "screen_cell", "screen_table", "with_control"]

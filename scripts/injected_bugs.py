@@ -22,14 +22,15 @@ BUGS = [
     ("FDE of the best-ADE sample instead of its own best", "kagt_jax/evaluation/metrics.py",
      "    fde = jnp.min(fde_k, axis=0)\n",
      "    fde = jnp.take_along_axis(fde_k, best[None], axis=0)[0]\n",
-     ["tests/test_core_metrics.py", "tests/test_metrics.py", "tests/test_field_metrics.py"]),
+     ["tests/lib/test_core_metrics.py", "tests/lib/test_metrics.py",
+      "tests/lib/test_field_metrics.py"]),
     ("the sign of rho flipped when drawing", "kagt_jax/model/sampling.py",
      "sigma[..., 1] * (rho * z[..., 0]", "sigma[..., 1] * (-rho * z[..., 0]",
-     ["tests/test_core_losses.py", "tests/test_samplers.py"]),
+     ["tests/lib/test_core_losses.py", "tests/lib/test_samplers.py"]),
     ("the MMD on sampled steps, not positions", "kagt_jax/model/losses.py",
      "    y = jnp.cumsum(sample_displacements(ks, out, 1)[0], axis=1)\n",
      "    y = sample_displacements(ks, out, 1)[0]\n",
-     ["tests/test_core_losses.py", "tests/test_losses.py"]),
+     ["tests/lib/test_core_losses.py", "tests/lib/test_losses.py"]),
 ]
 
 

@@ -12,7 +12,7 @@ runs, in a fresh process:
   from the fixture's own state (so one step is measured, not four chained ones): the largest
   absolute difference of the per-window NLL, the loss, each gradient leaf and each leaf after
   the step (the first BatchNorm's ill-conditioned bias apart);
-- ``golden``: the golden smoke trainings of ``tests/test_golden.py`` (relative difference of
+- ``golden``: the golden smoke trainings of ``tests/lib/test_golden.py`` (relative difference of
   every per-epoch loss from the recorded file);
 - ``per_ped``: ``eth-base-a0-s0``'s per-pedestrian best-of-20 ADE / FDE against the
   committed ``per_ped.npz``, and the scene mean against ``result.json``.
@@ -103,7 +103,7 @@ def main(argv=None) -> int:
     report = {"machine": {**cpu_signature(), "jax": jax.__version__},
               "command": command, "isas": {}}
     for isa in a.isas.split(","):
-        # The child imports the tests' helpers (tests/parity_steps.py, tests/test_golden.py).
+        # The child imports the tests' helpers (tests/parity_steps.py, tests/lib/test_golden.py).
         path = os.pathsep.join(filter(None, [str(REPO / "tests"), os.environ.get("PYTHONPATH")]))
         env = dict(os.environ, KAGT_COMPILE_CACHE="off", PYTHONPATH=path)
         flags = [f for f in env.get("XLA_FLAGS", "").split() if "xla_cpu_max_isa" not in f]

@@ -2,7 +2,7 @@
 """Training-parity proof: the Base on all five scenes over three seeds, against the reference.
 
     python scripts/parity_study.py train [--scenes all] [--seeds 0,1,2] [--workers 2]
-                                         [--config configs/parity_base.toml] [--tag TAG]
+                                         [--config configs/repro/parity_base.toml] [--tag TAG]
     python scripts/parity_study.py report [--config ...] [--out docs/parity.md]
 
 ``export`` rewrites the results folders of finished runs from their run folders;
@@ -28,7 +28,7 @@ def parse(argv=None):
     p.add_argument("what", choices=["train", "report", "status", "export", "reevaluate"])
     p.add_argument("--scenes", default="all")
     p.add_argument("--seeds", default="0,1,2")
-    p.add_argument("--config", default="configs/parity_base.toml")
+    p.add_argument("--config", default="configs/repro/parity_base.toml")
     p.add_argument("--tag", default=None)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--runs-root", default="runs/parity")

@@ -1,7 +1,7 @@
 """The four reference SGD steps of ``reference_train_steps.npz``, one step at a time, by the
 trainer's own step (``make_step``; its gradient read back with ``keep_gradient``).
 
-Shared by ``tests/test_parity.py`` (which asserts the tolerances) and
+Shared by ``tests/lib/test_parity.py`` (which asserts the tolerances) and
 ``scripts/isa_spread.py`` (which measures how far each quantity moves between instruction
 sets, the measurement those tolerances come from).
 

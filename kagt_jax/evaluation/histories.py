@@ -1,5 +1,5 @@
 """Observed histories as a robot has them: any length, NaN where a pedestrian was not seen
-(``Predictor.predict``; issue 54). Pure numpy.
+(``Predictor.predict``). Pure numpy.
 
 ``prepare(observed [N, T, 2], obs_len)`` keeps the last ``obs_len`` steps (a shorter history
 is NaN in front), gives each pedestrian a status and fills what the model needs:

@@ -1,4 +1,4 @@
-"""One moment of a trajectory file as ``Predictor.predict`` takes it (issue 54).
+"""One moment of a trajectory file as ``Predictor.predict`` takes it.
 
 ``scene_moment(rows, frame)`` cuts the rows ``[R, 4]`` (frame, pedestrian, x, y) of a file at
 the frame id ``frame``: the pedestrians seen in the ``obs_len`` frame ids ending there, each

@@ -345,7 +345,7 @@ class Predictor:
         # To 0.1 mm, as the data pipeline rounds a file's positions (data.windows): the
         # Social-STGCNN kernel 1/||rel_i - rel_j|| is 0 for equal displacements and 4e6 for
         # ones 2.4e-7 apart, so the displacements must be formed from the same numbers for a
-        # prediction to equal the evaluation's (tests/test_own_data.py).
+        # prediction to equal the evaluation's (tests/lib/test_own_data.py).
         world[:B, :, :N] = np.round(obs.transpose(0, 2, 1, 3), 4)
         m = np.zeros((b_pad, n_pad), np.float32)
         m[:B, :N] = mask

@@ -1,7 +1,7 @@
 """A ``Predictor`` scored as it is deployed, on a split whose windows a probe changes first
 (a shorter history, a rotated scene): ``score_predictor(p, split, change)`` ->
 per-agent best-of-K ADE / FDE. The measurements of scripts/short_histories.py and
-scripts/rotation_probe.py (issue 54) use it; the evaluation proper is ``evaluate``.
+scripts/rotation_probe.py use it; the evaluation proper is ``evaluate``.
 """
 
 from __future__ import annotations

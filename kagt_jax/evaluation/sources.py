@@ -81,7 +81,7 @@ def run_sources(paths, scenes=None) -> dict:
 
 # The named models and the stored sampled-CV spreads ship with the package (an installed
 # wheel has no results/): copies of the committed runs that validation picks, made by
-# ``python scripts/bundle_pretrained.py`` (tests/test_pretrained.py checks they are current).
+# ``python scripts/bundle_pretrained.py`` (tests/lib/test_pretrained.py checks they are current).
 BUNDLED = Path(__file__).resolve().parent.parent / "assets" / "pretrained"
 STORED_SCV = BUNDLED / "scv.json"
 

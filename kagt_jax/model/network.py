@@ -346,7 +346,7 @@ def _init_program(model: TrajectoryModel, n: int, obs_len: int):
 
     Run eagerly, flax's init compiles each of its primitives on its own, every new process
     again unless the compile cache holds them; one program compiles once and gives the same
-    variables bit for bit (``tests/test_readings.py``), in a fraction of the eager time
+    variables bit for bit (``tests/lib/test_readings.py``), in a fraction of the eager time
     (docs/decisions.md, "Start-up", has the measurement)."""
 
     def init(key):

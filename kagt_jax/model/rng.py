@@ -3,7 +3,7 @@
 XLA's CPU compiler spends seconds on jax's threefry generator over a shape of several axes,
 and a fraction of that on the same numbers drawn flat (docs/decisions.md, "Start-up", has
 the measurements). jax's numbers of shape ``S`` are those of ``prod(S)``
-drawn flat and reshaped (``tests/test_rng.py`` checks it bit for bit for every shape the
+drawn flat and reshaped (``tests/lib/test_rng.py`` checks it bit for bit for every shape the
 package draws), so these functions draw flat and reshape: the same values, a fraction of
 the compilation. Every first call of a model init, an evaluation or a sampler pays it, in
 each new process whose compile cache does not hold the program yet.

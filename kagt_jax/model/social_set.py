@@ -1,5 +1,5 @@
 """Attention across the pedestrians of a window for the learned set's head (the social set
-decoder of issue 49; ``SetConfig.social``; docs/decisions.md, "A social set decoder").
+decoder; ``SetConfig.social``; docs/decisions.md, "A social set decoder").
 
 The per-pedestrian head (``sample_set.SampleSetNet``) reads one pedestrian and its nearest
 neighbour. With ``social = L > 0`` its hidden state ``h [B, N, H]`` passes L residual blocks

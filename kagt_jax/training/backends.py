@@ -3,7 +3,7 @@
 The run queue (``kagt_jax.training.queue.run_queue``) decides *what* to train (skip the
 finished, resume the interrupted, record the failed); a backend decides *where*. Each run is
 the same ``bin/train.py`` command on either backend, so a run's numbers do not depend on it
-(tested: ``tests/test_ray_backend.py``). Declared in ``BACKENDS``:
+(tested: ``tests/lib/test_ray_backend.py``). Declared in ``BACKENDS``:
 
 - ``local`` (the default): ``workers`` processes on this machine, each pinned to one core
   (``taskset``).
@@ -63,7 +63,7 @@ def train_command(workdir: Path, spec_file: Path, core: int | None) -> list[str]
     workdir, spec_file = Path(workdir).resolve(), Path(spec_file).resolve()
     cmd = [sys.executable, "-m", "kagt_jax.commands.train", "--config", str(spec_file),
            "--workdir", str(workdir), "--quiet", "--devices", "1"]
-    if (workdir / "checkpoints").is_dir() or (workdir / "ckpt" / "latest").is_dir():
+    if (workdir / "checkpoints").is_dir():
         cmd.append("--resume")
     elif workdir.exists():
         shutil.rmtree(workdir)  # started but never checkpointed: start over

@@ -33,7 +33,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from kagt_jax.config import READINGS, Config, load_config
+from kagt_jax.config import Config, load_config
 from kagt_jax.errors import UserError
 from kagt_jax.names import RunName
 from kagt_jax.provenance import loaded_commit
@@ -47,15 +47,15 @@ class RunSpec:
     seed: int | None = None
     tag: str | None = None
     alpha: float | None = None
-    reading: str | None = None  # a name of config.READINGS, set over the config's fields
-    # further ``train`` fields set over the config's, as ``(name, value)`` pairs (hashable),
-    # e.g. the trainer a table's committed runs had: ``(("packing", "buckets"),)``
+    # ``model`` and ``train`` fields set over the config's, as ``(name, value)`` pairs
+    # (hashable), e.g. the trainer a table's committed runs had: ``(("packing", "buckets"),)``
+    model: tuple = ()
     train: tuple = ()
 
     def cfg(self) -> Config:
         c = self.config if isinstance(self.config, Config) else load_config(self.config)
-        if self.reading is not None:
-            c = c.replace(**READINGS[self.reading])
+        if self.model:
+            c = c.replace(model=dict(self.model))
         train = dict(self.train)
         train.update({k: v for k, v in (("seed", self.seed), ("alpha", self.alpha))
                       if v is not None})
@@ -76,7 +76,7 @@ def _epochs_done(workdir: Path) -> int:
 def run_finished(workdir: Path, cfg: Config) -> bool:
     """A run folder that holds every epoch of its schedule and a best checkpoint."""
     return (_epochs_done(workdir) >= cfg.train.epochs and (workdir / "best.json").is_file()
-            and ((workdir / "checkpoints").is_dir() or (workdir / "ckpt" / "best").is_dir()))
+            and (workdir / "checkpoints").is_dir())
 
 
 def _qfile(runs_root: Path, name: str, kind: str, create: bool = True) -> Path:

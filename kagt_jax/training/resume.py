@@ -11,7 +11,6 @@ never stopped.
 from __future__ import annotations
 
 import math
-import shutil
 
 from kagt_jax.config import Config
 from kagt_jax.errors import UserError
@@ -47,7 +46,7 @@ def resume_run(run: RunDir, like, resume_from: str = "latest"):
     every other checkpoint is deleted (orbax's policy would prune them at the next save).
     ``like``: the restore template. Returns ``(epoch, state, history, best)``.
     """
-    migrate_legacy(run, like)
+    run.check_layout()
     rows = run.read_history()
     run.drop_uncommitted()  # saved by a process that died before committing them
     have = run.epochs()
@@ -89,26 +88,6 @@ def _intact_hint(run: RunDir, target: int, best: int) -> str:
             "with --resume --resume-from best")
 
 
-def migrate_legacy(run: RunDir, like) -> bool:
-    """Move a format-1/2 folder (``ckpt/latest``, ``ckpt/best``) into today's layout: its
-    newest latest and its best checkpoint are restored (verified) and saved again as
-    committed checkpoints, then ``ckpt/`` is removed. Rows after the latest are cut by
-    ``resume_run`` as usual. Returns whether there was anything to move."""
-    if not (run.path / "ckpt").is_dir() or run.all_epochs():
-        return False
-    rows = {h["epoch"]: h for h in run.read_history()}
-    for which in ("best", "latest"):
-        for e in run.legacy_epochs(which):
-            if e in rows and e not in run.epochs():
-                _, state = run.legacy_restore(which, like, e)
-                run.save(e, state, rows[e]["val_loss"])
-                run.commit()
-    cfg = run.read_config()
-    shutil.rmtree(run.path / "ckpt")
-    run.write_config(cfg)  # format.json: today's version
-    return True
-
-
 def _config_changes(saved: Config, cfg: Config) -> list[str]:
     old, new = saved.to_dict(), cfg.to_dict()
     diff = [f"{sec}.{k}" for sec in ("data", "model", "train")
@@ -125,9 +104,9 @@ def open_run(cfg: Config, run: RunDir, state, resume: bool, resume_from: str = "
     (at most epoch 0's row written) starts again from epoch 0 in the same folder (``report``
     says so); otherwise ``resume_run``. ``state`` is the fresh state (and the restore
     template)."""
+    run.check_layout()
     has_config = (run.path / "config.json").is_file()
-    legacy = (run.path / "ckpt").is_dir()
-    started = has_config and (run.read_history() or run.all_epochs() or legacy)
+    started = has_config and (run.read_history() or run.all_epochs())
     if not (started or (resume and has_config)):
         run.write_config(cfg)
         run.write_history([])
@@ -139,7 +118,7 @@ def open_run(cfg: Config, run: RunDir, state, resume: bool, resume_from: str = "
     if saved.to_dict() != cfg.to_dict():
         raise UserError(f"{run.path}: --resume with a config that differs from the run's "
                          f"config.json ({', '.join(_config_changes(saved, cfg))})")
-    if legacy or run.epochs() or len(run.read_history()) > 1:
+    if run.epochs() or len(run.read_history()) > 1:
         last, state, history, best = resume_run(run, state, resume_from)
         return last + 1, state, history, best
     # Nothing was committed (killed before epoch 0's checkpoint was committed): whatever
@@ -152,4 +131,4 @@ def open_run(cfg: Config, run: RunDir, state, resume: bool, resume_from: str = "
     return 0, state, [], dict(NO_BEST)
 
 
-__all__ = ["NO_BEST", "best_of", "kept_message", "migrate_legacy", "open_run", "resume_run"]
+__all__ = ["NO_BEST", "best_of", "kept_message", "open_run", "resume_run"]

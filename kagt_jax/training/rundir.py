@@ -14,9 +14,8 @@ are restored, and ``resume`` deletes the ones an interrupted process left uncomm
 (docs/decisions.md, "Checkpoints the way orbax documents them"). ``lock()`` makes one
 trainer the folder's only writer.
 
-Folders of formats 1-2 (``ckpt/latest/<epoch>`` and ``ckpt/best/<epoch>``) are read
-(``legacy_restore``) and, on ``--resume``, moved into this layout
-(``kagt_jax.training.resume``).
+Folders of formats 1-2 (``ckpt/latest/<epoch>`` and ``ckpt/best/<epoch>``) are refused with
+the command that moves them into this layout (``scripts/migrate_runs.py``).
 """
 
 from __future__ import annotations
@@ -66,7 +65,8 @@ def _config_diff(old: dict, new: dict, prefix: str = "") -> list[str]:
     return out
 
 
-def _digest(folder: Path) -> dict[str, str]:
+def digest(folder: Path) -> dict[str, str]:
+    """``{relative path: SHA-256}`` of every file below ``folder``."""
     out = {}
     for f in sorted(folder.rglob("*")):
         if f.is_file():
@@ -140,7 +140,7 @@ class RunDir:
             raise FileNotFoundError(f"{self.path} is not a run folder (no config.json)")
         cfg = load_json_config(p)
         f = self.path / FORMAT_FILE
-        if f.is_file() and self.format_version() >= 2:
+        if f.is_file():
             trained = json.loads(f.read_text()).get("config")
             if isinstance(trained, dict):  # as today's code reads it: later fields' defaults
                 trained = json.loads(json.dumps(config_from_json(trained, str(f)).to_dict()))
@@ -260,40 +260,35 @@ class RunDir:
             if e not in set(keep):
                 self.delete(e)
 
-    def _ckpt_dir(self, epoch: int, which: str | None = None) -> Path:
-        if which is not None:  # format 1-2: ckpt/<which>/<epoch>
-            return self.path / "ckpt" / which / str(epoch)
+    def _ckpt_dir(self, epoch: int) -> Path:
         return self.path / CKPT / str(epoch)
 
-    def _sums_file(self, epoch: int, which: str | None = None) -> Path:
-        name = f"{which}-{epoch}" if which is not None else str(epoch)
-        return self.path / "checksums" / f"{name}.json"
+    def _sums_file(self, epoch: int) -> Path:
+        return self.path / "checksums" / f"{epoch}.json"
 
     def _write_checksum(self, epoch: int) -> None:
         d = self.path / "checksums"
         d.mkdir(exist_ok=True)
         tmp = d / f"{epoch}.json.tmp"
-        tmp.write_text(json.dumps(_digest(self._ckpt_dir(epoch)), indent=0))
+        tmp.write_text(json.dumps(digest(self._ckpt_dir(epoch)), indent=0))
         tmp.replace(self._sums_file(epoch))
 
-    def verify(self, epoch: int, which: str | None = None) -> None:
-        """Raise ``CheckpointError`` if the checkpoint differs from its checksum (one saved
-        without any, by a format-1 folder, is accepted as it is)."""
-        sums, folder = self._sums_file(epoch, which), self._ckpt_dir(epoch, which)
+    def verify(self, epoch: int) -> None:
+        """Raise ``CheckpointError`` if the checkpoint differs from its checksum or has
+        none."""
+        sums, folder = self._sums_file(epoch), self._ckpt_dir(epoch)
         name = str(folder)
         if not sums.is_file():
-            if self.format_version() >= 2:
-                raise CheckpointError(
-                    f"checkpoint {name} has no checksum file ({sums}), though this run "
-                    "folder's version writes one with every checkpoint: it cannot be "
-                    "verified, so it is not loaded (retrain, or resume from another "
-                    "checkpoint with --resume-from)")
-            return
+            raise CheckpointError(
+                f"checkpoint {name} has no checksum file ({sums}), though this run "
+                "folder's version writes one with every checkpoint: it cannot be "
+                "verified, so it is not loaded (retrain, or resume from another "
+                "checkpoint with --resume-from)")
         try:
             want = json.loads(sums.read_text())
         except ValueError:
             raise CheckpointError(f"{sums}: checksum file is damaged") from None
-        have = _digest(folder)
+        have = digest(folder)
         changed = sorted(k for k in want if have.get(k) != want[k])
         extra = sorted(set(have) - set(want))
         if changed or extra:
@@ -334,30 +329,13 @@ class RunDir:
         out = self.manager.restore(epoch, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
         return dict(out["meta"])
 
-    # -- format 1-2 folders (two checkpoint folders, ckpt/latest and ckpt/best): read only
-    def legacy_epochs(self, which: str) -> list[int]:
-        d = self.path / "ckpt" / which
-        return sorted(int(p.name) for p in d.iterdir() if p.name.isdigit()) if d.is_dir() else []
-
-    def legacy_restore(self, which: str, like, epoch: int | None = None):
-        """``(epoch, state)`` of a format-1/2 folder's ``ckpt/<which>/<epoch>``."""
-        have = self.legacy_epochs(which)
-        epoch = have[-1] if epoch is None and have else epoch
-        if epoch is None:
-            raise CheckpointError(f"{self.path}: no {which!r} checkpoint (ckpt/{which} is "
-                                  "missing or empty)")
-        self.verify(epoch, which)
-        name = self._ckpt_dir(epoch, which)
-        try:
-            with ocp.StandardCheckpointer() as ck:
-                check_fits(name, ck.metadata(name / "default").item_metadata, like)
-                state = ck.restore(name / "default", abstract(like))
-        except CheckpointError:
-            raise
-        except Exception as e:  # noqa: BLE001
-            raise CheckpointError(f"checkpoint {name} cannot be read for this model config: "
-                                  f"{first_line(e)}") from e
-        return epoch, state
+    def check_layout(self) -> None:
+        """Refuse a folder of formats 1-2 (``ckpt/``, no ``checkpoints/``): it is moved into
+        today's layout by ``scripts/migrate_runs.py``."""
+        if (self.path / "ckpt").is_dir() and not (self.path / CKPT).is_dir():
+            raise CheckpointError(f"{self.path}: a run folder of an older format (ckpt/latest, "
+                                  "ckpt/best); move it into today's layout first: python "
+                                  f"scripts/migrate_runs.py {self.path}")
 
     def close(self) -> None:
         """Commit the save in flight, close the manager and release the lock."""
@@ -375,24 +353,21 @@ def load_run_variables(path) -> tuple[Config, dict]:
 
     A committed results folder (``best.npz``, see ``kagt_repro.results``) needs no orbax
     checkpoint; a training run folder is read from its best committed checkpoint
-    (``best.json``; ``ckpt/best`` in a format-1/2 folder).
+    (``best.json``).
     """
     run = RunDir(path)
+    run.check_layout()
     cfg = run.read_config()
     like = state_template(cfg)
-    legacy = (run.path / "ckpt").is_dir() and not (run.path / CKPT).is_dir()
-    if (run.path / "best.npz").is_file() and not legacy and not (run.path / CKPT).is_dir():
+    if (run.path / "best.npz").is_file() and not (run.path / CKPT).is_dir():
         v = like.variables
         return cfg, load_variables_npz(run.path / "best.npz", v)
     try:
-        if legacy:
-            _, state = run.legacy_restore("best", like)
-        else:
-            best = run.read_best()
-            if best is None:
-                raise CheckpointError(f"{run.path}: no best checkpoint (best.json is missing: "
-                                      "no epoch was committed)")
-            _, state = run.restore(like, best["epoch"])
+        best = run.read_best()
+        if best is None:
+            raise CheckpointError(f"{run.path}: no best checkpoint (best.json is missing: "
+                                  "no epoch was committed)")
+        _, state = run.restore(like, best["epoch"])
     finally:
         run.close()
     return cfg, {"params": state.params, "batch_stats": state.batch_stats}

@@ -1,4 +1,5 @@
-"""Fine-tuning a run's KAGT encoder end to end with its learned sample set (issue 49).
+"""Fine-tuning a run's KAGT encoder end to end with its learned sample set
+(docs/decisions.md, "The encoder fine-tuned with the set").
 
 ``kagt_jax.training.sample_set`` fits the set head on the frozen model's features. Here both
 are trained together on the set objective (``set_loss``: relaxed winner-takes-all over the K

@@ -66,7 +66,7 @@ class Members:
 def stack_members(cfg: Config, members, steps: int) -> Members:
     """The initial ``Members`` of ``members = [(alpha, seed), ...]``: every member's state
     initialised at once, ``jax.vmap`` of ``init_state``'s initialisation over the members'
-    init keys (the same numbers as initialising each alone: tests/test_train.py)."""
+    init keys (the same numbers as initialising each alone: tests/lib/test_train.py)."""
     tx = make_optimizer(cfg, steps)  # one optimizer: the static fields of the states agree
     model = model_of(cfg)
 

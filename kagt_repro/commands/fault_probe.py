@@ -9,7 +9,7 @@ exit code and message), ``TRACEBACK`` (a Python traceback reached the user), ``S
 (exit 0 where an error was due: silently wrong), ``UNCLEAR`` (an error, but not the expected
 one). Prints a table case -> exit code -> message -> verdict; exits 1 unless every case is
 ``ok``. All cases take a few minutes (each case is a fresh process; small data and 1-2
-epochs); ``--ci`` runs the subset ``tests/test_fault_probe.py`` runs in CI (one case of each
+epochs); ``--ci`` runs the subset ``tests/repro/test_fault_probe.py`` runs in CI (one case of each
 kind, marked ``ci``).
 """
 
@@ -54,7 +54,7 @@ SMOKE_TOML = REPO / "configs" / "smoke.toml"
 # Three epochs at lr 0.05: the validation loss goes down, up (1.53, 0.97, 1.42 on ETH), so the
 # small run's best checkpoint (1) is not its newest (2).
 # One device: the probe is about bad input and interrupted runs, and two devices compile every
-# program twice (bin/train.py's default, two on two cores, runs in tests/test_own_data.py).
+# program twice (bin/train.py's default, two on two cores, runs in tests/lib/test_own_data.py).
 SMALL = (["--scene", "eth", "--quiet", "--devices", "1"]
          + (["--config", str(SMOKE_TOML)] if SMOKE_TOML.is_file()
             else ["--max-train-windows", "48"])
@@ -69,10 +69,10 @@ class Case:
     pattern: str  # expected in stdout+stderr (regex)
     setup: object = None  # fn(tmp) -> None, run before
     env: dict | None = None  # added to the environment of the command
-    # in the subset CI runs (tests/test_fault_probe.py): the refusals, one of each kind, and
+    # in the subset CI runs (tests/repro/test_fault_probe.py): the refusals, one of each kind, and
     # the small run they copy. What a run does after a refusal (--resume-from best, a resume
     # after a kill before epoch 0, evaluating the run) is checked in-process by
-    # tests/test_faults.py and tests/test_results.py, and here by the full probe only.
+    # tests/lib/test_faults.py and tests/repro/test_results.py, and here by the full probe only.
     ci: bool = False
 
 

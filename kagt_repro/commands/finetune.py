@@ -5,7 +5,9 @@
     python bin/finetune.py --report                                      # the table, the rule
     python bin/finetune.py --screen speed --labels control,sn            # the speed heads
 
---screen social: the social set decoder (``kagt_repro.set_social``).
+--screen social: the social set decoder (``kagt_repro.set_social``); with --refit, the label
+refitted on every KAGT rb run of --cells (default: every scene, seeds 0-4) into
+results/set_social/refit/, and --report adds its five-seed table and paired claim.
 --screen basis: the set head with anchors and a trajectory basis (``kagt_repro.set_basis``).
 --screen copies: the set head with 4 or 8 rotated training copies (``kagt_repro.set_copies``).
 --screen speed: the set heads that read pedestrians in units of their speed and training
@@ -35,11 +37,14 @@ def main(argv=None) -> int:
                         f"{', '.join(set_copies.CANDIDATES)}; basis: "
                         f"{', '.join(set_basis.CANDIDATES)}; social: "
                         f"{', '.join(set_social.CANDIDATES)}")
-    p.add_argument("--cells", default=",".join(f"{s}:{d}" for s, d in finetune.SCREEN_CELLS),
-                   help="SCENE:SEED, a comma list (default: the screening cells)")
+    p.add_argument("--cells", default=None,
+                   help="SCENE:SEED, a comma list (default: the screening cells; with --refit "
+                        "every scene, seeds 0-4)")
     p.add_argument("--weights", action="store_true",
                    help="also keep each fine-tuned pair (results/finetune/runs/)")
     p.add_argument("--report", action="store_true", help="print the table and the rule's choice")
+    p.add_argument("--refit", action="store_true",
+                   help="--screen social: refit one label on every scene, seeds 0-4")
     a = p.parse_args(argv)
     F = {"finetune": finetune, "speed": set_speed, "copies": set_copies,
          "basis": set_basis, "social": set_social}[a.screen]
@@ -48,22 +53,45 @@ def main(argv=None) -> int:
         if F is set_speed and set_speed.REFIT.is_dir():
             print("\nThe chosen head refitted on every scene, seeds 0-4 (test, best of 20):\n")
             print(set_speed.refit_table())
-            for c in set_speed.claims():
-                print(f"\n{c['claim']}: ADE {c['ade']['diff']:+.4f} [{c['ade']['lo']:+.4f}, "
-                      f"{c['ade']['hi']:+.4f}], FDE {c['fde']['diff']:+.4f} "
-                      f"[{c['fde']['lo']:+.4f}, {c['fde']['hi']:+.4f}]: {c['verdict']}")
+            _print_claims(set_speed.claims())
+        if F is set_social and set_social.REFIT.is_dir():
+            print("\nThe social decoder refitted on every scene:\n")
+            print(set_social.refit_table())
+            _print_claims(set_social.refit_claims())
+        return 0
+    if a.refit:
+        if F is not set_social:
+            p.error("--refit is for --screen social")
+        label = (a.labels or "social1").split(",")[0]
+        if label not in set_social.CANDIDATES:
+            p.error(f"unknown candidate {label!r} (known: {', '.join(set_social.CANDIDATES)})")
+        cells = a.cells or ",".join(f"{sc}:{sd}" for sd in set_social.REFIT_SEEDS
+                                    for sc in ("eth", "hotel", "univ", "zara1", "zara2"))
+        for cell in cells.split(","):
+            scene, _, seed = cell.partition(":")
+            set_social.refit_cell(scene, int(seed or 0), label,
+                                  log=lambda m: print(m, flush=True))
+        print(set_social.refit_table())
         return 0
     labels = [x for x in (a.labels or ",".join(F.CANDIDATES)).split(",") if x]
     unknown = sorted(set(labels) - set(F.CANDIDATES))
     if unknown:
         p.error(f"unknown candidates {unknown} (known: {', '.join(F.CANDIDATES)})")
-    for cell in a.cells.split(","):
+    cells = a.cells or ",".join(f"{s}:{d}" for s, d in finetune.SCREEN_CELLS)
+    for cell in cells.split(","):
         scene, _, seed = cell.partition(":")
         for lab in labels:
             kw = {"weights": a.weights} if F is finetune else {}
             F.screen_cell(scene, int(seed or 0), lab, log=lambda m: print(m, flush=True), **kw)
     print(F.screen_table())
     return 0
+
+
+def _print_claims(claims) -> None:
+    for c in claims:
+        print(f"\n{c['claim']}: ADE {c['ade']['diff']:+.4f} [{c['ade']['lo']:+.4f}, "
+              f"{c['ade']['hi']:+.4f}], FDE {c['fde']['diff']:+.4f} "
+              f"[{c['fde']['lo']:+.4f}, {c['fde']['hi']:+.4f}]: {c['verdict']}")
 
 
 def cli() -> int:
