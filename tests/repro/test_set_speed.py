@@ -135,3 +135,35 @@ def test_the_screening_rules_choose_by_their_margins(tmp_path):
     assert set_basis.choose(c)["chosen"] == "control"
     cell(c, "basis6", 0.4549, 1.3)
     assert set_basis.choose(c)["chosen"] == "basis6"
+
+
+def test_the_social_rule_on_hand_made_cells_and_on_the_committed_screening(tmp_path):
+    """``set_social.choose``: (a) per agent 0.005 m below control with a joint not above it;
+    (b) per agent within 0.005 m and the joint 5% below; else control. On the committed
+    screening (results/set_social): control, with the means the cells' files give."""
+    import json
+
+    from kagt_repro import set_social
+
+    def cell(out, label, agent, joint):
+        for sc, sd in set_social.SCREEN_CELLS:
+            v = {"ade": agent / 2, "fde": agent / 2, "joint_ade": joint / 2,
+                 "joint_fde": joint / 2}
+            (out / f"{sc}-s{sd}-{label}.json").write_text(json.dumps(
+                {"scene": sc, "seed": sd, "label": label, "val": v, "val_paired": v}))
+
+    cell(tmp_path, "control", 0.46, 1.2)
+    cell(tmp_path, "social1", 0.454, 1.21)  # 0.006 better per agent, joint above: not (a)
+    assert set_social.choose(tmp_path)["chosen"] == "control"
+    cell(tmp_path, "social1", 0.454, 1.19)  # ... and the joint not above: (a)
+    assert set_social.choose(tmp_path)["why"] == "(a) per-agent"
+    cell(tmp_path, "social1", 0.464, 1.13)  # within the margin, joint 5.8% lower: (b)
+    assert set_social.choose(tmp_path)["chosen"] == "social1"
+    assert set_social.choose(tmp_path)["why"] == "(b) joint"
+    got = set_social.choose()
+    assert got["chosen"] == "control" and got["complete"] == ["control", "social1",
+                                                              "social1_joint"]
+    files = {p.stem: json.loads(p.read_text()) for p in set_social.OUT.glob("*-s0-*.json")}
+    want = sum(files[f"{sc}-s0-social1"]["val"][k] for sc, _ in set_social.SCREEN_CELLS
+               for k in ("ade", "fde")) / 3
+    assert abs(got["agent"]["social1"] - want) < 1e-12
