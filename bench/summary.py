@@ -113,9 +113,13 @@ def rows(res: dict) -> list[tuple[str, str, str, str, str]]:
                         f"warm ({fc['scene']}): social-stgcnn / kagt / kagt_plus",
                         f"{r['social-stgcnn']:.1f} / {r['kagt']:.1f} / {r['kagt_plus']:.1f} ms",
                         goal, cmd, _machine(fc)))
-            out.append((f"kagt_plus at {r['n']} pedestrians: backbone + set head + pairing",
-                        f"{r['backbone']:.1f} + {r['set']:.1f} + {r['pairing']:.1f} ms", "-",
-                        cmd, _machine(fc)))
+            # kagt's time includes its own Gaussian sampler, which kagt_plus does not run:
+            # "set" (unpaired kagt_plus minus kagt) can be below 0
+            out.append((f"kagt_plus at {r['n']} pedestrians: unpaired / its pairing (paired -"
+                        " unpaired); kagt_plus unpaired - kagt (the set head against KAGT's "
+                        "own sampler)",
+                        f"{r['kagt_plus unpaired']:.1f} / {r['pairing']:.1f} ms; "
+                        f"{r['set']:+.1f} ms", "-", cmd, _machine(fc)))
         for scene, sec in fc.get("fit_s", {}).items():
             out.append((f"the learned set's fit on {scene} (features, 20 epochs)",
                         f"{sec:.0f} s", "-", cmd, _machine(fc)))
