@@ -186,7 +186,7 @@ def claims(root=RESULTS / "runs", seeds=FINAL_SEEDS, data_root=None,
     """``per_ped.judge`` of the final claims at ``seeds``; an undecided row also gives
     ``seeds_needed``. ``with_scv=False`` leaves out the claims against sampled CV and the CV
     fan (they evaluate them on the test scenes; the others only read the committed
-    per-pedestrian files)."""
+    per-pedestrian files). Each row's ``evaluated`` says whether it needed that evaluation."""
     base = per_ped_files("base", "per_ped.npz", seeds, root)
     kagt = per_ped_files("rb", "per_ped.npz", seeds, root)
     sets = per_ped_files("rb", SET_PER_PED, seeds, root)
@@ -196,15 +196,25 @@ def claims(root=RESULTS / "runs", seeds=FINAL_SEEDS, data_root=None,
         pairs.append((f"KAGT rb beats the {BASE_AUG_NAMES[bb].split(' (')[0]}", kagt,
                       per_ped_files(bb, "per_ped.npz", seeds, root)))
     pairs.append(("kagt_plus beats KAGT rb", sets, kagt))
+    read = len(pairs)  # the claims that only read committed files come first
     if with_scv:
         scv = scv_per_seed(seeds, data_root)
         pairs += [("kagt_plus beats sampled CV", sets, scv),
                   ("KAGT rb beats sampled CV", kagt, scv),
                   ("kagt_plus beats the CV fan", sets, fan_per_seed(seeds, data_root))]
     rows = judge(pairs)
+    names = {name for name, *_ in pairs[read:]}
     for r in rows:
         r["seeds_needed"] = seeds_needed(r["ade"]) if r["verdict"].startswith("cannot") else None
+        r["evaluated"] = r["claim"] in names
     return rows
+
+
+def read_claims(rows: list[dict]) -> list[dict]:
+    """The rows of ``claims(...)`` that ``claims(..., with_scv=False)`` gives (each claim's
+    bootstrap draws from its own seed, so they are the same numbers): the README's and
+    docs/RESULTS.md's claims out of the forecaster page's, without judging them twice."""
+    return [r for r in rows if not r["evaluated"]]
 
 
 def seeds_label(seeds) -> str:

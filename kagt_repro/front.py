@@ -142,16 +142,19 @@ def results_lead(results_root, rows: list[dict] | None = None) -> list[str]:
             *final.metric_rows(final.collect(runs)), ""]
 
 
-def forecaster_doc(results_root) -> str:
+def forecaster_doc(results_root, rows: list[dict] | None = None) -> str:
     """docs/forecaster.md: the screening, the claims, pairing, the final comparison and the
     field's table (``bin/forecast.py --report`` writes it; the claims against sampled CV
-    evaluate it on the test scenes, about 10 s)."""
+    evaluate it on the test scenes, about 10 s). ``rows``: ``final.claims(runs)`` where the
+    caller has it."""
     from kagt_repro import final, pairing, per_ped, standing
     from kagt_repro import forecaster as fc
 
     runs = Path(results_root) / "runs"
+    if rows is None:
+        rows = final.claims(runs)
     return fc.render(fc.screen(runs), per_ped.claims(runs),
-                     [*pairing.section(runs), *final.section(runs, final.claims(runs)),
+                     [*pairing.section(runs), *final.section(runs, rows),
                       *standing.section(runs)])
 
 

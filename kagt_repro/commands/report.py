@@ -31,8 +31,6 @@ def main(argv=None) -> int:
                    help="the forecaster's page (bin/forecast.py --report's render), rewritten "
                         "(and checked) where it exists")
     a = p.parse_args(argv)
-    from kagt_repro.figures import figures
-
     docs = rendered(a.results, a.out, a.readme, a.guide, a.forecaster)
     if a.check:
         stale = [f for f, text in docs.items() if not f.is_file() or f.read_text() != text]
@@ -46,6 +44,7 @@ def main(argv=None) -> int:
         print(f"wrote {f}")
     if not a.no_figures:
         from kagt_repro.aggregate import load
+        from kagt_repro.figures import figures  # matplotlib: only to write the PNGs
 
         for f in figures(load(a.results), Path(a.out).parent / "figures"):
             print(f"wrote {f}")
@@ -71,7 +70,11 @@ def rendered(results="results", out="docs/RESULTS.md", readme="README.md",
     from kagt_repro.report import render
 
     data = load(results)
-    rows = final.claims(Path(results) / "runs", with_scv=False)  # once for every page
+    runs = Path(results) / "runs"
+    # judged once for every page: the forecaster page's claims (they evaluate sampled CV and
+    # the CV fan) where it exists, the others read from those rows
+    every = final.claims(runs) if Path(forecaster).is_file() else None
+    rows = final.read_claims(every) if every else final.claims(runs, with_scv=False)
     docs = {Path(out): render(data, lead=results_lead(results, rows))}
     claims = claims_block(results, rows)
     readme, guide = Path(readme), Path(guide)
@@ -82,7 +85,7 @@ def rendered(results="results", out="docs/RESULTS.md", readme="README.md",
         docs[guide] = replace_block(guide.read_text(), claims, CLAIMS_BEGIN, CLAIMS_END,
                                     str(guide))
     if Path(forecaster).is_file():
-        docs[Path(forecaster)] = forecaster_doc(results)
+        docs[Path(forecaster)] = forecaster_doc(results, every)
     return docs
 
 

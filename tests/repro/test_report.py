@@ -105,6 +105,12 @@ def test_committed_docs_are_the_render_of_the_committed_results():
     claims = [x for x in docs[REPO / "README.md"].splitlines() if x.startswith("- **KAGT rb")]
     assert claims and all(c in docs[REPO / "docs" / "guide.md"] for c in claims)
     assert all(c in docs[REPO / "docs" / "RESULTS.md"] for c in claims)
+    # the README's claims are read off the forecaster page's rows: the same as judging the
+    # claims that need no evaluation on their own
+    from kagt_repro import final
+
+    alone = final.claim_sentences(final.claims(REPO / "results" / "runs", with_scv=False))
+    assert alone and all(c in docs[REPO / "README.md"] for c in alone)
 
 
 def test_the_default_reading_leads_every_table_as_its_runs_land(fixture):
