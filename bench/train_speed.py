@@ -2,7 +2,8 @@
 """Training throughput on one scene: windows/s, epoch-with-validation time and FLOP/s.
 
     python bench/train_speed.py [--scene hotel] [--variants base,st_graph] [--epochs 3]
-                                [--sweep 4x3] [--sweep-mode processes|vmap] [--batching iid]
+                                [--sweep 4x3] [--sweep-mode processes|vmap]
+                                [--sweep-conv auto|conv|matmul] [--batching iid]
                                 [--alpha A] [--packing buckets|rows] [--devices auto|K]
                                 [--json PATH]
 
@@ -46,6 +47,7 @@ from kagt_jax.data import train_plan  # noqa: E402
 from kagt_jax.provenance import cpu_label, loaded_commit  # noqa: E402
 from kagt_jax.runtime import available_cores  # noqa: E402
 from kagt_jax.training.loop import init_state, run_epoch, seed_keys, setup, validate  # noqa: E402
+from kagt_jax.training.steps import member_conv  # noqa: E402
 from kagt_jax.training.sweep import stack_members  # noqa: E402
 
 
@@ -61,15 +63,17 @@ def flops_of_epoch(comp, state, dtrain, plan, alpha, root):
     return sum(per[n] for _, n in plan)
 
 
-def time_training(cfg, members=None, epochs=3, devices=None):
+def time_training(cfg, members=None, epochs=3, devices=None, conv="conv"):
     """Returns (train s/epoch, val s/epoch, windows, flops/epoch, CPU s/epoch, devices): the
     CPU time is the process's over the timed epochs (all threads: cores used = CPU s / wall
-    s); ``devices`` as ``train(devices=...)`` (a sweep: one)."""
-    su = setup(cfg, members=bool(members), devices=None if members else devices)
+    s); ``devices`` as ``train(devices=...)`` (a sweep: one); ``conv``: the members'
+    TXP-CNN form (``steps.member_conv``)."""
+    su = setup(cfg, members=bool(members), devices=None if members else devices,
+               conv=conv if members else "conv")
     train_s, val_s, spe, comp = su.train, su.val, su.steps, su.programs
     dtrain, dval = su.dtrain_all, su.dval
     if members:
-        mem = stack_members(cfg, members, spe)
+        mem = stack_members(cfg, members, spe, conv)
         state, alpha, root = mem.state, mem.alpha, mem.loss_root
     else:
         state = init_state(cfg, spe)
@@ -133,6 +137,8 @@ def main():
     p.add_argument("--batching", default=None, help="default: the config's (iid)")
     p.add_argument("--sweep", default="4x3", help="AxS members, or 'none'")
     p.add_argument("--sweep-mode", default="processes", choices=["processes", "vmap"])
+    p.add_argument("--sweep-conv", default="auto", choices=["auto", "conv", "matmul"],
+                   help="the vmapped members' TXP-CNN form (auto: matmul on the CPU)")
     p.add_argument("--workers", type=int, default=None, help="process sweep (default: cores)")
     p.add_argument("--alpha", type=float, default=None,
                    help="the KAGT variants' MMD weight (default: the config's, 0.3; 0 leaves "
@@ -191,14 +197,16 @@ def main():
         cfg = base.replace(model={"variant": v}, train={"batching": batching})
         t1, v1, w, _, _, _ = time_training(cfg, epochs=a.epochs)  # one device
         solo = t1 + v1
+        conv = member_conv(a.sweep_conv)
         if a.sweep_mode == "vmap":
-            tm, vm, _, _, _, _ = time_training(cfg, members=members, epochs=a.epochs)
+            tm, vm, _, _, _, _ = time_training(cfg, members=members, epochs=a.epochs, conv=conv)
             ep, per = tm + vm, None
         else:
             workers = a.workers or available_cores()
             ep, per, wall = sweep_processes(cfg, members, a.epochs, workers,
                                             "runs/bench-sweep")
         out["sweep"] = {"members": len(members), "variant": v, "mode": a.sweep_mode,
+                        "conv": conv if a.sweep_mode == "vmap" else None,
                         "epoch_s": ep, "solo_epoch_s": solo, "ratio": ep / solo,
                         "member_epoch_s": per}
         print(f"sweep {na}x{ns} = {len(members)} members ({v}, {a.sweep_mode}): {ep:.3f} s "

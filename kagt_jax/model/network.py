@@ -173,10 +173,18 @@ class PedConv(nn.Module):
     ``seg [B, N]`` (packed rows): a slot's left and right neighbours enter only when they are
     of its window, as the zero padding of a window alone would give. The three pedestrian
     taps are then stacked as channels, one ``(3, 1)`` convolution with the same kernel.
+
+    ``form``: ``"conv"`` (XLA's convolution) or ``"matmul"`` (the nine taps stacked as
+    channels, one matmul with the kernel laid out ``[9 * Cin, Cout]``): the same function up
+    to float32 rounding. Under ``jax.vmap`` over models (a sweep's members) the convolution
+    becomes a grouped one, which XLA's CPU backend runs as a loop of small convolutions,
+    while the matmul becomes a batched matmul (docs/decisions.md, "The vmapped sweep on the
+    CPU").
     """
 
     features: int
     fan_in: int
+    form: str = "conv"
 
     @nn.compact
     def __call__(self, x, seg=None):
@@ -184,15 +192,23 @@ class PedConv(nn.Module):
         k = self.param("kernel", torch_kernel_init, (3, 3, cin, self.features))
         b = self.param("bias", torch_bias_init(self.fan_in), (self.features,))
         dn = ("NHWC", "HWIO", "NHWC")
-        if seg is None:
+        if seg is None and self.form == "conv":
             y = jax.lax.conv_general_dilated(x, k, (1, 1), ((1, 1), (1, 1)),
                                              dimension_numbers=dn)
             return y + b
-        same = (seg[:, 1:] == seg[:, :-1]).astype(x.dtype)[:, None, :, None]  # [B, 1, N-1, 1]
         zero = jnp.zeros_like(x[:, :, :1])
-        left = jnp.concatenate([zero, x[:, :, :-1] * same], axis=2)  # x[n - 1]
-        right = jnp.concatenate([x[:, :, 1:] * same, zero], axis=2)  # x[n + 1]
+        if seg is None:
+            left, right = x[:, :, :-1], x[:, :, 1:]
+        else:
+            same = (seg[:, 1:] == seg[:, :-1]).astype(x.dtype)[:, None, :, None]  # [B,1,N-1,1]
+            left, right = x[:, :, :-1] * same, x[:, :, 1:] * same
+        left = jnp.concatenate([zero, left], axis=2)  # x[n - 1]
+        right = jnp.concatenate([right, zero], axis=2)  # x[n + 1]
         xs = jnp.concatenate([left, x, right], axis=-1)  # channels (tap, cin)
+        if self.form == "matmul":  # the feature taps too: channels (feature tap, tap, cin)
+            xp = jnp.pad(xs, ((0, 0), (1, 1), (0, 0), (0, 0)))
+            taps = jnp.concatenate([xp[:, :-2], xp[:, 1:-1], xp[:, 2:]], axis=-1)
+            return taps @ k.reshape(9 * cin, self.features) + b
         y = jax.lax.conv_general_dilated(xs, k.reshape(3, 1, 3 * cin, self.features), (1, 1),
                                          ((1, 1), (0, 0)), dimension_numbers=dn)
         return y + b
@@ -209,13 +225,14 @@ class TXPCNN(nn.Module):
     pred_len: int = 12
     n_txpcnn: int = 5
     store_unused: bool = False
+    conv: str = "conv"  # PedConv's form
 
     @nn.compact
     def __call__(self, x, mask, seg=None):
         m = mask[:, None, :, None]
 
         def c3(name, cin):
-            conv3 = PedConv(self.pred_len, cin * 9, name=name)
+            conv3 = PedConv(self.pred_len, cin * 9, self.conv, name=name)
             return lambda v: conv3(v, seg)
 
         x = PReLU(name="prelu_0")(c3("conv_0", x.shape[-1])(x * m)) * m
@@ -231,10 +248,13 @@ class TXPCNN(nn.Module):
 
 
 class TrajectoryModel(nn.Module):
-    """One module family for all four variants (see the module docstring)."""
+    """One module family for all four variants (see the module docstring). ``conv``: how
+    the TXP-CNN's convolutions are computed (``PedConv.form``; the same parameters and,
+    up to float32 rounding, the same function)."""
 
     cfg: ModelConfig = ModelConfig()
     pred_len: int = 12
+    conv: str = "conv"
 
     @nn.compact
     def __call__(self, obs_rel, mask, train: bool = False, return_graphs: bool = False,
@@ -308,7 +328,7 @@ class TrajectoryModel(nn.Module):
         x = PReLU(name="prelu")(x + res) * m4
         v = _to_txp(x, c.reshape)
         v = TXPCNN(self.pred_len, c.n_txpcnn, store_unused=variant.spatial == "kernel",
-                   name="txpcnn")(v, mask, seg)
+                   conv=self.conv, name="txpcnn")(v, mask, seg)
         out = _from_txp(v, c.reshape) * m4
         return (out, graphs) if return_graphs else out
 
@@ -318,12 +338,16 @@ def gaussian_params(out):
     return out[..., 0:2], jnp.exp(out[..., 2:4]), jnp.tanh(out[..., 4])
 
 
-def model_of(cfg, pred_len: int | None = None) -> TrajectoryModel:
+def model_of(cfg, pred_len: int | None = None, conv: str = "conv") -> TrajectoryModel:
     """The one way the package builds its model: from a ``Config`` (its ``model`` and
-    ``data.pred_len``) or from a ``ModelConfig`` and ``pred_len`` (default 12)."""
+    ``data.pred_len``) or from a ``ModelConfig`` and ``pred_len`` (default 12); ``conv``:
+    ``TrajectoryModel.conv`` ("conv", or "matmul" for models vmapped on the CPU)."""
+    if conv not in ("conv", "matmul"):
+        raise ValueError(f"conv must be 'conv' or 'matmul', not {conv!r}")
     if isinstance(cfg, ModelConfig):
-        return TrajectoryModel(cfg, 12 if pred_len is None else pred_len)
-    return TrajectoryModel(cfg.model, cfg.data.pred_len if pred_len is None else pred_len)
+        return TrajectoryModel(cfg, 12 if pred_len is None else pred_len, conv)
+    return TrajectoryModel(cfg.model, cfg.data.pred_len if pred_len is None else pred_len,
+                           conv)
 
 
 def forward(apply_fn, variables, pos, rel, mask, obs_len: int, *,

@@ -72,13 +72,15 @@ class Setup(NamedTuple):
     devices: list
 
 
-def setup(cfg: Config, data_root=None, devices=None, members: bool = False) -> Setup:
+def setup(cfg: Config, data_root=None, devices=None, members: bool = False,
+          conv: str = "conv") -> Setup:
     """Load and upload the data and compile the steps of ``cfg`` (``members``: vmapped over
-    sweep members): the one set-up the trainer, the sweep and the benchmarks share."""
+    sweep members; ``conv``: the TXP-CNN's form, ``StepPrograms``): the one set-up the
+    trainer, the sweep and the benchmarks share."""
     train_s, val_s = load_data(cfg, data_root)
     n_steps = steps_per_epoch(train_s, cfg)
     tx = make_optimizer(cfg, n_steps)
-    programs = StepPrograms(cfg, members=members)
+    programs = StepPrograms(cfg, members=members, conv=conv)
     devs = train_devices(cfg, devices)
     if len(devs) > 1:
         dtrain_all = replicate(train_s, cfg.data.buckets, devs)

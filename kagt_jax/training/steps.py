@@ -228,11 +228,21 @@ def make_micro(cfg: Config, mmd: bool = True):
     return chunk, update, zeros
 
 
-def make_population_stats(cfg: Config):
+def member_conv(mode: str = "auto") -> str:
+    """The TXP-CNN's form (``TrajectoryModel.conv``) for a sweep's vmapped members:
+    ``"auto"`` is ``"matmul"`` on the CPU, where vmapped convolutions run as loops of small
+    ones (docs/decisions.md, "The vmapped sweep on the CPU"), else ``"conv"`` (not measured
+    on an accelerator: the solo form kept)."""
+    if mode == "auto":
+        return "matmul" if jax.default_backend() == "cpu" else "conv"
+    return mode
+
+
+def make_population_stats(cfg: Config, conv: str = "conv"):
     """Pure ``stats(variables, data, idx, weights, n_pad) -> batch_stats contributions``:
     ``sum_i weights[i] * (per-window mean, unbiased variance)`` of every BatchNorm layer,
     in training mode. With ``weights = 1/K`` over K windows: their average statistics."""
-    apply_fn, obs_len = model_of(cfg).apply, cfg.data.obs_len
+    apply_fn, obs_len = model_of(cfg, conv=conv).apply, cfg.data.obs_len
 
     def stats(variables, data, idx, weights, n_pad):
         pos, rel, mask, _ = gather(data, idx, n_pad)
@@ -243,9 +253,9 @@ def make_population_stats(cfg: Config):
     return stats
 
 
-def make_val(cfg: Config):
+def make_val(cfg: Config, conv: str = "conv"):
     """Pure ``val(variables, data, idx, n_pad) -> sum over real windows of the window NLL``."""
-    apply_fn, obs_len = model_of(cfg).apply, cfg.data.obs_len
+    apply_fn, obs_len = model_of(cfg, conv=conv).apply, cfg.data.obs_len
 
     def val(variables, data, idx, n_pad):
         pos, rel, mask, _ = gather(data, idx, n_pad)
@@ -265,11 +275,13 @@ class StepPrograms:
     devices run concurrently because dispatch is asynchronous.
     """
 
-    def __init__(self, cfg: Config, members: bool = False):
+    def __init__(self, cfg: Config, members: bool = False, conv: str = "conv"):
+        # ``conv``: the TXP-CNN's form in validation and the statistics (the updates run the
+        # states' own apply_fn: ``sweep.stack_members`` builds it with the same form)
         mmd = members or cfg.train.alpha != 0  # a sweep's alpha is traced: always computed
-        step, val = make_step(cfg, mmd), make_val(cfg)
+        step, val = make_step(cfg, mmd), make_val(cfg, conv)
         chunk, update, zeros = make_micro(cfg, mmd)
-        stats = make_population_stats(cfg)
+        stats = make_population_stats(cfg, conv)
         if members:
             step = jax.vmap(step, in_axes=(0, None, None, 0, 0, None))
             val = jax.vmap(val, in_axes=(0, None, None, None))

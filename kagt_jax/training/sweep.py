@@ -46,7 +46,7 @@ from kagt_jax.training.loop import (
 from kagt_jax.training.queue import RunSpec, run_queue
 from kagt_jax.training.resume import NO_BEST, best_of
 from kagt_jax.training.rundir import RunDir
-from kagt_jax.training.steps import TrainState
+from kagt_jax.training.steps import TrainState, member_conv
 
 
 def member_config(cfg: Config, alpha: float, seed: int) -> Config:
@@ -63,12 +63,13 @@ class Members:
     loss_root: jax.Array
 
 
-def stack_members(cfg: Config, members, steps: int) -> Members:
+def stack_members(cfg: Config, members, steps: int, conv: str = "conv") -> Members:
     """The initial ``Members`` of ``members = [(alpha, seed), ...]``: every member's state
     initialised at once, ``jax.vmap`` of ``init_state``'s initialisation over the members'
-    init keys (the same numbers as initialising each alone: tests/lib/test_train.py)."""
+    init keys (the same numbers as initialising each alone: tests/lib/test_train.py).
+    ``conv``: the TXP-CNN's form of the states' ``apply_fn`` (``steps.member_conv``)."""
     tx = make_optimizer(cfg, steps)  # one optimizer: the static fields of the states agree
-    model = model_of(cfg)
+    model = model_of(cfg, conv=conv)
 
     def one(key):
         v = init_variables(model, key, obs_len=cfg.data.obs_len)
@@ -101,7 +102,8 @@ def sweep_specs(cfg: Config, alphas, seeds):
 
 def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = False,
                 epochs: int | None = None, mode: str = "auto", workers: int | None = None,
-                root=None, log=None, backend="local", address: str | None = None) -> dict:
+                root=None, log=None, backend="local", address: str | None = None,
+                conv: str = "auto") -> dict:
     """Train all ``len(alphas) * len(seeds)`` members.
 
     Returns ``{"members": [{"alpha", "seed", "config", "history", "best_epoch", "best_val",
@@ -111,7 +113,8 @@ def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = Fal
     (the worker processes read ``$KAGT_DATA_ROOT``). ``backend``/``address``: where the
     ``processes`` members train (``kagt_jax.training.backends``: ``"ray"`` makes each member a
     Ray task; ``root`` must then be a folder every node shares). The ``vmap`` mode trains on
-    this process's device and takes neither.
+    this process's device and takes neither; ``conv`` is its members' TXP-CNN form
+    (``steps.member_conv``: ``"auto"``, ``"conv"`` or ``"matmul"``).
     """
     if epochs is not None:
         cfg = cfg.replace(train={"epochs": epochs})
@@ -121,7 +124,7 @@ def train_sweep(cfg: Config, alphas, seeds, data_root=None, progress: bool = Fal
     if backend != "local":
         raise UserError(f"backend {backend!r} needs mode='processes' (a vmapped sweep trains "
                          "on this process's device)")
-    return _sweep_vmap(cfg, alphas, seeds, data_root, root, progress)
+    return _sweep_vmap(cfg, alphas, seeds, data_root, root, progress, member_conv(conv))
 
 
 def _open_members(runs, mcfgs, init: Members) -> tuple[int, Members, list, list, dict]:
@@ -166,7 +169,7 @@ def _open_members(runs, mcfgs, init: Members) -> tuple[int, Members, list, list,
             hists, bests, diverged)
 
 
-def _sweep_vmap(cfg: Config, alphas, seeds, data_root, root, progress) -> dict:
+def _sweep_vmap(cfg: Config, alphas, seeds, data_root, root, progress, conv) -> dict:
     """The vmapped sweep (``train_sweep``'s ``mode="vmap"``): every member in one program on
     this process's device. ``root``: each member is also a run folder there
     (``<root>/<RunName>``), saved after every epoch and resumed from by the same call; else
@@ -175,9 +178,9 @@ def _sweep_vmap(cfg: Config, alphas, seeds, data_root, root, progress) -> dict:
     ``diverged.json``) while the others go on; ``TrainingDiverged`` when none is left."""
     members = list(itertools.product([float(a) for a in alphas], [int(s) for s in seeds]))
     mcfgs = [member_config(cfg, a, s) for a, s in members]
-    ctx = setup(cfg, data_root, members=True)
+    ctx = setup(cfg, data_root, members=True, conv=conv)
     train_s, n_steps = ctx.train, ctx.steps
-    init = stack_members(cfg, members, n_steps)
+    init = stack_members(cfg, members, n_steps, conv)
     M = len(members)
     runs = [RunDir(Path(root) / str(RunName.of(c))) for c in mcfgs] if root else None
     if runs:

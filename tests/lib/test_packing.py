@@ -120,9 +120,10 @@ def test_packed_update_is_the_bucketed_update(variant):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
 
 
-def test_ped_conv_is_flax_conv_and_respects_windows():
+@pytest.mark.parametrize("form", ["conv", "matmul"])
+def test_ped_conv_is_flax_conv_and_respects_windows(form):
     x = jax.random.normal(jax.random.PRNGKey(0), (2, 5, 9, 8))
-    conv = PedConv(12, 72)
+    conv = PedConv(12, 72, form)
     v = conv.init(jax.random.PRNGKey(1), x)
     ref = nn.Conv(12, (3, 3), padding=1)
     np.testing.assert_allclose(np.asarray(conv.apply(v, x)), np.asarray(ref.apply(v, x)),
@@ -130,7 +131,7 @@ def test_ped_conv_is_flax_conv_and_respects_windows():
     seg = jnp.asarray([[0, 0, 0, 1, 1, 2, 2, 2, 2]] * 2)
     y = np.asarray(conv.apply(v, x, seg))
     for lo, hi in ((0, 3), (3, 5), (5, 9)):  # each window alone, zero padded
-        np.testing.assert_allclose(y[:, :, lo:hi], np.asarray(conv.apply(v, x[:, :, lo:hi])),
+        np.testing.assert_allclose(y[:, :, lo:hi], np.asarray(ref.apply(v, x[:, :, lo:hi])),
                                    atol=1e-6)
 
 

@@ -164,6 +164,23 @@ def test_an_unwritable_cache_folder_does_not_stop_training(tmp_path):
     assert (tmp_path / "run" / "best.json").is_file()
 
 
+def test_vmapped_members_run_the_matmul_form_on_the_cpu():
+    """A vmapped sweep's members compute the TXP-CNN as a matmul on the CPU (a vmapped
+    convolution runs as a loop of small ones there; docs/decisions.md); solo training keeps
+    XLA's convolution, and an unknown form is refused."""
+    from kagt_jax.model.network import model_of
+    from kagt_jax.training.steps import member_conv
+    from kagt_jax.training.sweep import stack_members
+
+    assert member_conv() == ("matmul" if jax.default_backend() == "cpu" else "conv")
+    assert member_conv("conv") == "conv"
+    mem = stack_members(SMALL, [(0.3, 0), (0.0, 1)], 3, member_conv())
+    assert mem.state.apply_fn.__self__.conv == member_conv()
+    assert model_of(SMALL).conv == "conv"
+    with pytest.raises(ValueError, match="conv must be"):
+        model_of(SMALL, conv="im2col")
+
+
 def test_vmapped_init_is_each_member_initialised_alone():
     """``stack_members`` initialises all members in one ``jax.vmap``: the same numbers as
     ``init_state`` member by member."""
