@@ -53,9 +53,10 @@ def rows(res: dict) -> list[tuple[str, str, str, str, str]]:
                         f"{sw['ratio']:.1f}x", "5x (issue 34)", cmd, _machine(ts)))
     sv = (res.get("sweep_vmap") or {}).get("sweep")
     if sv:
-        out.append((f"{sv['members']}-member {sv['variant']} sweep ({sv['mode']}), per epoch / "
-                    "one member solo", f"{sv['epoch_s']:.1f} s / {sv['solo_epoch_s']:.2f} s = "
-                    f"{sv['ratio']:.1f}x", "5x (issue 34)",
+        form = f", TXP-CNN as {sv['conv']}" if sv.get("conv") else ""
+        out.append((f"{sv['members']}-member {sv['variant']} sweep ({sv['mode']}{form}), per "
+                    "epoch / one member solo", f"{sv['epoch_s']:.1f} s / "
+                    f"{sv['solo_epoch_s']:.2f} s = {sv['ratio']:.1f}x", "10x (issue 52)",
                     "`python bench/train_speed.py --epochs 3 --variants st_graph --sweep 4x3 "
                     "--sweep-mode vmap`", _machine(res["sweep_vmap"])))
     ca = res.get("code_ab", {})
