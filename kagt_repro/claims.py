@@ -16,6 +16,7 @@ level has only ten distinct draws, so the interval is wide exactly when the seed
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,27 @@ def per_ped(data, config: str) -> dict[int, dict[str, dict[str, np.ndarray]]]:
     return out
 
 
+@functools.lru_cache(maxsize=4)
+def _draws(seed: int, reps: int, K: int, ns: tuple) -> tuple:
+    """The bootstrap's draws, ``((sw [m, K], (counts [m, n] per scene)) per chunk)``: each
+    replicate's seed draw and how often it draws each pedestrian, from
+    ``default_rng(seed)``. They depend on the sizes alone (seeds ``K``, pedestrians ``ns``
+    per scene), so every comparison of the same sizes reuses them (kept as uint8 where
+    they fit: a pedestrian is drawn about once per replicate)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for lo in range(0, reps, CHUNK):
+        m = min(CHUNK, reps - lo)
+        sw = rng.integers(0, K, size=(m, K))  # the seed draw of each replicate
+        counts = []
+        for n in ns:
+            idx = rng.integers(0, n, size=(m, n)) + (np.arange(m) * n)[:, None]
+            c = np.bincount(idx.ravel(), minlength=m * n).reshape(m, n)  # draws per ped
+            counts.append(c.astype(np.uint8) if c.max() < 256 else c)
+        out.append((sw, tuple(counts)))
+    return tuple(out)
+
+
 def paired_bootstrap(a: dict, b: dict, scenes=SCENES, reps: int = REPS, level: float = LEVEL,
                      seed: int = 0) -> dict | None:
     """``{"diff", "lo", "hi", "seeds"}``: the AVG of ``a - b`` and its bootstrap interval,
@@ -61,23 +83,21 @@ def paired_bootstrap(a: dict, b: dict, scenes=SCENES, reps: int = REPS, level: f
     first = a[seeds[0]][scenes[0]]
     keys = list(first) if isinstance(first, dict) else [None]
     get = (lambda x, k: x) if keys == [None] else (lambda x, k: x[k])
-    rng = np.random.default_rng(seed)
     K, J = len(seeds), len(keys)
     # [J * K, n] per scene: metric-major rows of a - b, paired by seed and pedestrian
     d = {sc: np.stack([get(a[s][sc], k) - get(b[s][sc], k) for k in keys for s in seeds])
          for sc in scenes}
     stats = np.zeros((reps, J))
-    for lo in range(0, reps, CHUNK):
-        m = min(CHUNK, reps - lo)
-        sw = rng.integers(0, K, size=(m, K))  # the seed draw of each replicate
+    lo = 0
+    for sw, counts in _draws(seed, reps, K, tuple(d[sc].shape[1] for sc in scenes)):
+        m = sw.shape[0]
         acc = np.zeros((m, J))
-        for sc in scenes:
+        for sc, c in zip(scenes, counts, strict=True):
             n = d[sc].shape[1]
-            idx = rng.integers(0, n, size=(m, n)) + (np.arange(m) * n)[:, None]
-            counts = np.bincount(idx.ravel(), minlength=m * n).reshape(m, n)  # draws per ped
-            per_seed = (counts @ d[sc].T / n).reshape(m, J, K)  # resampled pedestrian means
+            per_seed = (c.astype(np.int64) @ d[sc].T / n).reshape(m, J, K)  # resampled means
             acc += np.take_along_axis(per_seed, sw[:, None, :], axis=2).mean(axis=2)
         stats[lo:lo + m] = acc / len(scenes)
+        lo += m
     q = (1 - level) / 2
     out = {}
     for j, k in enumerate(keys):

@@ -49,6 +49,44 @@ def test_point_estimate_is_the_avg_over_scenes_of_the_seed_mean_and_the_draw_is_
     assert paired_bootstrap({5: a[0]}, b) is None
 
 
+def _bootstrap_by_hand(a, b, scenes, reps=1000, seed=0):
+    """The replicates written out: per replicate the seeds, then per scene the pedestrians,
+    drawn with replacement from one generator in that order (100 replicates a chunk)."""
+    seeds = sorted(set(a) & set(b))
+    rng = np.random.default_rng(seed)
+    stats = []
+    for lo in range(0, reps, 100):
+        m = min(100, reps - lo)
+        sw = rng.integers(0, len(seeds), size=(m, len(seeds)))
+        draws = {sc: rng.integers(0, len(a[seeds[0]][sc]), size=(m, len(a[seeds[0]][sc])))
+                 for sc in scenes}
+        for r in range(m):
+            stats.append(np.mean([np.mean([np.mean((a[seeds[j]][sc] - b[seeds[j]][sc])[
+                draws[sc][r]]) for j in sw[r]]) for sc in scenes]))
+    return np.quantile(stats, 0.025), np.quantile(stats, 0.975)
+
+
+def test_comparisons_of_the_same_sizes_share_the_draws_and_match_them_by_hand():
+    from kagt_repro import claims
+
+    rng = np.random.default_rng(7)
+    sizes = {"eth": 5, "hotel": 9}
+
+    def runs(shift):
+        return {s: {sc: rng.normal(shift, 1.0, n) for sc, n in sizes.items()} for s in range(3)}
+
+    a, b, c = runs(0.0), runs(0.3), runs(-0.2)
+    claims._draws.cache_clear()
+    ab = paired_bootstrap(a, b, scenes=list(sizes), reps=300)
+    ac = paired_bootstrap(a, c, scenes=list(sizes), reps=300)
+    assert claims._draws.cache_info().hits == 1  # the second comparison reused the draws
+    for got, other in ((ab, b), (ac, c)):
+        lo, hi = _bootstrap_by_hand(a, other, list(sizes), reps=300)
+        np.testing.assert_allclose([got["lo"], got["hi"]], [lo, hi], rtol=1e-12, atol=1e-12)
+    claims._draws.cache_clear()
+    assert paired_bootstrap(a, c, scenes=list(sizes), reps=300) == ac
+
+
 def test_pairing_removes_pedestrian_spread_but_seed_disagreement_stays():
     rng = np.random.default_rng(3)
     b = _runs(lambda s, sc, x: x, rng=rng)
