@@ -113,31 +113,38 @@ def pair_hits(xs, radius, shares=PRUNE_SHARES, needed=None):
     return jax.lax.switch(which, [some(c) for c in caps] + [every])
 
 
-def greedy_perm(count, big=1e9):
+def greedy_perm(count):
     """One pedestrian: ``count [K, K]`` (``count[s, k]``: collisions of its sample s at index
     k) -> ``perm [K]``, ``perm[k]`` the sample placed at index k. Greedy: the pair (sample,
     index) of least cost first, cost = count + 1e-3 off the diagonal (a tie goes to the
     sample's own index), the first in row-major order among equal costs; sample 0 stays at 0.
 
     The pairs of cost 0 (the diagonal where count is 0) come first and leave each other in
-    place, so they are placed at once and the loop runs only over the rest."""
+    place, so they are placed at once. The rest is placed in rounds: order the pairs by
+    (cost, row-major index), the greedy's order; a pair that comes first both in its row and
+    in its column among the pairs still open is one the greedy takes (nothing before it can
+    take its row or column), and taking it leaves every other such pair first in its row and
+    column, so each round takes all of them at once. A round takes at least the first open
+    pair; the rounds are usually far fewer than the K - 1 picks one at a time, with the same
+    permutation."""
     K = count.shape[0]
-    big = jnp.asarray(big, count.dtype)
     cost = count + 1e-3 * (1.0 - jnp.eye(K, dtype=count.dtype))
-    cost = cost.at[0, :].set(big).at[:, 0].set(big)
     ar = jnp.arange(K)
     free = (jnp.diagonal(count) == 0) & (ar > 0)
     perm = jnp.where(free, ar, 0).astype(jnp.int32)
-    cost = jnp.where(free[:, None] | free[None, :], big, cost)
+    open_ = ~free & (ar > 0)  # rows (samples) and columns (indices) still to place
 
-    def pick(c):
-        c, perm, left = c
-        f = jnp.argmin(c)
-        s_, k_ = f // K, f % K
-        return c.at[s_, :].set(big).at[:, k_].set(big), perm.at[k_].set(s_), left - 1
+    def rnd(c):
+        perm, rows, cols = c
+        c = jnp.where(rows[:, None] & cols[None, :], cost, jnp.inf)
+        best_k = jnp.argmin(c, axis=1)  # each row's first open column (ties: the lower k)
+        best_s = jnp.argmin(c, axis=0)  # each column's first open row (ties: the lower s)
+        take = rows & (best_s[best_k] == ar)  # first in its row and in its column
+        at = jnp.where(take, best_k, K)  # K: out of range, dropped
+        return (perm.at[at].set(ar.astype(jnp.int32), mode="drop"), rows & ~take,
+                cols.at[at].set(False, mode="drop"))
 
-    return jax.lax.while_loop(lambda c: c[2] > 0, pick,
-                              (cost, perm, K - 1 - jnp.sum(free)))[1]
+    return jax.lax.while_loop(lambda c: jnp.any(c[1]), rnd, (perm, open_, open_))[0]
 
 
 def assign_window(tr, mask, radius, near: int = 0):

@@ -104,10 +104,12 @@ def _pairing_by_hand(tr, mask, radius, near=0):
 def test_the_greedy_is_the_docstring_s_rule_on_random_counts():
     from kagt_jax.model.pairing import greedy_perm
     rng = np.random.default_rng(0)
-    for trial in range(40):
-        K = int(rng.integers(2, 9))
-        count = rng.integers(0, 3, size=(K, K)) * (rng.random((K, K)) < 0.3 * (trial % 4))
-        got = np.asarray(greedy_perm(jnp.asarray(count, jnp.float32)))
+    fn = jax.jit(greedy_perm)
+    for trial in range(80):  # small sets, then the served 20 samples with dense, tied counts
+        K = int(rng.integers(2, 9)) if trial < 40 else 20
+        hi = 3 if trial < 40 else int(rng.integers(2, 12))
+        count = rng.integers(0, hi, size=(K, K)) * (rng.random((K, K)) < 0.3 * (trial % 4))
+        got = np.asarray(fn(jnp.asarray(count, jnp.float32)))
         np.testing.assert_array_equal(got, _greedy_by_hand(count))
 
 
