@@ -184,9 +184,10 @@ def seeds_needed(ci: dict) -> int | None:
 def claims(root=RESULTS / "runs", seeds=FINAL_SEEDS, data_root=None,
            with_scv: bool = True) -> list[dict]:
     """``per_ped.judge`` of the final claims at ``seeds``; an undecided row also gives
-    ``seeds_needed``. ``with_scv=False`` leaves out the claims against sampled CV and the CV
-    fan (they evaluate them on the test scenes; the others only read the committed
-    per-pedestrian files). Each row's ``evaluated`` says whether it needed that evaluation."""
+    ``seeds_needed``. ``with_scv=False`` leaves out the claims against the baselines,
+    sampled CV and the CV fan (their per-pedestrian errors: ``per_ped.SCV_PER_PED`` and
+    ``FAN_PER_PED`` on the default data, evaluated on another). Each row's ``baseline``
+    says whether it is one of those."""
     base = per_ped_files("base", "per_ped.npz", seeds, root)
     kagt = per_ped_files("rb", "per_ped.npz", seeds, root)
     sets = per_ped_files("rb", SET_PER_PED, seeds, root)
@@ -196,7 +197,7 @@ def claims(root=RESULTS / "runs", seeds=FINAL_SEEDS, data_root=None,
         pairs.append((f"KAGT rb beats the {BASE_AUG_NAMES[bb].split(' (')[0]}", kagt,
                       per_ped_files(bb, "per_ped.npz", seeds, root)))
     pairs.append(("kagt_plus beats KAGT rb", sets, kagt))
-    read = len(pairs)  # the claims that only read committed files come first
+    read = len(pairs)  # the claims against the baselines come after these
     if with_scv:
         scv = scv_per_seed(seeds, data_root)
         pairs += [("kagt_plus beats sampled CV", sets, scv),
@@ -206,7 +207,7 @@ def claims(root=RESULTS / "runs", seeds=FINAL_SEEDS, data_root=None,
     names = {name for name, *_ in pairs[read:]}
     for r in rows:
         r["seeds_needed"] = seeds_needed(r["ade"]) if r["verdict"].startswith("cannot") else None
-        r["evaluated"] = r["claim"] in names
+        r["baseline"] = r["claim"] in names
     return rows
 
 
@@ -214,7 +215,7 @@ def read_claims(rows: list[dict]) -> list[dict]:
     """The rows of ``claims(...)`` that ``claims(..., with_scv=False)`` gives (each claim's
     bootstrap draws from its own seed, so they are the same numbers): the README's and
     docs/RESULTS.md's claims out of the forecaster page's, without judging them twice."""
-    return [r for r in rows if not r["evaluated"]]
+    return [r for r in rows if not r["baseline"]]
 
 
 def seeds_label(seeds) -> str:

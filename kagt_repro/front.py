@@ -112,8 +112,8 @@ CLAIMS_BEGIN, CLAIMS_END = "<!-- claims:begin -->", "<!-- claims:end -->"
 
 
 def claims_block(results_root, rows: list[dict] | None = None) -> str:
-    """The five-seed claims (``kagt_repro.final.claims`` without the sampled-CV ones, which
-    evaluate it), between ``CLAIMS_BEGIN`` and ``CLAIMS_END``: the same lines in the README,
+    """The five-seed claims (``kagt_repro.final.claims`` without those against sampled CV
+    and the CV fan), between ``CLAIMS_BEGIN`` and ``CLAIMS_END``: the same lines in the README,
     docs/RESULTS.md and docs/guide.md."""
     from kagt_repro import final  # the forecaster's comparison (it imports the evaluation)
 
@@ -144,9 +144,8 @@ def results_lead(results_root, rows: list[dict] | None = None) -> list[str]:
 
 def forecaster_doc(results_root, rows: list[dict] | None = None) -> str:
     """docs/forecaster.md: the screening, the claims, pairing, the final comparison and the
-    field's table (``bin/forecast.py --report`` writes it; the claims against sampled CV
-    evaluate it on the test scenes, about 10 s). ``rows``: ``final.claims(runs)`` where the
-    caller has it."""
+    field's table (``bin/forecast.py --report`` writes it). ``rows``: ``final.claims(runs)``
+    where the caller has it."""
     from kagt_repro import final, pairing, per_ped, standing
     from kagt_repro import forecaster as fc
 

@@ -3,7 +3,8 @@ of ``kagt_repro.forecaster``, which screens the candidates and renders docs/fore
 
 - ``add_set_per_ped``: a run's learned set's per-pedestrian best-of-20 test errors
   (``sample_set_per_ped.npz``, beside the run's ``per_ped.npz`` of KAGT's own sampler);
-- ``SCV_PER_PED``: sampled CV's, committed so that rendering the docs evaluates nothing;
+- ``SCV_PER_PED`` / ``FAN_PER_PED``: sampled CV's and the CV fan's, committed so that
+  rendering the docs evaluates nothing;
 - ``judge`` / ``claims``: the paired bootstrap of docs/RESULTS.md over seeds and pedestrians.
 """
 
@@ -53,10 +54,21 @@ def add_set_per_ped(folder, data_root=None) -> Path:
     return folder / SET_PER_PED
 
 
-# Sampled CV's per-pedestrian errors on the test scenes, committed so that rendering the
-# docs evaluates nothing (``write_scv_per_ped``; tests/repro/test_forecaster.py checks one scene
-# against a fresh evaluation)
+# The baselines' per-pedestrian errors on the test scenes, committed so that rendering the
+# docs evaluates nothing (``write_baseline_per_ped``; tests/repro/test_forecaster.py checks
+# one scene of each against a fresh evaluation)
 SCV_PER_PED = RESULTS / "baselines" / "scv_per_ped.npz"
+FAN_PER_PED = RESULTS / "baselines" / "fan_per_ped.npz"
+
+
+def _stored_or_evaluated(path: Path, scene: str, evaluated, data_root=None) -> dict:
+    """``{"ade", "fde"}`` of ``scene`` from the committed ``path`` on the default data, else
+    ``evaluated(scene, data_root)``."""
+    if data_root is None and path.is_file():
+        with np.load(path) as z:
+            if f"{scene}/ade" in z.files:
+                return {k: z[f"{scene}/{k}"] for k in ("ade", "fde")}
+    return evaluated(scene, data_root)
 
 
 @functools.cache  # the report's two claim sections ask for the same draws
@@ -64,11 +76,7 @@ def _scv_per_ped(scene: str, data_root=None) -> dict:
     """Sampled CV's per-pedestrian best-of-20 ADE / FDE on a test scene (the stored spreads,
     sampling seed 0: the committed baseline evaluation's draw, with its random streams):
     ``SCV_PER_PED``'s on the default data, else evaluated."""
-    if data_root is None and SCV_PER_PED.is_file():
-        with np.load(SCV_PER_PED) as z:
-            if f"{scene}/ade" in z.files:
-                return {k: z[f"{scene}/{k}"] for k in ("ade", "fde")}
-    return scv_per_ped_evaluated(scene, data_root)
+    return _stored_or_evaluated(SCV_PER_PED, scene, scv_per_ped_evaluated, data_root)
 
 
 def scv_per_ped_evaluated(scene: str, data_root=None) -> dict:
@@ -82,10 +90,28 @@ def scv_per_ped_evaluated(scene: str, data_root=None) -> dict:
     return {"ade": out["ade"], "fde": out["fde"]}
 
 
-def write_scv_per_ped(path=SCV_PER_PED) -> Path:
-    """Write ``SCV_PER_PED`` (every test scene, evaluated)."""
-    arrs = {f"{sc}/{k}": v for sc in ALL_SCENES
-            for k, v in scv_per_ped_evaluated(sc).items()}
+def _fan_per_ped(scene: str, data_root=None) -> dict:
+    """The CV fan's per-pedestrian best-of-20 ADE / FDE on a test scene: ``FAN_PER_PED``'s
+    on the default data, else evaluated."""
+    return _stored_or_evaluated(FAN_PER_PED, scene, fan_per_ped_evaluated, data_root)
+
+
+def fan_per_ped_evaluated(scene: str, data_root=None) -> dict:
+    """``_fan_per_ped`` evaluated: the fan's headings and speed steps chosen on the scene's
+    val split (``results/baselines/fan.json``); deterministic."""
+    spreads = json.loads((RESULTS / "baselines" / "fan.json").read_text())["fan_spreads"]
+    split = load_split(scene, "test", DataConfig(), data_root)
+    out = evaluate_split(CVFan({scene: tuple(spreads[scene])}), split, 20, None, DataConfig(),
+                         scene=scene, metrics=())
+    return {"ade": out["ade"], "fde": out["fde"]}
+
+
+def write_baseline_per_ped(which: str = "scv") -> Path:
+    """Write ``SCV_PER_PED`` (``which="scv"``) or ``FAN_PER_PED`` (``"fan"``): every test
+    scene, evaluated."""
+    path, evaluated = {"scv": (SCV_PER_PED, scv_per_ped_evaluated),
+                       "fan": (FAN_PER_PED, fan_per_ped_evaluated)}[which]
+    arrs = {f"{sc}/{k}": v for sc in ALL_SCENES for k, v in evaluated(sc).items()}
     with open(path, "wb") as f:
         np.savez_compressed(f, **arrs)
     return Path(path)
@@ -116,16 +142,8 @@ def scv_per_seed(seeds, data_root=None) -> dict:
 
 
 def fan_per_seed(seeds, data_root=None) -> dict:
-    """The CV fan's per-pedestrian best-of-20 ADE / FDE on every test scene (its headings and
-    speed steps chosen on each scene's val split, ``results/baselines/fan.json``), beside
-    every seed (it is deterministic)."""
-    spreads = json.loads((RESULTS / "baselines" / "fan.json").read_text())["fan_spreads"]
-    one = {}
-    for sc in ALL_SCENES:
-        split = load_split(sc, "test", DataConfig(), data_root)
-        out = evaluate_split(CVFan({sc: tuple(spreads[sc])}), split, 20, None, DataConfig(),
-                             scene=sc, metrics=())
-        one[sc] = {"ade": out["ade"], "fde": out["fde"]}
+    """The CV fan's per-pedestrian errors beside every seed (it is deterministic)."""
+    one = {sc: _fan_per_ped(sc, data_root) for sc in ALL_SCENES}
     return {sd: one for sd in seeds}
 
 

@@ -5,7 +5,7 @@
                                       # table and claims or the guide's claims block is not
                                       # the fresh render
 
-The markdown is a pure function of ``results/runs/*`` and ``results/baselines/*.json``
+The markdown is a pure function of ``results/runs/*`` and ``results/baselines/*``
 (``kagt_repro.report``): the same results give the same bytes.
 """
 
@@ -71,8 +71,8 @@ def rendered(results="results", out="docs/RESULTS.md", readme="README.md",
 
     data = load(results)
     runs = Path(results) / "runs"
-    # judged once for every page: the forecaster page's claims (they evaluate sampled CV and
-    # the CV fan) where it exists, the others read from those rows
+    # judged once for every page: the forecaster page's claims (with those against sampled CV
+    # and the CV fan) where it exists, the other pages' read from those rows
     every = final.claims(runs) if Path(forecaster).is_file() else None
     rows = final.read_claims(every) if every else final.claims(runs, with_scv=False)
     docs = {Path(out): render(data, lead=results_lead(results, rows))}

@@ -240,12 +240,22 @@ def test_the_bases_screened_augmentations_train_the_base_with_kagts_options():
         assert fc.folder_of(bb, "eth", 1).name == spec.name
 
 
-def test_the_committed_sampled_cv_errors_are_a_fresh_evaluation():
-    """results/baselines/scv_per_ped.npz (read by the docs' claims instead of evaluating) is
-    what evaluating sampled CV gives, on one scene."""
-    from kagt_repro.per_ped import SCV_PER_PED, _scv_per_ped, scv_per_ped_evaluated
+def test_the_committed_baseline_errors_are_a_fresh_evaluation():
+    """results/baselines/scv_per_ped.npz and fan_per_ped.npz (read by the docs' claims
+    instead of evaluating) are what evaluating sampled CV and the CV fan gives, on one
+    scene."""
+    from kagt_repro.per_ped import (
+        FAN_PER_PED,
+        SCV_PER_PED,
+        _fan_per_ped,
+        _scv_per_ped,
+        fan_per_ped_evaluated,
+        scv_per_ped_evaluated,
+    )
 
-    assert SCV_PER_PED.is_file()
-    got, fresh = _scv_per_ped("hotel"), scv_per_ped_evaluated("hotel")
-    for k in ("ade", "fde"):
-        np.testing.assert_allclose(got[k], fresh[k], atol=1e-5)
+    for path, stored, evaluated in ((SCV_PER_PED, _scv_per_ped, scv_per_ped_evaluated),
+                                    (FAN_PER_PED, _fan_per_ped, fan_per_ped_evaluated)):
+        assert path.is_file()
+        got, fresh = stored("hotel"), evaluated("hotel")
+        for k in ("ade", "fde"):
+            np.testing.assert_allclose(got[k], fresh[k], atol=1e-5)
