@@ -39,19 +39,30 @@ def add_set_per_ped(folder, data_root=None) -> Path:
     checked), for the paired bootstrap of ``claims``."""
     folder = Path(folder)
     cfg, variables = load_run_variables(folder)
+    src = SampleSetSource((cfg.model, variables), load_sample_set(folder))
+    want = json.loads((folder / SET_JSON).read_text())["test"]["ade"]
+    return write_set_per_ped(src, cfg, folder / SET_PER_PED, want,
+                             f"{folder}: the set's", "sample_set.json", data_root)
+
+
+def write_set_per_ped(src, cfg, path, want_ade: float, what: str, said_by: str,
+                      data_root=None) -> Path:
+    """Write ``path``: each test pedestrian's best-of-20 ADE / FDE (float32) of the sample
+    source ``src`` on ``cfg``'s scene, after checking that the ADEs average to ``want_ade``
+    (what ``said_by`` reports, to 1e-5 m); ``what`` names the source in the error."""
     data_cfg = run_data_config(cfg)
     split = load_split(cfg.scene, "test", data_cfg, data_root)
-    src = SampleSetSource((cfg.model, variables), load_sample_set(folder))
     out = evaluate_split(src, split, 20, scene_key(0, cfg.scene), data_cfg, scene=cfg.scene,
                          metrics=())
-    want = json.loads((folder / SET_JSON).read_text())["test"]
-    if abs(out["ade"].mean() - want["ade"]) > 1e-5:
-        raise ValueError(f"{folder}: the set's per-pedestrian ADE averages to "
-                         f"{out['ade'].mean():.6f}, sample_set.json says {want['ade']:.6f}")
-    with open(folder / SET_PER_PED, "wb") as f:
+    if abs(out["ade"].mean() - want_ade) > 1e-5:
+        raise ValueError(f"{what} per-pedestrian ADE averages to {out['ade'].mean():.6f}, "
+                         f"{said_by} says {want_ade:.6f}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as f:
         np.savez_compressed(f, ade=out["ade"].astype(np.float32),
                             fde=out["fde"].astype(np.float32))
-    return folder / SET_PER_PED
+    return path
 
 
 # The baselines' per-pedestrian errors on the test scenes, committed so that rendering the

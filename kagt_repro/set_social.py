@@ -20,7 +20,7 @@ import numpy as np
 
 from kagt_jax.config import REPO_ROOT, run_data_config
 from kagt_jax.data import load_split
-from kagt_jax.evaluation.evaluate import SampleSetSource, evaluate, evaluate_split, scene_key
+from kagt_jax.evaluation.evaluate import SampleSetSource, evaluate
 from kagt_jax.evaluation.health import stress_split, stress_test
 from kagt_jax.model.sample_set import SetConfig
 from kagt_jax.provenance import loaded_commit
@@ -149,6 +149,7 @@ def refit_cell(scene: str, seed: int, label: str = "social1", out: Path = REFIT,
     """Fit candidate ``label`` on the committed KAGT rb run of ``(scene, seed)`` and write
     ``REFIT``'s three files for it (a cell whose json exists is read, not fitted again)."""
     from kagt_repro.forecaster import _test
+    from kagt_repro.per_ped import write_set_per_ped
 
     folder = set_speed.run_folder(scene, seed, runs)
     path = Path(out) / f"{folder.name}.json"
@@ -164,17 +165,8 @@ def refit_cell(scene: str, seed: int, label: str = "social1", out: Path = REFIT,
            "run": folder.name, **{k: rep[k] for k in ("best_epoch", "val_ade", "val_fde")},
            "test": _test(src, cfg, data_root), "test_paired": _test(paired, cfg, data_root),
            "commit": loaded_commit()}
-    data_cfg = run_data_config(cfg)
-    split = load_split(cfg.scene, "test", data_cfg, data_root)
-    per = evaluate_split(src, split, 20, scene_key(0, cfg.scene), data_cfg, scene=cfg.scene,
-                         metrics=())
-    if abs(float(per["ade"].mean()) - rec["test"]["ade"]) > 1e-5:
-        raise ValueError(f"{folder.name}: per-pedestrian ADE {per['ade'].mean():.6f} against "
-                         f"the evaluation's {rec['test']['ade']:.6f}")
-    (Path(out) / "per_ped").mkdir(parents=True, exist_ok=True)
-    with open(Path(out) / "per_ped" / f"{folder.name}.npz", "wb") as f:
-        np.savez_compressed(f, ade=per["ade"].astype(np.float32),
-                            fde=per["fde"].astype(np.float32))
+    write_set_per_ped(src, cfg, Path(out) / "per_ped" / f"{folder.name}.npz",
+                      rec["test"]["ade"], f"{folder.name}:", "the evaluation", data_root)
     sets = Path(out) / "sets" / folder.name
     sets.mkdir(parents=True, exist_ok=True)
     save_sample_set(sets, set_vars, {**rep, "config": dataclasses.asdict(set_cfg)},
