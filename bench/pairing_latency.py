@@ -7,8 +7,10 @@ collisions between sample k of every pedestrian; synthetic crossing crowds).
 
     python bench/pairing_latency.py [--sizes 8,50,100] [--near 8] [--calls 30] [--json PATH]
 
-Each (N, variant) is called once to compile, then ``--calls`` times; the table gives the
-median milliseconds. Machine: the CPU named in the output.
+Each (N, variant) is called once to compile, then the variants ``--calls`` times in turn; the
+table gives the median milliseconds, and "pairing" the median over the rounds of the paired
+call's time less the unpaired one's (what the pairing costs). Machine: the CPU named in the
+output.
 """
 
 from __future__ import annotations
@@ -45,20 +47,24 @@ def main(argv=None) -> int:
     variants = {"paired (served)": True, f"nearest {a.near}": a.near, "unpaired": False}
     rows = []
     print(f"{cpu_label()}; kagt_plus:zara1, 20 samples, median of {a.calls} warm calls")
-    print(f"{'N':>4s} " + " ".join(f"{v:>18s}" for v in variants) + "   (ms; Col-I)")
+    print(f"{'N':>4s} " + " ".join(f"{v:>18s}" for v in variants) + "  pairing   (ms; Col-I)")
     for n in (int(x) for x in a.sizes.split(",")):
         obs = crowd(n)
-        cells = []
-        for pair in variants.values():
-            out = pred.predict(obs, 20, pair=pair)  # compiles
-            t = []
-            for _ in range(a.calls):
+        outs = [pred.predict(obs, 20, pair=pair) for pair in variants.values()]  # compiles
+        t = [[] for _ in variants]
+        for _ in range(a.calls):  # the variants in turn, so that the box's load hits all alike
+            for v, pair in enumerate(variants.values()):
                 t0 = time.perf_counter()
                 pred.predict(obs, 20, pair=pair)
-                t.append(1e3 * (time.perf_counter() - t0))
-            cells.append({"ms": float(np.median(t)), "col1": col1(out.samples)})
-        rows.append({"n": n, **{v: c for v, c in zip(variants, cells, strict=True)}})
-        print(f"{n:4d} " + " ".join(f"{c['ms']:9.1f}; {c['col1']:.3f}  " for c in cells))
+                t[v].append(1e3 * (time.perf_counter() - t0))
+        cells = [{"ms": float(np.median(tv)), "col1": col1(o.samples)}
+                 for tv, o in zip(t, outs, strict=True)]
+        # the pairing's own cost: each round's paired call less its unpaired one
+        extra = float(np.median(np.asarray(t[0]) - np.asarray(t[-1])))
+        rows.append({"n": n, **{v: c for v, c in zip(variants, cells, strict=True)},
+                     "pairing ms": extra})
+        print(f"{n:4d} " + " ".join(f"{c['ms']:9.1f}; {c['col1']:.3f}  " for c in cells)
+              + f"{extra:9.1f}")
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"cpu": cpu_label(), "calls": a.calls, "near": a.near, "rows": rows}, f,

@@ -127,10 +127,13 @@ def rows(res: dict) -> list[tuple[str, str, str, str, str]]:
     pl = res.get("pairing_latency")
     if pl:
         for r in pl["rows"]:
-            v = [k for k in r if k != "n"]
+            v = [k for k in r if isinstance(r[k], dict)]  # the variants; "pairing ms": theirs
+            own = (f"; the pairing itself {r['pairing ms']:.1f} ms" if "pairing ms" in r
+                   else "")
             out.append((f"kagt_plus `Predictor.predict` at {r['n']} pedestrians: "
-                        + " / ".join(v), " / ".join(f"{r[k]['ms']:.1f}" for k in v) + " ms",
-                        "5 ms paired (issue 54)" if r["n"] == 100 else "-",
+                        + " / ".join(v) + ("; paired - unpaired" if own else ""),
+                        " / ".join(f"{r[k]['ms']:.1f}" for k in v) + " ms" + own,
+                        "pairing 5 ms (issue 54)" if r["n"] == 100 else "-",
                         f"`python bench/pairing_latency.py --calls {pl['calls']}`",
                         _machine(pl)))
     cc = res.get("compile_cache")

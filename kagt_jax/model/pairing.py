@@ -8,14 +8,18 @@ order; what it costs and how it is computed:
 
 1. ``pair_hits``: for every pair of pedestrians (i, j), j < i, and every pair of samples
    (s, k), whether sample s of i and sample k of j come within ``radius`` at one step or at a
-   segment's midpoint, packed as bits (``[P, K, W]``: W = ceil(K / 32) words, P = N (N - 1)
-   / 2 pairs). The pairs whose samples' boxes are more than ``radius`` apart at every point
-   cannot collide: only the others are computed (the same hits, bit for bit).
+   segment's midpoint, packed as bits over j's samples (``[P, K, W]``: W = ceil(K / 32)
+   words, P = N (N - 1) / 2 pairs), from ``points``' layout (a pair's points on the minor
+   axis, padded to a width XLA's CPU loop runs fast). The pairs whose samples' boxes are more
+   than ``radius`` apart at every point cannot collide: only the others are computed (the
+   same hits, bit for bit).
 2. ``greedy_perm``: one pedestrian's permutation from its collision counts with the
-   pedestrians already placed (``scan`` over pedestrians).
+   pedestrians already placed (a loop over the pedestrians; each step reads the others its
+   samples hit only, and counts by shifting their words by its slots' samples).
 
 Pure functions; the measurements behind the layout: ``python bench/pairing_latency.py``
-(docs/decisions.md, "The same pairing, computed faster"); ``python scripts/pairing_check.py``
+(docs/decisions.md, "The same pairing, computed faster" and "A pairing of 100 pedestrians
+in a few milliseconds"); ``python scripts/pairing_check.py``
 compares the permutations with an earlier commit's code.
 """
 
@@ -33,9 +37,18 @@ ASSIGN_RADIUS_M = 0.2
 BOX_MARGIN_M = 1e-3
 # Pairs whose hits are computed at once (one chunk's points stay in the CPU's cache).
 PAIR_CHUNK = 256
+# A pair's points are padded to one of these counts (the least that holds them; beyond, a
+# multiple of the last), with points this far out (m): +PAD_M on one side of a pair, -PAD_M
+# on the other. XLA's CPU loop over the points ran 2-6x faster per point at 24 and 32 points
+# than at 8, 16, 20, 23, 28 or 48 (AVX-512 and AVX2 alike; docs/decisions.md).
+POINT_WIDTHS = (24, 32)
+PAD_M = 1e6
 # The shares of all pairs that the pairs near each other are padded to (the least that holds
 # them; more: every pair).
 PRUNE_SHARES = (1 / 16, 1 / 8, 1 / 4, 1 / 2)
+# The others that each pedestrian's step of the greedy pass reads: those its samples hit,
+# padded to the least of these shares of N that holds every pedestrian's (more: all N).
+HIT_SHARES = (1 / 2,)
 
 
 def with_midpoints(x):
@@ -44,25 +57,39 @@ def with_midpoints(x):
     return jnp.concatenate([x, mid], axis=-3)
 
 
-def _hits(xs, ii, jj, radius):
-    """``xs [S, 2, N, K]`` (points, coordinate, pedestrian, sample), pairs ``(ii, jj) [P']``
-    -> ``[P', K, W]`` uint32, ``W = ceil(K / 32)`` words: bit b of word w of entry
-    ``[p, k]`` is set when sample ``32 w + b`` of ``ii[p]`` comes within ``radius`` of sample
-    k of ``jj[p]`` at a point."""
+def points(tr):
+    """``tr [K, T, N, 2]`` -> ``(xa, xb)``, each ``[N, K, 2, S']``: every pedestrian's samples'
+    points (steps and midpoints, ``with_midpoints``) with the points on the minor axis, padded
+    to ``S'`` (``POINT_WIDTHS``: 24 for the 23 points of 12 steps); ``xa`` (the rows' side) is
+    padded with ``+PAD_M``, ``xb`` with ``-PAD_M``, so that a padded point of one is never
+    near one of the other."""
+    x = jnp.transpose(with_midpoints(tr), (2, 0, 3, 1))  # [N, K, 2, S]
+    s = x.shape[-1]
+    fit = [w for w in POINT_WIDTHS if w >= s]
+    width = fit[0] if fit else -(-s // POINT_WIDTHS[-1]) * POINT_WIDTHS[-1]
+    pad = ((0, 0), (0, 0), (0, 0), (0, width - s))
+    return (jnp.pad(x, pad, constant_values=PAD_M), jnp.pad(x, pad, constant_values=-PAD_M))
+
+
+def _hits(pts, ii, jj, radius):
+    """``pts = points(tr)``, pairs ``(ii, jj) [P']`` -> ``[P', K, W]`` uint32,
+    ``W = ceil(K / 32)`` words: bit b of word w of entry ``[p, s]`` is set when sample s of
+    ``ii[p]`` comes within ``radius`` of sample ``32 w + b`` of ``jj[p]`` at a point."""
+    xa, xb = pts
     ii, jj = jnp.asarray(ii), jnp.asarray(jj)
-    K = xs.shape[-1]
+    K = xa.shape[1]
     W = -(-K // 32)
-    bit = jnp.left_shift(jnp.uint32(1), jnp.arange(32, dtype=jnp.uint32))  # [32]
+    bit = jnp.arange(32, dtype=jnp.uint32)  # [32]: the shifts
 
     def chunk(ij):
-        ai, aj = xs[:, :, ij[0]], xs[:, :, ij[1]]  # [S, 2, P', K]
-        d2 = (jnp.square(ai[:, 0, :, :, None] - aj[:, 0, :, None, :])
-              + jnp.square(ai[:, 1, :, :, None] - aj[:, 1, :, None, :]))  # [S, P', K, K]
-        hit = jnp.any(d2 <= radius * radius, axis=0)  # [P', K (s), K (k)]
-        hit = jnp.pad(hit, ((0, 0), (0, 32 * W - K), (0, 0))).reshape(-1, W, 32, K)
-        words = jnp.sum(jnp.where(hit, bit[None, None, :, None], jnp.uint32(0)), axis=2,
-                        dtype=jnp.uint32)  # distinct bits: the sum is their OR; [P', W, K]
-        return jnp.swapaxes(words, 1, 2)
+        a, b = xa[ij[0]], xb[ij[1]]  # [P', K, 2, S']
+        d2 = (jnp.square(a[:, :, None, 0] - b[:, None, :, 0])
+              + jnp.square(a[:, :, None, 1] - b[:, None, :, 1]))  # [P', K (s), K (k), S']
+        hit = jnp.any(d2 <= radius * radius, axis=-1).astype(jnp.uint32)  # [P', K (s), K (k)]
+        hit = jnp.pad(hit, ((0, 0), (0, 0), (0, 32 * W - K))).reshape(-1, K, W, 32)
+        # Distinct bits: the sum is their OR. (A shift, not a where: XLA's CPU loop ran the
+        # where's form three times slower.)
+        return jnp.sum(jnp.left_shift(hit, bit), axis=-1, dtype=jnp.uint32)  # [P', K, W]
 
     p = ii.shape[0]
     if p <= PAIR_CHUNK:
@@ -74,15 +101,15 @@ def _hits(xs, ii, jj, radius):
     return jax.lax.map(chunk, ij).reshape(n * PAIR_CHUNK, K, W)[:p]
 
 
-def pair_hits(xs, radius, shares=PRUNE_SHARES, needed=None):
-    """``xs [S, 2, N, K]`` -> ``(hit [P + 1, K, W], row [P])``: the hits of pair p (the
+def pair_hits(pts, radius, shares=PRUNE_SHARES, needed=None):
+    """``pts = points(tr)`` -> ``(hit [P + 1, K, W], row [P])``: the hits of pair p (the
     pairs (i, j), j < i, in ``np.tril_indices(N, -1)`` order) are ``hit[row[p]]`` (``_hits``'
     bits); ``hit[P]`` is 0. The pairs whose boxes (over the samples, at one point) come within
     ``radius`` of each other are computed, padded to the least of ``shares`` (of all pairs)
     that holds them; when none does, every pair. ``needed [N, N]`` (bool, read below the
     diagonal): the pairs (i, j) whose hits are read; the others may be skipped (their hits
     are then 0)."""
-    _, _, n, k = xs.shape
+    n, k = pts[0].shape[:2]
     w = -(-k // 32)
     ii, jj = np.tril_indices(n, -1)
     p = len(ii)
@@ -90,20 +117,20 @@ def pair_hits(xs, radius, shares=PRUNE_SHARES, needed=None):
     none = jnp.zeros((1, k, w), jnp.uint32)
 
     def every():
-        return jnp.concatenate([_hits(xs, ii, jj, radius), none]), jnp.arange(p)
+        return jnp.concatenate([_hits(pts, ii, jj, radius), none]), jnp.arange(p)
 
     if not caps:
         return every()
-    lo, hi = jnp.min(xs, -1), jnp.max(xs, -1)  # [S, 2, N]
-    gap = jnp.maximum(lo[:, :, ii] - hi[:, :, jj], lo[:, :, jj] - hi[:, :, ii])  # [S, 2, P]
-    near = jnp.any(jnp.all(gap <= radius + BOX_MARGIN_M, axis=1), axis=0)  # [P]
+    lo, hi = jnp.min(pts[0], 1), jnp.max(pts[1], 1)  # [N, 2, S']: the pads stay apart
+    gap = jnp.maximum(lo[ii] - hi[jj], lo[jj] - hi[ii])  # [P, 2, S']
+    near = jnp.any(jnp.all(gap <= radius + BOX_MARGIN_M, axis=1), axis=-1)  # [P]
     if needed is not None:
         near = near & needed[ii, jj]
 
     def some(cap):
         def run():
             (idx,) = jnp.nonzero(near, size=cap, fill_value=0)
-            h = _hits(xs, jnp.asarray(ii)[idx], jnp.asarray(jj)[idx], radius)
+            h = _hits(pts, jnp.asarray(ii)[idx], jnp.asarray(jj)[idx], radius)
             return (jnp.concatenate([h, jnp.zeros((p + 1 - cap, k, w), jnp.uint32)]),
                     jnp.where(near, jnp.cumsum(near) - 1, p))
         return run
@@ -153,7 +180,6 @@ def assign_window(tr, mask, radius, near: int = 0):
     counted with the ``near`` pedestrians whose sample-0 tracks come closest only."""
     K, _, N, _ = tr.shape
     M = near if 0 < near < N else 0
-    xs = jnp.transpose(with_midpoints(tr), (1, 3, 2, 0))  # [S, 2, N, K]
     real = mask > 0
     js = jnp.arange(N)
     # [N (i), N (j)]: j placed before i, both real (a padded pedestrian keeps its order)
@@ -163,25 +189,46 @@ def assign_window(tr, mask, radius, near: int = 0):
         gap = jnp.where(real[None] & ~jnp.eye(N, dtype=bool), gap, jnp.inf)
         nbr = jax.lax.top_k(-gap, M)[1]
         counted = counted & jnp.zeros((N, N), bool).at[js[:, None], nbr].set(True)
-    hit, row = pair_hits(xs, radius, needed=counted)  # only the pairs counted are computed
+    hit, row = pair_hits(points(tr), radius, needed=counted)  # only the counted pairs computed
     none = hit.shape[0] - 1
-    row = jnp.concatenate([row, jnp.full((N,), none, row.dtype)])  # room for the last slice
+    # [N (i), N (j)] -> the row of pair (i, j) (``np.tril_indices`` order), or the empty row
+    at = js[:, None] * (js[:, None] - 1) // 2 + js[None, :]
+    rows = jnp.where(counted, row[jnp.where(counted, at, 0)], none)
+    # Each pedestrian's step reads only the others its samples hit (``HIT_SHARES``: the least
+    # count that holds every pedestrian's; slot N, the empty row, pads).
+    touched = jnp.any(hit[rows] != 0, axis=(2, 3))  # [N (i), N (j)]
+    caps = sorted({c for c in (int(N * f) for f in HIT_SHARES) if 1 <= c < N}) + [N]
+    which = jnp.sum(jnp.max(jnp.sum(touched, axis=1)) > jnp.asarray(caps[:-1], jnp.int32))
 
-    bits = jnp.arange(32, dtype=jnp.uint32)
+    def scan_with(cap):
+        def run():
+            (idx,) = jax.vmap(lambda t: jnp.nonzero(t, size=cap, fill_value=N))(touched)
+            g = hit[jnp.where(idx < N, jnp.take_along_axis(rows, jnp.minimum(idx, N - 1), 1),
+                              none)]  # [N (i), cap, K (s), W]
+            init = jnp.broadcast_to(jnp.arange(K, dtype=jnp.int32), (N + 1, K))
+            # up to the last real pedestrian (a padded one keeps its order)
+            last = jnp.max(jnp.where(real, js + 1, 0))
+            return jax.lax.fori_loop(0, last, lambda i, p: place(p, i, idx[i], g[i]),
+                                     init)[:N]  # [N, K]
+        return run
 
-    def place(perms, i):
-        # The pairs (i, j), j < i, are rows i (i - 1) / 2 ... of the pair list, in j order.
-        rows = jnp.where(counted[i], jax.lax.dynamic_slice_in_dim(row, i * (i - 1) // 2, N),
-                         none)
-        # Slot k of pedestrian j holds its sample perms[j, k]: h[j, k] has bit s set when
-        # sample s of i hits it.
-        h = hit[rows[:, None], perms]  # [N, K (k), W]
-        count = jnp.sum(jnp.right_shift(h[..., None], bits) & 1, axis=0)  # [K (k), W, 32]
-        perm = greedy_perm(count.reshape(K, -1)[:, :K].T.astype(tr.dtype))
-        return perms.at[i].set(perm), perm
+    def place(perms, i, idx, g):
+        # g [cap, K (s), W]: bit k of g[c, s] (word k // 32) is set when sample s of i hits
+        # sample k of pedestrian idx[c]. Its slot k' holds sample perms[idx[c], k'], so
+        # count[s, k'] sums, over c, bit perms[idx[c], k'] of g[c, s]: shifts, no gather of
+        # hits.
+        pj = perms[idx]  # [cap, K (k')]
+        sh = (pj % 32).astype(jnp.uint32)[:, None, :]  # [cap, 1, K (k')]
+        if W == 1:
+            word = g[:, :, :1]
+        else:
+            word = jnp.take_along_axis(g, jnp.broadcast_to((pj // 32)[:, None, :],
+                                                           (g.shape[0], K, K)), axis=2)
+        count = jnp.sum(jnp.right_shift(word, sh) & 1, axis=0)  # [K (s), K (k')]
+        return perms.at[i].set(greedy_perm(count.astype(tr.dtype)))
 
-    init = jnp.broadcast_to(jnp.arange(K, dtype=jnp.int32), (N, K))
-    return jax.lax.scan(place, init, js)[1]  # [N, K]
+    W = hit.shape[-1]
+    return jax.lax.switch(which, [scan_with(c) for c in caps])
 
 
 def assign_indices(smp, mask, radius: float = ASSIGN_RADIUS_M, near: int = 0):
@@ -203,5 +250,6 @@ def assign_indices(smp, mask, radius: float = ASSIGN_RADIUS_M, near: int = 0):
     return jnp.take_along_axis(smp, idx, axis=0)
 
 
-__all__ = ["ASSIGN_RADIUS_M", "BOX_MARGIN_M", "PAIR_CHUNK", "PRUNE_SHARES", "assign_indices",
-           "assign_window", "greedy_perm", "pair_hits", "with_midpoints"]
+__all__ = ["ASSIGN_RADIUS_M", "BOX_MARGIN_M", "HIT_SHARES", "PAD_M", "PAIR_CHUNK", "POINT_WIDTHS",
+           "PRUNE_SHARES", "assign_indices", "assign_window", "greedy_perm", "pair_hits",
+           "points", "with_midpoints"]

@@ -126,7 +126,8 @@ def test_the_pairing_is_its_rule_by_hand_in_dense_and_sparse_crowds():
     the loops' of the rule, exactly."""
     from kagt_jax.model.pairing import assign_window
     for n, spread, near, K in ((9, 0.3, 0, 6), (9, 3.0, 0, 6), (14, 1.0, 0, 6), (14, 3.0, 3, 6),
-                               (3, 1.0, 0, 6), (5, 0.3, 0, 35)):  # 35: two words of bits
+                               (3, 1.0, 0, 6), (5, 0.3, 0, 35),  # 35: two words of bits
+                               (40, 0.3, 0, 6), (40, 2.0, 0, 6)):  # each step reads all / half
         tr = _crowd(n, K, spread, seed=n)
         mask = np.ones(n, np.float32)
         mask[n // 2] = 0.0
@@ -138,12 +139,12 @@ def test_the_pairing_is_its_rule_by_hand_in_dense_and_sparse_crowds():
 def test_skipping_far_pairs_gives_the_hits_of_every_pair():
     """``pair_hits``: the pruned computation (pairs whose boxes are apart skipped) equals the
     whole one, hit for hit, and the sparse case does take the pruned branch."""
-    from kagt_jax.model.pairing import pair_hits, with_midpoints
+    from kagt_jax.model.pairing import pair_hits, points
     for spread in (0.5, 2.0, 6.0):
         tr = jnp.asarray(_crowd(24, 8, spread, seed=int(spread * 10)))
-        xs = jnp.transpose(with_midpoints(tr), (1, 3, 2, 0))
-        h_all, r_all = pair_hits(xs, ASSIGN_RADIUS_M, shares=())  # every pair
-        h, r = pair_hits(xs, ASSIGN_RADIUS_M)
+        pts = points(tr)
+        h_all, r_all = pair_hits(pts, ASSIGN_RADIUS_M, shares=())  # every pair
+        h, r = pair_hits(pts, ASSIGN_RADIUS_M)
         np.testing.assert_array_equal(np.asarray(h[r]), np.asarray(h_all[r_all]))
         skipped = np.asarray(r) == len(r)  # a skipped pair reads the empty row
         assert skipped.any() == (spread > 0.5)  # dense: every pair computed
