@@ -47,11 +47,15 @@ RESULTS = REPO_ROOT / "results"
 # screened augmentations, the Base.
 BACKBONES = {"rb": ("st_graph", 0.3, "rb_tables"), "rbaug": ("st_graph", 0.3, "rbaug"),
              "rbrf": ("st_graph", 0.3, "rbrf"), "base": ("base", 0.0, None),
-             "baseaug": ("base", 0.0, "baseaug"), "baserf": ("base", 0.0, "baserf")}
+             "baseaug": ("base", 0.0, "baseaug"), "baserf": ("base", 0.0, "baserf"),
+             "rbwide": ("st_graph", 0.3, "rbwide")}
 # The backbones trained for this issue from a config of their own (``bin/forecast.py
 # --train``): the Base with KAGT's two screened augmentations (docs/decisions.md, rule 2b).
 BACKBONE_CONFIGS = {"baseaug": "configs/repro/screen_baseaug.toml",
-                    "baserf": "configs/repro/screen_baserf.toml"}
+                    "baserf": "configs/repro/screen_baserf.toml",
+                    # issue 49: the rb runs with a 16-wide encoder (docs/decisions.md, "A
+                    # wider encoder for the set")
+                    "rbwide": "configs/repro/screen_rbwide.toml"}
 SUMMARY_KEYS = ("ade", "fde", "joint_ade", "joint_fde", "mean_ade", "mean_fde", "nll",
                 "kde_nll", "col1", "col1_k1", "col2", "col2_k1", "col", "miss_rate", "tcc")
 TIE_M = 0.005  # the rule's tie margin on the mean val ADE
