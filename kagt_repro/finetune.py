@@ -36,6 +36,9 @@ CANDIDATES = {
     "ft1e-4": FinetuneConfig(lr_backbone=1e-4),
     "ft3e-4": FinetuneConfig(lr_backbone=3e-4),
     "ft1e-3": FinetuneConfig(lr_backbone=1e-3, lr_head=1e-4),
+    # added 2026-12-25 (the same rule, written before its runs): backbone and head from
+    # scratch on the set objective alone, Adam 1e-3 both, 30 epochs
+    "scratch": FinetuneConfig(init="scratch", epochs=30, lr_backbone=1e-3, lr_head=1e-3),
 }
 
 

@@ -76,6 +76,7 @@ STREAMS = {name: zlib.crc32(name.encode()) & 0x7FFFFFFF for name in (
     "set_copies",   # the learned sample set: its training copies' transforms
     "predict",      # Predictor.predict's default key
     "set_finetune",  # the encoder's fine-tune with the set: its windows' transforms
+    "set_scratch",  # that fine-tune from scratch: fold_in 0 the backbone's init, 1 the head's
 )}
 STREAMS_VERSION = 2  # recorded with results; 1: the legacy PRNGKey/split derivation
 

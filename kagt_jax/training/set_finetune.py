@@ -66,6 +66,30 @@ class FinetuneConfig:
     transform: float = 0.5  # share of windows rotated (uniform angle) and mirrored (p 1/2)
     clip: float = 1.0  # global gradient norm
     seed: int = 0
+    # "run": start from the run's backbone and its fitted head; "scratch": both re-initialised
+    # (``scratch_start``), the run's config and the head's feature standardisation kept
+    init: str = "run"
+
+
+def scratch_start(model, variables: dict, set_vars: dict, set_cfg: SetConfig, pred_len: int,
+                  seed: int) -> tuple[dict, dict]:
+    """Fresh parameters for ``init = "scratch"``: the backbone's from its initialiser and its
+    BatchNorm statistics 0 / 1 (in eval mode each BatchNorm is then a learnable affine map),
+    the head's from its own; ``set_vars``' other arrays (the feature standardisation, a
+    basis) kept. Returns ``(variables, set_vars)``."""
+    from kagt_jax.model.network import init_variables
+    from kagt_jax.model.sample_set import basis_of, head_net
+
+    root = stream(seed, "set_scratch")
+    fresh = init_variables(model, jax.random.fold_in(root, 0))
+    stats = jax.tree_util.tree_map_with_path(
+        lambda path, x: (jnp.ones_like(x) if path[-1].key == "var" else jnp.zeros_like(x)),
+        variables["batch_stats"])
+    mean = jnp.asarray(set_vars["mean"])
+    head = head_net(set_cfg, pred_len).init(jax.random.fold_in(root, 1), mean[None],
+                                            mean, jnp.asarray(set_vars["std"]),
+                                            basis_of(set_vars))["params"]
+    return ({"params": fresh["params"], "batch_stats": stats}, {**set_vars, "params": head})
 
 
 def window_batches(split, data_cfg, nodes: int) -> list:
@@ -136,6 +160,11 @@ def finetune_set(cfg, variables: dict, set_vars: dict, set_cfg: SetConfig,
     data_cfg = run_data_config(cfg)
     obs_len = data_cfg.obs_len
     model = model_of(cfg.model, data_cfg.pred_len)
+    if ft.init == "scratch":
+        variables, set_vars = scratch_start(model, variables, set_vars, set_cfg,
+                                            data_cfg.pred_len, ft.seed)
+    elif ft.init != "run":
+        raise ValueError(f"FinetuneConfig.init must be 'run' or 'scratch', not {ft.init!r}")
     fixed = {k: jnp.asarray(x) for k, x in set_vars.items() if k != "params"}
     tb = window_batches(train, data_cfg, ft.nodes)
     vb = window_batches(val, data_cfg, 2048)
@@ -205,4 +234,5 @@ def save_finetuned(folder, run_folder, variables: dict, set_vars: dict, report: 
     return folder
 
 
-__all__ = ["FT_JSON", "FinetuneConfig", "finetune_set", "save_finetuned", "window_batches"]
+__all__ = ["FT_JSON", "FinetuneConfig", "finetune_set", "save_finetuned", "scratch_start",
+           "window_batches"]

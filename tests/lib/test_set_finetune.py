@@ -73,3 +73,34 @@ def test_a_finetuned_pair_saved_as_a_run_evaluates_as_it_was_chosen(hotel, tmp_p
                          jax.random.PRNGKey(0), dc, metrics=())
     assert got["ade"].mean() == pytest.approx(rep["val_ade"], abs=1e-5)
     assert got["fde"].mean() == pytest.approx(rep["val_fde"], abs=1e-5)
+
+
+def test_a_scratch_start_reinitialises_both_and_keeps_the_standardisation(hotel):
+    """``init = "scratch"``: the backbone's and the head's parameters are fresh (same tree,
+    shapes and dtypes, other values), BatchNorm statistics 0 / 1, the head's feature
+    standardisation the fit's; a short fine-tune from it runs and reports epoch 0 as the
+    fresh pair's (far from the committed set's)."""
+    from kagt_jax.model.network import model_of
+    from kagt_jax.training.set_finetune import scratch_start
+
+    cfg, v, sv, sc, dc, tr, va = hotel
+    model = model_of(cfg.model, dc.pred_len)
+    v2, s2 = scratch_start(model, v, sv, sc, dc.pred_len, seed=0)
+    for new, old in ((v2["params"], v["params"]), (s2["params"], sv["params"])):
+        a, b = jax.tree_util.tree_leaves(new), jax.tree_util.tree_leaves(old)
+        assert jax.tree_util.tree_structure(new) == jax.tree_util.tree_structure(old)
+        assert [(x.shape, x.dtype) for x in a] == [(np.shape(y), np.asarray(y).dtype) for y in b]
+        assert not any(np.array_equal(np.asarray(x), np.asarray(y))
+                       for x, y in zip(a, b, strict=True)
+                       if np.size(x) > 1)
+    for path, x in jax.tree_util.tree_leaves_with_path(v2["batch_stats"]):
+        np.testing.assert_array_equal(np.asarray(x), 1.0 if path[-1].key == "var" else 0.0)
+    np.testing.assert_array_equal(np.asarray(s2["mean"]), np.asarray(sv["mean"]))
+    np.testing.assert_array_equal(np.asarray(s2["std"]), np.asarray(sv["std"]))
+    _, _, rep = finetune_set(cfg, v, sv, sc, FinetuneConfig(epochs=1, init="scratch"), tr, va,
+                             log=None)
+    _, _, ref = finetune_set(cfg, v, sv, sc, FinetuneConfig(epochs=0), tr, va, log=None)
+    assert rep["start"]["val_ade"] > ref["start"]["val_ade"] + 0.1  # a fresh pair, not the fit
+    assert len(rep["history"]) == 2 and np.isfinite(rep["history"][1]["train_loss"])
+    with pytest.raises(ValueError, match="init must be"):
+        finetune_set(cfg, v, sv, sc, FinetuneConfig(epochs=0, init="nope"), tr, va, log=None)
