@@ -39,6 +39,9 @@ CANDIDATES = {
     # added 2026-12-25 (the same rule, written before its runs): backbone and head from
     # scratch on the set objective alone, Adam 1e-3 both, 30 epochs
     "scratch": FinetuneConfig(init="scratch", epochs=30, lr_backbone=1e-3, lr_head=1e-3),
+    # added after scratch's ETH and HOTEL cells (still improving at epoch 30; the same rule):
+    # the same from scratch, 100 epochs
+    "scratch100": FinetuneConfig(init="scratch", epochs=100, lr_backbone=1e-3, lr_head=1e-3),
 }
 
 
