@@ -36,13 +36,15 @@ import optax
 
 from kagt_jax.config import run_data_config
 from kagt_jax.data import eval_plan, make_batch
-from kagt_jax.model.network import model_of
+from kagt_jax.model.network import init_variables, model_of
 from kagt_jax.model.rng import stream
 from kagt_jax.model.sample_set import (
     SetConfig,
     agent_frame,
     agent_tracks,
+    basis_of,
     encoder_and_out,
+    head_net,
     head_offsets,
     rotate,
     set_features,
@@ -77,9 +79,6 @@ def scratch_start(model, variables: dict, set_vars: dict, set_cfg: SetConfig, pr
     BatchNorm statistics 0 / 1 (in eval mode each BatchNorm is then a learnable affine map),
     the head's from its own; ``set_vars``' other arrays (the feature standardisation, a
     basis) kept. Returns ``(variables, set_vars)``."""
-    from kagt_jax.model.network import init_variables
-    from kagt_jax.model.sample_set import basis_of, head_net
-
     root = stream(seed, "set_scratch")
     fresh = init_variables(model, jax.random.fold_in(root, 0))
     stats = jax.tree_util.tree_map_with_path(
