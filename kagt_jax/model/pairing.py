@@ -190,17 +190,17 @@ def assign_window(tr, mask, radius, near: int = 0):
         nbr = jax.lax.top_k(-gap, M)[1]
         counted = counted & jnp.zeros((N, N), bool).at[js[:, None], nbr].set(True)
     hit, row = pair_hits(points(tr), radius, needed=counted)  # only the counted pairs computed
-    none = hit.shape[0] - 1
+    none, W = hit.shape[0] - 1, hit.shape[-1]
     # [N (i), N (j)] -> the row of pair (i, j) (``np.tril_indices`` order), or the empty row
     at = js[:, None] * (js[:, None] - 1) // 2 + js[None, :]
     rows = jnp.where(counted, row[jnp.where(counted, at, 0)], none)
     # Each pedestrian's step reads only the others its samples hit (``HIT_SHARES``: the least
     # count that holds every pedestrian's; slot N, the empty row, pads).
-    touched = jnp.any(hit[rows] != 0, axis=(2, 3))  # [N (i), N (j)]
+    touched = jnp.any(hit != 0, axis=(1, 2))[rows]  # [N (i), N (j)]
     caps = sorted({c for c in (int(N * f) for f in HIT_SHARES) if 1 <= c < N}) + [N]
     which = jnp.sum(jnp.max(jnp.sum(touched, axis=1)) > jnp.asarray(caps[:-1], jnp.int32))
 
-    def scan_with(cap):
+    def loop_with(cap):
         def run():
             (idx,) = jax.vmap(lambda t: jnp.nonzero(t, size=cap, fill_value=N))(touched)
             g = hit[jnp.where(idx < N, jnp.take_along_axis(rows, jnp.minimum(idx, N - 1), 1),
@@ -220,15 +220,14 @@ def assign_window(tr, mask, radius, near: int = 0):
         pj = perms[idx]  # [cap, K (k')]
         sh = (pj % 32).astype(jnp.uint32)[:, None, :]  # [cap, 1, K (k')]
         if W == 1:
-            word = g[:, :, :1]
+            word = g
         else:
             word = jnp.take_along_axis(g, jnp.broadcast_to((pj // 32)[:, None, :],
                                                            (g.shape[0], K, K)), axis=2)
         count = jnp.sum(jnp.right_shift(word, sh) & 1, axis=0)  # [K (s), K (k')]
         return perms.at[i].set(greedy_perm(count.astype(tr.dtype)))
 
-    W = hit.shape[-1]
-    return jax.lax.switch(which, [scan_with(c) for c in caps])
+    return jax.lax.switch(which, [loop_with(c) for c in caps])
 
 
 def assign_indices(smp, mask, radius: float = ASSIGN_RADIUS_M, near: int = 0):
