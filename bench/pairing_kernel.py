@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Why the pairing pads a pair's points to 24 (``kagt_jax.model.pairing.POINT_WIDTHS``): the
-hits kernel (``_hits``' form: ``[P, K, 2, S]`` against ``[P, K, 2, S]``, any over the S points,
-bits packed by shifts) timed at several point counts S on random points, per point.
+hits kernel (``pairing._hits``: ``[P, K, 2, S]`` against ``[P, K, 2, S]``, any over the S
+points, bits packed by shifts) timed at several point counts S on random points, per point.
 
     python bench/pairing_kernel.py [--pairs 2032] [--widths 8,12,16,20,23,24,28,32,48]
                                    [--calls 60] [--json PATH]
@@ -21,26 +21,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kagt_jax.model.pairing import PAIR_CHUNK
+from kagt_jax.model.pairing import ASSIGN_RADIUS_M, _hits
 from kagt_jax.provenance import cpu_label
 
 K = 20
 
 
 def kernel(a, b):
-    """``a, b [P, K, 2, S]`` -> ``[P, K, 1]`` uint32 words (bits over b's samples)."""
-    def chunk(ab):
-        x, y = ab
-        d2 = (jnp.square(x[:, :, None, 0] - y[:, None, :, 0])
-              + jnp.square(x[:, :, None, 1] - y[:, None, :, 1]))
-        hit = jnp.any(d2 <= 0.04, axis=-1).astype(jnp.uint32)
-        hit = jnp.pad(hit, ((0, 0), (0, 0), (0, 32 - K))).reshape(-1, K, 1, 32)
-        return jnp.sum(jnp.left_shift(hit, jnp.arange(32, dtype=jnp.uint32)), -1,
-                       dtype=jnp.uint32)
-    n = a.shape[0] // PAIR_CHUNK
-    cut = n * PAIR_CHUNK
-    return jax.lax.map(chunk, (a[:cut].reshape(n, PAIR_CHUNK, *a.shape[1:]),
-                               b[:cut].reshape(n, PAIR_CHUNK, *b.shape[1:])))
+    """``_hits`` itself on ``a, b [P, K, 2, S]``: pair p is row p of ``a`` against row p of
+    ``b`` (``[P, K, 1]`` uint32 words)."""
+    n = a.shape[0]
+    return _hits((a, b), jnp.arange(n), jnp.arange(n), ASSIGN_RADIUS_M)
 
 
 def main(argv=None) -> int:

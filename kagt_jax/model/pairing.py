@@ -39,8 +39,8 @@ BOX_MARGIN_M = 1e-3
 PAIR_CHUNK = 256
 # A pair's points are padded to one of these counts (the least that holds them; beyond, a
 # multiple of the last), with points this far out (m): +PAD_M on one side of a pair, -PAD_M
-# on the other. XLA's CPU loop over the points ran 2-6x faster per point at 24 and 32 points
-# than at 8, 16, 20, 23, 28 or 48 (AVX-512 and AVX2 alike; docs/decisions.md).
+# on the other. XLA's CPU loop over the points ran 1.6-5x faster per point at 24 and 32 points
+# than at 8-23 or 28 (AVX-512 and AVX2 alike; ``python bench/pairing_kernel.py``).
 POINT_WIDTHS = (24, 32)
 PAD_M = 1e6
 # The shares of all pairs that the pairs near each other are padded to (the least that holds
